@@ -1,0 +1,23 @@
+# Set-up and the two jobs. `make bench` and `make test` each build .venv first if needed.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: bench test setup clean
+
+$(BIN)/pam-gym: pyproject.toml constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,plot]"
+	touch $@
+
+setup: $(BIN)/pam-gym
+
+bench: setup
+	$(BIN)/pam-gym bench
+
+test: setup
+	$(BIN)/python -m pytest
+
+clean:
+	rm -rf $(VENV) results

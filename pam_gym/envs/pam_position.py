@@ -1,0 +1,330 @@
+"""Position control of a pneumatic artificial muscle lifting a mass: scalar and vector environments."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from pam_gym.params import PAMParams
+from pam_gym.references import RandomReference, Reference
+from pam_gym.simulation import Simulation, TrackingReward
+from pam_gym.spaces import OBSERVATION, action_space, observation_space
+
+__all__ = ["PAMPositionEnv", "PAMPositionVectorEnv"]
+
+_COMMON_DOC = """
+    ## Description
+
+    A Festo DMSP-40-400 pneumatic muscle hangs vertically and lifts a mass
+    through a Festo MPYE proportional valve (the plant of the seed paper,
+    ``shared/PHYSICS.md``). The agent commands the signed valve opening and
+    must make the contraction ``x`` follow a reference over the whole stroke
+    (0 to 100 mm). Filling from a 6 bar supply is fast; venting into the
+    atmosphere is about 11 times slower, so the mass descends at most at
+    12-28 mm/s (see ``pam_gym.analysis``).
+
+    ## Action Space
+
+    ``Box(-6.28, 6.28, (1,), float32)``: signed valve opening in **mm^2**
+    (limit ``params.max_valve_area``). Positive fills from the supply,
+    negative vents to the atmosphere, 0 closes both ports. Values outside the
+    limit are saturated (``info["action_applied"]`` reports the applied
+    value); NaN or infinite values raise ``ValueError``.
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (8,), float32)``, physical values divided by fixed
+    scales so that agents see numbers of order one (names in
+    ``env.unwrapped.observation_names``, decoding in
+    ``pam_gym.spaces.OBSERVATION.si``):
+
+    | idx | name                   | quantity                         | scale        |
+    |-----|------------------------|----------------------------------|--------------|
+    | 0   | position               | measured contraction             | 0.1 m        |
+    | 1   | velocity               | velocity estimate                | 0.1 m/s      |
+    | 2   | pressure               | measured gauge pressure          | 1e5 Pa (bar) |
+    | 3   | reference              | r(t)                             | 0.1 m        |
+    | 4   | reference_velocity     | dr/dt                            | 0.1 m/s      |
+    | 5   | reference_acceleration | d2r/dt2                          | 1 m/s^2      |
+    | 6   | error                  | r - measured position            | 0.01 m       |
+    | 7   | previous_action        | last applied opening             | 6.28 mm^2    |
+
+    Only what a bench can measure or a controller can know is observed: the
+    measured position and pressure (with the noise of ``params``), a
+    velocity from differentiating the measured position, the reference and
+    the last action. The true state is in ``info``.
+
+    ## Rewards
+
+    Dimensionless, per control period:
+    ``-(e / 10 mm)^2 - 0.01 (delta_a / 6.28 mm^2)^2`` with ``e`` the measured
+    tracking error and ``delta_a`` the change of the applied action (weights in
+    ``pam_gym.simulation.TrackingReward``).
+
+    ## Starting State
+
+    The paper's: the mass at rest on the lower stop, the muscle at
+    atmospheric pressure. ``start_position_range`` draws a rest position
+    (pressure at equilibrium) instead; ``options={"state": (x, v, P)}`` (SI,
+    P absolute) starts from a given state.
+
+    ## Episode End
+
+    Truncation after ``episode_seconds``. ``terminated`` is always False in
+    simulation (the end stops are part of the physics, not a failure).
+
+    ## Arguments
+
+    | keyword              | default            | meaning                                                    |
+    |----------------------|--------------------|------------------------------------------------------------|
+    | params               | ``PAMParams()``    | plant parameters (``PAMParams.paper()``: model as printed) |
+    | dt                   | 0.001              | control period [s]                                         |
+    | physics_dt           | ``dt``             | RK4 step [s]; ``dt`` must be a whole multiple of it        |
+    | reference            | ``"sine"``         | a name in ``pam_gym.references.REFERENCE_NAMES``, a        |
+    |                      |                    | ``Reference`` or a ``RandomReference`` generator            |
+    | episode_seconds      | 20.0               | episode length [s]                                         |
+    | mass_range           | None               | (low, high) kg: mass drawn at every reset                  |
+    | start_position_range | None               | (low, high) m: start position drawn at every reset         |
+    | velocity_filter      | 0.0                | time constant [s] of the velocity estimate's low-pass      |
+    | reward               | ``TrackingReward()`` | reward weights                                          |
+    | render_mode          | None               | ``"human"`` or ``"rgb_array"``                             |
+
+    ``reset`` options: ``"reference"``, ``"state"`` (x [m], v [m/s], P [Pa abs]), ``"mass"`` [kg].
+
+    ``info`` (reset and step): ``"x"`` [m], ``"v"`` [m/s], ``"p"`` [Pa abs]
+    (true state), ``"reference"`` [m], ``"action_applied"`` [mm^2], ``"t"`` [s],
+    ``"contact"`` (-1 lower stop, 0 free, +1 upper stop).
+
+    ## Version History
+
+    * v0: initial version.
+"""
+
+
+def _check_episode_seconds(episode_seconds: float, dt: float) -> int:
+    if not (isinstance(episode_seconds, (int, float)) and math.isfinite(episode_seconds) and episode_seconds > 0):
+        raise ValueError(f"episode_seconds = {episode_seconds!r} s must be positive and finite")
+    steps = round(episode_seconds / dt)
+    if steps < 1:
+        raise ValueError(f"episode_seconds = {episode_seconds!r} s is shorter than one control period dt = {dt!r} s")
+    return int(steps)
+
+
+def _render_mode(render_mode: str | None, modes: list[str]) -> str | None:
+    if render_mode is not None and render_mode not in modes:
+        raise ValueError(f"render_mode = {render_mode!r} is not one of {modes} or None")
+    return render_mode
+
+
+class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
+    __doc__ = "Position control of one pneumatic artificial muscle (``PAMPosition-v0``).\n" + _COMMON_DOC
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    def __init__(self, params: PAMParams | None = None, dt: float = 1e-3,
+                 reference: str | Reference | RandomReference = "sine", episode_seconds: float = 20.0,
+                 render_mode: str | None = None, mass_range: tuple[float, float] | None = None,
+                 start_position_range: tuple[float, float] | None = None, physics_dt: float | None = None,
+                 velocity_filter: float = 0.0, reward: TrackingReward | None = None) -> None:
+        self.params = PAMParams() if params is None else params
+        self.sim = Simulation(self.params, 1, dt=dt, physics_dt=physics_dt, reference=reference,
+                              mass_range=mass_range, start_position_range=start_position_range,
+                              velocity_filter=velocity_filter, reward=reward)
+        self.dt = self.sim.dt
+        self.episode_steps = _check_episode_seconds(episode_seconds, self.dt)
+        self.episode_seconds = self.episode_steps * self.dt
+        self.render_mode = _render_mode(render_mode, self.metadata["render_modes"])
+        self.action_space = action_space(self.params.max_valve_area)
+        self.observation_space = observation_space()
+        self.observation_names = OBSERVATION.names
+        self.observation_layout = OBSERVATION
+        self._limit = float(self.action_space.high[0])
+        self._action = np.zeros(1)
+        self._renderer = None
+        self._last_frame_time = -math.inf
+
+    @property
+    def reference(self) -> Reference:
+        """The reference of the current episode."""
+        return self.sim.references[0]
+
+    @property
+    def state(self) -> np.ndarray:
+        """True plant state (x [m], v [m/s], P [Pa abs], spool [m^2]), a copy."""
+        return self.sim.plants.state[0].copy()
+
+    def _info(self) -> dict[str, Any]:
+        sim = self.sim
+        s = sim.plants.state
+        return {"x": float(s[0, 0]), "v": float(s[0, 1]), "p": float(s[0, 2]),
+                "reference": float(sim.ref[0, 0]), "action_applied": float(sim.applied[0]),
+                "t": int(sim.steps[0]) * self.dt, "contact": int(sim.plants.contact[0])}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        self.sim.reset_member(0, self.np_random, options)
+        self._last_frame_time = -math.inf
+        if self.render_mode == "human":
+            self.render()
+        return self.sim.obs[0].copy(), self._info()
+
+    def step(self, action):
+        if isinstance(action, np.ndarray) and action.shape == (1,):
+            a = float(action[0])
+        else:
+            a = np.asarray(action, dtype=np.float64)
+            if a.size != 1:
+                raise ValueError(f"action must hold one valve opening in mm^2, got shape {a.shape}")
+            a = float(a.reshape(()))
+        if not math.isfinite(a):
+            raise ValueError(f"action = {a!r} mm^2 is not finite; the valve opening must be a number in "
+                             f"[{-self._limit:g}, {self._limit:g}] mm^2 (values outside are saturated)")
+        if self.sim.steps[0] >= self.episode_steps:
+            raise RuntimeError("the episode is over (truncated); call reset() before step()")
+        self._action[0] = a
+        self.sim.step(self._action)
+        truncated = bool(self.sim.steps[0] >= self.episode_steps)
+        if self.render_mode == "human":
+            self.render()
+        return self.sim.obs[0].copy(), float(self.sim.reward[0]), False, truncated, self._info()
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        from pam_gym.envs.rendering import MuscleRenderer
+
+        if self._renderer is None:
+            self._renderer = MuscleRenderer(self.params, human=self.render_mode == "human",
+                                            fps=self.metadata["render_fps"])
+        t = float(self.sim.steps[0]) * self.dt
+        if self.render_mode == "human":
+            # At 1 kHz control a frame per step would be far slower than real time.
+            if t - self._last_frame_time < 1.0 / self.metadata["render_fps"]:
+                return None
+            self._last_frame_time = t
+        s = self.sim.plants.state[0]
+        return self._renderer.draw(x=s[0], p=s[2], reference=self.sim.ref[0, 0], action=self.sim.applied[0], t=t)
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+class PAMPositionVectorEnv(VectorEnv):
+    __doc__ = ("N muscles in one batched simulation (the native vector version of ``PAMPosition-v0``).\n\n"
+               "    Sub-environment i reset with ``seed`` follows exactly the trajectory of the scalar\n"
+               "    environment reset with ``seed + i`` (as with Gymnasium's SyncVectorEnv). Autoreset is\n"
+               "    ``NEXT_STEP``: the step after a truncation resets that sub-environment and ignores its\n"
+               "    action. ``params`` may also be a list of N parameter sets (a scenario grid).\n"
+               "    ``info`` holds arrays of shape (N,) with the keys of the scalar env.\n" + _COMMON_DOC)
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50, "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, params: PAMParams | list[PAMParams] | None = None, dt: float = 1e-3,
+                 reference: str | Reference | RandomReference = "sine", episode_seconds: float = 20.0,
+                 render_mode: str | None = None, mass_range: tuple[float, float] | None = None,
+                 start_position_range: tuple[float, float] | None = None, physics_dt: float | None = None,
+                 velocity_filter: float = 0.0, reward: TrackingReward | None = None) -> None:
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+            raise ValueError(f"num_envs = {num_envs!r} must be a positive integer")
+        self.num_envs = int(num_envs)
+        params = PAMParams() if params is None else params
+        self.sim = Simulation(params, self.num_envs, dt=dt, physics_dt=physics_dt, reference=reference,
+                              mass_range=mass_range, start_position_range=start_position_range,
+                              velocity_filter=velocity_filter, reward=reward)
+        self.params = self.sim.nominal[0]
+        self.dt = self.sim.dt
+        self.episode_steps = _check_episode_seconds(episode_seconds, self.dt)
+        self.episode_seconds = self.episode_steps * self.dt
+        self.render_mode = _render_mode(render_mode, self.metadata["render_modes"])
+        self.single_action_space = action_space(min(p.max_valve_area for p in self.sim.nominal))
+        self.single_observation_space = observation_space()
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.observation_names = OBSERVATION.names
+        self.observation_layout = OBSERVATION
+        self._limit = float(self.single_action_space.high[0])
+        self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
+        self._needs_reset = np.zeros(self.num_envs, dtype=bool)
+        self._all_true = np.ones(self.num_envs, dtype=bool)
+        self._all_true.flags.writeable = False
+        self._renderers: list = []
+
+    @property
+    def np_random(self) -> list[np.random.Generator]:  # one generator per sub-environment
+        return self._rngs
+
+    def _info(self) -> dict[str, Any]:
+        sim = self.sim
+        s = sim.plants.state
+        info = {"x": s[:, 0].copy(), "v": s[:, 1].copy(), "p": s[:, 2].copy(),
+                "reference": sim.ref[:, 0].copy(), "action_applied": sim.applied.copy(),
+                "t": sim.steps * self.dt, "contact": sim.plants.contact.astype(np.int64)}
+        for key in list(info):
+            info["_" + key] = self._all_true
+        return info
+
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        mask = self._all_true if mask is None else np.asarray(mask, dtype=bool)
+        if mask.shape != (self.num_envs,):
+            raise ValueError(f"options['reset_mask'] has shape {mask.shape}, expected ({self.num_envs},)")
+        if seed is not None:
+            seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"{len(seeds)} seeds given for {self.num_envs} sub-environments")
+            for i in np.flatnonzero(mask):
+                self._rngs[i] = seeding.np_random(seeds[i])[0]
+        for i in np.flatnonzero(mask):
+            self.sim.reset_member(int(i), self._rngs[i], options)
+        self._needs_reset[mask] = False
+        return self.sim.obs.copy(), self._info()
+
+    def step(self, actions):
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape not in ((self.num_envs, 1), (self.num_envs,)):
+            raise ValueError(f"actions have shape {actions.shape}, expected ({self.num_envs}, 1) in mm^2")
+        actions = actions.reshape(self.num_envs)
+        finite = np.isfinite(actions)
+        if not finite.all():
+            i = int(np.argmin(finite))
+            raise ValueError(f"actions[{i}] = {actions[i]!r} mm^2 is not finite; valve openings must be numbers in "
+                             f"[{-self._limit:g}, {self._limit:g}] mm^2 (values outside are saturated)")
+        sim = self.sim
+        sim.step(actions)
+        rewards = sim.reward.copy()
+        truncated = sim.steps >= self.episode_steps
+        if self._needs_reset.any():
+            for i in np.flatnonzero(self._needs_reset):
+                sim.reset_member(int(i), self._rngs[i])
+            rewards[self._needs_reset] = 0.0
+            truncated[self._needs_reset] = False
+        self._needs_reset = truncated.copy()
+        return sim.obs.copy(), rewards, np.zeros(self.num_envs, dtype=bool), truncated, self._info()
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        from pam_gym.envs.rendering import MuscleRenderer
+
+        sim = self.sim
+        if not self._renderers:
+            self._renderers = [MuscleRenderer(p, human=False, fps=self.metadata["render_fps"]) for p in sim.nominal]
+        s = sim.plants.state
+        return tuple(r.draw(x=s[i, 0], p=s[i, 2], reference=sim.ref[i, 0], action=sim.applied[i],
+                            t=float(sim.steps[i]) * self.dt) for i, r in enumerate(self._renderers))
+
+    def close_extras(self, **kwargs):
+        for r in self._renderers:
+            r.close()
+        self._renderers = []

@@ -1,0 +1,347 @@
+"""The batched simulated bench: plants, valve command path, sensors, references, reward.
+
+:class:`Simulation` holds N members (one muscle each) and advances them one
+control period at a time. The scalar environment is a simulation of one
+member and the vector environment one of N, so the two share every line of
+the step; only seeding and the Gymnasium bookkeeping differ.
+
+Per control period, for each member:
+
+1. the action [mm^2] is saturated to the valve limit (the *applied* action);
+2. it enters the command-delay line; the plant receives the command from
+   ``command_delay`` seconds ago (valve closed before the first command);
+3. the plant advances by ``dt`` with RK4 sub-steps of ``physics_dt``;
+4. the sensors read position and gauge pressure (plus Gaussian noise);
+5. a velocity estimate differentiates the measured position through a
+   first-order filter of time constant ``velocity_filter`` (0: a plain
+   backward difference);
+6. the observation (layout in :mod:`pam_gym.spaces`) and the reward are formed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numba
+import numpy as np
+
+from pam_gym import plant
+from pam_gym.params import PAMParams
+from pam_gym.plant import PlantBatch
+from pam_gym.references import MultiSine, RandomReference, Reference, named_reference
+from pam_gym.spaces import M2_PER_MM2, OBSERVATION
+
+__all__ = ["Simulation", "resolve_reference", "TrackingReward"]
+
+_NOISE_BLOCK = 256  # sensor-noise draws fetched from a member's generator at a time
+_SCALES = np.array(OBSERVATION.scales)
+_INV_SCALES = 1.0 / _SCALES
+
+
+class TrackingReward:
+    """``reward = -(e / error_scale)^2 - action_change_weight (da / A_ref)^2`` per step.
+
+    ``e`` is the measured tracking error [m], ``da`` the change of the applied
+    action since the previous step [mm^2] and ``A_ref`` = 6.28 mm^2, so the
+    reward is dimensionless: 0 for perfect, calm tracking; -1 for a steady
+    error of ``error_scale`` (default 10 mm).
+    """
+
+    def __init__(self, error_scale: float = 0.01, action_change_weight: float = 0.01) -> None:
+        if not (error_scale > 0.0 and math.isfinite(error_scale)):
+            raise ValueError(f"error_scale = {error_scale!r} m must be positive and finite")
+        if not (action_change_weight >= 0.0 and math.isfinite(action_change_weight)):
+            raise ValueError(f"action_change_weight = {action_change_weight!r} must be >= 0 and finite")
+        self.error_scale = float(error_scale)
+        self.action_change_weight = float(action_change_weight)
+
+    def __repr__(self) -> str:
+        return f"TrackingReward(error_scale={self.error_scale!r}, action_change_weight={self.action_change_weight!r})"
+
+
+def resolve_reference(reference: str | Reference | RandomReference, params: PAMParams) -> Reference | RandomReference:
+    """A reference object from a built-in name or an object (checked against the stroke)."""
+    if isinstance(reference, str):
+        return named_reference(reference, params)
+    if isinstance(reference, RandomReference):
+        return reference
+    if not isinstance(reference, Reference):
+        raise TypeError(f"reference must be a name, a pam_gym.references.Reference or a RandomReference, "
+                        f"got {reference!r}")
+    low, high = reference.bounds()
+    if low < 0.0 or high > params.stroke:
+        raise ValueError(f"reference {reference!r} spans [{low * 1e3:g}, {high * 1e3:g}] mm, outside the "
+                         f"stroke [0, {params.stroke * 1e3:g}] mm")
+    return reference
+
+
+@numba.njit(cache=True, nogil=True)
+def _actuate(action, applied, rows, fifo, delay_steps, head, command):
+    """Saturate the actions [mm^2] and pass them through the delay line (command in m^2)."""
+    width = fifo.shape[1]
+    for i in range(action.shape[0]):
+        limit = rows[i, plant.AMAX] * 1e6
+        a = min(max(action[i], -limit), limit)
+        applied[i] = a
+        fifo[i, head] = a * 1e-6
+        command[i] = fifo[i, (head - delay_steps[i]) % width]
+
+
+@numba.njit(cache=True, nogil=True)
+def _sense(state, rows, noise, sensor, applied, vel_alpha, inv_dt, ref, obs, reward,
+           error_scale, change_weight, inv_scales):
+    """Sensors, velocity estimate, observation and reward after a plant step."""
+    for i in range(state.shape[0]):
+        x_meas = state[i, 0] + noise[i, 0]
+        p_meas = state[i, 2] - rows[i, plant.PATM] + noise[i, 1]
+        v_raw = (x_meas - sensor[i, 0]) * inv_dt
+        v_est = vel_alpha * sensor[i, 1] + (1.0 - vel_alpha) * v_raw
+        error = ref[i, 0] - x_meas
+        change = (applied[i] - sensor[i, 2]) / 6.28
+        reward[i] = -(error / error_scale) ** 2 - change_weight * change * change
+        obs[i, 0] = x_meas * inv_scales[0]
+        obs[i, 1] = v_est * inv_scales[1]
+        obs[i, 2] = p_meas * inv_scales[2]
+        obs[i, 3] = ref[i, 0] * inv_scales[3]
+        obs[i, 4] = ref[i, 1] * inv_scales[4]
+        obs[i, 5] = ref[i, 2] * inv_scales[5]
+        obs[i, 6] = error * inv_scales[6]
+        obs[i, 7] = applied[i] * 1e-6 * inv_scales[7]
+        sensor[i, 0] = x_meas
+        sensor[i, 1] = v_est
+        sensor[i, 2] = applied[i]
+
+
+class Simulation:
+    """N simulated benches stepped together (the core of both environments).
+
+    Args:
+        params: nominal ``PAMParams`` of every member (a single set, or one per member).
+        num_members: N.
+        dt: control period [s].
+        physics_dt: RK4 step [s]; ``dt`` must be a whole multiple of it (default: ``dt``).
+        reference: a built-in name, a ``Reference`` or a ``RandomReference`` (shared by all members).
+        mass_range: (low, high) [kg] to draw the mass from at every reset, or None.
+        start_position_range: (low, high) [m] to draw the start position from (at rest,
+            pressure at equilibrium), or None for the paper's start (lower stop, Patm).
+        velocity_filter: time constant [s] of the velocity estimate's low-pass (0: none).
+        reward: a ``TrackingReward``.
+    """
+
+    def __init__(self, params: PAMParams | Sequence[PAMParams], num_members: int, dt: float = 1e-3,
+                 physics_dt: float | None = None, reference: str | Reference | RandomReference = "sine",
+                 mass_range: tuple[float, float] | None = None,
+                 start_position_range: tuple[float, float] | None = None,
+                 velocity_filter: float = 0.0, reward: TrackingReward | None = None) -> None:
+        if isinstance(params, PAMParams):
+            nominal = [params] * num_members
+        else:
+            nominal = list(params)
+            if len(nominal) != num_members:
+                raise ValueError(f"{len(nominal)} parameter sets given for {num_members} members")
+        for p in nominal:
+            if not isinstance(p, PAMParams):
+                raise TypeError(f"params must be pam_gym.PAMParams, got {p!r}")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and 0.0 < dt <= 1.0):
+            raise ValueError(f"dt = {dt!r} s is outside the allowed range (0, 1] s")
+        physics_dt = dt if physics_dt is None else physics_dt
+        if not (isinstance(physics_dt, (int, float)) and math.isfinite(physics_dt) and 0.0 < physics_dt <= dt):
+            raise ValueError(f"physics_dt = {physics_dt!r} s is outside the allowed range (0, dt = {dt:g}] s")
+        n_sub = round(dt / physics_dt)
+        if abs(n_sub * physics_dt - dt) > 1e-9 * dt:
+            raise ValueError(f"dt = {dt:g} s is not a whole multiple of physics_dt = {physics_dt:g} s")
+        if not (math.isfinite(velocity_filter) and velocity_filter >= 0.0):
+            raise ValueError(f"velocity_filter = {velocity_filter!r} s must be >= 0 and finite")
+        self.num_members = int(num_members)
+        self.dt = float(dt)
+        self.physics_dt = dt / n_sub
+        self.n_substeps = int(n_sub)
+        self.nominal = nominal
+        self.mass_range = self._check_range("mass_range", mass_range, 0.0, math.inf, "kg")
+        self.start_position_range = self._check_range(
+            "start_position_range", start_position_range, 0.0, min(p.stroke for p in nominal), "m")
+        self.velocity_filter = float(velocity_filter)
+        self.reward_model = reward or TrackingReward()
+        self.default_reference = resolve_reference(reference, nominal[0])
+        if isinstance(self.default_reference, Reference):
+            for p in nominal[1:]:
+                resolve_reference(self.default_reference, p)
+
+        self.plants = PlantBatch(nominal, physics_dt=self.physics_dt)
+        self.delay_steps = np.array([self._delay_steps(p) for p in nominal], dtype=np.int64)
+        self.fifo = np.zeros((self.num_members, int(self.delay_steps.max()) + 1))
+        self.head = 0
+        self.noise_std = np.array([[p.position_noise, p.pressure_noise] for p in nominal])
+        self.noisy = bool(np.any(self.noise_std > 0.0))
+        self.noise = np.zeros((self.num_members, 2))
+        self._noise_block = np.zeros((self.num_members, _NOISE_BLOCK, 2))
+        self._noise_cursor = np.full(self.num_members, _NOISE_BLOCK, dtype=np.int64)
+        self.noise_rngs: list[np.random.Generator | None] = [None] * self.num_members
+        self.sensor = np.zeros((self.num_members, 3))  # last measured x [m], v estimate [m/s], last action [mm^2]
+        self.steps = np.zeros(self.num_members, dtype=np.int64)
+        self.references: list[Reference] = [None] * self.num_members  # type: ignore[list-item]
+        self._plan: list[tuple[np.ndarray, Reference]] | None = None
+        self._synchronous: bool | None = None
+        self.ref = np.zeros((self.num_members, 3))
+        self.obs = np.zeros((self.num_members, OBSERVATION.size), dtype=np.float32)
+        self.reward = np.zeros(self.num_members)
+        self.action = np.zeros(self.num_members)
+        self.applied = np.zeros(self.num_members)
+        self.command = np.zeros(self.num_members)  # at the valve after the delay line [m^2]
+        self._times = np.zeros(self.num_members)
+
+    # ----------------------------------------------------------------- checks
+    @staticmethod
+    def _check_range(name, value, low, high, unit):
+        if value is None:
+            return None
+        lo, hi = (float(v) for v in value)
+        if not (low <= lo <= hi <= high) or not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ValueError(f"{name} = {value!r} {unit} must satisfy {low:g} <= low <= high <= {high:g} {unit}")
+        return lo, hi
+
+    def _delay_steps(self, p: PAMParams) -> int:
+        k = round(p.command_delay / self.dt)
+        if abs(k * self.dt - p.command_delay) > 1e-9:
+            raise ValueError(f"command_delay = {p.command_delay:g} s is not a whole number of control "
+                             f"periods dt = {self.dt:g} s")
+        return int(k)
+
+    # ------------------------------------------------------------------ reset
+    def reset_member(self, i: int, rng: np.random.Generator, options: dict | None = None) -> None:
+        """Start member ``i`` anew, drawing its randomisation from ``rng``.
+
+        Options: ``"reference"`` (a name or a reference object), ``"state"``
+        ((x [m], v [m/s], P [Pa abs]), a start state), ``"mass"`` ([kg]).
+        Draws from ``rng`` in a fixed order (mass, start position, reference,
+        noise stream), so equal generators give equal members.
+        """
+        options = dict(options or {})
+        unknown = set(options) - {"reference", "state", "mass"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: 'reference', 'state', 'mass'")
+        nominal = self.nominal[i]
+        if "mass" in options:
+            params = nominal.replace(mass=float(options["mass"]))
+        elif self.mass_range is not None:
+            params = nominal.replace(mass=float(rng.uniform(*self.mass_range)))
+        else:
+            params = nominal
+        if "state" in options:
+            x, v, p = self._check_state(options["state"], params)
+        elif self.start_position_range is not None:
+            x = float(rng.uniform(*self.start_position_range))
+            v, p = 0.0, float(params.holding_pressure(x))
+        else:
+            x, v, p = 0.0, 0.0, params.atmospheric_pressure
+        if "reference" in options:
+            reference = resolve_reference(options["reference"], params)
+        else:
+            reference = self.default_reference
+        if isinstance(reference, RandomReference):
+            reference = reference.sample(rng)
+        noise_seed = int(rng.integers(0, 2**63 - 1))
+
+        if params is not self.plants.params[i]:
+            self.plants.set_params(i, params)
+        self.plants.reset(i, x, v, p)
+        self.fifo[i] = 0.0
+        self.noise_rngs[i] = np.random.default_rng(noise_seed)
+        self._noise_cursor[i] = _NOISE_BLOCK
+        self.steps[i] = 0
+        self._synchronous = None
+        if self.references[i] is not reference:
+            self.references[i] = reference
+            self._plan = None
+        # Initial observation: sensors read the start state, no motion yet.
+        self._draw_noise(np.array([i]))
+        x_meas = x + self.noise[i, 0]
+        self.sensor[i] = (x_meas, 0.0, 0.0)
+        reference.evaluate_into(np.zeros(1), self.ref[i:i + 1])
+        values = (x_meas, 0.0, p - params.atmospheric_pressure + self.noise[i, 1],
+                  self.ref[i, 0], self.ref[i, 1], self.ref[i, 2], self.ref[i, 0] - x_meas, 0.0)
+        self.obs[i] = np.asarray(values) * _INV_SCALES
+        self.applied[i] = 0.0
+        self.reward[i] = 0.0
+
+    @staticmethod
+    def _check_state(state, params: PAMParams) -> tuple[float, float, float]:
+        try:
+            x, v, p = (float(s) for s in state)
+        except (TypeError, ValueError):
+            raise ValueError(f"options['state'] = {state!r} must be (x [m], v [m/s], P [Pa abs])") from None
+        if not (0.0 <= x <= params.stroke):
+            raise ValueError(f"options['state'] x = {x!r} m is outside the stroke [0, {params.stroke:g}] m")
+        if not math.isfinite(v) or abs(v) > 10.0:
+            raise ValueError(f"options['state'] v = {v!r} m/s is outside the allowed range [-10, 10] m/s")
+        if not (0.5 * params.atmospheric_pressure <= p <= params.supply_pressure):
+            raise ValueError(f"options['state'] P = {p!r} Pa is outside the allowed range "
+                             f"[{0.5 * params.atmospheric_pressure:g}, {params.supply_pressure:g}] Pa absolute")
+        return x, v, p
+
+    # ------------------------------------------------------------------- step
+    def _draw_noise(self, members: np.ndarray | None = None) -> None:
+        if not self.noisy:
+            return
+        if members is None:
+            members = np.arange(self.num_members)
+        for i in members[self._noise_cursor[members] >= _NOISE_BLOCK]:
+            self._noise_block[i] = self.noise_rngs[i].standard_normal((_NOISE_BLOCK, 2))
+            self._noise_cursor[i] = 0
+        self.noise[members] = self._noise_block[members, self._noise_cursor[members]] * self.noise_std[members]
+        self._noise_cursor[members] += 1
+
+    def _evaluation_plan(self) -> list[tuple[np.ndarray, Reference]]:
+        """Group members by shared reference; stack the unshared MultiSines into one."""
+        groups: dict[int, list[int]] = {}
+        for i, r in enumerate(self.references):
+            groups.setdefault(id(r), []).append(i)
+        plan, singles = [], []
+        for members in groups.values():
+            ref = self.references[members[0]]
+            if len(members) == 1 and isinstance(ref, MultiSine) and ref.offset.ndim == 0:
+                singles.append(members[0])
+            else:
+                plan.append((np.array(members), ref))
+        if len(singles) == 1:
+            plan.append((np.array(singles), self.references[singles[0]]))
+        elif singles:
+            plan.append((np.array(singles), MultiSine.stack([self.references[i] for i in singles])))
+        return plan
+
+    def step(self, action: np.ndarray) -> None:
+        """Advance every member by one control period; ``action`` (N,) [mm^2], finite."""
+        self.action[:] = action
+        self.head = (self.head + 1) % self.fifo.shape[1]
+        self.steps += 1
+        np.multiply(self.steps, self.dt, out=self._times)
+        if self._plan is None:
+            self._plan = self._evaluation_plan()
+        if self._synchronous is None:  # members keep their relative timing until the next reset
+            self._synchronous = bool(np.all(self.steps == self.steps[0]))
+        if len(self._plan) == 1 and self._plan[0][0].size == self.num_members:
+            if self._synchronous:  # one reference at one time: evaluate once
+                self._plan[0][1].evaluate_into(self._times[:1], self.ref[:1])
+                self.ref[1:] = self.ref[0]
+            else:
+                self._plan[0][1].evaluate_into(self._times, self.ref)
+        else:
+            for members, ref in self._plan:
+                out = np.empty((members.size, 3))
+                ref.evaluate_into(self._times[members], out)
+                self.ref[members] = out
+        self._draw_noise()
+        alpha = self.velocity_filter / (self.velocity_filter + self.dt)
+        rw = self.reward_model
+        plants = self.plants
+        _actuate(self.action, self.applied, plants.rows, self.fifo, self.delay_steps, self.head, self.command)
+        plant.advance_any(plants.state, plants.contact, plants.rows, self.command, self.physics_dt, self.n_substeps)
+        _sense(plants.state, plants.rows, self.noise, self.sensor, self.applied, alpha, 1.0 / self.dt, self.ref,
+               self.obs, self.reward, rw.error_scale, rw.action_change_weight, _INV_SCALES)
+
+    # ---------------------------------------------------------------- access
+    @property
+    def time(self) -> np.ndarray:
+        """Time since each member's reset [s]."""
+        return self.steps * self.dt

@@ -1,0 +1,84 @@
+"""The observation and action interface shared by the simulated and hardware environments.
+
+Everything a controller or an agent sees is defined here, once, so that a
+policy written against the simulation runs unchanged on the bench.
+
+Observation (float32, shape (8,)); every entry is a physical quantity divided
+by a fixed scale so that an agent sees values of order one:
+
+===  ========================  ===========================  ==========  =========
+idx  name                      quantity                     SI unit     scale
+===  ========================  ===========================  ==========  =========
+0    position                  measured contraction x       m           0.1 m
+1    velocity                  velocity estimate dx/dt      m/s         0.1 m/s
+2    pressure                  measured gauge pressure      Pa          1e5 Pa
+3    reference                 r(t)                         m           0.1 m
+4    reference_velocity        dr/dt                        m/s         0.1 m/s
+5    reference_acceleration    d2r/dt2                      m/s^2       1 m/s^2
+6    error                     r - measured x               m           0.01 m
+7    previous_action           last applied valve opening   m^2         6.28e-6 m^2
+===  ========================  ===========================  ==========  =========
+
+So ``position`` is in units of 100 mm, ``pressure`` in bar gauge, ``error`` in
+cm and ``previous_action`` as a fraction of the paper's 6.28 mm^2 limit. The
+scales are constants (not derived from the plant parameters), so a policy
+sees the same encoding on every plant. Decode with :meth:`ObservationLayout.si`.
+
+Action: ``Box(-A_max, A_max, (1,), float32)`` in mm^2 of signed valve opening
+(A_max = 6.28 mm^2 by default); > 0 fills from the supply, < 0 vents.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+
+__all__ = ["ObservationLayout", "OBSERVATION", "action_space", "observation_space", "M2_PER_MM2"]
+
+M2_PER_MM2 = 1e-6
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Names, SI units and scales of the observation vector."""
+
+    names: tuple[str, ...]
+    units: tuple[str, ...]
+    scales: tuple[float, ...]
+
+    def index(self, name: str) -> int:
+        """Position of ``name`` in the observation vector."""
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise KeyError(f"unknown observation name {name!r}; the names are {list(self.names)}") from None
+
+    def si(self, observation: np.ndarray, name: str) -> np.ndarray:
+        """Value of ``name`` in SI units from an observation of shape (..., 8)."""
+        i = self.index(name)
+        return np.asarray(observation, dtype=np.float64)[..., i] * self.scales[i]
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+
+OBSERVATION = ObservationLayout(
+    names=("position", "velocity", "pressure", "reference", "reference_velocity",
+           "reference_acceleration", "error", "previous_action"),
+    units=("m", "m/s", "Pa", "m", "m/s", "m/s^2", "m", "m^2"),
+    scales=(0.1, 0.1, 1e5, 0.1, 0.1, 1.0, 0.01, 6.28e-6),
+)
+
+
+def observation_space() -> spaces.Box:
+    """Unbounded: sensor noise and estimates can leave any physical range."""
+    return spaces.Box(-np.inf, np.inf, shape=(OBSERVATION.size,), dtype=np.float32)
+
+
+def action_space(max_valve_area: float) -> spaces.Box:
+    """Signed valve opening in mm^2, for a valve limit given in m^2."""
+    limit = np.float32(max_valve_area / M2_PER_MM2)
+    return spaces.Box(-limit, limit, shape=(1,), dtype=np.float32)
