@@ -10,6 +10,8 @@ col   unit   meaning
 2     Pa     P, absolute muscle pressure
 3     m^2    spool position expressed as signed valve opening (follows the
              command through the first-order lag; equals it when there is none)
+4     kg     air that has entered through the valve since reset (net; a
+             diagnostic for air consumption and the mass-balance check)
 ====  =====  ==================================================================
 
 ``contact`` holds -1 while the mass rests on the lower stop, +1 on the upper
@@ -38,9 +40,9 @@ __all__ = ["PlantBatch", "pack_params", "advance", "advance_parallel", "advance_
 (M, G, PS, PATM, RT, K_CHOKED, K_SUB, CR, INV_GAMMA, L0, B2, INV_4PIN2, AMAX, STROKE,
  C_VISC, F_C, V_C, TAU, DEADBAND, A_IN, A_OUT, A_V) = range(22)
 N_PARAM_COLUMNS = 22
-N_STATE = 4
+N_STATE = 5
 FREE, LOWER, UPPER = 0, -1, 1
-_MAX_SEGMENTS = 8  # events handled inside one physics step before giving up locating
+_MAX_SEGMENTS = 10  # events and kinks handled inside one physics step before giving up locating
 
 
 def pack_params(params: PAMParams) -> np.ndarray:
@@ -119,7 +121,7 @@ def _mass_flow(p, area, q):
 
 @_jit
 def _derivatives(x, v, p, area, q, free):
-    """(dv/dt, dP/dt) at a state; in contact (free=False) v is zero and x fixed."""
+    """(dv/dt, dP/dt, mass flow in) at a state; in contact (free=False) v is zero and x fixed."""
     length = q[L0] - x
     a_eff = (3.0 * length * length - q[B2]) * q[INV_4PIN2]
     vol = length * (q[B2] - length * length) * q[INV_4PIN2]
@@ -129,16 +131,16 @@ def _derivatives(x, v, p, area, q, free):
     else:
         dp = q[RT] / vol * q[A_OUT] * mdot
     if not free:
-        return 0.0, dp
+        return 0.0, dp, mdot
     dp -= q[A_V] * p * a_eff * v / vol
     force = a_eff * (p - q[PATM]) - q[M] * q[G] - q[C_VISC] * v
     if q[F_C] > 0.0:
         force -= q[F_C] * math.tanh(v / q[V_C])
-    return force / q[M], dp
+    return force / q[M], dp, mdot
 
 
 @_jit
-def _rk4(x, v, p, s, u, q, h, free):
+def _rk4(x, v, p, s, air, u, q, h, free):
     """One classic RK4 step of length h; the spool follows its lag exactly."""
     tau = q[TAU]
     if tau > 0.0:
@@ -151,21 +153,23 @@ def _rk4(x, v, p, s, u, q, h, free):
     a0 = _opening(s if tau > 0.0 else u, q)
     a1 = _opening(s_half, q)
     a2 = _opening(s_end, q)
-    k1v, k1p = _derivatives(x, v, p, a0, q, free)
+    k1v, k1p, m1 = _derivatives(x, v, p, a0, q, free)
     if not free:
-        k2v, k2p = _derivatives(x, v, p + 0.5 * h * k1p, a1, q, free)
-        k3v, k3p = _derivatives(x, v, p + 0.5 * h * k2p, a1, q, free)
-        k4v, k4p = _derivatives(x, v, p + h * k3p, a2, q, free)
-        return x, 0.0, p + h / 6.0 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p), s_end
-    k2v, k2p = _derivatives(x + 0.5 * h * v, v + 0.5 * h * k1v, p + 0.5 * h * k1p, a1, q, free)
+        k2v, k2p, m2 = _derivatives(x, v, p + 0.5 * h * k1p, a1, q, free)
+        k3v, k3p, m3 = _derivatives(x, v, p + 0.5 * h * k2p, a1, q, free)
+        k4v, k4p, m4 = _derivatives(x, v, p + h * k3p, a2, q, free)
+        return (x, 0.0, p + h / 6.0 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p), s_end,
+                air + h / 6.0 * (m1 + 2.0 * m2 + 2.0 * m3 + m4))
+    v1 = v + 0.5 * h * k1v
+    k2v, k2p, m2 = _derivatives(x + 0.5 * h * v, v1, p + 0.5 * h * k1p, a1, q, free)
     v2 = v + 0.5 * h * k2v
-    k3v, k3p = _derivatives(x + 0.5 * h * (v + 0.5 * h * k1v), v2, p + 0.5 * h * k2p, a1, q, free)
+    k3v, k3p, m3 = _derivatives(x + 0.5 * h * v1, v2, p + 0.5 * h * k2p, a1, q, free)
     v3 = v + h * k3v
-    k4v, k4p = _derivatives(x + h * v2, v3, p + h * k3p, a2, q, free)
-    x_new = x + h / 6.0 * (v + 2.0 * (v + 0.5 * h * k1v) + 2.0 * v2 + v3)
+    k4v, k4p, m4 = _derivatives(x + h * v2, v3, p + h * k3p, a2, q, free)
+    x_new = x + h / 6.0 * (v + 2.0 * v1 + 2.0 * v2 + v3)
     v_new = v + h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
     p_new = p + h / 6.0 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p)
-    return x_new, v_new, p_new, s_end
+    return x_new, v_new, p_new, s_end, air + h / 6.0 * (m1 + 2.0 * m2 + 2.0 * m3 + m4)
 
 
 @_jit
@@ -196,14 +200,13 @@ def _event_value(contact, x, p, q, free):
 
 
 @_jit
-def _locate(x, v, p, s, u, q, h, free, side):
+def _locate(x, v, p, s, air, u, q, h, free, side):
     """Fraction theta of the step at which the event of ``side`` happens and the
     state just past it (regula falsi, Illinois variant)."""
     lo, hi = 0.0, 1.0
     g_lo = _event_value(side, x, p, q, free)
-    xh, vh, ph, sh = _rk4(x, v, p, s, u, q, h, free)
-    g_hi = _event_value(side, xh, ph, q, free)
-    best = (xh, vh, ph, sh)
+    best = _rk4(x, v, p, s, air, u, q, h, free)
+    g_hi = _event_value(side, best[0], best[2], q, free)
     side_kept = 0
     for _ in range(60):
         if g_lo - g_hi == 0.0:
@@ -211,11 +214,11 @@ def _locate(x, v, p, s, u, q, h, free, side):
         theta = (lo * g_hi - hi * g_lo) / (g_hi - g_lo)
         if not (lo < theta < hi):
             theta = 0.5 * (lo + hi)
-        xt, vt, pt, st = _rk4(x, v, p, s, u, q, theta * h, free)
-        g = _event_value(side, xt, pt, q, free)
+        trial = _rk4(x, v, p, s, air, u, q, theta * h, free)
+        g = _event_value(side, trial[0], trial[2], q, free)
         if g <= 0.0:
             hi, g_hi = theta, g
-            best = (xt, vt, pt, st)
+            best = trial
             if side_kept == -1:
                 g_lo *= 0.5
             side_kept = -1
@@ -226,53 +229,104 @@ def _locate(x, v, p, s, u, q, h, free, side):
             side_kept = 1
         if hi - lo < 1e-13 or g == 0.0:
             break
-    return hi, best[0], best[1], best[2], best[3]
+    return hi, best
 
 
 @_jit
-def _physics_step(state, contact, q, u, h, i):
-    """Advance plant i by h with stop contact and lift-off located inside the step."""
-    x, v, p, s = state[i, 0], state[i, 1], state[i, 2], state[i, 3]
-    c = contact[i]
+def _crosses_reservoir(p0, p1, u, s, q):
+    """Whether a step took P across the pressure of the reservoir the valve is open
+    to. There the orifice flow goes like sqrt(|P - P_reservoir|) (an infinite slope)
+    and a plain RK4 step loses most of its order."""
+    if (u > 0.0 or s > 0.0) and (p0 - q[PS]) * (p1 - q[PS]) < 0.0:
+        return True
+    return (u < 0.0 or s < 0.0) and (p0 - q[PATM]) * (p1 - q[PATM]) < 0.0
+
+
+@_jit
+def _time_to_kink(s, u, q, h):
+    """Time (<= h) until the lagging spool reaches the next edge of the dead band
+    (or zero without one), where the flow law has a kink; h if none comes first.
+    The spool path s(t) = u + (s - u) exp(-t / tau) is exact, so is the time."""
+    tau = q[TAU]
+    if tau <= 0.0 or s == u:
+        return h
+    d = q[DEADBAND]
+    direction = 1.0 if u > s else -1.0
+    best = h
+    for edge in (-d, d):  # with no dead band both edges are 0
+        if (edge - s) * direction > 0.0 and (u - edge) * direction > 0.0:
+            t = tau * math.log((s - u) / (edge - u))
+            if 0.0 < t < best:
+                best = t
+    return best
+
+
+@_jit
+def _segment_step(x, v, p, s, air, c, u, q, h):
+    """Advance one plant by h with stop contact and lift-off located inside the step.
+
+    Returns the new state, the contact and whether an accepted RK4 step crossed
+    the reservoir pressure (see :func:`_crosses_reservoir`)."""
     remaining = h
+    singular = False
     for _ in range(_MAX_SEGMENTS):
         if c != FREE and _leaves_stop(c, x, p, q):
             c = FREE
+        hk = _time_to_kink(s, u, q, remaining)
         if c == FREE:
-            xn, vn, pn, sn = _rk4(x, v, p, s, u, q, remaining, True)
+            xn, vn, pn, sn, an = _rk4(x, v, p, s, air, u, q, hk, True)
             side = LOWER if xn < 0.0 else (UPPER if xn > q[STROKE] else FREE)
             if side == FREE:
-                x, v, p, s = xn, vn, pn, sn
-                remaining = 0.0
-                break
-            theta, x, v, p, s = _locate(x, v, p, s, u, q, remaining, True, side)
-            x = 0.0 if side == LOWER else q[STROKE]
-            v = 0.0
-            c = side
+                singular = singular or _crosses_reservoir(p, pn, u, s, q)
+                x, v, p, s, air = xn, vn, pn, sn, an
+                theta = 1.0
+            else:
+                theta, (x, v, p, s, air) = _locate(x, v, p, s, air, u, q, hk, True, side)
+                x = 0.0 if side == LOWER else q[STROKE]
+                v = 0.0
+                c = side
         else:
-            xn, vn, pn, sn = _rk4(x, v, p, s, u, q, remaining, False)
+            xn, vn, pn, sn, an = _rk4(x, v, p, s, air, u, q, hk, False)
             if not _leaves_stop(c, xn, pn, q):
-                p, s = pn, sn
-                remaining = 0.0
-                break
-            theta, x, v, p, s = _locate(x, v, p, s, u, q, remaining, False, c)
-            c = FREE
-        remaining *= 1.0 - theta
+                singular = singular or _crosses_reservoir(p, pn, u, s, q)
+                p, s, air = pn, sn, an
+                theta = 1.0
+            else:
+                theta, (x, v, p, s, air) = _locate(x, v, p, s, air, u, q, hk, False, c)
+                c = FREE
+        remaining -= theta * hk
         if remaining <= 1e-15 * h:
+            remaining = 0.0
             break
-    else:
+    if remaining > 0.0:
         # Event chatter (net force exactly balanced at a stop): finish the step
         # without locating and keep the mass inside the stroke.
-        xn, vn, pn, sn = _rk4(x, v, p, s, u, q, remaining, c == FREE)
-        x, v, p, s = xn, vn, pn, sn
+        x, v, p, s, air = _rk4(x, v, p, s, air, u, q, remaining, c == FREE)
         if x <= 0.0:
             x, v, c = 0.0, 0.0, LOWER
         elif x >= q[STROKE]:
             x, v, c = q[STROKE], 0.0, UPPER
+    return x, v, p, s, air, c, singular
+
+
+_REFINE = 16  # sub-steps for a step that crosses the reservoir pressure (error / 64)
+
+
+@_jit
+def _physics_step(state, contact, q, u, h, i):
+    """Advance plant i by h in place (refined where the flow law is singular)."""
+    x0, v0, p0, s0, air0 = state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4]
+    c0 = contact[i]
+    x, v, p, s, air, c, singular = _segment_step(x0, v0, p0, s0, air0, c0, u, q, h)
+    if singular:
+        x, v, p, s, air, c = x0, v0, p0, s0, air0, c0
+        for _ in range(_REFINE):
+            x, v, p, s, air, c, _ = _segment_step(x, v, p, s, air, c, u, q, h / _REFINE)
     state[i, 0] = x
     state[i, 1] = v
     state[i, 2] = p
     state[i, 3] = s
+    state[i, 4] = air
     contact[i] = c
 
 
@@ -280,7 +334,7 @@ def _physics_step(state, contact, q, u, h, i):
 def advance(state, contact, params, command, h, n_substeps):
     """Advance every plant by ``n_substeps`` RK4 steps of ``h`` seconds, in place.
 
-    state: (N, 4) float64; contact: (N,) int8; params: (N, 22) packed rows;
+    state: (N, 5) float64; contact: (N,) int8; params: (N, 22) packed rows;
     command: (N,) float64 signed valve opening [m^2], held over the whole call.
     """
     for i in range(state.shape[0]):
@@ -322,6 +376,20 @@ def set_contacts(state, contact, params):
             contact[i] = FREE
 
 
+def check_step_stability(params: PAMParams, physics_dt: float) -> None:
+    """Raise if friction makes the RK4 step unstable.
+
+    Near v = 0 viscous damping and the smoothed Coulomb friction act like a
+    damper of (c + F_c / v_c) N s/m; explicit RK4 is stable for h * rate < 2.78.
+    """
+    rate = (params.damping + params.coulomb_friction / params.coulomb_velocity) / params.mass
+    if rate * physics_dt > 2.5:
+        raise ValueError(
+            f"physics_dt = {physics_dt:g} s is too long for the friction of these parameters "
+            f"((damping + coulomb_friction / coulomb_velocity) / mass = {rate:g} 1/s needs physics_dt <= "
+            f"{2.5 / rate:.3g} s): pass a smaller physics_dt or a larger coulomb_velocity")
+
+
 class PlantBatch:
     """N plants with their own parameters, stepped together.
 
@@ -331,7 +399,7 @@ class PlantBatch:
         physics_dt: RK4 step [s].
 
     Attributes:
-        state: (N, 4) float64, columns x [m], v [m/s], P [Pa abs], spool [m^2].
+        state: (N, 5) float64, columns x [m], v [m/s], P [Pa abs], spool [m^2], air in [kg].
         contact: (N,) int8, -1 lower stop, +1 upper stop, 0 free.
         rows: (N, 22) packed parameters.
     """
@@ -351,6 +419,8 @@ class PlantBatch:
         if not (physics_dt > 0.0 and math.isfinite(physics_dt)):
             raise ValueError(f"physics_dt = {physics_dt!r} s must be positive and finite")
         self.physics_dt = float(physics_dt)
+        for p in plist:
+            check_step_stability(p, self.physics_dt)
         self.params: list[PAMParams] = plist
         self.num_plants = len(plist)
         self.rows = np.stack([pack_params(p) for p in plist])
@@ -360,6 +430,7 @@ class PlantBatch:
 
     def set_params(self, index: int, params: PAMParams) -> None:
         """Replace the parameters of plant ``index``."""
+        check_step_stability(params, self.physics_dt)
         self.params[index] = params
         self.rows[index] = pack_params(params)
 
@@ -373,6 +444,7 @@ class PlantBatch:
         self.state[index, 1] = v
         self.state[index, 2] = p
         self.state[index, 3] = 0.0
+        self.state[index, 4] = 0.0
         set_contacts(self.state, self.contact, self.rows)
 
     def step(self, command: np.ndarray, duration: float) -> None:

@@ -1,0 +1,261 @@
+"""The plant core against an independent tight solver, PHYSICS.md's reference figures and invariants."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import pam_gym  # noqa: F401
+from pam_gym import PAMParams
+from pam_gym.plant import PlantBatch, advance, advance_parallel
+from reference_solver import ReferencePlant
+
+A_MAX = 6.28e-6
+PRESETS = {"default": PAMParams(), "paper": PAMParams.paper()}
+
+
+def run_plant(params, commands, dt=1e-3, x0=0.0, v0=0.0, p0=None, physics_dt=None):
+    plant = PlantBatch(params, 1, physics_dt or dt)
+    plant.reset(0, x0, v0, params.atmospheric_pressure if p0 is None else p0)
+    out = np.empty((len(commands), 5))
+    u = np.zeros(1)
+    for k, c in enumerate(commands):
+        u[0] = c
+        plant.step(u, dt)
+        out[k] = plant.state[0]
+    return out
+
+
+def piecewise_commands(seed, seconds=5.0, dt=1e-3, hold=0.1):
+    rng = np.random.default_rng(seed)
+    n_hold = round(hold / dt)
+    levels = rng.uniform(-A_MAX, A_MAX, math.ceil(seconds / hold))
+    cmds = np.repeat(levels, n_hold)[: round(seconds / dt)]
+    cmds[: round(0.7 / dt)] = A_MAX  # fill to the upper stop first
+    return cmds
+
+
+def assert_matches(ours, truth):
+    dx = np.max(np.abs(ours[:, 0] - truth[:, 0]))
+    dp = np.max(np.abs(ours[:, 2] - truth[:, 2]))
+    assert dx < 1e-5, f"position error {dx:.3e} m"
+    assert dp < 1.0, f"pressure error {dp:.3e} Pa"
+    return dx, dp
+
+
+# ------------------------------------------------------------ against the solver
+@pytest.mark.parametrize("preset", ["default", "paper"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_open_loop_matches_tight_solver_with_stop_contacts(preset, seed):
+    params = PRESETS[preset]
+    cmds = piecewise_commands(seed)
+    ours = run_plant(params, cmds)
+    truth = ReferencePlant(params).simulate(cmds, 1e-3)
+    assert_matches(ours, truth)
+    assert np.any(ours[:, 0] == params.stroke)  # the run did rest on the upper stop
+
+
+@pytest.mark.parametrize("preset", ["default", "paper"])
+def test_descent_onto_lower_stop_and_lift_off_match_solver(preset):
+    params = PRESETS[preset]
+    x0 = 0.004
+    cmds = np.concatenate([np.full(800, -A_MAX), np.full(300, 0.0), np.full(400, 3e-6), np.full(1500, -2e-6)])
+    ours = run_plant(params, cmds, x0=x0, p0=params.holding_pressure(x0))
+    truth = ReferencePlant(params).simulate(cmds, 1e-3, x0=x0, p0=params.holding_pressure(x0))
+    assert_matches(ours, truth)
+    assert np.any(ours[:, 0] == 0.0)
+
+
+@pytest.mark.parametrize("preset", ["default", "paper"])
+def test_closed_loop_episode_matches_tight_solver(preset):
+    """A PD loop on the environment's measured observation; its applied commands
+    replayed into the solver give the same trajectory."""
+    params = PRESETS[preset]
+    env = gym.make("PAMPosition-v0", params=params, reference="trapezoid", episode_seconds=5.0)
+    obs, info = env.reset(seed=0)
+    names = env.unwrapped.observation_names
+    ie, iv = names.index("error"), names.index("velocity")
+    applied, xs, ps = [], [], []
+    for _ in range(5000):
+        e_mm, v_mm = obs[ie] * 10.0, obs[iv] * 100.0
+        action = np.array([3.0 * e_mm - 0.05 * v_mm], dtype=np.float32)
+        obs, _, _, truncated, info = env.step(action)
+        applied.append(info["action_applied"])
+        xs.append(info["x"])
+        ps.append(info["p"])
+    assert truncated
+    truth = ReferencePlant(params).simulate(np.array(applied) * 1e-6, 1e-3)
+    assert_matches(np.column_stack([xs, np.zeros(5000), ps]), truth)
+
+
+def test_extensions_match_tight_solver():
+    params = PAMParams(damping=150.0, coulomb_friction=10.0, valve_time_constant=0.003, valve_deadband=0.04)
+    cmds = piecewise_commands(3)
+    ours = run_plant(params, cmds)
+    truth = ReferencePlant(params).simulate(cmds, 1e-3)
+    assert_matches(ours, truth)
+
+
+def test_sub_stepping_converges_to_solver():
+    params = PAMParams.paper()
+    cmds = piecewise_commands(4, dt=5e-3)
+    truth = ReferencePlant(params).simulate(cmds, 5e-3)
+    coarse = run_plant(params, cmds, dt=5e-3)
+    fine = run_plant(params, cmds, dt=5e-3, physics_dt=1e-3)
+    err_coarse = np.max(np.abs(coarse[:, 0] - truth[:, 0]))
+    err_fine = np.max(np.abs(fine[:, 0] - truth[:, 0]))
+    assert err_fine < 1e-6 and err_fine < err_coarse
+
+
+# ------------------------------------------------------------ reference figures
+def test_full_opening_from_rest_reference_times():
+    params = PAMParams.paper()
+    dt = 1e-4
+    plant = PlantBatch(params, 1, dt)
+    u = np.array([A_MAX])
+    t, lift_off, x50, top, released = 0.0, None, None, None, None
+    while top is None and t < 1.0:
+        plant.step(u, dt)
+        t += dt
+        x = plant.state[0, 0]
+        if released is None and plant.contact[0] == 0:
+            released = t
+        if lift_off is None and x > 1e-6:
+            lift_off = t
+        if x50 is None and x >= 0.05:
+            x50 = t
+        if plant.contact[0] == 1:
+            top = t
+    # analytic lift-off: choked filling at constant volume up to the holding pressure
+    g, rt = params.gamma, params.gas_constant * params.temperature
+    psi = params.discharge_coefficient * math.sqrt(g / rt * (2 / (g + 1)) ** ((g + 1) / (g - 1))) * params.supply_pressure
+    dp_dt = rt * g * A_MAX * psi / params.volume(0.0)
+    t_release = (params.holding_pressure(0.0) - params.atmospheric_pressure) / dp_dt
+    assert released == pytest.approx(t_release, abs=2 * dt)
+    assert lift_off == pytest.approx(0.021, abs=0.0015)  # PHYSICS.md: lift-off after 21 ms
+    assert x50 == pytest.approx(0.26, abs=0.01)
+    assert top == pytest.approx(0.56, abs=0.01)
+
+
+def linear_frequency(params, x):
+    """Small-signal natural frequency [Hz] at x with the valve closed (adiabatic)."""
+    g = params.gamma
+    length = params.rest_length - x
+    k_geo = 4 * math.pi * params.turns**2
+    area, darea = params.effective_area(x), -6 * length / k_geo
+    p = params.holding_pressure(x)
+    stiffness = -darea * (p - params.atmospheric_pressure) + g * p * area**2 / params.volume(x)
+    return math.sqrt(stiffness / params.mass) / (2 * math.pi)
+
+
+@pytest.mark.parametrize("x, hz", [(0.0, 9.0), (0.05, 4.7), (0.09, 3.4)])
+def test_natural_frequency_reference_figures(x, hz):
+    assert linear_frequency(PAMParams.paper(), x) == pytest.approx(hz, abs=0.06)
+
+
+@pytest.mark.parametrize("x", [0.05, 0.09])
+def test_simulated_free_oscillation_has_linear_frequency(x):
+    params = PAMParams.paper()
+    x0 = x + 2e-4  # 0.2 mm off equilibrium, pressure of the equilibrium at x (same air mass)
+    p0 = params.holding_pressure(x) * (params.volume(x) / params.volume(x0)) ** params.gamma
+    out = run_plant(params, np.zeros(3000), x0=x0, p0=p0)
+    dev = out[:, 0] - np.mean(out[:, 0])
+    ups = np.flatnonzero((dev[:-1] < 0) & (dev[1:] >= 0))
+    period = np.mean(np.diff(ups)) * 1e-3
+    assert 1 / period == pytest.approx(linear_frequency(params, x), rel=0.01)
+
+
+def test_venting_is_about_eleven_times_slower_than_filling():
+    params = PAMParams.paper()
+    x0 = 0.05
+    p0 = params.holding_pressure(x0)
+    up = run_plant(params, np.full(2000, A_MAX), x0=x0, p0=p0)
+    down = run_plant(params, np.full(2000, -A_MAX), x0=x0, p0=p0)
+    t_up = np.argmax(up[:, 0] >= 0.07) * 1e-3
+    t_down = np.argmax(down[:, 0] <= 0.03) * 1e-3
+    speed_down = 0.02 / t_down
+    assert 0.012 <= speed_down <= 0.028  # PHYSICS.md: 12-28 mm/s
+    assert 5.0 < t_down / t_up < 20.0
+
+
+# -------------------------------------------------------------------- invariants
+def energy(params, out):
+    x, v, p = out[:, 0], out[:, 1], out[:, 2]
+    vol = params.volume(x)
+    return (0.5 * params.mass * v**2 + params.mass * params.gravity * x
+            + p * vol / (params.gamma - 1) + params.atmospheric_pressure * vol)
+
+
+@settings(max_examples=10, deadline=None)
+@given(x0=st.floats(0.02, 0.08), pressure_factor=st.floats(0.8, 1.5))
+def test_closed_valve_conserves_energy_on_printed_model(x0, pressure_factor):
+    params = PAMParams.paper()
+    p0 = params.atmospheric_pressure + pressure_factor * (params.holding_pressure(x0) - params.atmospheric_pressure)
+    out = run_plant(params, np.zeros(5000), x0=x0, p0=p0)
+    assert np.all((out[:, 0] > 0) & (out[:, 0] < params.stroke))  # stays off the stops
+    e = energy(params, out)
+    assert np.max(np.abs(e - e[0])) / e[0] < 1e-9
+    swing = np.ptp(out[:, 0])
+    assert swing > 0.5 * abs(out[0, 0] - x0) or swing > 1e-5  # it oscillates: nothing damps it
+
+
+def test_closed_valve_adiabatic_invariant():
+    params = PAMParams()
+    out = run_plant(params, np.zeros(3000), x0=0.04, p0=1.3e5)
+    invariant = out[:, 2] * params.volume(out[:, 0]) ** params.gamma
+    assert np.max(np.abs(invariant / invariant[0] - 1)) < 1e-8
+
+
+@pytest.mark.parametrize("seed", [0, 5])
+def test_air_mass_balance_isothermal(seed):
+    """With isothermal exponents the air mass is P V / (R T): its change equals the integrated valve flow."""
+    params = PAMParams(inflow_exponent=1.0, outflow_exponent=1.0, volume_exponent=1.0)
+    out = run_plant(params, piecewise_commands(seed))
+    rt = params.gas_constant * params.temperature
+    mass = out[:, 2] * params.volume(out[:, 0]) / rt
+    mass0 = params.atmospheric_pressure * params.volume(0.0) / rt
+    np.testing.assert_allclose(mass - mass0, out[:, 4], rtol=0, atol=1e-8 * np.max(mass))
+
+
+def test_air_in_matches_solver_integral_adiabatic():
+    params = PAMParams()
+    cmds = piecewise_commands(7)
+    ours = run_plant(params, cmds)
+    truth = ReferencePlant(params).simulate(cmds, 1e-3)
+    np.testing.assert_allclose(ours[:, 4], truth[:, 4], rtol=0, atol=1e-9 * np.max(np.abs(truth[:, 4])))
+
+
+def test_pressure_stays_physical_without_clipping():
+    """Hard bang-bang commands: P stays in [~0.9 Patm, Ps] by itself (reverse flow included)."""
+    params = PAMParams()
+    rng = np.random.default_rng(3)
+    cmds = np.repeat(rng.choice([-A_MAX, A_MAX], 200), 25)
+    out = run_plant(params, cmds)
+    assert out[:, 2].min() > 0.85 * params.atmospheric_pressure
+    assert out[:, 2].max() <= params.supply_pressure + 1e-6
+    assert np.all((out[:, 0] >= 0) & (out[:, 0] <= params.stroke))
+
+
+def test_parallel_kernel_equals_serial_bit_for_bit():
+    params = [PAMParams(mass=m) for m in np.linspace(3, 7, 300)]
+    a, b = PlantBatch(params), PlantBatch(params)
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        u = rng.uniform(-A_MAX, A_MAX, 300)
+        advance(a.state, a.contact, a.rows, u, 1e-3, 1)
+        advance_parallel(b.state, b.contact, b.rows, u, 1e-3, 1)
+    assert np.array_equal(a.state, b.state) and np.array_equal(a.contact, b.contact)
+
+
+def test_friction_too_stiff_for_the_step_is_refused():
+    with pytest.raises(ValueError, match="physics_dt"):
+        PlantBatch(PAMParams(coulomb_friction=50.0), 1, 1e-3)
+
+
+def test_step_duration_must_be_whole_multiple():
+    plant = PlantBatch(PAMParams(), 1, 1e-3)
+    with pytest.raises(ValueError, match="whole multiple"):
+        plant.step(np.zeros(1), 1.5e-3)
