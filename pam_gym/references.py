@@ -102,6 +102,9 @@ class Step(Reference):
 
     def __init__(self, final: float, time: float = 0.5, initial: float = 0.0) -> None:
         self.initial, self.final, self.time = float(initial), float(final), float(time)
+        for name, value in (("initial", self.initial), ("final", self.final)):
+            if not math.isfinite(value):
+                raise ValueError(f"Step: {name} = {value!r} m is not finite")
         if not (self.time >= 0.0 and math.isfinite(self.time)):
             raise ValueError(f"Step: time = {time!r} s must be >= 0 and finite")
         _check_nonnegative_range("Step", min(self.initial, self.final), max(self.initial, self.final))
@@ -137,6 +140,9 @@ class MultiSine(Reference):
         if not (self.amplitudes.shape == self.frequencies.shape == self.phases.shape):
             raise ValueError(f"MultiSine: amplitudes {self.amplitudes.shape}, frequencies "
                              f"{self.frequencies.shape} and phases {self.phases.shape} must have one shape")
+        for name, values in (("offset", self.offset), ("amplitudes", self.amplitudes), ("phases", self.phases)):
+            if not np.all(np.isfinite(values)):
+                raise ValueError(f"MultiSine: {name} {np.asarray(values).tolist()} must be finite")
         if np.any(self.frequencies < 0.0) or not np.all(np.isfinite(self.frequencies)):
             raise ValueError(f"MultiSine: frequencies {self.frequencies.tolist()} Hz must be >= 0 and finite")
         self._omega = TWO_PI * self.frequencies

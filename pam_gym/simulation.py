@@ -181,7 +181,7 @@ class Simulation:
         self.sensor = np.zeros((self.num_members, 3))  # last measured x [m], v estimate [m/s], last action [mm^2]
         self.steps = np.zeros(self.num_members, dtype=np.int64)
         self.references: list[Reference] = [None] * self.num_members  # type: ignore[list-item]
-        self._plan: list[tuple[np.ndarray, Reference]] | None = None
+        self._plan: list[tuple[np.ndarray, Reference, bool]] | None = None
         self._synchronous: bool | None = None
         self.ref = np.zeros((self.num_members, 3))
         self.obs = np.zeros((self.num_members, OBSERVATION.size), dtype=np.float32)
@@ -292,8 +292,10 @@ class Simulation:
         self.noise[members] = self._noise_block[members, self._noise_cursor[members]] * self.noise_std[members]
         self._noise_cursor[members] += 1
 
-    def _evaluation_plan(self) -> list[tuple[np.ndarray, Reference]]:
-        """Group members by shared reference; stack the unshared MultiSines into one."""
+    def _evaluation_plan(self) -> list[tuple[np.ndarray, Reference, bool]]:
+        """Group members by shared reference; stack the unshared MultiSines into one.
+
+        Each entry: (members, evaluator, whether all members share one reference)."""
         groups: dict[int, list[int]] = {}
         for i, r in enumerate(self.references):
             groups.setdefault(id(r), []).append(i)
@@ -303,11 +305,11 @@ class Simulation:
             if len(members) == 1 and isinstance(ref, MultiSine) and ref.offset.ndim == 0:
                 singles.append(members[0])
             else:
-                plan.append((np.array(members), ref))
+                plan.append((np.array(members), ref, True))
         if len(singles) == 1:
-            plan.append((np.array(singles), self.references[singles[0]]))
+            plan.append((np.array(singles), self.references[singles[0]], True))
         elif singles:
-            plan.append((np.array(singles), MultiSine.stack([self.references[i] for i in singles])))
+            plan.append((np.array(singles), MultiSine.stack([self.references[i] for i in singles]), False))
         return plan
 
     def step(self, action: np.ndarray) -> None:
@@ -321,13 +323,14 @@ class Simulation:
         if self._synchronous is None:  # members keep their relative timing until the next reset
             self._synchronous = bool(np.all(self.steps == self.steps[0]))
         if len(self._plan) == 1 and self._plan[0][0].size == self.num_members:
-            if self._synchronous:  # one reference at one time: evaluate once
-                self._plan[0][1].evaluate_into(self._times[:1], self.ref[:1])
+            _, evaluator, shared = self._plan[0]
+            if shared and self._synchronous:  # one reference at one time: evaluate once
+                evaluator.evaluate_into(self._times[:1], self.ref[:1])
                 self.ref[1:] = self.ref[0]
             else:
-                self._plan[0][1].evaluate_into(self._times, self.ref)
+                evaluator.evaluate_into(self._times, self.ref)
         else:
-            for members, ref in self._plan:
+            for members, ref, _ in self._plan:
                 out = np.empty((members.size, 3))
                 ref.evaluate_into(self._times[members], out)
                 self.ref[members] = out

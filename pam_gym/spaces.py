@@ -73,9 +73,23 @@ OBSERVATION = ObservationLayout(
 )
 
 
-def observation_space() -> spaces.Box:
-    """Unbounded: sensor noise and estimates can leave any physical range."""
-    return spaces.Box(-np.inf, np.inf, shape=(OBSERVATION.size,), dtype=np.float32)
+def observation_space(params) -> spaces.Box:
+    """Generous physical bounds (in the scaled units above), not a normalisation.
+
+    Positions and the reference within one stroke beyond either stop, speeds
+    within 10 m/s (free fall over the stroke reaches 1.4 m/s), gauge pressure
+    from vacuum to twice the supply, reference accelerations within 1000 m/s^2,
+    the error within two strokes, the previous action within the valve limit.
+    """
+    s = params.stroke
+    gauge_low = -params.atmospheric_pressure
+    gauge_high = 2.0 * params.supply_pressure
+    a = params.max_valve_area
+    low_si = np.array([-s, -10.0, gauge_low, -s, -10.0, -1000.0, -2.0 * s, -a])
+    high_si = np.array([2.0 * s, 10.0, gauge_high, 2.0 * s, 10.0, 1000.0, 2.0 * s, a])
+    scales = np.array(OBSERVATION.scales)
+    return spaces.Box((low_si / scales).astype(np.float32), (high_si / scales).astype(np.float32),
+                      dtype=np.float32)
 
 
 def action_space(max_valve_area: float) -> spaces.Box:

@@ -312,7 +312,7 @@ def test_random_reference_samples_stay_inside_and_are_feasible(preset, seed):
 
 
 @given(seed=st.integers(0, 2**63 - 1), components=st.integers(1, 6),
-       margin=st.floats(0.0, 0.03), fraction=st.floats(0.05, 1.0))
+       margin=st.floats(1e-4, 0.03), fraction=st.floats(0.05, 1.0))
 @FAST
 def test_random_reference_options_respected(seed, components, margin, fraction):
     params = PRESETS["paper"]
@@ -490,16 +490,21 @@ def test_unknown_reference_name():
         named_reference("nope", PAMParams())
 
 
-# ------------------------------------------------- known package bugs (xfail)
-@pytest.mark.xfail(strict=True, reason="BUG: Step(final=nan) passes validation: min/max(0.0, nan) return 0.0, "
-                                       "so _check_nonnegative_range never sees the NaN")
+# ------------------------------------------------------------ non-finite input
 def test_step_rejects_nan_final():
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="final"):
         Step(final=math.nan)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: MultiSine does not check phases for finiteness; a NaN phase "
-                                       "gives a NaN reference with finite bounds()")
 def test_multisine_rejects_nan_phase():
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="phases"):
         MultiSine(0.05, [0.01], [1.0], [math.nan])
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: with margin=0 (allowed) RandomReference.sample can build a MultiSine "
+                                       "whose offset - sum(amplitudes) rounds to -8.7e-19 m; MultiSine then raises")
+def test_random_reference_with_zero_margin_samples():
+    gen = RandomReference(PAMParams.paper(), components=2, margin=0.0, speed_fraction=1.0,
+                          frequency_range=(0.05, 1.0))
+    ref = gen.sample(np.random.default_rng(113))
+    assert ref.bounds()[0] >= 0.0

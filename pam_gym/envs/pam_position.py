@@ -39,8 +39,9 @@ _COMMON_DOC = """
 
     ## Observation Space
 
-    ``Box(-inf, inf, (8,), float32)``, physical values divided by fixed
-    scales so that agents see numbers of order one (names in
+    ``Box(low, high, (8,), float32)``, physical values divided by fixed
+    scales so that agents see numbers of order one (bounds: generous
+    physical limits, ``pam_gym.spaces.observation_space``; names in
     ``env.unwrapped.observation_names``, decoding in
     ``pam_gym.spaces.OBSERVATION.si``):
 
@@ -141,7 +142,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.episode_seconds = self.episode_steps * self.dt
         self.render_mode = _render_mode(render_mode, self.metadata["render_modes"])
         self.action_space = action_space(self.params.max_valve_area)
-        self.observation_space = observation_space()
+        self.observation_space = observation_space(self.params)
         self.observation_names = OBSERVATION.names
         self.observation_layout = OBSERVATION
         self._limit = float(self.action_space.high[0])
@@ -246,7 +247,7 @@ class PAMPositionVectorEnv(VectorEnv):
         self.episode_seconds = self.episode_steps * self.dt
         self.render_mode = _render_mode(render_mode, self.metadata["render_modes"])
         self.single_action_space = action_space(min(p.max_valve_area for p in self.sim.nominal))
-        self.single_observation_space = observation_space()
+        self.single_observation_space = observation_space(self.params)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.observation_names = OBSERVATION.names
@@ -297,7 +298,7 @@ class PAMPositionVectorEnv(VectorEnv):
         finite = np.isfinite(actions)
         if not finite.all():
             i = int(np.argmin(finite))
-            raise ValueError(f"actions[{i}] = {actions[i]!r} mm^2 is not finite; valve openings must be numbers in "
+            raise ValueError(f"actions[{i}] = {float(actions[i])!r} mm^2 is not finite; valve openings must be numbers in "
                              f"[{-self._limit:g}, {self._limit:g}] mm^2 (values outside are saturated)")
         sim = self.sim
         sim.step(actions)

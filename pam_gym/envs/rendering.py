@@ -25,8 +25,7 @@ class MuscleRenderer:
         self.params = params
         self.human = human
         self.fps = fps
-        pygame.init()
-        if human:
+        if human:  # only the display: pygame.init() would also open the sound card
             pygame.display.init()
             self.screen = pygame.display.set_mode((_WIDTH, _HEIGHT))
             pygame.display.set_caption("PAMPosition-v0")

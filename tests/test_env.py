@@ -1,0 +1,343 @@
+"""PAMPosition-v0: the Gymnasium contract, the checkers, seeding, vector = scalar, and bad input."""
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import pam_gym
+from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
+from pam_gym.references import RandomReference, Sine
+from pam_gym.spaces import OBSERVATION
+
+# The one checker warning we keep: the action is in mm^2 of valve opening (the
+# physical unit is the interface; wrap with gymnasium.wrappers.RescaleAction
+# for agents that want [-1, 1]).
+JUSTIFIED = "symmetric and normalized"
+
+
+def pd_action(obs):
+    """A deterministic policy of the observation (error in cm -> mm, velocity)."""
+    obs = np.asarray(obs)
+    e_mm = obs[..., OBSERVATION.index("error")] * 10.0
+    v_mm = obs[..., OBSERVATION.index("velocity")] * 100.0
+    return (2.0 * e_mm - 0.02 * v_mm)[..., None].astype(np.float32)
+
+
+def collect_warnings(fn):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fn()
+    return [str(w.message) for w in caught]
+
+
+@pytest.mark.parametrize("preset", [PAMParams(), PAMParams.paper()])
+def test_gymnasium_checker_passes(preset):
+    env = gym.make("PAMPosition-v0", params=preset)
+    messages = collect_warnings(lambda: gym_check_env(env.unwrapped))
+    assert all(JUSTIFIED in m for m in messages), messages
+
+
+def test_stable_baselines3_checker_passes():
+    env = gym.make("PAMPosition-v0")
+    messages = collect_warnings(lambda: sb3_check_env(env.unwrapped, warn=True))
+    assert all(JUSTIFIED in m for m in messages), messages
+
+
+def test_registration_and_spaces():
+    env = gym.make("pam_gym:PAMPosition-v0")
+    assert isinstance(env.unwrapped, PAMPositionEnv)
+    assert env.action_space == gym.spaces.Box(-6.28, 6.28, (1,), np.float32)
+    assert env.observation_space.shape == (8,) and env.observation_space.dtype == np.float32
+    assert env.unwrapped.observation_names == ("position", "velocity", "pressure", "reference",
+                                               "reference_velocity", "reference_acceleration", "error",
+                                               "previous_action")
+    vec = gym.make_vec("PAMPosition-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    assert isinstance(vec, PAMPositionVectorEnv)
+    assert vec.action_space.shape == (3, 1) and vec.observation_space.shape == (3, 8)
+
+
+def test_default_start_is_the_papers():
+    env = gym.make("PAMPosition-v0")
+    obs, info = env.reset(seed=0)
+    params = PAMParams()
+    assert (info["x"], info["v"], info["p"], info["t"]) == (0.0, 0.0, params.atmospheric_pressure, 0.0)
+    assert info["contact"] == -1 and info["action_applied"] == 0.0
+    assert obs[OBSERVATION.index("position")] == 0.0 and obs[OBSERVATION.index("pressure")] == 0.0
+    assert info["reference"] == pytest.approx(0.005)  # the sine starts at its bottom, 5 % of the stroke
+    assert obs[OBSERVATION.index("error")] == pytest.approx(0.5)  # 5 mm in units of 1 cm
+    assert set(info) >= {"x", "v", "p", "reference", "action_applied", "t"}
+
+
+def test_observation_decodes_to_true_state_without_noise():
+    env = gym.make("PAMPosition-v0")
+    obs, info = env.reset(seed=0)
+    for _ in range(400):
+        obs, _, _, _, info = env.step(np.array([4.0], dtype=np.float32))
+    layout = env.unwrapped.observation_layout
+    assert layout.si(obs, "position") == pytest.approx(info["x"], rel=1e-6)
+    assert layout.si(obs, "pressure") == pytest.approx(info["p"] - 1.01e5, rel=1e-6)
+    assert layout.si(obs, "reference") == pytest.approx(info["reference"], rel=1e-6)
+    assert layout.si(obs, "error") == pytest.approx(info["reference"] - info["x"], rel=1e-5, abs=1e-9)
+    assert layout.si(obs, "previous_action") == pytest.approx(4e-6, rel=1e-6)
+
+
+def test_velocity_estimate_is_the_backward_difference():
+    env = gym.make("PAMPosition-v0")
+    env.reset(seed=0)
+    xs, vs = [], []
+    for _ in range(300):
+        obs, _, _, _, info = env.step(np.array([6.0], dtype=np.float32))
+        xs.append(info["x"])
+        vs.append(OBSERVATION.si(obs, "velocity"))
+    np.testing.assert_allclose(vs[1:], np.diff(xs) / 1e-3, rtol=1e-5, atol=1e-9)
+
+
+def test_reward_is_documented_formula():
+    env = gym.make("PAMPosition-v0")
+    obs, _ = env.reset(seed=0)
+    prev = 0.0
+    for a in [3.0, -2.0, 6.28, 0.0, 1.5]:
+        obs, reward, terminated, _, info = env.step(np.array([a], dtype=np.float32))
+        e = OBSERVATION.si(obs, "error")
+        expected = -(e / 0.01) ** 2 - 0.01 * ((info["action_applied"] - prev) / 6.28) ** 2
+        assert reward == pytest.approx(expected, rel=1e-5)
+        assert terminated is False
+        prev = info["action_applied"]
+
+
+def test_saturation_is_applied_and_reported():
+    env = gym.make("PAMPosition-v0")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([50.0], dtype=np.float32))
+    assert info["action_applied"] == pytest.approx(6.28)
+    _, _, _, _, info = env.step(np.array([-1e6], dtype=np.float32))
+    assert info["action_applied"] == pytest.approx(-6.28)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_action_raises_and_loses_nothing(bad):
+    env = gym.make("PAMPosition-v0")
+    env.reset(seed=0)
+    for _ in range(10):
+        env.step(np.array([5.0], dtype=np.float32))
+    before = env.unwrapped.state
+    with pytest.raises(ValueError, match=r"not finite.*\[-6\.28, 6\.28\] mm\^2"):
+        env.step(np.array([bad], dtype=np.float32))
+    assert np.array_equal(env.unwrapped.state, before)
+    _, _, _, _, info = env.step(np.array([5.0], dtype=np.float32))  # the episode goes on
+    assert info["t"] == pytest.approx(0.011)
+
+
+def test_wrong_action_shape_raises():
+    env = PAMPositionEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3))
+
+
+def test_reset_from_a_given_state():
+    env = gym.make("PAMPosition-v0")
+    _, info = env.reset(seed=0, options={"state": (0.04, 0.0, 1.2e5)})
+    assert (info["x"], info["v"], info["p"], info["contact"]) == (0.04, 0.0, 1.2e5, 0)
+    _, info = env.reset(options={"state": (0.1, 0.0, 2e5)})
+    assert info["contact"] == 1  # resting against the upper stop
+
+
+@pytest.mark.parametrize("state, match", [
+    ((-0.01, 0.0, 1.1e5), r"x = -0.01 m is outside the stroke \[0, 0.1\] m"),
+    ((0.05, 50.0, 1.1e5), r"v = 50.0 m/s is outside"),
+    ((0.05, 0.0, 9e5), r"P = 900000.0 Pa is outside"),
+    ((0.05, 0.0), r"must be \(x \[m\], v \[m/s\], P \[Pa abs\]\)"),
+])
+def test_bad_reset_state_raises(state, match):
+    env = PAMPositionEnv()
+    with pytest.raises(ValueError, match=match):
+        env.reset(seed=0, options={"state": state})
+
+
+def test_reset_reference_option_and_bad_references():
+    env = PAMPositionEnv()
+    _, info = env.reset(seed=0, options={"reference": "constant"})
+    assert info["reference"] == pytest.approx(0.05)
+    sine = Sine(amplitude=0.01, frequency=0.2, offset=0.03)
+    _, info = env.reset(options={"reference": sine})
+    assert env.reference is sine and info["reference"] == pytest.approx(0.02)
+    with pytest.raises(ValueError, match="outside the stroke"):
+        env.reset(options={"reference": Sine(amplitude=0.06, frequency=0.1, offset=0.07)})
+    with pytest.raises(ValueError, match="unknown reference 'zigzag'"):
+        env.reset(options={"reference": "zigzag"})
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(options={"temperature": 300})
+
+
+def test_truncation_at_episode_seconds():
+    env = gym.make("PAMPosition-v0", episode_seconds=0.05)
+    env.reset(seed=0)
+    for k in range(1, 51):
+        _, _, terminated, truncated, info = env.step(np.array([1.0], dtype=np.float32))
+        assert terminated is False
+        assert truncated is (k == 50)
+    assert info["t"] == pytest.approx(0.05)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.unwrapped.step(np.array([1.0], dtype=np.float32))
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"dt": -0.001}, r"dt = -0.001 s is outside the allowed range"),
+    ({"dt": 0.001, "physics_dt": 0.0003}, "whole multiple"),
+    ({"episode_seconds": 0.0}, "episode_seconds = 0.0"),
+    ({"render_mode": "ascii"}, "render_mode = 'ascii'"),
+    ({"mass_range": (7.0, 3.0)}, r"mass_range = \(7.0, 3.0\)"),
+    ({"start_position_range": (0.0, 0.3)}, "start_position_range"),
+    ({"reference": 42}, "reference must be"),
+    ({"params": PAMParams(command_delay=0.0015)}, "whole number of control periods"),
+])
+def test_bad_constructor_arguments_raise(kwargs, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        PAMPositionEnv(**kwargs)
+
+
+RANDOMISED = dict(reference="random", mass_range=(3.0, 7.0), start_position_range=(0.0, 0.08),
+                  params=PAMParams(position_noise=1e-5, pressure_noise=500.0, valve_time_constant=0.003))
+
+
+def rollout(env, seed, steps):
+    obs, info = env.reset(seed=seed)
+    trace = [np.concatenate([obs, [0.0, info["x"], info["p"]]])]
+    for _ in range(steps):
+        obs, reward, _, truncated, info = env.step(pd_action(obs))
+        trace.append(np.concatenate([obs, [reward, info["x"], info["p"]]]))
+        if truncated:
+            obs, info = env.reset()
+    return np.array(trace)
+
+
+def test_same_seed_same_episode_bit_for_bit():
+    a = rollout(gym.make("PAMPosition-v0", **RANDOMISED), 123, 500)
+    b = rollout(gym.make("PAMPosition-v0", **RANDOMISED), 123, 500)
+    c = rollout(gym.make("PAMPosition-v0", **RANDOMISED), 124, 500)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_vector_sub_environments_equal_scalar_environments():
+    n, seed, steps = 4, 7, 600
+    kwargs = dict(RANDOMISED, episode_seconds=0.25)
+    vec = PAMPositionVectorEnv(num_envs=n, **kwargs)
+    obs, info = vec.reset(seed=seed)
+    vec_trace = [obs.copy()]
+    vec_x = [info["x"].copy()]
+    for _ in range(steps):
+        obs, reward, terminated, truncated, info = vec.step(pd_action(obs))
+        vec_trace.append(obs.copy())
+        vec_x.append(info["x"].copy())
+        assert not terminated.any()
+    vec_trace, vec_x = np.array(vec_trace), np.array(vec_x)
+    for i in range(n):
+        env = PAMPositionEnv(**kwargs)
+        obs, info = env.reset(seed=seed + i)
+        trace, xs = [obs], [info["x"]]
+        truncated = False
+        for _ in range(steps):
+            if truncated:  # NEXT_STEP autoreset: the vector env resets on the step after truncation
+                obs, info = env.reset()
+                truncated = False
+            else:
+                obs, _, _, truncated, info = env.step(pd_action(obs))
+            trace.append(obs)
+            xs.append(info["x"])
+        assert np.array_equal(np.array(trace), vec_trace[:, i]), f"sub-environment {i} differs"
+        assert np.array_equal(np.array(xs), vec_x[:, i])
+
+
+def test_vector_env_rejects_bad_actions():
+    vec = PAMPositionVectorEnv(num_envs=3)
+    vec.reset(seed=0)
+    with pytest.raises(ValueError, match=r"actions\[1\] = nan mm\^2 is not finite"):
+        vec.step(np.array([[0.0], [np.nan], [1.0]]))
+    with pytest.raises(ValueError, match="shape"):
+        vec.step(np.zeros((2, 1)))
+
+
+def test_vector_env_scenario_grid_of_parameters():
+    masses = [3.0, 5.0, 7.0]
+    vec = PAMPositionVectorEnv(num_envs=3, params=[PAMParams(mass=m) for m in masses], reference="constant")
+    vec.reset(seed=0)
+    for _ in range(1500):
+        _, _, _, _, info = vec.step(np.full((3, 1), 2.0, dtype=np.float32))
+    # same filling, heavier masses lift later: positions ordered by mass
+    assert info["x"][0] > info["x"][1] > info["x"][2]
+
+
+def test_mass_randomisation_is_within_range_and_seeded():
+    env = PAMPositionEnv(mass_range=(3.0, 7.0))
+    masses = []
+    for seed in range(5):
+        env.reset(seed=seed)
+        masses.append(env.sim.plants.params[0].mass)
+    assert all(3.0 <= m <= 7.0 for m in masses) and len(set(masses)) == 5
+    env.reset(seed=2)
+    assert env.sim.plants.params[0].mass == masses[2]
+
+
+def test_sensor_noise_has_the_configured_spread():
+    params = PAMParams(position_noise=1e-5, pressure_noise=500.0)
+    env = PAMPositionEnv(params=params, reference="constant")
+    obs, info = env.reset(seed=0, options={"state": (0.05, 0.0, params.holding_pressure(0.05))})
+    dx, dp = [], []
+    for _ in range(4000):
+        obs, _, _, _, info = env.step(np.zeros(1, dtype=np.float32))
+        dx.append(OBSERVATION.si(obs, "position") - info["x"])
+        dp.append(OBSERVATION.si(obs, "pressure") - (info["p"] - params.atmospheric_pressure))
+    assert np.std(dx) == pytest.approx(1e-5, rel=0.06)
+    assert np.std(dp) == pytest.approx(500.0, rel=0.06)
+    assert abs(np.mean(dx)) < 1e-6
+
+
+def test_command_delay_holds_the_valve_closed_for_the_delay():
+    env = PAMPositionEnv(params=PAMParams(command_delay=0.005))
+    env.reset(seed=0)
+    pressures = []
+    for _ in range(8):
+        _, _, _, _, info = env.step(np.array([6.0], dtype=np.float32))
+        pressures.append(info["p"])
+    assert pressures[:5] == [1.01e5] * 5
+    assert pressures[5] > 1.01e5
+
+
+def test_rgb_array_render_draws_the_motion():
+    env = gym.make("PAMPosition-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    first = env.render()
+    assert first.shape == (540, 360, 3) and first.dtype == np.uint8
+    for _ in range(400):
+        env.step(np.array([6.28], dtype=np.float32))
+    assert not np.array_equal(env.render(), first)
+    env.close()
+
+
+def test_vector_env_renders_every_sub_environment():
+    vec = PAMPositionVectorEnv(num_envs=2, render_mode="rgb_array")
+    vec.reset(seed=0)
+    frames = vec.render()
+    assert len(frames) == 2 and frames[0].shape == (540, 360, 3)
+
+
+def test_random_reference_generator_draws_a_new_reference_per_reset():
+    env = PAMPositionEnv(reference=RandomReference(PAMParams()))
+    env.reset(seed=0)
+    first = env.reference
+    env.reset()
+    assert env.reference is not first
+    lo, hi = env.reference.bounds()
+    assert 0.0 <= lo and hi <= 0.1
+
+
+def test_version_and_exports():
+    assert pam_gym.__version__
+    assert {"PAMParams", "PAMPositionEnv", "PAMPositionVectorEnv"} <= set(pam_gym.__all__)
