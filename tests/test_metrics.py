@@ -305,7 +305,8 @@ def test_bad_inputs_raise_with_the_value():
 
 _T = 40
 _t = np.linspace(0.0, 3.0, _T)
-_errors = arrays(np.float64, _T, elements=st.floats(-0.05, 0.05, allow_nan=False, width=64))
+# errors on a 1 nm grid: squares of far smaller values underflow and break the rms <= max identity
+_errors = arrays(np.float64, _T, elements=st.integers(-50_000_000, 50_000_000).map(lambda k: k * 1e-9))
 _scales = st.floats(-20.0, 20.0, allow_nan=False).filter(lambda c: abs(c) > 1e-3)
 
 
