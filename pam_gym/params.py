@@ -108,8 +108,10 @@ class PAMParams:
     # ------------------------------------------------------------------ presets
     @classmethod
     def paper(cls, **overrides: float) -> "PAMParams":
-        """The model exactly as printed in the paper: Table 1, no extension."""
-        return cls(damping=0.0, **overrides)
+        """The model exactly as printed in the paper: Table 1, no extension.
+
+        ``overrides`` change fields on top of it (``paper(mass=7.0)``)."""
+        return cls(**{"damping": 0.0, **overrides})
 
     def replace(self, **changes: float) -> "PAMParams":
         """A copy with some fields changed (validated again)."""

@@ -174,6 +174,9 @@ class MultiSine(Reference):
 
     def evaluate_into(self, t, out):
         amplitudes, omegas, phases = self._rows
+        if t.ndim != 1 or out.shape != (t.shape[0], 3) or amplitudes.shape[0] not in (1, t.shape[0]):
+            raise ValueError(f"evaluate_into: t of shape {t.shape} and out of shape {out.shape} do not fit "
+                             f"{amplitudes.shape[0]} reference(s): need t (M,) and out (M, 3)")
         if amplitudes.shape[0] == 1 and t.shape[0] > 1:  # one reference at many times
             m = t.shape[0]
             amplitudes, omegas, phases = (np.broadcast_to(v, (m, v.shape[1])) for v in self._rows)
@@ -331,7 +334,8 @@ class RandomReference:
         weights = rng.uniform(0.1, 1.0, self.components)
         room = min(offset - lo, hi - offset)
         speed_per_unit = float(np.sum(weights * TWO_PI * frequencies))
-        scale = min(room / float(np.sum(weights)), self.max_speed / speed_per_unit)
+        # shrunk by 1e-9 so that rounding never takes the sum past a stop
+        scale = (1.0 - 1e-9) * min(room / float(np.sum(weights)), self.max_speed / speed_per_unit)
         return MultiSine(offset, weights * scale, frequencies, phases)
 
     def __repr__(self) -> str:
@@ -354,7 +358,7 @@ class Eq21Excitation(Excitation):
     printed (the paper gives no unit; it calls it "around 0.5 V"). With
     a4 = 3.33e-8 the sum only makes sense as m^2 of valve opening (PHYSICS.md):
     :meth:`command` returns ``a4 * sum_i (...)`` read as m^2, in mm^2, without
-    the b4 bias (0 to 1.87 mm^2: filling only, nearly constant).
+    the b4 bias (-0.07 to 1.87 mm^2: almost only filling, of small amplitude).
     """
 
     def __init__(self, a: Sequence[float] = (10.5, 9.1, 9.5), f: Sequence[float] = (2.0, 5.0, 20.0),

@@ -501,10 +501,9 @@ def test_multisine_rejects_nan_phase():
         MultiSine(0.05, [0.01], [1.0], [math.nan])
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: with margin=0 (allowed) RandomReference.sample can build a MultiSine "
-                                       "whose offset - sum(amplitudes) rounds to -8.7e-19 m; MultiSine then raises")
 def test_random_reference_with_zero_margin_samples():
     gen = RandomReference(PAMParams.paper(), components=2, margin=0.0, speed_fraction=1.0,
                           frequency_range=(0.05, 1.0))
-    ref = gen.sample(np.random.default_rng(113))
-    assert ref.bounds()[0] >= 0.0
+    for seed in range(300):  # seed 113 once rounded to -8.7e-19 m
+        ref = gen.sample(np.random.default_rng(seed))
+        assert ref.bounds()[0] >= 0.0 and ref.bounds()[1] <= 0.1
