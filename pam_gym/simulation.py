@@ -76,41 +76,61 @@ def resolve_reference(reference: str | Reference | RandomReference, params: PAMP
     return reference
 
 
+# Columns of Simulation.signals (per member, float64)
+ACTION, APPLIED, COMMAND, REWARD = range(4)
+# Columns of Simulation.io: sensor noise, sensor memory, reference
+NOISE_X, NOISE_P, MEAS_X, V_EST, LAST_ACTION, REF, REF_V, REF_A = range(8)
+# Entries of Simulation.config
+H, VEL_ALPHA, INV_DT, ERROR_SCALE, CHANGE_WEIGHT, INV_SCALES = range(6)
+# (packed so that a step is one compiled call of few arguments: numba's dispatch
+# costs about 80 ns an argument, which counts at the scalar env's 10 us a step)
+
+
 @numba.njit(cache=True, nogil=True)
-def _actuate(action, applied, rows, fifo, delay_steps, head, command):
+def _actuate(signals, rows, fifo, delay_steps, head):
     """Saturate the actions [mm^2] and pass them through the delay line (command in m^2)."""
     width = fifo.shape[1]
-    for i in range(action.shape[0]):
+    for i in range(signals.shape[0]):
         limit = rows[i, plant.AMAX] * 1e6
-        a = min(max(action[i], -limit), limit)
-        applied[i] = a
+        a = min(max(signals[i, ACTION], -limit), limit)
+        signals[i, APPLIED] = a
         fifo[i, head] = a * 1e-6
-        command[i] = fifo[i, (head - delay_steps[i]) % width]
+        signals[i, COMMAND] = fifo[i, (head - delay_steps[i]) % width]
 
 
 @numba.njit(cache=True, nogil=True)
-def _sense(state, rows, noise, sensor, applied, vel_alpha, inv_dt, ref, obs, reward,
-           error_scale, change_weight, inv_scales):
+def _sense(signals, io, config, rows, state, obs):
     """Sensors, velocity estimate, observation and reward after a plant step."""
+    alpha, inv_dt = config[VEL_ALPHA], config[INV_DT]
+    error_scale, change_weight = config[ERROR_SCALE], config[CHANGE_WEIGHT]
+    inv_scales = config[INV_SCALES:]
     for i in range(state.shape[0]):
-        x_meas = state[i, 0] + noise[i, 0]
-        p_meas = state[i, 2] - rows[i, plant.PATM] + noise[i, 1]
-        v_raw = (x_meas - sensor[i, 0]) * inv_dt
-        v_est = vel_alpha * sensor[i, 1] + (1.0 - vel_alpha) * v_raw
-        error = ref[i, 0] - x_meas
-        change = (applied[i] - sensor[i, 2]) / 6.28
-        reward[i] = -(error / error_scale) ** 2 - change_weight * change * change
+        applied = signals[i, APPLIED]
+        x_meas = state[i, 0] + io[i, NOISE_X]
+        p_meas = state[i, 2] - rows[i, plant.PATM] + io[i, NOISE_P]
+        v_est = alpha * io[i, V_EST] + (1.0 - alpha) * (x_meas - io[i, MEAS_X]) * inv_dt
+        error = io[i, REF] - x_meas
+        change = (applied - io[i, LAST_ACTION]) / 6.28
+        signals[i, REWARD] = -(error / error_scale) ** 2 - change_weight * change * change
         obs[i, 0] = x_meas * inv_scales[0]
         obs[i, 1] = v_est * inv_scales[1]
         obs[i, 2] = p_meas * inv_scales[2]
-        obs[i, 3] = ref[i, 0] * inv_scales[3]
-        obs[i, 4] = ref[i, 1] * inv_scales[4]
-        obs[i, 5] = ref[i, 2] * inv_scales[5]
+        obs[i, 3] = io[i, REF] * inv_scales[3]
+        obs[i, 4] = io[i, REF_V] * inv_scales[4]
+        obs[i, 5] = io[i, REF_A] * inv_scales[5]
         obs[i, 6] = error * inv_scales[6]
-        obs[i, 7] = applied[i] * 1e-6 * inv_scales[7]
-        sensor[i, 0] = x_meas
-        sensor[i, 1] = v_est
-        sensor[i, 2] = applied[i]
+        obs[i, 7] = applied * 1e-6 * inv_scales[7]
+        io[i, MEAS_X] = x_meas
+        io[i, V_EST] = v_est
+        io[i, LAST_ACTION] = applied
+
+
+@numba.njit(cache=True, nogil=True)
+def _control_step(signals, io, config, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
+    """A whole control period in one compiled call (small N)."""
+    _actuate(signals, rows, fifo, delay_steps, head)
+    plant.advance(state, contact, rows, signals[:, COMMAND], config[H], n_sub)
+    _sense(signals, io, config, rows, state, obs)
 
 
 class Simulation:
@@ -174,22 +194,27 @@ class Simulation:
         self.head = 0
         self.noise_std = np.array([[p.position_noise, p.pressure_noise] for p in nominal])
         self.noisy = bool(np.any(self.noise_std > 0.0))
-        self.noise = np.zeros((self.num_members, 2))
+        self.io = np.zeros((self.num_members, 8))
+        self.noise = self.io[:, NOISE_X:NOISE_P + 1]
         self._noise_block = np.zeros((self.num_members, _NOISE_BLOCK, 2))
         self._noise_cursor = np.full(self.num_members, _NOISE_BLOCK, dtype=np.int64)
         self.noise_rngs: list[np.random.Generator | None] = [None] * self.num_members
-        self.sensor = np.zeros((self.num_members, 3))  # last measured x [m], v estimate [m/s], last action [mm^2]
+        self.sensor = self.io[:, MEAS_X:LAST_ACTION + 1]  # last measured x [m], v estimate [m/s], last action [mm^2]
         self.steps = np.zeros(self.num_members, dtype=np.int64)
         self.references: list[Reference] = [None] * self.num_members  # type: ignore[list-item]
         self._plan: list[tuple[np.ndarray, Reference, bool]] | None = None
         self._synchronous: bool | None = None
-        self.ref = np.zeros((self.num_members, 3))
+        self.ref = self.io[:, REF:REF_A + 1]  # r [m], dr/dt [m/s], d2r/dt2 [m/s^2]
         self.obs = np.zeros((self.num_members, OBSERVATION.size), dtype=np.float32)
-        self.reward = np.zeros(self.num_members)
-        self.action = np.zeros(self.num_members)
-        self.applied = np.zeros(self.num_members)
-        self.command = np.zeros(self.num_members)  # at the valve after the delay line [m^2]
+        self.signals = np.zeros((self.num_members, 4))
+        self.action = self.signals[:, ACTION]  # as given [mm^2]
+        self.applied = self.signals[:, APPLIED]  # saturated [mm^2]
+        self.command = self.signals[:, COMMAND]  # at the valve after the delay line [m^2]
+        self.reward = self.signals[:, REWARD]
         self._times = np.zeros(self.num_members)
+        self.config = np.concatenate([[self.physics_dt, self.velocity_filter / (self.velocity_filter + self.dt),
+                                       1.0 / self.dt, self.reward_model.error_scale,
+                                       self.reward_model.action_change_weight], _INV_SCALES])
 
     # ----------------------------------------------------------------- checks
     @staticmethod
@@ -317,31 +342,32 @@ class Simulation:
         self.action[:] = action
         self.head = (self.head + 1) % self.fifo.shape[1]
         self.steps += 1
-        np.multiply(self.steps, self.dt, out=self._times)
         if self._plan is None:
             self._plan = self._evaluation_plan()
         if self._synchronous is None:  # members keep their relative timing until the next reset
             self._synchronous = bool(np.all(self.steps == self.steps[0]))
-        if len(self._plan) == 1 and self._plan[0][0].size == self.num_members:
-            _, evaluator, shared = self._plan[0]
-            if shared and self._synchronous:  # one reference at one time: evaluate once
-                evaluator.evaluate_into(self._times[:1], self.ref[:1])
+        if len(self._plan) == 1 and self._plan[0][2] and self._synchronous:
+            # one reference at one time: evaluate once
+            self._times[0] = self.steps.item(0) * self.dt
+            self._plan[0][1].evaluate_into(self._times[:1], self.ref[:1])
+            if self.num_members > 1:
                 self.ref[1:] = self.ref[0]
-            else:
-                evaluator.evaluate_into(self._times, self.ref)
         else:
+            np.multiply(self.steps, self.dt, out=self._times)
             for members, ref, _ in self._plan:
                 out = np.empty((members.size, 3))
                 ref.evaluate_into(self._times[members], out)
                 self.ref[members] = out
         self._draw_noise()
-        alpha = self.velocity_filter / (self.velocity_filter + self.dt)
-        rw = self.reward_model
         plants = self.plants
-        _actuate(self.action, self.applied, plants.rows, self.fifo, self.delay_steps, self.head, self.command)
-        plant.advance_any(plants.state, plants.contact, plants.rows, self.command, self.physics_dt, self.n_substeps)
-        _sense(plants.state, plants.rows, self.noise, self.sensor, self.applied, alpha, 1.0 / self.dt, self.ref,
-               self.obs, self.reward, rw.error_scale, rw.action_change_weight, _INV_SCALES)
+        if self.num_members < plant.PARALLEL_MIN_PLANTS:
+            _control_step(self.signals, self.io, self.config, plants.rows, self.fifo, self.delay_steps, self.head,
+                          self.n_substeps, plants.state, plants.contact, self.obs)
+        else:
+            _actuate(self.signals, plants.rows, self.fifo, self.delay_steps, self.head)
+            plant.advance_parallel(plants.state, plants.contact, plants.rows, self.command, self.physics_dt,
+                                   self.n_substeps)
+            _sense(self.signals, self.io, self.config, plants.rows, plants.state, self.obs)
 
     # ---------------------------------------------------------------- access
     @property

@@ -162,10 +162,9 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _info(self) -> dict[str, Any]:
         sim = self.sim
-        s = sim.plants.state
-        return {"x": float(s[0, 0]), "v": float(s[0, 1]), "p": float(s[0, 2]),
-                "reference": float(sim.ref[0, 0]), "action_applied": float(sim.applied[0]),
-                "t": int(sim.steps[0]) * self.dt, "contact": int(sim.plants.contact[0])}
+        x, v, p = sim.plants.state[0, :3].tolist()
+        return {"x": x, "v": v, "p": p, "reference": sim.ref.item(0, 0), "action_applied": sim.applied.item(0),
+                "t": sim.steps.item(0) * self.dt, "contact": sim.plants.contact.item(0)}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -186,14 +185,14 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         if not math.isfinite(a):
             raise ValueError(f"action = {a!r} mm^2 is not finite; the valve opening must be a number in "
                              f"[{-self._limit:g}, {self._limit:g}] mm^2 (values outside are saturated)")
-        if self.sim.steps[0] >= self.episode_steps:
+        if self.sim.steps.item(0) >= self.episode_steps:
             raise RuntimeError("the episode is over (truncated); call reset() before step()")
         self._action[0] = a
         self.sim.step(self._action)
-        truncated = bool(self.sim.steps[0] >= self.episode_steps)
+        truncated = self.sim.steps.item(0) >= self.episode_steps
         if self.render_mode == "human":
             self.render()
-        return self.sim.obs[0].copy(), float(self.sim.reward[0]), False, truncated, self._info()
+        return self.sim.obs[0].copy(), self.sim.reward.item(0), False, truncated, self._info()
 
     def render(self):
         if self.render_mode is None:
