@@ -1,1 +1,12 @@
-"""Controllers as policies with stable-baselines3's ``predict`` convention (PID, SMC, PID-DNN)."""
+"""Controllers as policies with stable-baselines3's ``predict`` convention.
+
+Every controller maps observations of ``PAMPosition-v0`` ((8,) or (N, 8)) to
+valve openings in mm^2 ((1,) or (N, 1)) and runs unchanged on the scalar, the
+vector and the hardware environments, through ``pam_gym.evaluation``.
+"""
+
+from controllers.base import Policy
+from controllers.pid import PID, TABLE2_GAINS
+from controllers.smc import SMC
+
+__all__ = ["Policy", "PID", "SMC", "TABLE2_GAINS"]

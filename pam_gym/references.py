@@ -420,8 +420,9 @@ REFERENCE_NAMES = ("sine", "trapezoid", "step", "constant", "random", "slow_sine
 def named_reference(name: str, params) -> Reference | RandomReference:
     """The built-in references, scaled to the stroke of ``params``.
 
-    * ``sine``: 80 % of the stroke (5 % to 85 %) at 0.05 Hz, starting at its bottom;
-      the paper-style tracking benchmark (feasible: see :mod:`pam_gym.analysis`).
+    * ``sine``: 80 % of the stroke (0 to 80 %) at 0.05 Hz, starting at 0 where the
+      mass rests at reset; the paper-style tracking benchmark (feasible: at most
+      71 % of the speed limit on both presets, see :mod:`pam_gym.analysis`).
     * ``trapezoid``: 5 % to 85 % of the stroke, rise 4 s, dwell 3 s, fall 8 s, dwell 5 s.
     * ``slow_sine``: the full stroke (2 % to 98 %) at 0.025 Hz.
     * ``fast_sine``: 6 mm amplitude at 0.5 Hz around mid-stroke (the fast end of feasibility).
@@ -432,7 +433,7 @@ def named_reference(name: str, params) -> Reference | RandomReference:
     """
     s = params.stroke
     if name == "sine":
-        return Sine(amplitude=0.40 * s, frequency=0.05, offset=0.45 * s)
+        return Sine(amplitude=0.40 * s, frequency=0.05, offset=0.40 * s)
     if name == "trapezoid":
         return Trapezoid(low=0.05 * s, high=0.85 * s, rise_time=4.0, high_dwell=3.0, fall_time=8.0, low_dwell=5.0)
     if name == "slow_sine":

@@ -224,7 +224,9 @@ class PAMPositionVectorEnv(VectorEnv):
                "    environment reset with ``seed + i`` (as with Gymnasium's SyncVectorEnv). Autoreset is\n"
                "    ``NEXT_STEP``: the step after a truncation resets that sub-environment and ignores its\n"
                "    action. ``params`` may also be a list of N parameter sets (a scenario grid).\n"
-               "    ``info`` holds arrays of shape (N,) with the keys of the scalar env.\n" + _COMMON_DOC)
+               "    ``info`` holds arrays of shape (N,) with the keys of the scalar env. Reset options\n"
+               "    apply to every sub-environment; ``options={\"per_env\": [dict, ...]}`` gives each its\n"
+               "    own, and ``\"reset_mask\"`` resets only some.\n" + _COMMON_DOC)
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
@@ -284,8 +286,12 @@ class PAMPositionVectorEnv(VectorEnv):
                 raise ValueError(f"{len(seeds)} seeds given for {self.num_envs} sub-environments")
             for i in np.flatnonzero(mask):
                 self._rngs[i] = seeding.np_random(seeds[i])[0]
+        per_env = options.pop("per_env", None)
+        if per_env is not None and len(per_env) != self.num_envs:
+            raise ValueError(f"options['per_env'] has {len(per_env)} entries for {self.num_envs} sub-environments")
         for i in np.flatnonzero(mask):
-            self.sim.reset_member(int(i), self._rngs[i], options)
+            member_options = options if per_env is None else {**options, **(per_env[i] or {})}
+            self.sim.reset_member(int(i), self._rngs[i], member_options)
         self._needs_reset[mask] = False
         return self.sim.obs.copy(), self._info()
 

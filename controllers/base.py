@@ -1,0 +1,125 @@
+"""The policy interface every controller implements: stable-baselines3's ``predict``.
+
+A policy maps observations of ``PAMPosition-v0`` (shape (8,) or a batch (N, 8))
+to valve openings in mm^2 (shape (1,) or (N, 1)). It reads the observation by
+the environment's documented names (``pam_gym.spaces.OBSERVATION``), never by
+position, and keeps its memory (integrators, filters) per batch member. A
+trained SB3 model has the same ``predict`` and runs through the same harness.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from typing import Any
+
+import numpy as np
+
+from pam_gym.spaces import OBSERVATION, ObservationLayout
+
+__all__ = ["Policy", "as_batch", "gains_array"]
+
+
+def as_batch(observation: np.ndarray) -> tuple[np.ndarray, bool]:
+    """(observation as (N, obs_dim) float64, whether it was a single observation)."""
+    obs = np.asarray(observation, dtype=np.float64)
+    if obs.ndim == 1:
+        return obs[None, :], True
+    if obs.ndim != 2:
+        raise ValueError(f"observation must have shape (obs_dim,) or (N, obs_dim), got {obs.shape}")
+    return obs, False
+
+
+def gains_array(name: str, value: float | np.ndarray, unit: str, *, nonneg: bool = True) -> np.ndarray:
+    """A gain as a float64 array (scalar, or one per batch member), validated."""
+    arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
+    if arr.ndim != 1:
+        raise ValueError(f"{name} must be a number or a 1-D array of one value per batch member, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)) or (nonneg and np.any(arr < 0)):
+        bad = arr[~np.isfinite(arr) | ((arr < 0) if nonneg else False)][0]
+        raise ValueError(f"{name} = {float(bad)!r} {unit} is outside the allowed range [0, inf)")
+    return arr
+
+
+class Policy(ABC):
+    """Base class: batched ``predict`` with SB3's signature, per-member memory.
+
+    Args:
+        dt: control period [s]; taken from the environment by :meth:`attach`.
+        layout: the observation layout (default: the environments' one).
+        output_limit: valve opening limit [mm^2] the output is saturated to.
+    """
+
+    def __init__(self, dt: float | None = None, layout: ObservationLayout = OBSERVATION,
+                 output_limit: float = 6.28) -> None:
+        if dt is not None and not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt = {dt!r} s must be positive and finite")
+        if not (math.isfinite(output_limit) and output_limit > 0):
+            raise ValueError(f"output_limit = {output_limit!r} mm^2 must be positive and finite")
+        self.dt = dt
+        self.layout = layout
+        self.output_limit = float(output_limit)
+        self._batch: int | None = None
+
+    # ------------------------------------------------------------ environment
+    def attach(self, env: Any) -> "Policy":
+        """Take the control period, observation layout and valve limit from an
+        environment (scalar, vector or hardware; wrappers are looked through)."""
+        base = getattr(env, "unwrapped", env)
+        self.dt = float(base.dt)
+        self.layout = getattr(base, "observation_layout", self.layout)
+        space = getattr(base, "single_action_space", None) or base.action_space
+        self.output_limit = float(np.max(space.high))
+        return self
+
+    def _index(self, name: str) -> int:
+        return self.layout.index(name)
+
+    def _si(self, obs: np.ndarray, name: str) -> np.ndarray:
+        i = self.layout.index(name)
+        return obs[:, i] * self.layout.scales[i]
+
+    # ----------------------------------------------------------------- memory
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Clear the memory of all members, or of those where ``mask`` is True."""
+        if self._batch is None:
+            return
+        self._reset_members(np.ones(self._batch, dtype=bool) if mask is None else np.asarray(mask, dtype=bool))
+
+    @abstractmethod
+    def _allocate(self, n: int) -> None:
+        """Create the memory for a batch of n members."""
+
+    @abstractmethod
+    def _reset_members(self, mask: np.ndarray) -> None:
+        """Clear the memory of the members where mask is True."""
+
+    @abstractmethod
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        """Actions (N,) [mm^2] for observations (N, obs_dim), updating the memory."""
+
+    # ---------------------------------------------------------------- predict
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: np.ndarray | None = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        """Valve opening [mm^2] for an observation (8,) -> (1,) or a batch (N, 8) -> (N, 1).
+
+        ``episode_start`` (bool, (N,)) clears the memory of those members first,
+        as SB3 does for recurrent policies; ``state`` is passed through.
+        """
+        if self.dt is None:
+            raise RuntimeError(f"{type(self).__name__} has no control period: pass dt=... or call attach(env)")
+        obs, single = as_batch(observation)
+        if obs.shape[1] != self.layout.size:
+            raise ValueError(f"observation has {obs.shape[1]} entries, the layout {list(self.layout.names)} has "
+                             f"{self.layout.size}")
+        n = obs.shape[0]
+        if self._batch != n:
+            self._allocate(n)
+            self._batch = n
+        if episode_start is not None:
+            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if starts.any():
+                self._reset_members(np.broadcast_to(starts, (n,)).copy())
+        action = np.clip(self._act(obs), -self.output_limit, self.output_limit)
+        out = action.astype(np.float32)[:, None]
+        return (out[0] if single else out), state

@@ -1,0 +1,107 @@
+"""Discrete PID on the tracking error, with a filtered derivative and anti-windup."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from controllers.base import Policy, gains_array
+
+__all__ = ["PID", "TABLE2_GAINS"]
+
+#: The paper's Table 2 gains (no units printed; read as error in mm -> opening in mm^2).
+TABLE2_GAINS = {"kp": 6.490, "ki": 5.653, "kd": 0.2146}
+
+
+class PID(Policy):
+    """PID on the error e = r - x_measured, in the paper's units: e in mm, output in mm^2.
+
+    At sample k (period dt)::
+
+        P_k = kp e_k
+        D_k = a D_{k-1} + b (e_k - e_{k-1}),  a = tf / (tf + dt),  b = kd / (tf + dt)
+        u_k = P_k + I_k + D_k,                 applied: sat(u_k) to +-output_limit
+        I_{k+1} = I_k + ki dt e_k              (forward Euler), with anti-windup:
+
+    * ``"clamping"`` (default): the integrator holds while the output is
+      saturated and the error pushes further into saturation;
+    * ``"back-calculation"``: ``I_{k+1} += (dt / tracking_time) (sat(u_k) - u_k)``;
+    * ``"none"``.
+
+    On the first sample after a reset ``e_{k-1} = e_k`` (no derivative kick)
+    and ``I = D = 0``. ``tf = 0`` gives the unfiltered backward difference.
+
+    Args:
+        kp: [mm^2/mm]. ki: [mm^2/(mm s)]. kd: [mm^2 s/mm]. Each a number or an
+            array of one value per batch member (a whole swarm of gain sets in one object).
+        derivative_filter: tf [s].
+        anti_windup: ``"clamping"``, ``"back-calculation"`` or ``"none"``.
+        tracking_time: Tt [s] of back-calculation (default: dt * 10).
+        dt: control period [s] (else taken from the env by ``attach``).
+    """
+
+    def __init__(self, kp: float | np.ndarray, ki: float | np.ndarray = 0.0, kd: float | np.ndarray = 0.0, *,
+                 derivative_filter: float = 0.005, anti_windup: str = "clamping",
+                 tracking_time: float | None = None, dt: float | None = None, output_limit: float = 6.28) -> None:
+        super().__init__(dt=dt, output_limit=output_limit)
+        self.kp = gains_array("kp", kp, "mm^2/mm")
+        self.ki = gains_array("ki", ki, "mm^2/(mm s)")
+        self.kd = gains_array("kd", kd, "mm^2 s/mm")
+        sizes = {g.size for g in (self.kp, self.ki, self.kd)} - {1}
+        if len(sizes) > 1:
+            raise ValueError(f"kp, ki, kd have {self.kp.size}, {self.ki.size}, {self.kd.size} values: "
+                             "give one value or the same number per batch member")
+        self.size = sizes.pop() if sizes else 1
+        if not (derivative_filter >= 0 and np.isfinite(derivative_filter)):
+            raise ValueError(f"derivative_filter = {derivative_filter!r} s must be >= 0")
+        if anti_windup not in ("clamping", "back-calculation", "none"):
+            raise ValueError(f"anti_windup = {anti_windup!r}; allowed: 'clamping', 'back-calculation', 'none'")
+        if tracking_time is not None and not (tracking_time > 0 and np.isfinite(tracking_time)):
+            raise ValueError(f"tracking_time = {tracking_time!r} s must be positive")
+        self.derivative_filter = float(derivative_filter)
+        self.anti_windup = anti_windup
+        self.tracking_time = tracking_time
+
+    @classmethod
+    def paper_table2(cls, **kwargs) -> "PID":
+        """The paper's Table 2 gains: P 6.490, I 5.653, D 0.2146 (mm -> mm^2)."""
+        return cls(**TABLE2_GAINS, **kwargs)
+
+    def __repr__(self) -> str:
+        def show(g):
+            return float(g[0]) if g.size == 1 else f"<{g.size} values>"
+        return (f"PID(kp={show(self.kp)}, ki={show(self.ki)}, kd={show(self.kd)}, "
+                f"derivative_filter={self.derivative_filter}, anti_windup={self.anti_windup!r})")
+
+    # ------------------------------------------------------------------ memory
+    def _allocate(self, n: int) -> None:
+        if self.size not in (1, n):
+            raise ValueError(f"this PID holds {self.size} gain sets but the batch has {n} observations")
+        self.integral = np.zeros(n)  # mm^2
+        self.derivative = np.zeros(n)  # mm^2
+        self.last_error = np.zeros(n)  # mm
+        self.fresh = np.ones(n, dtype=bool)
+
+    def _reset_members(self, mask: np.ndarray) -> None:
+        self.integral[mask] = 0.0
+        self.derivative[mask] = 0.0
+        self.fresh[mask] = True
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        dt, tf = self.dt, self.derivative_filter
+        e = self._si(obs, "error") * 1e3  # mm
+        previous = np.where(self.fresh, e, self.last_error)
+        self.fresh[:] = False
+        self.derivative = (tf * self.derivative + self.kd * (e - previous)) / (tf + dt)
+        u = self.kp * e + self.integral + self.derivative
+        limit = self.output_limit
+        u_sat = np.clip(u, -limit, limit)
+        step = self.ki * dt * e
+        if self.anti_windup == "clamping":
+            winding = (u != u_sat) & (np.sign(e) == np.sign(u))
+            step = np.where(winding, 0.0, step)
+        elif self.anti_windup == "back-calculation":
+            tt = self.tracking_time if self.tracking_time is not None else 10.0 * dt
+            step = step + dt / tt * (u_sat - u)
+        self.integral = self.integral + step
+        self.last_error = e
+        return u

@@ -1,0 +1,147 @@
+"""Sliding-mode control of the third-order muscle-valve plant on a nominal model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from controllers.base import Policy
+from pam_gym.params import PAMParams
+
+__all__ = ["SMC"]
+
+
+class SMC(Policy):
+    r"""Sliding-mode controller with model-based equivalent control (Shen's scheme).
+
+    With ``e = x - r`` the plant is third order from the valve flow to the
+    position. From the measured position x, the velocity estimate v and the
+    measured pressure P, on the nominal model (``params``):
+
+    * acceleration from the force law:
+      ``a = (A(x)(P - Patm) - M g - c v - F_c tanh(v / v_c)) / M``;
+    * sliding surface (``lam`` [1/s]), without / with the integral term
+      (``integral=True``, sigma = int e dt, anti-windup while saturated)::
+
+          s = (a - r'') + 2 lam (v - r') + lam^2 e
+          s = (a - r'') + 3 lam (v - r') + 3 lam^2 e + lam^3 sigma
+
+    * jerk of the model, ``x''' = f + g mdot`` with
+      ``f = (A'(x) v (P - Patm) - A(x) a_V P A(x) v / V(x) - c a) / M`` and
+      ``g = A(x) R T a_in / (V(x) M)``;
+    * reaching law ``s' = -eta s - K sat(s / phi)`` (rate ``eta`` [1/s],
+      boundary layer ``phi`` [m/s^2], gain ``K`` [m/s^3]) gives the mass flow needed::
+
+          mdot = (r''' - k1 (a - r'') - k2 (v - r') - k3 e - eta s - K sat(s / phi) - f) / g
+
+      The linear part keeps a model error from pinning ``s`` at the edge of
+      the boundary layer, so that the integral term removes the steady error
+      that a wrong mass leaves (the acceleration from the force law is then biased);
+
+      (k1, k2, k3 the surface's coefficients; r''' is the difference of the
+      observed reference acceleration);
+    * the valve opening that delivers mdot through the orifice law: filling,
+      ``A_v = mdot / psi(Ps, P)``; venting, ``A_v = mdot / psi(P, Patm)``
+      (0 where the port cannot deliver that sign of flow); a dead band of the
+      nominal valve is inverted; the result is saturated to +-A_max.
+
+    Args:
+        params: the nominal model (``PAMParams``), which may differ from the plant.
+        lam: surface bandwidth [1/s]. gain: K [m/s^3]. boundary_layer: phi [m/s^2].
+        reaching_rate: eta [1/s] (default: lam).
+        integral: add the integral term.
+    """
+
+    def __init__(self, params: PAMParams | None = None, lam: float = 30.0, gain: float = 5.0,
+                 boundary_layer: float = 2.0, reaching_rate: float | None = None, integral: bool = True,
+                 dt: float | None = None) -> None:
+        params = PAMParams() if params is None else params
+        if not isinstance(params, PAMParams):
+            raise TypeError(f"params must be a pam_gym.PAMParams (the nominal model), got {params!r}")
+        super().__init__(dt=dt, output_limit=params.max_valve_area * 1e6)
+        reaching_rate = lam if reaching_rate is None else reaching_rate
+        for name, value, unit in (("lam", lam, "1/s"), ("gain", gain, "m/s^3"),
+                                  ("boundary_layer", boundary_layer, "m/s^2"), ("reaching_rate", reaching_rate, "1/s")):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} = {value!r} {unit} is outside the allowed range (0, inf)")
+        self.params = params
+        self.lam, self.gain, self.boundary_layer = float(lam), float(gain), float(boundary_layer)
+        self.reaching_rate = float(reaching_rate)
+        self.integral = bool(integral)
+        if self.integral:
+            self.coefficients = (3.0 * lam, 3.0 * lam**2, lam**3)
+        else:
+            self.coefficients = (2.0 * lam, lam**2, 0.0)
+        g = params.gamma
+        rt = params.gas_constant * params.temperature
+        self._rt = rt
+        self._choked = params.discharge_coefficient * math.sqrt(g / rt * (2 / (g + 1)) ** ((g + 1) / (g - 1)))
+        self._sub = params.discharge_coefficient * math.sqrt(2 * g / (rt * (g - 1)))
+        self._k = 1.0 / (4.0 * math.pi * params.turns**2)
+
+    def __repr__(self) -> str:
+        return (f"SMC(lam={self.lam}, gain={self.gain}, boundary_layer={self.boundary_layer}, "
+                f"reaching_rate={self.reaching_rate}, "
+                f"integral={self.integral}, mass={self.params.mass})")
+
+    # ------------------------------------------------------------------ memory
+    def _allocate(self, n: int) -> None:
+        self.sigma = np.zeros(n)  # m s
+        self.last_ref_accel = np.zeros(n)
+        self.fresh = np.ones(n, dtype=bool)
+
+    def _reset_members(self, mask: np.ndarray) -> None:
+        self.sigma[mask] = 0.0
+        self.fresh[mask] = True
+
+    # ------------------------------------------------------------------- model
+    def _psi(self, pu: np.ndarray, pd: np.ndarray) -> np.ndarray:
+        """Orifice mass flux per unit area [kg/(s m^2)], pu >= pd."""
+        g, cr = self.params.gamma, self.params.critical_ratio
+        r = np.clip(pd / pu, 0.0, 1.0)
+        sub = self._sub * pu * np.sqrt(np.maximum(r ** (2 / g) - r ** ((g + 1) / g), 0.0))
+        return np.where(r <= cr, self._choked * pu, sub)
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        p = self.params
+        a_in, _, a_v = p.exponents
+        x = self._si(obs, "position")
+        v = self._si(obs, "velocity")
+        pressure = self._si(obs, "pressure") + p.atmospheric_pressure
+        r, dr, ddr = (self._si(obs, n) for n in ("reference", "reference_velocity", "reference_acceleration"))
+        dddr = np.where(self.fresh, 0.0, (ddr - self.last_ref_accel) / self.dt)
+        self.last_ref_accel = ddr
+        self.fresh[:] = False
+
+        length = p.rest_length - x
+        area = (3.0 * length**2 - p.thread_length**2) * self._k
+        darea = -6.0 * length * self._k
+        volume = length * (p.thread_length**2 - length**2) * self._k
+        friction = p.damping * v + p.coulomb_friction * np.tanh(v / p.coulomb_velocity)
+        accel = (area * (pressure - p.atmospheric_pressure) - p.mass * p.gravity - friction) / p.mass
+        e, de, dde = x - r, v - dr, accel - ddr
+        k1, k2, k3 = self.coefficients
+        s = dde + k1 * de + k2 * e + k3 * self.sigma
+        f = (darea * v * (pressure - p.atmospheric_pressure) - area * a_v * pressure * area * v / volume
+             - p.damping * accel) / p.mass
+        g = area * self._rt * a_in / (volume * p.mass)
+        jerk = (dddr - k1 * dde - k2 * de - k3 * e - self.reaching_rate * s
+                - self.gain * np.clip(s / self.boundary_layer, -1.0, 1.0))
+        mdot = (jerk - f) / g
+
+        fill_flux = self._psi(np.full_like(pressure, p.supply_pressure), np.minimum(pressure, p.supply_pressure))
+        vent_flux = self._psi(np.maximum(pressure, p.atmospheric_pressure), np.full_like(pressure, p.atmospheric_pressure))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            opening = np.where(mdot >= 0.0,
+                               np.where(pressure < p.supply_pressure, mdot / fill_flux, 0.0),
+                               np.where(pressure > p.atmospheric_pressure, mdot / vent_flux, 0.0))
+        a_max = p.max_valve_area
+        if p.valve_deadband > 0:  # invert the nominal dead band
+            d = p.valve_deadband * a_max
+            opening = np.where(opening != 0.0, np.sign(opening) * (np.abs(opening) * (a_max - d) / a_max + d), 0.0)
+        opening = np.clip(np.nan_to_num(opening), -a_max, a_max)
+        if self.integral:  # integrate unless saturated and the error pushes further
+            saturated = np.abs(opening) >= a_max
+            self.sigma = np.where(saturated & (np.sign(e) == -np.sign(opening)), self.sigma, self.sigma + e * self.dt)
+        return opening * 1e6

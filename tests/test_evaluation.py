@@ -1,0 +1,112 @@
+"""The harness: batch = scalar, metrics reproducible from the trajectory, tables, SB3 models as policies."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from controllers import PID, SMC
+from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
+from pam_gym.evaluation import ResultsTable, Scenario, evaluate, run_scenarios
+from pam_gym.references import Step
+
+SCENARIOS = [
+    Scenario("sine", "sine", duration=4.0),
+    Scenario("sine heavy noisy", "sine", params=PAMParams(mass=6.5, position_noise=1e-5, pressure_noise=300.0),
+             duration=4.0, seed=3),
+    Scenario("step lagged", Step(final=0.04, time=0.5), params=PAMParams(valve_time_constant=0.003,
+                                                                          valve_deadband=0.03), duration=4.0),
+]
+
+
+@pytest.mark.parametrize("policy", [PID(2.0, 1.0, 0.05), SMC(PAMParams())], ids=["pid", "smc"])
+def test_batched_scenarios_equal_one_by_one(policy):
+    batched, rb = run_scenarios(policy, SCENARIOS, name="p")
+    single, rs = run_scenarios(policy, SCENARIOS, name="p", batch=False)
+    for s in SCENARIOS:
+        for key in ("position", "pressure", "action_applied"):
+            np.testing.assert_allclose(rb[s.name].trajectory[key], rs[s.name].trajectory[key], rtol=1e-9, atol=1e-12)
+        for key, value in rs[s.name].metrics.items():
+            assert rb[s.name].metrics[key] == pytest.approx(value, rel=1e-9, abs=1e-12, nan_ok=True), key
+    assert len(batched.rows) == len(single.rows) == 3
+
+
+def test_metrics_are_reproducible_from_the_recorded_trajectory():
+    _, results = run_scenarios(PID(2.0, 1.0, 0.05), [Scenario("sine", "sine", duration=3.0, warmup=0.5)])
+    r = results["sine"]
+    tr = r.trajectory
+    t, e = tr["t"], (tr["reference"] - tr["position"]) * 1e3  # mm
+    keep = t >= 0.5
+    tk, ek = t[keep], e[keep]
+
+    def trap(y, x):
+        return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(x)))
+
+    assert r.metrics["iae"] == pytest.approx(trap(np.abs(ek), tk), rel=1e-9)
+    assert r.metrics["ise"] == pytest.approx(trap(ek**2, tk), rel=1e-9)
+    assert r.metrics["itae"] == pytest.approx(trap(tk * np.abs(ek), tk), rel=1e-9)
+    assert r.metrics["max_error_mm"] == pytest.approx(np.max(np.abs(ek)), rel=1e-12)
+    assert r.metrics["rms_error_mm"] == pytest.approx(np.sqrt(trap(ek**2, tk) / 2.5), rel=1e-9)
+    assert r.metrics["max_error_percent_stroke"] == pytest.approx(r.metrics["max_error_mm"] / 100 * 100, rel=1e-12)
+    assert tr["t"].shape == tr["position"].shape == tr["action"].shape == (3001,)
+    assert set(tr) == {"t", "reference", "position_measured", "position", "velocity", "pressure", "action",
+                       "action_applied"}
+
+
+def test_step_metrics_on_a_step_reference():
+    scenario = Scenario("step", Step(final=0.05, time=0.5), duration=5.0, settle_band=0.001)
+    _, results = run_scenarios(SMC(PAMParams()), [scenario])
+    m = results["step"].metrics
+    assert 0.0 < m["rise_time"] < 1.0  # 10-90 % of 50 mm; the fastest full-opening rise is about 0.3 s
+    assert m["rise_time"] < m["settling_time"] < 4.5
+    assert m["overshoot_percent"] < 10.0
+
+
+def test_results_table_prints_saves_and_compares(tmp_path):
+    table = ResultsTable()
+    for policy in (PID(2.0, 1.0, 0.05), PID.paper_table2()):
+        t, _ = run_scenarios(policy, SCENARIOS[:1], name="table2" if policy.kp[0] > 5 else "hand")
+        table.extend(t)
+    text = table.format()
+    assert "itae [mm s^2]" in text and "hand" in text and "table2" in text
+    csv_text = table.to_csv(tmp_path / "r.csv")
+    assert csv_text.splitlines()[0].startswith("policy,scenario,itae")
+    loaded = ResultsTable.from_json(table.to_json(tmp_path / "r.json"))
+    assert loaded.rows == ResultsTable.load(tmp_path / "r.json").rows == table.rows
+    assert json.loads((tmp_path / "r.json").read_text())["units"]["itae"] == "mm s^2"
+    ratios = table.relative_to("hand")
+    assert ratios[("hand", "sine")] == 1.0
+    assert ratios[("table2", "sine")] == pytest.approx(table.metric("table2", "sine", "itae")
+                                                       / table.metric("hand", "sine", "itae"))
+
+
+def test_duplicate_scenario_names_are_refused():
+    with pytest.raises(ValueError, match="unique"):
+        run_scenarios(PID(1.0), [Scenario("a"), Scenario("a")])
+
+
+def test_stable_baselines3_model_is_a_policy_as_it_is():
+    from stable_baselines3 import PPO
+
+    torch.set_num_threads(1)
+    env = gym.make("PAMPosition-v0", episode_seconds=0.2)
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    model.learn(64)
+    scalar = evaluate(model, gym.make("PAMPosition-v0", episode_seconds=0.2), seed=1)
+    vector = evaluate(model, PAMPositionVectorEnv(num_envs=3, episode_seconds=0.2), seed=1)
+    assert np.all(np.isfinite(scalar.trajectory["position"])) and scalar.metrics["iae"] >= 0
+    assert vector.trajectory["position"].shape == (3, 201)
+    # deterministic predict: sub-environment 0 of the vector env (seed 1) is the scalar env (seed 1)
+    np.testing.assert_allclose(vector.trajectory["position"][0], scalar.trajectory["position"], rtol=1e-6, atol=1e-9)
+
+
+def test_evaluate_refuses_an_episode_that_ends_early():
+    class Stopper(gym.Wrapper):
+        def step(self, action):
+            obs, r, term, trunc, info = self.env.step(action)
+            return obs, r, True, trunc, info
+
+    with pytest.raises(RuntimeError, match="ended early"):
+        evaluate(PID(1.0), Stopper(PAMPositionEnv(episode_seconds=0.1)), seed=0)
