@@ -9,8 +9,18 @@ from pathlib import Path
 
 def _bench(args: argparse.Namespace) -> int:
     from pam_gym.benchmarking import run
+    from pam_gym.comparison import run_comparison
 
-    run(args.output, quick=args.quick)
+    run(args.output / "throughput.json", quick=args.quick)
+    print()
+    run_comparison(duration=5.0 if args.quick else 20.0, output=args.output / "comparison")
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from pam_gym.comparison import run_comparison
+
+    run_comparison(duration=args.duration, output=args.output)
     return 0
 
 
@@ -42,10 +52,16 @@ def _analyse(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="pam-gym", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    bench = sub.add_parser("bench", help="the main benchmark (today: environment throughput against peers)")
-    bench.add_argument("--output", type=Path, default=Path("results/throughput.json"))
+    bench = sub.add_parser("bench", help="the main benchmark: environment throughput against peers, "
+                                         "then the classical controller comparison")
+    bench.add_argument("--output", type=Path, default=Path("results"), help="folder for the tables")
     bench.add_argument("--quick", action="store_true", help="short runs (smoke test)")
     bench.set_defaults(func=_bench)
+    compare = sub.add_parser("compare", help="PID (hand-tuned, Table 2) and SMC on the paper-style scenarios")
+    compare.add_argument("--duration", type=float, default=20.0, help="seconds per scenario")
+    compare.add_argument("--output", type=Path, default=Path("results/comparison"),
+                         help="path stem for the .csv and .json tables")
+    compare.set_defaults(func=_compare)
     analyse = sub.add_parser("analyse", help="static and dynamic limits of a preset and feasibility of the references")
     analyse.add_argument("--preset", choices=("default", "paper"), default="default")
     analyse.set_defaults(func=_analyse)

@@ -68,8 +68,8 @@ def test_default_start_is_the_papers():
     assert (info["x"], info["v"], info["p"], info["t"]) == (0.0, 0.0, params.atmospheric_pressure, 0.0)
     assert info["contact"] == -1 and info["action_applied"] == 0.0
     assert obs[OBSERVATION.index("position")] == 0.0 and obs[OBSERVATION.index("pressure")] == 0.0
-    assert info["reference"] == pytest.approx(0.005)  # the sine starts at its bottom, 5 % of the stroke
-    assert obs[OBSERVATION.index("error")] == pytest.approx(0.5)  # 5 mm in units of 1 cm
+    assert info["reference"] == pytest.approx(0.0, abs=1e-15)  # the sine starts at its bottom, where the mass rests
+    assert obs[OBSERVATION.index("error")] == pytest.approx(0.0, abs=1e-12)
     assert set(info) >= {"x", "v", "p", "reference", "action_applied", "t"}
 
 

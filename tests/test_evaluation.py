@@ -110,3 +110,12 @@ def test_evaluate_refuses_an_episode_that_ends_early():
 
     with pytest.raises(RuntimeError, match="ended early"):
         evaluate(PID(1.0), Stopper(PAMPositionEnv(episode_seconds=0.1)), seed=0)
+
+
+def test_classical_comparison_runs_every_policy_on_every_scenario(tmp_path, capsys):
+    from pam_gym.comparison import comparison_scenarios, run_comparison
+
+    table = run_comparison(duration=0.5, output=tmp_path / "cmp")
+    assert len(table.rows) == 3 * len(comparison_scenarios())
+    assert (tmp_path / "cmp.csv").exists() and (tmp_path / "cmp.json").exists()
+    assert "PID Table 2" in capsys.readouterr().out

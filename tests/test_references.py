@@ -482,7 +482,7 @@ def test_named_references_scale_with_the_stroke():
     short = PAMParams(stroke=0.05)
     assert named_reference("constant", short).bounds() == (0.025, 0.025)
     lo, hi = named_reference("sine", short).bounds()
-    assert (lo, hi) == (pytest.approx(0.0025), pytest.approx(0.0425))
+    assert (lo, hi) == (pytest.approx(0.0), pytest.approx(0.04))
 
 
 def test_unknown_reference_name():
