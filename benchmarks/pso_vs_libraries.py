@@ -12,8 +12,13 @@ the points each optimiser evaluated; every optimum is 0).
 * pyswarms: ``GlobalBestPSO(n_particles=30, options={c1, c2: 1.49618, w: 0.7298})`` with its
   default bound and velocity handling, ``budget // 30`` iterations (it evaluates the swarm
   at the start of each iteration), seeded through ``numpy.random.seed``;
-* nevergrad: ``ng.optimizers.PSO`` (its defaults) on ``ng.p.Array(shape=(10,)).set_bounds``,
-  ``budget`` evaluations, seeded through the parametrization's ``random_state``.
+* nevergrad: ``ng.optimizers.PSO`` (its defaults: a swarm of 40, arctan transform) on
+  ``ng.p.Array(shape=(10,)).set_bounds``, ``budget`` evaluations, seeded through the
+  parametrization's ``random_state``.
+
+Two more rows give context: ``ours-sched``, our PSO with ``inertia=(0.7298, 0.4)`` and
+``max_velocity=0.2`` (options of the same algorithm), and ``ng-ident``, nevergrad's
+``ConfPSO(transform="identity")``, its PSO without the arctan transform.
 
 pyswarms and nevergrad are benchmark-only dependencies (``pip install pyswarms nevergrad``);
 a peer that does not import is skipped with a message.
@@ -96,6 +101,11 @@ def run_ours(rec: Recorder, lower: np.ndarray, upper: np.ndarray, budget: int, s
     minimize(rec, lower, upper, swarm_size=SWARM, iterations=budget // SWARM - 1, seed=seed)
 
 
+def run_ours_scheduled(rec: Recorder, lower: np.ndarray, upper: np.ndarray, budget: int, seed: int) -> None:
+    minimize(rec, lower, upper, swarm_size=SWARM, iterations=budget // SWARM - 1, seed=seed,
+             inertia=(W_CONSTRICTION, 0.4), max_velocity=0.2)
+
+
 def run_pyswarms(rec: Recorder, lower: np.ndarray, upper: np.ndarray, budget: int, seed: int) -> None:
     import pyswarms
 
@@ -106,20 +116,30 @@ def run_pyswarms(rec: Recorder, lower: np.ndarray, upper: np.ndarray, budget: in
     optimizer.optimize(rec, iters=budget // SWARM, verbose=False)
 
 
-def run_nevergrad(rec: Recorder, lower: np.ndarray, upper: np.ndarray, budget: int, seed: int) -> None:
+def run_nevergrad(rec: Recorder, lower: np.ndarray, upper: np.ndarray, budget: int, seed: int,
+                  transform: str = "arctan") -> None:
     import nevergrad as ng
 
     parametrization = ng.p.Array(shape=(lower.size,)).set_bounds(lower, upper)
     parametrization.random_state = np.random.RandomState(seed)
-    optimizer = ng.optimizers.PSO(parametrization=parametrization, budget=budget)
+    family = ng.optimizers.PSO if transform == "arctan" else ng.families.ConfPSO(transform=transform)
+    optimizer = family(parametrization=parametrization, budget=budget)
     optimizer.minimize(lambda x: float(rec(x)[0]))
 
 
-#: name -> (module it needs or None, runner)
+def run_nevergrad_identity(rec: Recorder, lower: np.ndarray, upper: np.ndarray, budget: int, seed: int) -> None:
+    run_nevergrad(rec, lower, upper, budget, seed, transform="identity")
+
+
+#: name -> (module it needs or None, runner). The first three are the comparison; the last
+#: two are context: our PSO with options instead of defaults, and nevergrad's PSO without
+#: its default arctan transform (SPSO-2011-like, asynchronous updates, swarm of 40).
 OPTIMIZERS: dict[str, tuple[str | None, Callable[..., None]]] = {
     "ours": (None, run_ours),
     "pyswarms": ("pyswarms", run_pyswarms),
     "nevergrad": ("nevergrad", run_nevergrad),
+    "ours-sched": (None, run_ours_scheduled),
+    "ng-ident": ("nevergrad", run_nevergrad_identity),
 }
 
 
@@ -157,15 +177,16 @@ def run(seeds: int, budget: int, output: Path | None) -> dict:
         lower, upper = np.full(DIM, lo), np.full(DIM, hi)
         table["results"][fname] = {}
         for oname, runner in runners.items():
-            best, seconds = [], time.perf_counter()
+            best, evaluations, seconds = [], set(), time.perf_counter()
             for seed in range(seeds):
                 rec = Recorder(function)
                 runner(rec, lower, upper, budget, seed)
                 if rec.nfev > budget:
                     raise RuntimeError(f"{oname} used {rec.nfev} evaluations on {fname}, over the budget {budget}")
                 best.append(rec.best)
-            table["results"][fname][oname] = {**summary(best), "seconds": time.perf_counter() - seconds,
-                                              "best": best}
+                evaluations.add(rec.nfev)
+            table["results"][fname][oname] = {**summary(best), "evaluations": sorted(evaluations),
+                                              "seconds": time.perf_counter() - seconds, "best": best}
     table["seconds"] = time.perf_counter() - started
     print(format_table(table))
     if output is not None:
@@ -178,11 +199,11 @@ def run(seeds: int, budget: int, output: Path | None) -> dict:
 def format_table(table: dict) -> str:
     lines = [f"{DIM}-D, swarm {SWARM}, {table['budget']} evaluations, {table['seeds']} seeds: best value reached",
              f"{'function':<11} {'optimiser':<10} {'median':>11} {'q1':>11} {'q3':>11} {'min':>11} {'max':>11} "
-             f"{'s':>7}"]
+             f"{'evals':>6} {'s':>7}"]
     for fname, rows in table["results"].items():
         for oname, r in rows.items():
             lines.append(f"{fname:<11} {oname:<10} {r['median']:>11.4g} {r['q1']:>11.4g} {r['q3']:>11.4g} "
-                         f"{r['min']:>11.4g} {r['max']:>11.4g} {r['seconds']:>7.1f}")
+                         f"{r['min']:>11.4g} {r['max']:>11.4g} {max(r['evaluations']):>6} {r['seconds']:>7.1f}")
     lines.append(f"total {table['seconds']:.1f} s")
     return "\n".join(lines)
 

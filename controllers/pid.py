@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from controllers.base import Policy, gains_array
@@ -10,6 +11,31 @@ __all__ = ["PID", "TABLE2_GAINS"]
 
 #: The paper's Table 2 gains (no units printed; read as error in mm -> opening in mm^2).
 TABLE2_GAINS = {"kp": 6.490, "ki": 5.653, "kd": 0.2146}
+
+_ANTI_WINDUP = {"none": 0, "clamping": 1, "back-calculation": 2}
+
+
+@numba.njit(cache=True, nogil=True)
+def _pid_step(error_mm, kp, ki, kd, dt, tf, limit, mode, tracking_time, integral, derivative, last_error,
+              fresh, out):
+    """One PID sample for every member, in place (compiled: tuning runs it for whole swarms)."""
+    for i in range(error_mm.shape[0]):
+        g = i if kp.shape[0] > 1 else 0
+        e = error_mm[i]
+        previous = e if fresh[i] else last_error[i]
+        fresh[i] = False
+        derivative[i] = (tf * derivative[i] + kd[g] * (e - previous)) / (tf + dt)
+        u = kp[g] * e + integral[i] + derivative[i]
+        u_sat = min(max(u, -limit), limit)
+        step = ki[g] * dt * e
+        if mode == 1:
+            if u != u_sat and (e > 0.0) == (u > 0.0) and e != 0.0:
+                step = 0.0
+        elif mode == 2:
+            step += dt / tracking_time * (u_sat - u)
+        integral[i] += step
+        last_error[i] = e
+        out[i] = u
 
 
 class PID(Policy):
@@ -87,21 +113,10 @@ class PID(Policy):
         self.fresh[mask] = True
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
-        dt, tf = self.dt, self.derivative_filter
         e = self._si(obs, "error") * 1e3  # mm
-        previous = np.where(self.fresh, e, self.last_error)
-        self.fresh[:] = False
-        self.derivative = (tf * self.derivative + self.kd * (e - previous)) / (tf + dt)
-        u = self.kp * e + self.integral + self.derivative
-        limit = self.output_limit
-        u_sat = np.clip(u, -limit, limit)
-        step = self.ki * dt * e
-        if self.anti_windup == "clamping":
-            winding = (u != u_sat) & (np.sign(e) == np.sign(u))
-            step = np.where(winding, 0.0, step)
-        elif self.anti_windup == "back-calculation":
-            tt = self.tracking_time if self.tracking_time is not None else 10.0 * dt
-            step = step + dt / tt * (u_sat - u)
-        self.integral = self.integral + step
-        self.last_error = e
-        return u
+        out = np.empty(e.shape[0])
+        tt = self.tracking_time if self.tracking_time is not None else 10.0 * self.dt
+        _pid_step(e, self.kp, self.ki, self.kd, self.dt, self.derivative_filter, self.output_limit,
+                  _ANTI_WINDUP[self.anti_windup], tt, self.integral, self.derivative, self.last_error,
+                  self.fresh, out)
+        return out

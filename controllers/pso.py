@@ -166,7 +166,7 @@ class PSOState:
 
 
 class ProgressPrinter:
-    """Callback that prints one line every ``every`` iterations (and at the last)::
+    """Callback that prints one line every ``every`` iterations and at the iteration budget::
 
         iter   40/100  best 1.234567e-03  1520 evals/s  left 0:00:01
 
@@ -245,7 +245,8 @@ class _Options:
 
     def natural(self, z: np.ndarray) -> np.ndarray:
         """Natural values (N, D) of scaled positions (N, D), inside [lower, upper]."""
-        x = np.where(self.log, 10.0 ** z, z)
+        x = z.copy()
+        x[:, self.log] = 10.0 ** z[:, self.log]
         return np.clip(x, self.lower, self.upper)
 
     def scaled(self, x: np.ndarray) -> np.ndarray:
@@ -319,10 +320,11 @@ def _bounds(lower: Any, upper: Any, scale: str | Sequence[str]) -> tuple[np.ndar
     for name, arr in (("lower", lo), ("upper", hi)):
         if not np.all(np.isfinite(arr)):
             i = int(np.flatnonzero(~np.isfinite(arr))[0])
-            raise ValueError(f"{name}[{i}] = {arr[i]!r} must be finite")
+            raise ValueError(f"{name}[{i}] = {float(arr[i])!r} must be finite")
     if np.any(lo >= hi):
         i = int(np.flatnonzero(lo >= hi)[0])
-        raise ValueError(f"lower[{i}] = {lo[i]!r} >= upper[{i}] = {hi[i]!r}: each lower bound must be < its upper bound")
+        raise ValueError(f"lower[{i}] = {float(lo[i])!r} >= upper[{i}] = {float(hi[i])!r}: "
+                         "each lower bound must be < its upper bound")
     names = [scale] * lo.size if isinstance(scale, str) else list(scale)
     if len(names) != lo.size:
         raise ValueError(f"scale has {len(names)} entries; expected 1 or D = {lo.size}")
@@ -332,7 +334,7 @@ def _bounds(lower: Any, upper: Any, scale: str | Sequence[str]) -> tuple[np.ndar
     log = np.array([s == "log" for s in names])
     if np.any(log & (lo <= 0)):
         i = int(np.flatnonzero(log & (lo <= 0))[0])
-        raise ValueError(f"lower[{i}] = {lo[i]!r} with scale 'log': a log-scale dimension needs lower > 0")
+        raise ValueError(f"lower[{i}] = {float(lo[i])!r} with scale 'log': a log-scale dimension needs lower > 0")
     return lo, hi, log
 
 
@@ -354,7 +356,7 @@ def _options(lower: Any, upper: Any, *, swarm_size: Any, iterations: Any, seed: 
     vmax = _per_dimension("max_velocity", max_velocity, dim)
     if not np.all(vmax > 0):  # NaN fails too; inf means no clamp
         i = int(np.flatnonzero(~(vmax > 0))[0])
-        raise ValueError(f"max_velocity[{i}] = {vmax[i]!r} is outside the allowed range (0, inf]")
+        raise ValueError(f"max_velocity[{i}] = {float(vmax[i])!r} is outside the allowed range (0, inf]")
     if topology not in ("global", "ring"):
         raise ValueError(f"topology = {topology!r}; allowed: 'global', 'ring'")
     if topology == "ring" and swarm_size < 3:
@@ -368,8 +370,8 @@ def _options(lower: Any, upper: Any, *, swarm_size: Any, iterations: Any, seed: 
         outside = ~((start >= lo) & (start <= hi))  # NaN counts as outside
         if outside.any():
             r, c = (int(i[0]) for i in np.nonzero(outside))
-            raise ValueError(f"initial[{r}, {c}] = {start[r, c]!r} is outside the bounds "
-                             f"[{lo[c]!r}, {hi[c]!r}] of dimension {c}")
+            raise ValueError(f"initial[{r}, {c}] = {float(start[r, c])!r} is outside the bounds "
+                             f"[{float(lo[c])!r}, {float(hi[c])!r}] of dimension {c}")
     if max_evaluations is not None:
         max_evaluations = _integer("max_evaluations", max_evaluations, swarm_size)
     if stall_iterations is not None:
@@ -549,12 +551,18 @@ def _save(path: Path, swarm: _Swarm, opts: _Options) -> None:
         raise
 
 
-def _load(path: Path, opts: _Options) -> _Swarm:
-    """The state in a checkpoint, refused unless written under the same trajectory options."""
+def _read(path: Path) -> dict[str, Any]:
+    """The document of a checkpoint file, checked to be one."""
     with open(path) as fh:
         document = json.load(fh)
-    if document.get("format") != CHECKPOINT_FORMAT or document.get("version") != CHECKPOINT_VERSION:
+    if not isinstance(document, dict) or document.get("format") != CHECKPOINT_FORMAT \
+            or document.get("version") != CHECKPOINT_VERSION:
         raise ValueError(f"{path} is not a version-{CHECKPOINT_VERSION} PSO checkpoint")
+    return document
+
+
+def _restore(document: dict[str, Any], opts: _Options, path: Path) -> _Swarm:
+    """The state in a checkpoint, refused unless written under the same trajectory options."""
     stored, wanted = document["options"], json.loads(json.dumps(opts.trajectory()))
     differ = [key for key in sorted(set(stored) | set(wanted)) if stored.get(key) != wanted.get(key)]
     if differ:
@@ -569,12 +577,6 @@ def _load(path: Path, opts: _Options) -> _Swarm:
                   best_f=_decode(document["personal_best_costs"]),
                   history_best=_decode(history["best"]).tolist(), history_mean=_decode(history["mean"]).tolist(),
                   history_nfev=[int(n) for n in history["nfev"]], rng=rng)
-
-
-def _checkpoint_seed(path: Path) -> int:
-    """The seed a checkpoint was written with."""
-    with open(path) as fh:
-        return int(json.load(fh)["options"]["seed"])
 
 
 # ----------------------------------------------------------------------------- entry point
@@ -651,7 +653,10 @@ def minimize(cost: Cost, lower: Sequence[float] | np.ndarray, upper: Sequence[fl
         resume: True: continue from ``checkpoint`` if that file exists (else
             start afresh); a path: continue from that file (and keep
             checkpointing to it unless ``checkpoint`` names another).
-            Refused if the checkpoint's trajectory options differ from these.
+            Refused if the checkpoint was written with other trajectory options
+            (bounds, scale, swarm size, seed, weights, velocity clamp, topology,
+            initial points; with an inertia schedule, iterations too); the
+            stopping options may change (e.g. more iterations extend a finished run).
 
     Returns:
         :class:`PSOResult`.
@@ -661,16 +666,17 @@ def minimize(cost: Cost, lower: Sequence[float] | np.ndarray, upper: Sequence[fl
             swarm without a finite cost, or a checkpoint written with other options.
     """
     source = _resume_source(checkpoint, resume)
-    if source is not None and seed is None:
-        seed = _checkpoint_seed(source)
+    document = _read(source) if source is not None else None
+    if document is not None and seed is None:
+        seed = document["options"]["seed"]
     opts = _options(lower, upper, swarm_size=swarm_size, iterations=iterations, seed=seed, scale=scale,
                     inertia=inertia, c1=c1, c2=c2, max_velocity=max_velocity, topology=topology, initial=initial,
                     max_evaluations=max_evaluations, stall_iterations=stall_iterations,
                     stall_tolerance=stall_tolerance)
     target = Path(checkpoint) if checkpoint is not None else source
     started = time.perf_counter()
-    if source is not None:
-        swarm = _load(source, opts)
+    if document is not None:
+        swarm = _restore(document, opts, source)
         nfev_at_start, asked = swarm.nfev, False
     else:
         swarm = _initial_swarm(cost, opts)
@@ -688,3 +694,49 @@ def minimize(cost: Cost, lower: Sequence[float] | np.ndarray, upper: Sequence[fl
     return PSOResult(x=swarm.best_x[leader].copy(), cost=float(swarm.best_f[leader]), history=history,
                      nfev=swarm.nfev, nit=swarm.iteration, reason=reason, message=_message(reason, opts),
                      seed=opts.seed)
+
+
+# ----------------------------------------------------------------------------- plotting
+
+
+def plot_convergence(history: PSOHistory | PSOResult, path: str | os.PathLike | None = None, ax: Any = None) -> Any:
+    """Best and swarm-mean cost against iteration (as the paper's Fig. 6); log y when all are positive.
+
+    Args:
+        history: a :class:`PSOHistory` (or a :class:`PSOResult`, whose history is used).
+        path: image file to write (format from the suffix, e.g. ``.png``); drawn
+            with the Agg backend, without pyplot, when no ``ax`` is given.
+        ax: matplotlib Axes to draw on (default: a new figure).
+
+    Returns:
+        The matplotlib Figure.
+    """
+    if isinstance(history, PSOResult):
+        history = history.history
+    if ax is None:
+        if path is None:
+            import matplotlib.pyplot as plt
+
+            fig, ax = plt.subplots(figsize=(6.4, 4.0))
+        else:
+            from matplotlib.backends.backend_agg import FigureCanvasAgg
+            from matplotlib.figure import Figure
+
+            fig = Figure(figsize=(6.4, 4.0))
+            FigureCanvasAgg(fig)
+            ax = fig.add_subplot()
+    else:
+        fig = ax.figure
+    ax.plot(history.iteration, history.best, label="best cost")
+    ax.plot(history.iteration, history.mean, label="swarm mean cost", alpha=0.7)
+    shown = np.concatenate([history.best, history.mean])
+    shown = shown[np.isfinite(shown)]
+    if shown.size and np.all(shown > 0):
+        ax.set_yscale("log")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("cost")
+    ax.legend()
+    ax.grid(True, which="both", alpha=0.3)
+    if path is not None:
+        fig.savefig(path, dpi=150, bbox_inches="tight")
+    return fig

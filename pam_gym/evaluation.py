@@ -115,7 +115,8 @@ def step_metrics(t: np.ndarray, position: np.ndarray, reference: Reference, band
 
 
 def evaluate(policy, env, *, seed: int | list[int] | None = None, options: dict | None = None,
-             warmup: float = 0.0, settle_band: float = 0.001, deterministic: bool = True) -> EvaluationResult:
+             warmup: float = 0.0, settle_band: float = 0.001, deterministic: bool = True,
+             metrics: Sequence[str] | None = None) -> EvaluationResult:
     """Run ``policy`` on ``env`` for one episode (until truncation) and measure it.
 
     Args:
@@ -124,6 +125,8 @@ def evaluate(policy, env, *, seed: int | list[int] | None = None, options: dict 
         seed, options: passed to ``env.reset``.
         warmup: the metrics skip ``[0, warmup)`` [s].
         settle_band: band [m] for the settling time of step and trapezoid references.
+        metrics: compute only these of ``tracking_metrics``' keys (tuning needs one or
+            three of them); default: all, plus the step metrics.
     """
     vector = _is_vector(env)
     base = _base(env)
@@ -134,16 +137,17 @@ def evaluate(policy, env, *, seed: int | list[int] | None = None, options: dict 
     obs, info = env.reset(seed=seed, options=options)
     n = base.num_envs if vector else 1
     steps = base.episode_steps
-    rec = {k: np.empty((n, steps + 1)) for k in TRAJECTORY_KEYS if k != "t"}
+    # time-major while recording (contiguous rows), member-major in the result
+    rec = {k: np.empty((steps + 1, n)) for k in TRAJECTORY_KEYS if k != "t"}
     i_pos = OBSERVATION.index("position")
     pos_scale = OBSERVATION.scales[i_pos]
 
     def record(k, obs, info):
-        rec["reference"][:, k] = info["reference"]
-        rec["position"][:, k] = info["x"]
-        rec["velocity"][:, k] = info["v"]
-        rec["pressure"][:, k] = info["p"]
-        rec["position_measured"][:, k] = np.asarray(obs, dtype=np.float64).reshape(n, -1)[:, i_pos] * pos_scale
+        rec["reference"][k] = info["reference"]
+        rec["position"][k] = info["x"]
+        rec["velocity"][k] = info["v"]
+        rec["pressure"][k] = info["p"]
+        rec["position_measured"][k] = np.reshape(obs, (n, -1))[:, i_pos]
 
     record(0, obs, info)
     episode_start = np.ones(n, dtype=bool)
@@ -152,25 +156,50 @@ def evaluate(policy, env, *, seed: int | list[int] | None = None, options: dict 
         action, state = policy.predict(obs, state=state, episode_start=episode_start if vector else episode_start[0:1],
                                        deterministic=deterministic)
         episode_start[:] = False
-        rec["action"][:, k] = np.asarray(action, dtype=np.float64).reshape(n)
+        rec["action"][k] = np.reshape(action, n)
         obs, _, terminated, truncated, info = env.step(action)
-        rec["action_applied"][:, k] = info["action_applied"]
+        rec["action_applied"][k] = info["action_applied"]
         record(k + 1, obs, info)
-        if np.any(terminated) or (np.any(truncated) and k + 1 < steps):
+        if k + 1 < steps and (np.any(terminated) or np.any(truncated)):
             raise RuntimeError(f"the episode ended early at step {k + 1} of {steps}; "
                                "evaluate expects episodes that run until truncation")
-    rec["action"][:, steps] = rec["action"][:, steps - 1]
-    rec["action_applied"][:, steps] = rec["action_applied"][:, steps - 1]
+    rec["action"][steps] = rec["action"][steps - 1]
+    rec["action_applied"][steps] = rec["action_applied"][steps - 1]
+    rec["position_measured"] *= pos_scale
     t = np.arange(steps + 1) * base.dt
-    trajectory = {"t": t, **{k: (v if vector else v[0]) for k, v in rec.items()}}
+    trajectory = {"t": t, **{k: (np.ascontiguousarray(v.T) if vector else v[:, 0].copy()) for k, v in rec.items()}}
     a_max = base.params.max_valve_area * 1e6  # the valve's limit as the plant saturates to it
     stroke = base.params.stroke
     error = trajectory["reference"] - trajectory["position"]
+    if metrics is not None:
+        return EvaluationResult(metrics=_some_metrics(metrics, t, error, trajectory["action_applied"], a_max,
+                                                      stroke, warmup), trajectory=trajectory)
     result = M.tracking_metrics(t, error, trajectory["action_applied"], a_max, stroke, start=warmup)
     references = base.sim.references if vector else [base.reference]
     if len({id(r) for r in references}) == 1:
         result.update(step_metrics(t, trajectory["position"], references[0], settle_band))
     return EvaluationResult(metrics=result, trajectory=trajectory)
+
+
+def _some_metrics(names, t, error, action, a_max, stroke, warmup) -> dict[str, Any]:
+    """The named metrics alone, each exactly as ``tracking_metrics`` computes it."""
+    error_metrics = {"itae": M.itae, "ise": M.ise, "iae": M.iae, "rms_error_mm": M.rms_error_mm,
+                     "max_error_mm": M.max_error_mm}
+    out: dict[str, Any] = {}
+    keep = t >= t[0] + warmup - 1e-12
+    for name in names:
+        if name in error_metrics:
+            out[name] = error_metrics[name](t, error, start=warmup)
+        elif name == "saturation_fraction":
+            out[name] = M.saturation_fraction(action[..., keep], a_max)
+        elif name == "action_variation_per_second":
+            out[name] = M.action_variation_per_second(t[keep], action[..., keep])
+        elif name == "rms_action":
+            out[name] = M.rms_action(action[..., keep])
+        else:
+            raise ValueError(f"metric {name!r} cannot be computed alone; choose from "
+                             f"{sorted(error_metrics) + ['saturation_fraction', 'action_variation_per_second', 'rms_action']}")
+    return out
 
 
 # ------------------------------------------------------------------- tables

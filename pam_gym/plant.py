@@ -351,7 +351,7 @@ def advance_parallel(state, contact, params, command, h, n_substeps):
             _physics_step(state, contact, params[i], command[i], h, i)
 
 
-PARALLEL_MIN_PLANTS = 256  # below this, thread start-up costs more than it saves
+PARALLEL_MIN_PLANTS = 256  # below this, thread start-up costs more than it saves (measured)
 
 
 def advance_any(state, contact, params, command, h, n_substeps):

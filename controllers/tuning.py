@@ -1,0 +1,224 @@
+"""Controller tuning by particle swarm on the evaluation harness (the paper's Section 4).
+
+A :class:`TuningProblem` says which controller parameters to tune (names,
+bounds, scale), how to build one batched policy from a whole swarm of
+parameter vectors, and on which scenarios to judge it. Its cost evaluates
+every particle on every scenario in ONE rollout of the native vector
+environment (N = particles x scenarios members) through
+:func:`pam_gym.evaluation.evaluate`, and averages over the scenarios:
+
+    cost = mean_scenarios( objective + saturation_weight * saturation_fraction
+                           + chattering_weight * action_variation_per_second )
+
+with the objective ITAE [mm s^2] by default, as in the paper. Any controller
+whose parameters are a vector fits: give a ``factory`` that maps an array of
+shape (K, D) to a policy holding K parameter sets (the PID does this with its
+per-member gains).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from controllers import pso
+from controllers.pid import PID
+from pam_gym.evaluation import Scenario, evaluate
+from pam_gym.params import PAMParams
+
+__all__ = ["TuningProblem", "TuningResult", "default_scenarios", "pid_problem", "tune", "tune_pid",
+           "save_tuned", "load_tuned"]
+
+
+def default_scenarios(duration: float = 20.0) -> list[Scenario]:
+    """The paper-style sine (0 to 80 mm at 0.05 Hz) on masses of 3, 5 and 7 kg."""
+    return [Scenario(f"sine {m:g} kg", "sine", PAMParams(mass=m), duration=duration) for m in (3.0, 5.0, 7.0)]
+
+
+@dataclass
+class TuningProblem:
+    """What to tune and how to judge it.
+
+    Args:
+        name: the controller's name (stored with the result).
+        factory: (K, D) parameters -> a policy holding K parameter sets.
+        names: the D parameter names. lower, upper: bounds (D,). scale: "linear"/"log" per dimension.
+        scenarios: evaluation scenarios (one control period and duration for all).
+        objective: a metric of ``pam_gym.metrics.tracking_metrics`` (default "itae").
+        saturation_weight, chattering_weight: penalty weights (cost units per unit of
+            saturation fraction, and per mm^2/s of action variation).
+    """
+
+    name: str
+    factory: Callable[[np.ndarray], Any]
+    names: tuple[str, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    scenarios: list[Scenario] = field(default_factory=default_scenarios)
+    scale: tuple[str, ...] | str = "linear"
+    objective: str = "itae"
+    saturation_weight: float = 0.0
+    chattering_weight: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.lower = np.asarray(self.lower, dtype=float)
+        self.upper = np.asarray(self.upper, dtype=float)
+        if self.lower.shape != (len(self.names),) or self.upper.shape != (len(self.names),):
+            raise ValueError(f"lower {self.lower.shape} and upper {self.upper.shape} must have one bound per "
+                             f"parameter {self.names}")
+        if not self.scenarios:
+            raise ValueError("a tuning problem needs at least one scenario")
+        timing = {(s.dt, s.duration) for s in self.scenarios}
+        if len(timing) != 1:
+            raise ValueError(f"all tuning scenarios must share dt and duration (one batched rollout), got {timing}")
+        for name, w in (("saturation_weight", self.saturation_weight), ("chattering_weight", self.chattering_weight)):
+            if not (math.isfinite(w) and w >= 0):
+                raise ValueError(f"{name} = {w!r} must be >= 0")
+
+    def cost_function(self) -> "SwarmCost":
+        return SwarmCost(self)
+
+
+class SwarmCost:
+    """The batched cost of a problem: (K, D) parameters -> (K,) costs, one rollout per call.
+
+    Attributes: ``evaluations`` (particles evaluated), ``plant_steps`` (member-steps simulated).
+    """
+
+    def __init__(self, problem: TuningProblem) -> None:
+        from pam_gym.envs import PAMPositionVectorEnv
+
+        self.problem = problem
+        self._env_cls = PAMPositionVectorEnv
+        self._env = None
+        self._size = 0
+        self.evaluations = 0
+        self.plant_steps = 0
+
+    def _env_for(self, k: int):
+        s = self.problem.scenarios
+        if self._env is None or self._size != k:
+            params = [sc.params for _ in range(k) for sc in s]
+            self._env = self._env_cls(num_envs=k * len(s), params=params, dt=s[0].dt,
+                                      episode_seconds=s[0].duration, reference="constant")
+            self._size = k
+        return self._env
+
+    def metrics(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """Metrics of every (particle, scenario): arrays of shape (K, S)."""
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        k, scen = x.shape[0], self.problem.scenarios
+        env = self._env_for(k)
+        policy = self.problem.factory(np.repeat(x, len(scen), axis=0))
+        options = {"per_env": [sc.reset_options() for _ in range(k) for sc in scen]}
+        seeds = [sc.seed for _ in range(k) for sc in scen]
+        warmup = scen[0].warmup
+        p = self.problem
+        names = [p.objective] + [name for name, w in (("saturation_fraction", p.saturation_weight),
+                                                      ("action_variation_per_second", p.chattering_weight)) if w > 0]
+        result = evaluate(policy, env, seed=seeds, options=options, warmup=warmup, metrics=names)
+        self.evaluations += k
+        self.plant_steps += env.num_envs * env.episode_steps
+        return {key: np.asarray(v).reshape(k, len(scen)) for key, v in result.metrics.items() if np.ndim(v) == 1}
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        m = self.metrics(x)
+        p = self.problem
+        per_scenario = m[p.objective]
+        if p.saturation_weight > 0:
+            per_scenario = per_scenario + p.saturation_weight * m["saturation_fraction"]
+        if p.chattering_weight > 0:
+            per_scenario = per_scenario + p.chattering_weight * m["action_variation_per_second"]
+        return np.mean(per_scenario, axis=1)
+
+
+def _pid_factory(x: np.ndarray) -> PID:
+    return PID(kp=x[:, 0], ki=x[:, 1], kd=x[:, 2])
+
+
+def pid_problem(scenarios: Sequence[Scenario] | None = None, lower=(0.1, 0.0, 0.0), upper=(20.0, 20.0, 1.0),
+                **kwargs) -> TuningProblem:
+    """The paper's "optimal PID": kp [mm^2/mm], ki [mm^2/(mm s)], kd [mm^2 s/mm] by ITAE."""
+    return TuningProblem("PID", _pid_factory, ("kp", "ki", "kd"), np.array(lower), np.array(upper),
+                         scenarios=list(scenarios) if scenarios is not None else default_scenarios(), **kwargs)
+
+
+@dataclass
+class TuningResult:
+    """Tuned parameters with what they came from."""
+
+    controller: str
+    parameters: dict[str, float]
+    cost: float
+    objective: str
+    scenarios: list[dict[str, Any]]
+    seed: int | None
+    swarm_size: int
+    iterations: int
+    nfev: int
+    seconds: float
+    history_best: list[float]
+    history_mean: list[float]
+
+    def policy(self):
+        """The tuned controller (PID only; other controllers build theirs from ``parameters``)."""
+        if self.controller != "PID":
+            raise ValueError(f"no built-in constructor for {self.controller!r}; use .parameters")
+        return PID(**self.parameters)
+
+
+def _describe(s: Scenario) -> dict[str, Any]:
+    nominal = PAMParams()
+    changed = {f: getattr(s.params, f) for f in s.params.__dataclass_fields__
+               if getattr(s.params, f) != getattr(nominal, f)}
+    return {"name": s.name, "reference": s.reference if isinstance(s.reference, str) else repr(s.reference),
+            "params_changed": changed, "seed": s.seed, "duration": s.duration, "dt": s.dt, "warmup": s.warmup}
+
+
+def tune(problem: TuningProblem, *, swarm_size: int = 30, iterations: int = 50, seed: int | None = 0,
+         progress: bool = False, checkpoint: str | Path | None = None, **pso_options) -> TuningResult:
+    """Minimise the problem's cost with :func:`controllers.pso.minimize`."""
+    cost = problem.cost_function()
+    callback = pso.ProgressPrinter() if progress else None
+    start = time.perf_counter()
+    res = pso.minimize(cost, problem.lower, problem.upper, swarm_size=swarm_size, iterations=iterations,
+                       seed=seed, scale=problem.scale, callback=callback, checkpoint=checkpoint, **pso_options)
+    seconds = time.perf_counter() - start
+    return TuningResult(controller=problem.name, parameters=dict(zip(problem.names, map(float, res.x))),
+                        cost=float(res.cost), objective=problem.objective,
+                        scenarios=[_describe(s) for s in problem.scenarios], seed=seed, swarm_size=swarm_size,
+                        iterations=int(res.nit), nfev=int(res.nfev), seconds=seconds,
+                        history_best=[float(v) for v in res.history.best],
+                        history_mean=[float(v) for v in res.history.mean])
+
+
+def tune_pid(scenarios: Sequence[Scenario] | None = None, *, swarm_size: int = 30, iterations: int = 50,
+             seed: int | None = 0, progress: bool = False, **kwargs) -> TuningResult:
+    """The paper's "optimal PID": PSO on ITAE over ``scenarios`` (default: sine at 3, 5, 7 kg)."""
+    problem_keys = {"lower", "upper", "objective", "saturation_weight", "chattering_weight", "scale"}
+    problem = pid_problem(scenarios, **{k: v for k, v in kwargs.items() if k in problem_keys})
+    return tune(problem, swarm_size=swarm_size, iterations=iterations, seed=seed, progress=progress,
+                **{k: v for k, v in kwargs.items() if k not in problem_keys})
+
+
+def save_tuned(result: TuningResult, path: str | Path) -> None:
+    """Write the tuned parameters and their provenance as JSON (human readable)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"format": "pam-gym tuned parameters", "version": 1, **result.__dict__},
+                               indent=2) + "\n")
+
+
+def load_tuned(path: str | Path) -> TuningResult:
+    """Read what :func:`save_tuned` wrote."""
+    data = json.loads(Path(path).read_text())
+    if data.pop("format", None) != "pam-gym tuned parameters":
+        raise ValueError(f"{path} is not a pam-gym tuned-parameters file")
+    data.pop("version", None)
+    return TuningResult(**data)
