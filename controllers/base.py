@@ -120,6 +120,7 @@ class Policy(ABC):
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
             if starts.any():
                 self._reset_members(np.broadcast_to(starts, (n,)).copy())
-        action = np.clip(self._act(obs), -self.output_limit, self.output_limit)
-        out = action.astype(np.float32)[:, None]
+        action = self._act(obs)
+        out = np.empty((n, 1), dtype=np.float32)  # saturated, in the action space's dtype
+        np.minimum(np.maximum(action, -self.output_limit), self.output_limit, out=out[:, 0], casting="same_kind")
         return (out[0] if single else out), state

@@ -182,10 +182,16 @@ def _describe(s: Scenario) -> dict[str, Any]:
 
 
 def tune(problem: TuningProblem, *, swarm_size: int = 30, iterations: int = 50, seed: int | None = 0,
-         progress: bool = False, checkpoint: str | Path | None = None, **pso_options) -> TuningResult:
-    """Minimise the problem's cost with :func:`controllers.pso.minimize`."""
+         progress: bool | int = False, checkpoint: str | Path | None = None, **pso_options) -> TuningResult:
+    """Minimise the problem's cost with :func:`controllers.pso.minimize`.
+
+    ``progress``: print a line every that many iterations (True: 5). Other keywords go
+    to :func:`controllers.pso.minimize` (``resume``, ``stall_iterations``, ``callback`` ...).
+    """
     cost = problem.cost_function()
-    callback = pso.ProgressPrinter() if progress else None
+    callback = pso_options.pop("callback", None)
+    if progress and callback is None:
+        callback = pso.ProgressPrinter(every=5 if progress is True else int(progress))
     start = time.perf_counter()
     res = pso.minimize(cost, problem.lower, problem.upper, swarm_size=swarm_size, iterations=iterations,
                        seed=seed, scale=problem.scale, callback=callback, checkpoint=checkpoint, **pso_options)

@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
+
 
 def _bench(args: argparse.Namespace) -> int:
     from pam_gym.benchmarking import run
@@ -49,6 +51,37 @@ def _analyse(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tune(args: argparse.Namespace) -> int:
+    import torch
+
+    from controllers import PID, pso
+    from controllers.tuning import default_scenarios, save_tuned, tune_pid
+    from pam_gym.comparison import HAND_TUNED_PID
+    from pam_gym.evaluation import ResultsTable, run_scenarios
+
+    torch.set_num_threads(1)
+    scenarios = default_scenarios(args.duration)
+    print(f"PSO tuning of the PID by ITAE: {args.swarm} particles x {args.iterations} iterations on "
+          f"{len(scenarios)} scenarios of {args.duration:g} s ({', '.join(s.name for s in scenarios)})")
+    result = tune_pid(scenarios, swarm_size=args.swarm, iterations=args.iterations, seed=args.seed,
+                      progress=max(1, args.iterations // 10), checkpoint=args.checkpoint,
+                      resume=args.checkpoint is not None and args.checkpoint.exists())
+    gains = ", ".join(f"{k} = {v:.4g}" for k, v in result.parameters.items())
+    print(f"tuned in {result.seconds:.1f} s ({result.nfev} evaluations): {gains}; mean ITAE {result.cost:.4g} mm s^2")
+    save_tuned(result, args.output)
+    print(f"saved {args.output}")
+    if args.plot is not None:
+        history = pso.PSOHistory(iteration=np.arange(len(result.history_best)), best=np.array(result.history_best),
+                                 mean=np.array(result.history_mean), nfev=np.arange(len(result.history_best)))
+        pso.plot_convergence(history, path=args.plot)
+        print(f"saved {args.plot}")
+    table = ResultsTable()
+    for name, policy in (("PID PSO-tuned", PID(**result.parameters)), ("PID hand-tuned", PID(**HAND_TUNED_PID))):
+        table.extend(run_scenarios(policy, scenarios, name=name)[0])
+    print(table.format(("itae", "iae", "rms_error_mm", "max_error_mm", "saturation_fraction")))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="pam-gym", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -62,6 +95,16 @@ def main(argv: list[str] | None = None) -> int:
     compare.add_argument("--output", type=Path, default=Path("results/comparison"),
                          help="path stem for the .csv and .json tables")
     compare.set_defaults(func=_compare)
+    tune = sub.add_parser("tune", help="PSO-tune the PID by ITAE (the paper's optimal PID)")
+    tune.add_argument("--swarm", type=int, default=30, help="particles")
+    tune.add_argument("--iterations", type=int, default=50)
+    tune.add_argument("--seed", type=int, default=0)
+    tune.add_argument("--duration", type=float, default=20.0, help="seconds per scenario")
+    tune.add_argument("--output", type=Path, default=Path("results/tuned_pid.json"))
+    tune.add_argument("--plot", type=Path, default=Path("results/tuning_convergence.png"))
+    tune.add_argument("--checkpoint", type=Path, default=None,
+                      help="checkpoint file: written every iteration, resumed from when it exists")
+    tune.set_defaults(func=_tune)
     analyse = sub.add_parser("analyse", help="static and dynamic limits of a preset and feasibility of the references")
     analyse.add_argument("--preset", choices=("default", "paper"), default="default")
     analyse.set_defaults(func=_analyse)

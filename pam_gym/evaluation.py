@@ -150,12 +150,12 @@ def evaluate(policy, env, *, seed: int | list[int] | None = None, options: dict 
         rec["position_measured"][k] = np.reshape(obs, (n, -1))[:, i_pos]
 
     record(0, obs, info)
-    episode_start = np.ones(n, dtype=bool)
+    # SB3's convention: True where an episode starts (here only at the first step; None afterwards)
+    episode_start: np.ndarray | None = np.ones(n, dtype=bool)
     state = None
     for k in range(steps):
-        action, state = policy.predict(obs, state=state, episode_start=episode_start if vector else episode_start[0:1],
-                                       deterministic=deterministic)
-        episode_start[:] = False
+        action, state = policy.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
+        episode_start = None
         rec["action"][k] = np.reshape(action, n)
         obs, _, terminated, truncated, info = env.step(action)
         rec["action_applied"][k] = info["action_applied"]
@@ -167,7 +167,7 @@ def evaluate(policy, env, *, seed: int | list[int] | None = None, options: dict 
     rec["action_applied"][steps] = rec["action_applied"][steps - 1]
     rec["position_measured"] *= pos_scale
     t = np.arange(steps + 1) * base.dt
-    trajectory = {"t": t, **{k: (np.ascontiguousarray(v.T) if vector else v[:, 0].copy()) for k, v in rec.items()}}
+    trajectory = {"t": t, **{k: (v.T if vector else v[:, 0]) for k, v in rec.items()}}
     a_max = base.params.max_valve_area * 1e6  # the valve's limit as the plant saturates to it
     stroke = base.params.stroke
     error = trajectory["reference"] - trajectory["position"]

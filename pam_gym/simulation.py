@@ -204,6 +204,7 @@ class Simulation:
         self.references: list[Reference] = [None] * self.num_members  # type: ignore[list-item]
         self._plan: list[tuple[np.ndarray, Reference, bool]] | None = None
         self._synchronous: bool | None = None
+        self._named: dict[tuple[str, float], Reference | RandomReference] = {}
         self.ref = self.io[:, REF:REF_A + 1]  # r [m], dr/dt [m/s], d2r/dt2 [m/s^2]
         self.obs = np.zeros((self.num_members, OBSERVATION.size), dtype=np.float32)
         self.signals = np.zeros((self.num_members, 4))
@@ -261,7 +262,14 @@ class Simulation:
         else:
             x, v, p = 0.0, 0.0, params.atmospheric_pressure
         if "reference" in options:
-            reference = resolve_reference(options["reference"], params)
+            spec = options["reference"]
+            if isinstance(spec, str):  # one object per name and stroke: members share it (one evaluation)
+                key = (spec, params.stroke)
+                if key not in self._named:
+                    self._named[key] = resolve_reference(spec, params)
+                reference = self._named[key]
+            else:
+                reference = resolve_reference(spec, params)
         else:
             reference = self.default_reference
         if isinstance(reference, RandomReference):

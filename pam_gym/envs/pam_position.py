@@ -266,9 +266,8 @@ class PAMPositionVectorEnv(VectorEnv):
 
     def _info(self) -> dict[str, Any]:
         sim = self.sim
-        s = sim.plants.state
-        info = {"x": s[:, 0].copy(), "v": s[:, 1].copy(), "p": s[:, 2].copy(),
-                "reference": sim.ref[:, 0].copy(), "action_applied": sim.applied.copy(),
+        x, v, p = sim.plants.state[:, :3].T.copy()  # one copy, three contiguous rows
+        info = {"x": x, "v": v, "p": p, "reference": sim.ref[:, 0].copy(), "action_applied": sim.applied.copy(),
                 "t": sim.steps * self.dt, "contact": sim.plants.contact.astype(np.int64)}
         for key in list(info):
             info["_" + key] = self._all_true
