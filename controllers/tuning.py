@@ -142,9 +142,9 @@ def _pid_factory(x: np.ndarray) -> PID:
     return PID(kp=x[:, 0], ki=x[:, 1], kd=x[:, 2])
 
 
-def pid_problem(scenarios: Sequence[Scenario] | None = None, lower=(0.1, 0.0, 0.0), upper=(20.0, 20.0, 1.0),
+def pid_problem(scenarios: Sequence[Scenario] | None = None, lower=(0.1, 0.0, 0.0), upper=(20.0, 50.0, 1.0),
                 **kwargs) -> TuningProblem:
-    """The paper's "optimal PID": kp [mm^2/mm], ki [mm^2/(mm s)], kd [mm^2 s/mm] by ITAE."""
+    """The paper's "optimal PID": kp [mm^2/mm], ki [mm^2/(mm s)], kd [mm^2 s/mm] by ITAE (bounds: kp 0.1-20, ki 0-50, kd 0-1)."""
     return TuningProblem("PID", _pid_factory, ("kp", "ki", "kd"), np.array(lower), np.array(upper),
                          scenarios=list(scenarios) if scenarios is not None else default_scenarios(), **kwargs)
 
@@ -165,6 +165,12 @@ class TuningResult:
     seconds: float
     history_best: list[float]
     history_mean: list[float]
+    history_nfev: list[int]
+
+    def history(self) -> pso.PSOHistory:
+        """The convergence record as :class:`controllers.pso.PSOHistory` (for ``plot_convergence``)."""
+        return pso.PSOHistory(iteration=np.arange(len(self.history_best)), best=np.array(self.history_best),
+                              mean=np.array(self.history_mean), nfev=np.array(self.history_nfev))
 
     def policy(self):
         """The tuned controller (PID only; other controllers build theirs from ``parameters``)."""
@@ -201,7 +207,8 @@ def tune(problem: TuningProblem, *, swarm_size: int = 30, iterations: int = 50, 
                         scenarios=[_describe(s) for s in problem.scenarios], seed=seed, swarm_size=swarm_size,
                         iterations=int(res.nit), nfev=int(res.nfev), seconds=seconds,
                         history_best=[float(v) for v in res.history.best],
-                        history_mean=[float(v) for v in res.history.mean])
+                        history_mean=[float(v) for v in res.history.mean],
+                        history_nfev=[int(v) for v in res.history.nfev])
 
 
 def tune_pid(scenarios: Sequence[Scenario] | None = None, *, swarm_size: int = 30, iterations: int = 50,

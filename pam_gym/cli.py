@@ -6,8 +6,6 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 
 def _bench(args: argparse.Namespace) -> int:
     from pam_gym.benchmarking import run
@@ -71,9 +69,7 @@ def _tune(args: argparse.Namespace) -> int:
     save_tuned(result, args.output)
     print(f"saved {args.output}")
     if args.plot is not None:
-        history = pso.PSOHistory(iteration=np.arange(len(result.history_best)), best=np.array(result.history_best),
-                                 mean=np.array(result.history_mean), nfev=np.arange(len(result.history_best)))
-        pso.plot_convergence(history, path=args.plot)
+        pso.plot_convergence(result.history(), path=args.plot)
         print(f"saved {args.plot}")
     table = ResultsTable()
     for name, policy in (("PID PSO-tuned", PID(**result.parameters)), ("PID hand-tuned", PID(**HAND_TUNED_PID))):
