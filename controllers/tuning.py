@@ -142,9 +142,13 @@ def _pid_factory(x: np.ndarray) -> PID:
     return PID(kp=x[:, 0], ki=x[:, 1], kd=x[:, 2])
 
 
-def pid_problem(scenarios: Sequence[Scenario] | None = None, lower=(0.1, 0.0, 0.0), upper=(20.0, 50.0, 1.0),
+def pid_problem(scenarios: Sequence[Scenario] | None = None, lower=(0.1, 0.1, 0.001), upper=(30.0, 300.0, 3.0),
                 **kwargs) -> TuningProblem:
-    """The paper's "optimal PID": kp [mm^2/mm], ki [mm^2/(mm s)], kd [mm^2 s/mm] by ITAE (bounds: kp 0.1-20, ki 0-50, kd 0-1)."""
+    """The paper's "optimal PID": kp [mm^2/mm], ki [mm^2/(mm s)], kd [mm^2 s/mm] by ITAE.
+
+    The bounds span two to three decades each and are searched on a log scale
+    (gains matter by their ratio); ``scale="linear"`` overrides it."""
+    kwargs.setdefault("scale", "log")
     return TuningProblem("PID", _pid_factory, ("kp", "ki", "kd"), np.array(lower), np.array(upper),
                          scenarios=list(scenarios) if scenarios is not None else default_scenarios(), **kwargs)
 
