@@ -16,8 +16,10 @@ setup: $(BIN)/pam-gym
 bench: setup
 	$(BIN)/pam-gym bench
 
+# Tests run the compiled kernels with bounds checking (numba has none by default: an
+# out-of-bounds read returns garbage instead of raising), cached apart from the fast build.
 test: setup
-	$(BIN)/python -m pytest
+	NUMBA_BOUNDSCHECK=1 NUMBA_CACHE_DIR=.numba-cache-test $(BIN)/python -m pytest
 
 clean:
-	rm -rf $(VENV) results
+	rm -rf $(VENV) results .numba-cache-test

@@ -20,14 +20,17 @@ def _pid_step(error_mm, kp, ki, kd, dt, tf, limit, mode, tracking_time, integral
               fresh, out):
     """One PID sample for every member, in place (compiled: tuning runs it for whole swarms)."""
     for i in range(error_mm.shape[0]):
-        g = i if kp.shape[0] > 1 else 0
+        # each gain is one value for all members or one per member
+        p_gain = kp[i if kp.shape[0] > 1 else 0]
+        i_gain = ki[i if ki.shape[0] > 1 else 0]
+        d_gain = kd[i if kd.shape[0] > 1 else 0]
         e = error_mm[i]
         previous = e if fresh[i] else last_error[i]
         fresh[i] = False
-        derivative[i] = (tf * derivative[i] + kd[g] * (e - previous)) / (tf + dt)
-        u = kp[g] * e + integral[i] + derivative[i]
+        derivative[i] = (tf * derivative[i] + d_gain * (e - previous)) / (tf + dt)
+        u = p_gain * e + integral[i] + derivative[i]
         u_sat = min(max(u, -limit), limit)
-        step = ki[g] * dt * e
+        step = i_gain * dt * e
         if mode == 1:
             if u != u_sat and (e > 0.0) == (u > 0.0) and e != 0.0:
                 step = 0.0

@@ -143,3 +143,14 @@ def test_same_policy_object_runs_on_scalar_and_vector_envs():
     np.testing.assert_array_equal(vector.trajectory["position"][0], vector.trajectory["position"][1])
     assert vector.metrics["itae"].shape == (2,)
     assert scalar.metrics["itae"] == pytest.approx(vector.metrics["itae"][0], rel=1e-12)  # summation order
+
+
+def test_pid_gains_broadcast_each_on_its_own():
+    """One kp per member with shared ki and kd equals the per-member scalar PIDs."""
+    errors = obs_with_error([1.0, -2.0, 0.5, 3.0])
+    batched = PID(kp=[1.0, 2.0, 3.0, 4.0], ki=0.5, kd=0.1, dt=1e-2)
+    singles = [PID(kp=k, ki=0.5, kd=0.1, dt=1e-2) for k in (1.0, 2.0, 3.0, 4.0)]
+    for _ in range(5):
+        out = batched.predict(errors)[0][:, 0]
+        expected = [p.predict(errors[i])[0][0] for i, p in enumerate(singles)]
+        np.testing.assert_array_equal(out, np.array(expected, dtype=np.float32))
