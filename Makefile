@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: bench test setup clean
+.PHONY: bench test setup clean clean-cache
 
 $(BIN)/pam-gym: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -21,5 +21,11 @@ bench: setup
 test: setup
 	NUMBA_BOUNDSCHECK=1 NUMBA_CACHE_DIR=.numba-cache-test $(BIN)/python -m pytest
 
-clean:
-	rm -rf $(VENV) results .numba-cache-test
+# numba's cache only sees the file of each compiled function: after editing pam_gym/plant.py,
+# kernels cached from other files (pam_gym/simulation.py) would keep the old plant code.
+clean-cache:
+	find pam_gym controllers -name '*.nbi' -o -name '*.nbc' | xargs rm -f
+	rm -rf .numba-cache-test
+
+clean: clean-cache
+	rm -rf $(VENV) results

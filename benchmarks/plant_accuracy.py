@@ -64,7 +64,8 @@ def main() -> None:
     for name, params in cases.items():
         for dt in (1e-3, 2e-3):
             cmds = open_loop(0, dt)
-            physics_dt = min(dt, 1e-3)  # stiff friction: 2 ms control periods run two 1 ms RK4 steps
+            # stiff friction: the extensions' 2 ms control periods run two 1 ms RK4 steps
+            physics_dt = min(dt, 1e-3) if name == "extensions" else dt
             a = ours(params, cmds, dt, physics_dt)
             b = ReferencePlant(params).simulate(cmds, dt)
             print(f"{name + ' open loop':<34} {dt * 1e3:>7g} {np.max(np.abs(a[:, 0] - b[:, 0])):>13.2e} "

@@ -38,8 +38,8 @@ __all__ = ["PlantBatch", "pack_params", "advance", "advance_parallel", "advance_
 
 # Column layout of a packed parameter row (derived constants precomputed once).
 (M, G, PS, PATM, RT, K_CHOKED, K_SUB, CR, INV_GAMMA, L0, B2, INV_4PIN2, AMAX, STROKE,
- C_VISC, F_C, V_C, TAU, DEADBAND, A_IN, A_OUT, A_V) = range(22)
-N_PARAM_COLUMNS = 22
+ C_VISC, F_C, V_C, TAU, DEADBAND, A_IN, A_OUT, A_V, INV_M, WEIGHT, RT_IN, RT_OUT) = range(26)
+N_PARAM_COLUMNS = 26
 N_STATE = 5
 FREE, LOWER, UPPER = 0, -1, 1
 _MAX_SEGMENTS = 10  # events and kinks handled inside one physics step before giving up locating
@@ -74,10 +74,17 @@ def pack_params(params: PAMParams) -> np.ndarray:
     row[A_IN] = a_in
     row[A_OUT] = a_out
     row[A_V] = a_v
+    row[INV_M] = 1.0 / params.mass
+    row[WEIGHT] = params.mass * params.gravity
+    row[RT_IN] = rt * a_in
+    row[RT_OUT] = rt * a_out
     return row
 
 
-_jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
+# Fast-math without the no-NaN/no-inf assumptions: FMA contraction and reassociation
+# are worth about 15 % here; results stay deterministic and identical between the
+# serial and the threaded kernel (tests/test_physics.py checks both).
+_jit = numba.njit(cache=True, nogil=True, fastmath={"nsz", "arcp", "contract", "reassoc"}, error_model="numpy")
 
 
 @_jit
@@ -126,17 +133,15 @@ def _derivatives(x, v, p, area, q, free):
     a_eff = (3.0 * length * length - q[B2]) * q[INV_4PIN2]
     vol = length * (q[B2] - length * length) * q[INV_4PIN2]
     mdot = _mass_flow(p, area, q)
-    if mdot >= 0.0:
-        dp = q[RT] / vol * q[A_IN] * mdot
-    else:
-        dp = q[RT] / vol * q[A_OUT] * mdot
+    flow_term = (q[RT_IN] if mdot >= 0.0 else q[RT_OUT]) * mdot
+    inv_vol = 1.0 / vol
     if not free:
-        return 0.0, dp, mdot
-    dp -= q[A_V] * p * a_eff * v / vol
-    force = a_eff * (p - q[PATM]) - q[M] * q[G] - q[C_VISC] * v
+        return 0.0, flow_term * inv_vol, mdot
+    dp = (flow_term - q[A_V] * p * a_eff * v) * inv_vol
+    force = a_eff * (p - q[PATM]) - q[WEIGHT] - q[C_VISC] * v
     if q[F_C] > 0.0:
         force -= q[F_C] * math.tanh(v / q[V_C])
-    return force / q[M], dp, mdot
+    return force * q[INV_M], dp, mdot
 
 
 @_jit
@@ -177,7 +182,7 @@ def _net_force(x, p, q):
     """Muscle force minus weight [N] at rest (v = 0) at contraction x."""
     length = q[L0] - x
     a_eff = (3.0 * length * length - q[B2]) * q[INV_4PIN2]
-    return a_eff * (p - q[PATM]) - q[M] * q[G]
+    return a_eff * (p - q[PATM]) - q[WEIGHT]
 
 
 @_jit
@@ -334,7 +339,7 @@ def _physics_step(state, contact, q, u, h, i):
 def advance(state, contact, params, command, h, n_substeps):
     """Advance every plant by ``n_substeps`` RK4 steps of ``h`` seconds, in place.
 
-    state: (N, 5) float64; contact: (N,) int8; params: (N, 22) packed rows;
+    state: (N, 5) float64; contact: (N,) int8; params: (N, 26) packed rows;
     command: (N,) float64 signed valve opening [m^2], held over the whole call.
     """
     for i in range(state.shape[0]):
@@ -342,7 +347,8 @@ def advance(state, contact, params, command, h, n_substeps):
             _physics_step(state, contact, params[i], command[i], h, i)
 
 
-@numba.njit(cache=True, nogil=True, parallel=True, error_model="numpy")
+@numba.njit(cache=True, nogil=True, parallel=True, fastmath={"nsz", "arcp", "contract", "reassoc"},
+            error_model="numpy")
 def advance_parallel(state, contact, params, command, h, n_substeps):
     """:func:`advance` with the plants spread over numba's threads (same results,
     bit for bit: plants are independent)."""
@@ -401,7 +407,7 @@ class PlantBatch:
     Attributes:
         state: (N, 5) float64, columns x [m], v [m/s], P [Pa abs], spool [m^2], air in [kg].
         contact: (N,) int8, -1 lower stop, +1 upper stop, 0 free.
-        rows: (N, 22) packed parameters.
+        rows: (N, 26) packed parameters.
     """
 
     def __init__(self, params: PAMParams | list[PAMParams], num_plants: int | None = None,

@@ -80,8 +80,8 @@ def resolve_reference(reference: str | Reference | RandomReference, params: PAMP
 ACTION, APPLIED, COMMAND, REWARD = range(4)
 # Columns of Simulation.io: sensor noise, sensor memory, reference
 NOISE_X, NOISE_P, MEAS_X, V_EST, LAST_ACTION, REF, REF_V, REF_A = range(8)
-# Entries of Simulation.config
-H, VEL_ALPHA, INV_DT, ERROR_SCALE, CHANGE_WEIGHT, INV_SCALES = range(6)
+# Entries of Simulation.config (SHARED_REF: 1 when row 0 of the reference holds every member's)
+H, VEL_ALPHA, INV_DT, ERROR_SCALE, CHANGE_WEIGHT, SHARED_REF, INV_SCALES = range(7)
 # (packed so that a step is one compiled call of few arguments: numba's dispatch
 # costs about 80 ns an argument, which counts at the scalar env's 10 us a step)
 
@@ -104,7 +104,12 @@ def _sense(signals, io, config, rows, state, obs):
     alpha, inv_dt = config[VEL_ALPHA], config[INV_DT]
     error_scale, change_weight = config[ERROR_SCALE], config[CHANGE_WEIGHT]
     inv_scales = config[INV_SCALES:]
+    shared = config[SHARED_REF] != 0.0
     for i in range(state.shape[0]):
+        if shared and i > 0:
+            io[i, REF] = io[0, REF]
+            io[i, REF_V] = io[0, REF_V]
+            io[i, REF_A] = io[0, REF_A]
         applied = signals[i, APPLIED]
         x_meas = state[i, 0] + io[i, NOISE_X]
         p_meas = state[i, 2] - rows[i, plant.PATM] + io[i, NOISE_P]
@@ -215,7 +220,7 @@ class Simulation:
         self._times = np.zeros(self.num_members)
         self.config = np.concatenate([[self.physics_dt, self.velocity_filter / (self.velocity_filter + self.dt),
                                        1.0 / self.dt, self.reward_model.error_scale,
-                                       self.reward_model.action_change_weight], _INV_SCALES])
+                                       self.reward_model.action_change_weight, 0.0], _INV_SCALES])
 
     # ----------------------------------------------------------------- checks
     @staticmethod
@@ -354,12 +359,11 @@ class Simulation:
             self._plan = self._evaluation_plan()
         if self._synchronous is None:  # members keep their relative timing until the next reset
             self._synchronous = bool(np.all(self.steps == self.steps[0]))
-        if len(self._plan) == 1 and self._plan[0][2] and self._synchronous:
-            # one reference at one time: evaluate once
+        shared = len(self._plan) == 1 and self._plan[0][2] and self._synchronous
+        self.config[SHARED_REF] = 1.0 if shared else 0.0
+        if shared:  # one reference at one time: evaluate once, _sense copies it to every member
             self._times[0] = self.steps.item(0) * self.dt
             self._plan[0][1].evaluate_into(self._times[:1], self.ref[:1])
-            if self.num_members > 1:
-                self.ref[1:] = self.ref[0]
         else:
             np.multiply(self.steps, self.dt, out=self._times)
             for members, ref, _ in self._plan:
