@@ -341,3 +341,12 @@ def test_random_reference_generator_draws_a_new_reference_per_reset():
 def test_version_and_exports():
     assert pam_gym.__version__
     assert {"PAMParams", "PAMPositionEnv", "PAMPositionVectorEnv"} <= set(pam_gym.__all__)
+
+
+def test_human_render_runs_headless(monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # no display here: SDL's offscreen driver
+    env = gym.make("PAMPosition-v0", render_mode="human", episode_seconds=0.1)
+    env.reset(seed=0)
+    for _ in range(100):
+        env.step(np.array([3.0], dtype=np.float32))
+    env.close()
