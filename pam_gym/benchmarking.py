@@ -58,13 +58,10 @@ def vector_steps_per_second(make, num_envs: int, steps: int, sample, seed: int =
 @dataclass
 class ThroughputRow:
     case: str
-    pam_gym: float  # steps/s
+    pam_gym: float  # steps/s, median over the rounds
     peer: str
-    peer_rate: float  # steps/s
-
-    @property
-    def ratio(self) -> float:
-        return self.pam_gym / self.peer_rate
+    peer_rate: float  # steps/s, median over the rounds
+    ratio: float  # median over the rounds of (ours / peer) measured back to back
 
 
 def _make_pam_vec(n: int):
@@ -79,26 +76,41 @@ def _cartpole_actions(rng, n):
     return rng.integers(0, 2, n)
 
 
-def throughput_report(scalar_steps: int = 20000, vector_seconds: float = 0.5, rounds: int = 3,
+def _paired(ours, peer, rounds: int) -> tuple[float, float, float]:
+    """Median rates and median paired ratio; the order alternates so that a slow
+    drift of the machine's speed does not favour either side."""
+    a, b, ratios = [], [], []
+    for r in range(rounds):
+        if r % 2 == 0:
+            x, y = ours(), peer()
+        else:
+            y, x = peer(), ours()
+        a.append(x)
+        b.append(y)
+        ratios.append(x / y)
+    return statistics.median(a), statistics.median(b), statistics.median(ratios)
+
+
+def throughput_report(scalar_steps: int = 20000, vector_seconds: float = 0.4, rounds: int = 5,
                       sizes: tuple[int, ...] = (1, 16, 256, 1024)) -> list[ThroughputRow]:
-    """Median over ``rounds`` alternating runs of ours and the peer's rate."""
-    rows = []
-    ours, peer = [], []
-    for _ in range(rounds):
-        ours.append(scalar_steps_per_second("PAMPosition-v0", scalar_steps))
-        peer.append(scalar_steps_per_second("Pendulum-v1", scalar_steps))
-    rows.append(ThroughputRow("scalar gym.make", statistics.median(ours), "Pendulum-v1", statistics.median(peer)))
+    """Steps per second of ours and of the peer, measured back to back ``rounds`` times."""
+    rows = [ThroughputRow("scalar gym.make", *_unpack_peer("Pendulum-v1", _paired(
+        lambda: scalar_steps_per_second("PAMPosition-v0", scalar_steps),
+        lambda: scalar_steps_per_second("Pendulum-v1", scalar_steps), rounds)))]
     for n in sizes:
         # size the run from a short probe so each measurement takes about vector_seconds
         probe = vector_steps_per_second(_make_pam_vec, n, 50, _pam_actions)
         steps = max(50, int(vector_seconds * probe / n))
-        ours, peer = [], []
-        for _ in range(rounds):
-            ours.append(vector_steps_per_second(_make_pam_vec, n, steps, _pam_actions))
-            peer.append(vector_steps_per_second(lambda k: CartPoleVectorEnv(num_envs=k), n, steps, _cartpole_actions))
-        rows.append(ThroughputRow(f"vector N={n}", statistics.median(ours), "CartPoleVectorEnv",
-                                  statistics.median(peer)))
+        rows.append(ThroughputRow(f"vector N={n}", *_unpack_peer("CartPoleVectorEnv", _paired(
+            lambda: vector_steps_per_second(_make_pam_vec, n, steps, _pam_actions),
+            lambda: vector_steps_per_second(lambda k: CartPoleVectorEnv(num_envs=k), n, steps, _cartpole_actions),
+            rounds))))
     return rows
+
+
+def _unpack_peer(name: str, measured: tuple[float, float, float]) -> tuple[float, str, float, float]:
+    ours, peer, ratio = measured
+    return ours, name, peer, ratio
 
 
 def format_report(rows: list[ThroughputRow]) -> str:
@@ -112,10 +124,11 @@ def run(output: Path | None = None, quick: bool = False) -> list[ThroughputRow]:
     """Measure, print and optionally save (JSON) the throughput table."""
     rows = (throughput_report(scalar_steps=3000, vector_seconds=0.1, rounds=1) if quick
             else throughput_report())
-    print("Environment throughput, random actions, same process (ratio = pam-gym / peer)")
+    print("Environment throughput, random actions, same process (ratio = median of pam-gym / peer "
+          "measured back to back)")
     print(format_report(rows))
     if output is not None:
         output.parent.mkdir(parents=True, exist_ok=True)
-        output.write_text(json.dumps([asdict(r) | {"ratio": r.ratio} for r in rows], indent=2))
+        output.write_text(json.dumps([asdict(r) for r in rows], indent=2))
         print(f"saved {output}")
     return rows

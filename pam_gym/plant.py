@@ -85,6 +85,10 @@ def pack_params(params: PAMParams) -> np.ndarray:
 # are worth about 15 % here; results stay deterministic and identical between the
 # serial and the threaded kernel (tests/test_physics.py checks both).
 _jit = numba.njit(cache=True, nogil=True, fastmath={"nsz", "arcp", "contract", "reassoc"}, error_model="numpy")
+# The per-plant step functions are inlined into their loop: a call that passes arrays
+# costs reference-count updates, about 20 % of an idle plant step (measured).
+_jit_inline = numba.njit(cache=True, nogil=True, fastmath={"nsz", "arcp", "contract", "reassoc"},
+                         error_model="numpy", inline="always")
 
 
 @_jit
@@ -205,12 +209,15 @@ def _event_value(contact, x, p, q, free):
 
 
 @_jit
-def _locate(x, v, p, s, air, u, q, h, free, side):
+def _locate(x, v, p, s, air, u, q, h, free, side, full):
     """Fraction theta of the step at which the event of ``side`` happens and the
-    state just past it (regula falsi, Illinois variant)."""
+    state just past it (regula falsi, Illinois variant). ``full`` is the state
+    after the whole step, already past the event. It stops once a state past
+    the event lies within 1e-13 m of the stop, or 1e-9 N of lift-off."""
+    tol = 1e-13 if free else 1e-9
     lo, hi = 0.0, 1.0
     g_lo = _event_value(side, x, p, q, free)
-    best = _rk4(x, v, p, s, air, u, q, h, free)
+    best = full
     g_hi = _event_value(side, best[0], best[2], q, free)
     side_kept = 0
     for _ in range(60):
@@ -232,7 +239,7 @@ def _locate(x, v, p, s, air, u, q, h, free, side):
             if side_kept == 1:
                 g_hi *= 0.5
             side_kept = 1
-        if hi - lo < 1e-13 or g == 0.0:
+        if hi - lo < 1e-13 or -tol <= g <= 0.0:
             break
     return hi, best
 
@@ -266,7 +273,7 @@ def _time_to_kink(s, u, q, h):
     return best
 
 
-@_jit
+@_jit_inline
 def _segment_step(x, v, p, s, air, c, u, q, h):
     """Advance one plant by h with stop contact and lift-off located inside the step.
 
@@ -286,7 +293,7 @@ def _segment_step(x, v, p, s, air, c, u, q, h):
                 x, v, p, s, air = xn, vn, pn, sn, an
                 theta = 1.0
             else:
-                theta, (x, v, p, s, air) = _locate(x, v, p, s, air, u, q, hk, True, side)
+                theta, (x, v, p, s, air) = _locate(x, v, p, s, air, u, q, hk, True, side, (xn, vn, pn, sn, an))
                 x = 0.0 if side == LOWER else q[STROKE]
                 v = 0.0
                 c = side
@@ -297,7 +304,7 @@ def _segment_step(x, v, p, s, air, c, u, q, h):
                 p, s, air = pn, sn, an
                 theta = 1.0
             else:
-                theta, (x, v, p, s, air) = _locate(x, v, p, s, air, u, q, hk, False, c)
+                theta, (x, v, p, s, air) = _locate(x, v, p, s, air, u, q, hk, False, c, (xn, vn, pn, sn, an))
                 c = FREE
         remaining -= theta * hk
         if remaining <= 1e-15 * h:
@@ -317,7 +324,7 @@ def _segment_step(x, v, p, s, air, c, u, q, h):
 _REFINE = 16  # sub-steps for a step that crosses the reservoir pressure (error / 64)
 
 
-@_jit
+@_jit_inline
 def _physics_step(state, contact, q, u, h, i):
     """Advance plant i by h in place (refined where the flow law is singular)."""
     x0, v0, p0, s0, air0 = state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4]

@@ -87,55 +87,66 @@ H, VEL_ALPHA, INV_DT, ERROR_SCALE, CHANGE_WEIGHT, SHARED_REF, INV_SCALES = range
 
 
 @numba.njit(cache=True, nogil=True)
-def _actuate(signals, rows, fifo, delay_steps, head):
-    """Saturate the actions [mm^2] and pass them through the delay line (command in m^2)."""
-    width = fifo.shape[1]
-    for i in range(signals.shape[0]):
-        limit = rows[i, plant.AMAX] * 1e6
-        a = min(max(signals[i, ACTION], -limit), limit)
-        signals[i, APPLIED] = a
-        fifo[i, head] = a * 1e-6
-        signals[i, COMMAND] = fifo[i, (head - delay_steps[i]) % width]
+def _actuate(i, signals, rows, fifo, delay_steps, head):
+    """Saturate member i's action [mm^2] and pass it through the delay line (command in m^2)."""
+    limit = rows[i, plant.AMAX] * 1e6
+    a = min(max(signals[i, ACTION], -limit), limit)
+    signals[i, APPLIED] = a
+    fifo[i, head] = a * 1e-6
+    signals[i, COMMAND] = fifo[i, (head - delay_steps[i]) % fifo.shape[1]]
 
 
 @numba.njit(cache=True, nogil=True)
-def _sense(signals, io, config, rows, state, obs):
-    """Sensors, velocity estimate, observation and reward after a plant step."""
-    alpha, inv_dt = config[VEL_ALPHA], config[INV_DT]
-    error_scale, change_weight = config[ERROR_SCALE], config[CHANGE_WEIGHT]
+def _sense(i, signals, io, config, rows, state, obs):
+    """Member i's sensors, velocity estimate, observation and reward after its plant step."""
+    if config[SHARED_REF] != 0.0 and i > 0:  # row 0 holds the reference of every member
+        io[i, REF] = io[0, REF]
+        io[i, REF_V] = io[0, REF_V]
+        io[i, REF_A] = io[0, REF_A]
+    alpha = config[VEL_ALPHA]
     inv_scales = config[INV_SCALES:]
-    shared = config[SHARED_REF] != 0.0
-    for i in range(state.shape[0]):
-        if shared and i > 0:
-            io[i, REF] = io[0, REF]
-            io[i, REF_V] = io[0, REF_V]
-            io[i, REF_A] = io[0, REF_A]
-        applied = signals[i, APPLIED]
-        x_meas = state[i, 0] + io[i, NOISE_X]
-        p_meas = state[i, 2] - rows[i, plant.PATM] + io[i, NOISE_P]
-        v_est = alpha * io[i, V_EST] + (1.0 - alpha) * (x_meas - io[i, MEAS_X]) * inv_dt
-        error = io[i, REF] - x_meas
-        change = (applied - io[i, LAST_ACTION]) / 6.28
-        signals[i, REWARD] = -(error / error_scale) ** 2 - change_weight * change * change
-        obs[i, 0] = x_meas * inv_scales[0]
-        obs[i, 1] = v_est * inv_scales[1]
-        obs[i, 2] = p_meas * inv_scales[2]
-        obs[i, 3] = io[i, REF] * inv_scales[3]
-        obs[i, 4] = io[i, REF_V] * inv_scales[4]
-        obs[i, 5] = io[i, REF_A] * inv_scales[5]
-        obs[i, 6] = error * inv_scales[6]
-        obs[i, 7] = applied * 1e-6 * inv_scales[7]
-        io[i, MEAS_X] = x_meas
-        io[i, V_EST] = v_est
-        io[i, LAST_ACTION] = applied
+    applied = signals[i, APPLIED]
+    x_meas = state[i, 0] + io[i, NOISE_X]
+    p_meas = state[i, 2] - rows[i, plant.PATM] + io[i, NOISE_P]
+    v_est = alpha * io[i, V_EST] + (1.0 - alpha) * (x_meas - io[i, MEAS_X]) * config[INV_DT]
+    error = io[i, REF] - x_meas
+    change = (applied - io[i, LAST_ACTION]) / 6.28
+    signals[i, REWARD] = -(error / config[ERROR_SCALE]) ** 2 - config[CHANGE_WEIGHT] * change * change
+    obs[i, 0] = x_meas * inv_scales[0]
+    obs[i, 1] = v_est * inv_scales[1]
+    obs[i, 2] = p_meas * inv_scales[2]
+    obs[i, 3] = io[i, REF] * inv_scales[3]
+    obs[i, 4] = io[i, REF_V] * inv_scales[4]
+    obs[i, 5] = io[i, REF_A] * inv_scales[5]
+    obs[i, 6] = error * inv_scales[6]
+    obs[i, 7] = applied * 1e-6 * inv_scales[7]
+    io[i, MEAS_X] = x_meas
+    io[i, V_EST] = v_est
+    io[i, LAST_ACTION] = applied
+
+
+@numba.njit(cache=True, nogil=True)
+def _member_step(i, signals, io, config, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
+    """A whole control period of member i: valve command path, plant, sensors."""
+    _actuate(i, signals, rows, fifo, delay_steps, head)
+    for _ in range(n_sub):
+        plant._physics_step(state, contact, rows[i], signals[i, COMMAND], config[H], i)
+    _sense(i, signals, io, config, rows, state, obs)
 
 
 @numba.njit(cache=True, nogil=True)
 def _control_step(signals, io, config, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
-    """A whole control period in one compiled call (small N)."""
-    _actuate(signals, rows, fifo, delay_steps, head)
-    plant.advance(state, contact, rows, signals[:, COMMAND], config[H], n_sub)
-    _sense(signals, io, config, rows, state, obs)
+    """A control period of every member in one compiled call."""
+    for i in range(state.shape[0]):
+        _member_step(i, signals, io, config, rows, fifo, delay_steps, head, n_sub, state, contact, obs)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _control_step_parallel(signals, io, config, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
+    """:func:`_control_step` with the members spread over numba's threads (same bits:
+    members are independent)."""
+    for i in numba.prange(state.shape[0]):
+        _member_step(i, signals, io, config, rows, fifo, delay_steps, head, n_sub, state, contact, obs)
 
 
 class Simulation:
@@ -372,14 +383,9 @@ class Simulation:
                 self.ref[members] = out
         self._draw_noise()
         plants = self.plants
-        if self.num_members < plant.PARALLEL_MIN_PLANTS:
-            _control_step(self.signals, self.io, self.config, plants.rows, self.fifo, self.delay_steps, self.head,
-                          self.n_substeps, plants.state, plants.contact, self.obs)
-        else:
-            _actuate(self.signals, plants.rows, self.fifo, self.delay_steps, self.head)
-            plant.advance_parallel(plants.state, plants.contact, plants.rows, self.command, self.physics_dt,
-                                   self.n_substeps)
-            _sense(self.signals, self.io, self.config, plants.rows, plants.state, self.obs)
+        kernel = _control_step if self.num_members < plant.PARALLEL_MIN_PLANTS else _control_step_parallel
+        kernel(self.signals, self.io, self.config, plants.rows, self.fifo, self.delay_steps, self.head,
+               self.n_substeps, plants.state, plants.contact, self.obs)
 
     # ---------------------------------------------------------------- access
     @property
