@@ -72,9 +72,6 @@ class Policy(ABC):
         self.output_limit = float(np.max(space.high))
         return self
 
-    def _index(self, name: str) -> int:
-        return self.layout.index(name)
-
     def _si(self, obs: np.ndarray, name: str) -> np.ndarray:
         i = self.layout.index(name)
         return obs[:, i] * self.layout.scales[i]

@@ -30,7 +30,7 @@ from pam_gym import plant
 from pam_gym.params import PAMParams
 from pam_gym.plant import PlantBatch
 from pam_gym.references import MultiSine, RandomReference, Reference, named_reference
-from pam_gym.spaces import M2_PER_MM2, OBSERVATION
+from pam_gym.spaces import OBSERVATION
 
 __all__ = ["Simulation", "resolve_reference", "TrackingReward"]
 
