@@ -21,8 +21,10 @@ re-integrating the step to the event time (regula falsi on the RK4 step
 fraction), so stops add no first-order error.
 
 The kernels are compiled with numba: the plant is stepped millions of times in
-tuning and training and a pure numpy implementation is 30-100x slower for
-N = 1 (see ``benchmarks/env_throughput.py``).
+tuning and training, and a step is four RK4 stages of a few dozen scalar
+operations, which numpy would dispatch one by one at about a microsecond each;
+compiled, one plant step takes 0.1-0.3 us (``benchmarks/env_throughput.py``
+measures the environments built on it against Gymnasium's peers).
 """
 
 from __future__ import annotations
