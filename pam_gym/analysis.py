@@ -4,14 +4,14 @@ The muscle fills from a 6 bar supply through a choked orifice but vents into
 1 bar through an unchoked one, at a pressure barely above atmospheric (a 5 kg
 load needs only 4-26 kPa gauge on the printed model). Venting is therefore
 about 11 times slower than filling, and the mass can descend only at about
-12-28 mm/s even with the valve wide open (:func:`speed_limits`).
+11-29 mm/s even with the valve wide open (:func:`speed_limits`).
 
 Why no controller can track a 0.5 Hz full-stroke sine: a sine of amplitude A
 at frequency f needs a peak speed of 2 pi f A; for the full stroke (A = 50 mm)
-at 0.5 Hz that is 157 mm/s, six to thirteen times faster than the fastest
+at 0.5 Hz that is 157 mm/s, five to fourteen times faster than the fastest
 descent the fully open valve allows. The limit is the air that can leave the
 muscle, not the controller: at 0.5 Hz only about 7-9 mm of amplitude is
-feasible, and a full-stroke sine only below about 0.07 Hz
+feasible, and a full-stroke sine only below about 0.06 Hz
 (:func:`max_sine_amplitude`).
 
 The speed limits are quasi-static: at each contraction x the mass moves at the

@@ -27,7 +27,7 @@ _COMMON_DOC = """
     must make the contraction ``x`` follow a reference over the whole stroke
     (0 to 100 mm). Filling from a 6 bar supply is fast; venting into the
     atmosphere is about 11 times slower, so the mass descends at most at
-    12-28 mm/s (see ``pam_gym.analysis``).
+    11-29 mm/s (see ``pam_gym.analysis``).
 
     ## Action Space
 
