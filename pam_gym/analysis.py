@@ -10,7 +10,7 @@ Why no controller can track a 0.5 Hz full-stroke sine: a sine of amplitude A
 at frequency f needs a peak speed of 2 pi f A; for the full stroke (A = 50 mm)
 at 0.5 Hz that is 157 mm/s, five to fourteen times faster than the fastest
 descent the fully open valve allows. The limit is the air that can leave the
-muscle, not the controller: at 0.5 Hz only about 7-9 mm of amplitude is
+muscle, not the controller: at 0.5 Hz only about 7 mm of amplitude is
 feasible, and a full-stroke sine only below about 0.06 Hz
 (:func:`max_sine_amplitude`).
 
