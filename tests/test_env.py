@@ -350,3 +350,23 @@ def test_human_render_runs_headless(monkeypatch):
     for _ in range(100):
         env.step(np.array([3.0], dtype=np.float32))
     env.close()
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_aprbs_excitation_covers_the_stroke_and_the_valve_range_open_loop(seed):
+    """The two-sided APRBS (for training an inverse model) drives the mass over the
+    whole stroke without sitting on the stops, with openings across +-A_max."""
+    from pam_gym.references import APRBS
+
+    excitation = APRBS(duration=60.0, seed=seed)
+    env = PAMPositionEnv(episode_seconds=60.0, reference="constant")
+    env.reset(seed=0)
+    xs, actions = [], []
+    for k in range(60000):
+        _, _, _, _, info = env.step(np.array([excitation.command(k * 1e-3)], dtype=np.float32))
+        xs.append(info["x"])
+        actions.append(info["action_applied"])
+    xs, actions = np.array(xs), np.array(actions)
+    assert xs.min() == 0.0 and xs.max() >= 0.09
+    assert np.mean((xs <= 1e-4) | (xs >= 0.0999)) < 0.05
+    assert actions.min() < -5.5 and actions.max() > 5.5
