@@ -96,12 +96,12 @@ class SMC(Policy):
         self.fresh[mask] = True
 
     # ------------------------------------------------------------------- model
-    def _psi(self, pu: np.ndarray, pd: np.ndarray) -> np.ndarray:
-        """Orifice mass flux per unit area [kg/(s m^2)], pu >= pd."""
+    def _psi(self, pu: np.ndarray | float, pd: np.ndarray | float) -> np.ndarray:
+        """Orifice mass flux per unit area [kg/(s m^2)], pu >= pd (arrays or numbers, broadcast)."""
         g, cr = self.params.gamma, self.params.critical_ratio
         r = np.clip(pd / pu, 0.0, 1.0)
         sub = self._sub * pu * np.sqrt(np.maximum(r ** (2 / g) - r ** ((g + 1) / g), 0.0))
-        return np.where(r <= cr, self._choked * pu, sub)
+        return np.where(r <= cr, self._choked * np.asarray(pu, dtype=float), sub)
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
         p = self.params
@@ -130,8 +130,8 @@ class SMC(Policy):
                 - self.gain * np.clip(s / self.boundary_layer, -1.0, 1.0))
         mdot = (jerk - f) / g
 
-        fill_flux = self._psi(np.full_like(pressure, p.supply_pressure), np.minimum(pressure, p.supply_pressure))
-        vent_flux = self._psi(np.maximum(pressure, p.atmospheric_pressure), np.full_like(pressure, p.atmospheric_pressure))
+        fill_flux = self._psi(p.supply_pressure, np.minimum(pressure, p.supply_pressure))
+        vent_flux = self._psi(np.maximum(pressure, p.atmospheric_pressure), p.atmospheric_pressure)
         with np.errstate(divide="ignore", invalid="ignore"):
             opening = np.where(mdot >= 0.0,
                                np.where(pressure < p.supply_pressure, mdot / fill_flux, 0.0),

@@ -310,8 +310,8 @@ def run_scenarios(policy, scenarios: Sequence[Scenario], *, name: str | None = N
             env = PAMPositionVectorEnv(num_envs=len(group), params=[s.params for s in group], dt=group[0].dt,
                                        episode_seconds=group[0].duration, reference="constant")
             options = {"per_env": [s.reset_options() for s in group]}
-            batch_result = evaluate(policy, env, seed=[s.seed for s in group], options=options,
-                                    warmup=0.0, settle_band=group[0].settle_band)
+            # metrics per scenario below (each has its own warm-up): none from the batch itself
+            batch_result = evaluate(policy, env, seed=[s.seed for s in group], options=options, metrics=())
             t = batch_result.trajectory["t"]
             for i, s in enumerate(group):
                 traj = {"t": t, **{k: v[i] for k, v in batch_result.trajectory.items() if k != "t"}}
