@@ -21,8 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from reference_solver import ReferencePlant  # noqa: E402
 
 from pam_gym import PAMParams, PAMPositionEnv  # noqa: E402
-from pam_gym.plant import PlantBatch  # noqa: E402
-from pam_gym.spaces import OBSERVATION  # noqa: E402
+from pam_gym.physics.plant import PlantBatch  # noqa: E402
+from pam_gym.envs.spaces import OBSERVATION  # noqa: E402
 
 A_MAX = 6.28e-6
 

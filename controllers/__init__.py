@@ -6,7 +6,7 @@ vector and the hardware environments, through ``pam_gym.evaluation``.
 """
 
 from controllers.base import Policy
-from controllers.pid import PID, TABLE2_GAINS
+from controllers.pid import HAND_TUNED_GAINS, PID, TABLE2_GAINS
 from controllers.smc import SMC
 
-__all__ = ["Policy", "PID", "SMC", "TABLE2_GAINS"]
+__all__ = ["Policy", "PID", "SMC", "TABLE2_GAINS", "HAND_TUNED_GAINS"]

@@ -2,7 +2,7 @@
 
 A policy maps observations of ``PAMPosition-v0`` (shape (8,) or a batch (N, 8))
 to valve openings in mm^2 (shape (1,) or (N, 1)). It reads the observation by
-the environment's documented names (``pam_gym.spaces.OBSERVATION``), never by
+the environment's documented names (``pam_gym.envs.spaces.OBSERVATION``), never by
 position, and keeps its memory (integrators, filters) per batch member. A
 trained SB3 model has the same ``predict`` and runs through the same harness.
 """
@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from pam_gym.spaces import OBSERVATION, ObservationLayout
+from pam_gym.envs.interface import ActionMap, action_map, pam_interface
+from pam_gym.envs.spaces import OBSERVATION, ObservationLayout
 
 __all__ = ["Policy", "as_batch", "gains_array"]
 
@@ -59,17 +60,21 @@ class Policy(ABC):
         self.dt = dt
         self.layout = layout
         self.output_limit = float(output_limit)
+        self._action_map = ActionMap()
         self._batch: int | None = None
 
     # ------------------------------------------------------------ environment
     def attach(self, env: Any) -> "Policy":
-        """Take the control period, observation layout and valve limit from an
-        environment (scalar, vector or hardware; wrappers are looked through)."""
-        base = getattr(env, "unwrapped", env)
-        self.dt = float(base.dt)
-        self.layout = getattr(base, "observation_layout", self.layout)
-        space = getattr(base, "single_action_space", None) or base.action_space
-        self.output_limit = float(np.max(space.high))
+        """Take the control period, observation layout, valve limit and action scaling
+        from a PAM environment (scalar, vector or hardware, through its public interface).
+
+        Behind ``RescaleAction`` the output [mm^2] is mapped into the rescaled space;
+        a wrapper that changes the action space otherwise is refused (``TypeError``)."""
+        iface = pam_interface(env)
+        self.dt = float(iface.dt)
+        self.layout = iface.observation_layout
+        self.output_limit = float(np.min(iface.valve_limit))
+        self._action_map = action_map(env)
         return self
 
     def _si(self, obs: np.ndarray, name: str) -> np.ndarray:
@@ -109,6 +114,11 @@ class Policy(ABC):
         if obs.shape[1] != self.layout.size:
             raise ValueError(f"observation has {obs.shape[1]} entries, the layout {list(self.layout.names)} has "
                              f"{self.layout.size}")
+        finite = np.isfinite(obs)
+        if not finite.all():
+            i, j = np.argwhere(~finite)[0]
+            raise ValueError(f"observation[{i}] {self.layout.names[j]!r} = {obs[i, j]!r} is not finite: "
+                             f"{type(self).__name__} refuses it rather than carry it in its memory")
         n = obs.shape[0]
         if self._batch != n:
             self._allocate(n)
@@ -118,6 +128,11 @@ class Policy(ABC):
             if starts.any():
                 self._reset_members(np.broadcast_to(starts, (n,)).copy())
         action = self._act(obs)
+        if not np.all(np.isfinite(action)):
+            i = int(np.argmin(np.isfinite(action)))
+            raise ValueError(f"{type(self).__name__} computed a non-finite action for member {i} from the observation "
+                             f"{obs[i].tolist()}")
         out = np.empty((n, 1), dtype=np.float32)  # saturated, in the action space's dtype
-        np.minimum(np.maximum(action, -self.output_limit), self.output_limit, out=out[:, 0], casting="same_kind")
+        saturated = np.minimum(np.maximum(action, -self.output_limit), self.output_limit)
+        out[:, 0] = saturated if self._action_map.identity else self._action_map.to_outer(saturated)
         return (out[0] if single else out), state

@@ -7,10 +7,15 @@ import numpy as np
 
 from controllers.base import Policy, gains_array
 
-__all__ = ["PID", "TABLE2_GAINS"]
+__all__ = ["PID", "TABLE2_GAINS", "HAND_TUNED_GAINS"]
 
 #: The paper's Table 2 gains (no units printed; read as error in mm -> opening in mm^2).
 TABLE2_GAINS = {"kp": 6.490, "ki": 5.653, "kd": 0.2146}
+
+#: Picked by hand from a 48-point grid (kp 2-6, ki 1-6, kd 0.02-0.2) on the default
+#: plant's sine, for RMS error with little chattering, and checked at 3 and 7 kg
+#: (error in mm -> opening in mm^2).
+HAND_TUNED_GAINS = {"kp": 2.0, "ki": 6.0, "kd": 0.1}
 
 _ANTI_WINDUP = {"none": 0, "clamping": 1, "back-calculation": 2}
 

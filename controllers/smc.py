@@ -7,7 +7,8 @@ import math
 import numpy as np
 
 from controllers.base import Policy
-from pam_gym.params import PAMParams
+from pam_gym.physics import formulas
+from pam_gym.physics.params import PAMParams
 
 __all__ = ["SMC"]
 
@@ -73,12 +74,9 @@ class SMC(Policy):
             self.coefficients = (3.0 * lam, 3.0 * lam**2, lam**3)
         else:
             self.coefficients = (2.0 * lam, lam**2, 0.0)
-        g = params.gamma
-        rt = params.gas_constant * params.temperature
-        self._rt = rt
-        self._choked = params.discharge_coefficient * math.sqrt(g / rt * (2 / (g + 1)) ** ((g + 1) / (g - 1)))
-        self._sub = params.discharge_coefficient * math.sqrt(2 * g / (rt * (g - 1)))
-        self._k = 1.0 / (4.0 * math.pi * params.turns**2)
+        self._rt = params.gas_constant * params.temperature
+        self._braid = params.braid_constants
+        self._orifice = (*params.orifice_constants, params.critical_ratio, 1.0 / params.gamma)
 
     def __repr__(self) -> str:
         return (f"SMC(lam={self.lam}, gain={self.gain}, boundary_layer={self.boundary_layer}, "
@@ -96,12 +94,10 @@ class SMC(Policy):
         self.fresh[mask] = True
 
     # ------------------------------------------------------------------- model
-    def _psi(self, pu: np.ndarray | float, pd: np.ndarray | float) -> np.ndarray:
-        """Orifice mass flux per unit area [kg/(s m^2)], pu >= pd (arrays or numbers, broadcast)."""
-        g, cr = self.params.gamma, self.params.critical_ratio
-        r = np.clip(pd / pu, 0.0, 1.0)
-        sub = self._sub * pu * np.sqrt(np.maximum(r ** (2 / g) - r ** ((g + 1) / g), 0.0))
-        return np.where(r <= cr, self._choked * np.asarray(pu, dtype=float), sub)
+    def _flux(self, pu: np.ndarray, pd: np.ndarray) -> np.ndarray:
+        """Orifice mass flux per unit opening [kg/(s m^2)] from pu to pd [Pa], pu >= pd, (N,) arrays."""
+        return formulas.orifice_flux_array(np.ascontiguousarray(pu, dtype=np.float64),
+                                           np.ascontiguousarray(pd, dtype=np.float64), *self._orifice)
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
         p = self.params
@@ -115,11 +111,11 @@ class SMC(Policy):
         self.fresh[:] = False
 
         length = p.rest_length - x
-        area = (3.0 * length**2 - p.thread_length**2) * self._k
-        darea = -6.0 * length * self._k
-        volume = length * (p.thread_length**2 - length**2) * self._k
+        area = formulas.effective_area(length, *self._braid)
+        darea = formulas.effective_area_slope(length, self._braid[1])
+        volume = formulas.volume(length, *self._braid)
         friction = p.damping * v + p.coulomb_friction * np.tanh(v / p.coulomb_velocity)
-        accel = (area * (pressure - p.atmospheric_pressure) - p.mass * p.gravity - friction) / p.mass
+        accel = (formulas.muscle_force(area, pressure, p.atmospheric_pressure) - p.mass * p.gravity - friction) / p.mass
         e, de, dde = x - r, v - dr, accel - ddr
         k1, k2, k3 = self.coefficients
         s = dde + k1 * de + k2 * e + k3 * self.sigma
@@ -130,8 +126,8 @@ class SMC(Policy):
                 - self.gain * np.clip(s / self.boundary_layer, -1.0, 1.0))
         mdot = (jerk - f) / g
 
-        fill_flux = self._psi(p.supply_pressure, np.minimum(pressure, p.supply_pressure))
-        vent_flux = self._psi(np.maximum(pressure, p.atmospheric_pressure), p.atmospheric_pressure)
+        fill_flux = self._flux(np.full_like(pressure, p.supply_pressure), np.minimum(pressure, p.supply_pressure))
+        vent_flux = self._flux(np.maximum(pressure, p.atmospheric_pressure), np.full_like(pressure, p.atmospheric_pressure))
         with np.errstate(divide="ignore", invalid="ignore"):
             opening = np.where(mdot >= 0.0,
                                np.where(pressure < p.supply_pressure, mdot / fill_flux, 0.0),

@@ -30,7 +30,7 @@ import numpy as np
 from controllers import pso
 from controllers.pid import PID
 from pam_gym.evaluation import Scenario, evaluate
-from pam_gym.params import PAMParams
+from pam_gym.physics.params import PAMParams
 
 __all__ = ["TuningProblem", "TuningResult", "default_scenarios", "pid_problem", "tune", "tune_pid",
            "save_tuned", "load_tuned"]
@@ -50,7 +50,7 @@ class TuningProblem:
         factory: (K, D) parameters -> a policy holding K parameter sets.
         names: the D parameter names. lower, upper: bounds (D,). scale: "linear"/"log" per dimension.
         scenarios: evaluation scenarios (one control period and duration for all).
-        objective: a metric of ``pam_gym.metrics.tracking_metrics`` (default "itae").
+        objective: a metric of ``pam_gym.evaluation.metrics.tracking_metrics`` (default "itae").
         saturation_weight, chattering_weight: penalty weights (cost units per unit of
             saturation fraction, and per mm^2/s of action variation).
     """
@@ -124,7 +124,7 @@ class SwarmCost:
                                                       ("action_variation_per_second", p.chattering_weight)) if w > 0]
         result = evaluate(policy, env, seed=seeds, options=options, warmup=warmup, metrics=names)
         self.evaluations += k
-        self.plant_steps += env.num_envs * env.episode_steps
+        self.plant_steps += env.num_members * env.episode_steps
         return {key: np.asarray(v).reshape(k, len(scen)) for key, v in result.metrics.items() if np.ndim(v) == 1}
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
@@ -183,14 +183,6 @@ class TuningResult:
         return PID(**self.parameters)
 
 
-def _describe(s: Scenario) -> dict[str, Any]:
-    nominal = PAMParams()
-    changed = {f: getattr(s.params, f) for f in s.params.__dataclass_fields__
-               if getattr(s.params, f) != getattr(nominal, f)}
-    return {"name": s.name, "reference": s.reference if isinstance(s.reference, str) else repr(s.reference),
-            "params_changed": changed, "seed": s.seed, "duration": s.duration, "dt": s.dt, "warmup": s.warmup}
-
-
 def tune(problem: TuningProblem, *, swarm_size: int = 30, iterations: int = 50, seed: int | None = 0,
          progress: bool | int = False, checkpoint: str | Path | None = None, **pso_options) -> TuningResult:
     """Minimise the problem's cost with :func:`controllers.pso.minimize`.
@@ -208,7 +200,7 @@ def tune(problem: TuningProblem, *, swarm_size: int = 30, iterations: int = 50, 
     seconds = time.perf_counter() - start
     return TuningResult(controller=problem.name, parameters=dict(zip(problem.names, map(float, res.x))),
                         cost=float(res.cost), objective=problem.objective,
-                        scenarios=[_describe(s) for s in problem.scenarios], seed=seed, swarm_size=swarm_size,
+                        scenarios=[s.describe() for s in problem.scenarios], seed=seed, swarm_size=swarm_size,
                         iterations=int(res.nit), nfev=int(res.nfev), seconds=seconds,
                         history_best=[float(v) for v in res.history.best],
                         history_mean=[float(v) for v in res.history.mean],

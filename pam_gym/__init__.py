@@ -7,7 +7,7 @@ entry point for ``gym.make_vec(..., vectorization_mode="vector_entry_point")``).
 from gymnasium.envs.registration import register, registry
 
 from pam_gym.envs import PAMPositionEnv, PAMPositionVectorEnv
-from pam_gym.params import PAMParams
+from pam_gym.physics.params import PAMParams
 
 __all__ = ["PAMParams", "PAMPositionEnv", "PAMPositionVectorEnv"]
 __version__ = "0.1.0"

@@ -15,7 +15,7 @@ Per control period, for each member:
 5. a velocity estimate differentiates the measured position through a
    first-order filter of time constant ``velocity_filter`` (0: a plain
    backward difference);
-6. the observation (layout in :mod:`pam_gym.spaces`) and the reward are formed.
+6. the observation (layout in :mod:`pam_gym.envs.spaces`) and the reward are formed.
 """
 
 from __future__ import annotations
@@ -26,11 +26,12 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from pam_gym import plant
-from pam_gym.params import PAMParams
-from pam_gym.plant import PlantBatch
-from pam_gym.references import MultiSine, RandomReference, Reference, named_reference
-from pam_gym.spaces import OBSERVATION
+from pam_gym.physics import plant
+from pam_gym.physics.params import PAMParams
+from pam_gym.physics.plant import PlantBatch
+from pam_gym.signals.named import named_reference
+from pam_gym.signals.references import MultiSine, RandomReference, Reference
+from pam_gym.envs.spaces import OBSERVATION
 
 __all__ = ["Simulation", "resolve_reference", "TrackingReward"]
 
@@ -67,7 +68,7 @@ def resolve_reference(reference: str | Reference | RandomReference, params: PAMP
     if isinstance(reference, RandomReference):
         return reference
     if not isinstance(reference, Reference):
-        raise TypeError(f"reference must be a name, a pam_gym.references.Reference or a RandomReference, "
+        raise TypeError(f"reference must be a name, a pam_gym.signals.references.Reference or a RandomReference, "
                         f"got {reference!r}")
     low, high = reference.bounds()
     if low < 0.0 or high > params.stroke:
@@ -76,77 +77,77 @@ def resolve_reference(reference: str | Reference | RandomReference, params: PAMP
     return reference
 
 
-# Columns of Simulation.signals (per member, float64)
+# Columns of Simulation.step_values (per member, float64)
 ACTION, APPLIED, COMMAND, REWARD = range(4)
-# Columns of Simulation.io: sensor noise, sensor memory, reference
+# Columns of Simulation.sensing: sensor noise, sensor memory, reference
 NOISE_X, NOISE_P, MEAS_X, V_EST, LAST_ACTION, REF, REF_V, REF_A = range(8)
-# Entries of Simulation.config (SHARED_REF: 1 when row 0 of the reference holds every member's)
-H, VEL_ALPHA, INV_DT, ERROR_SCALE, CHANGE_WEIGHT, SHARED_REF, INV_SCALES = range(7)
+# Entries of Simulation.constants (SHARED_REF: 1 when row 0 of the reference holds every member's)
+PHYSICS_DT, VELOCITY_ALPHA, INV_DT, ERROR_SCALE, CHANGE_WEIGHT, SHARED_REF, INV_SCALES = range(7)
 # (packed so that a step is one compiled call of few arguments: numba's dispatch
 # costs about 80 ns an argument, which counts at the scalar env's 10 us a step)
 
 
 @numba.njit(cache=True, nogil=True)
-def _actuate(i, signals, rows, fifo, delay_steps, head):
+def _actuate(i, step_values, rows, fifo, delay_steps, head):
     """Saturate member i's action [mm^2] and pass it through the delay line (command in m^2)."""
-    limit = rows[i, plant.AMAX] * 1e6
-    a = min(max(signals[i, ACTION], -limit), limit)
-    signals[i, APPLIED] = a
+    limit = rows[i, plant.MAX_OPENING] * 1e6
+    a = min(max(step_values[i, ACTION], -limit), limit)
+    step_values[i, APPLIED] = a
     fifo[i, head] = a * 1e-6
-    signals[i, COMMAND] = fifo[i, (head - delay_steps[i]) % fifo.shape[1]]
+    step_values[i, COMMAND] = fifo[i, (head - delay_steps[i]) % fifo.shape[1]]
 
 
 @numba.njit(cache=True, nogil=True)
-def _sense(i, signals, io, config, rows, state, obs):
+def _sense(i, step_values, sensing, constants, rows, state, obs):
     """Member i's sensors, velocity estimate, observation and reward after its plant step."""
-    if config[SHARED_REF] != 0.0 and i > 0:  # row 0 holds the reference of every member
-        io[i, REF] = io[0, REF]
-        io[i, REF_V] = io[0, REF_V]
-        io[i, REF_A] = io[0, REF_A]
-    alpha = config[VEL_ALPHA]
-    inv_scales = config[INV_SCALES:]
-    applied = signals[i, APPLIED]
-    x_meas = state[i, 0] + io[i, NOISE_X]
-    p_meas = state[i, 2] - rows[i, plant.PATM] + io[i, NOISE_P]
-    v_est = alpha * io[i, V_EST] + (1.0 - alpha) * (x_meas - io[i, MEAS_X]) * config[INV_DT]
-    error = io[i, REF] - x_meas
-    change = (applied - io[i, LAST_ACTION]) / 6.28
-    signals[i, REWARD] = -(error / config[ERROR_SCALE]) ** 2 - config[CHANGE_WEIGHT] * change * change
+    if constants[SHARED_REF] != 0.0 and i > 0:  # row 0 holds the reference of every member
+        sensing[i, REF] = sensing[0, REF]
+        sensing[i, REF_V] = sensing[0, REF_V]
+        sensing[i, REF_A] = sensing[0, REF_A]
+    alpha = constants[VELOCITY_ALPHA]
+    inv_scales = constants[INV_SCALES:]
+    applied = step_values[i, APPLIED]
+    x_meas = state[i, 0] + sensing[i, NOISE_X]
+    p_meas = state[i, 2] - rows[i, plant.PATM] + sensing[i, NOISE_P]
+    v_est = alpha * sensing[i, V_EST] + (1.0 - alpha) * (x_meas - sensing[i, MEAS_X]) * constants[INV_DT]
+    error = sensing[i, REF] - x_meas
+    change = (applied - sensing[i, LAST_ACTION]) / 6.28
+    step_values[i, REWARD] = -(error / constants[ERROR_SCALE]) ** 2 - constants[CHANGE_WEIGHT] * change * change
     obs[i, 0] = x_meas * inv_scales[0]
     obs[i, 1] = v_est * inv_scales[1]
     obs[i, 2] = p_meas * inv_scales[2]
-    obs[i, 3] = io[i, REF] * inv_scales[3]
-    obs[i, 4] = io[i, REF_V] * inv_scales[4]
-    obs[i, 5] = io[i, REF_A] * inv_scales[5]
+    obs[i, 3] = sensing[i, REF] * inv_scales[3]
+    obs[i, 4] = sensing[i, REF_V] * inv_scales[4]
+    obs[i, 5] = sensing[i, REF_A] * inv_scales[5]
     obs[i, 6] = error * inv_scales[6]
     obs[i, 7] = applied * 1e-6 * inv_scales[7]
-    io[i, MEAS_X] = x_meas
-    io[i, V_EST] = v_est
-    io[i, LAST_ACTION] = applied
+    sensing[i, MEAS_X] = x_meas
+    sensing[i, V_EST] = v_est
+    sensing[i, LAST_ACTION] = applied
 
 
 @numba.njit(cache=True, nogil=True)
-def _member_step(i, signals, io, config, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
+def _member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
     """A whole control period of member i: valve command path, plant, sensors."""
-    _actuate(i, signals, rows, fifo, delay_steps, head)
+    _actuate(i, step_values, rows, fifo, delay_steps, head)
     for _ in range(n_sub):
-        plant._physics_step(state, contact, rows[i], signals[i, COMMAND], config[H], i)
-    _sense(i, signals, io, config, rows, state, obs)
+        plant.physics_step(state, contact, rows[i], step_values[i, COMMAND], constants[PHYSICS_DT], i)
+    _sense(i, step_values, sensing, constants, rows, state, obs)
 
 
 @numba.njit(cache=True, nogil=True)
-def _control_step(signals, io, config, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
+def _control_step(step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
     """A control period of every member in one compiled call."""
     for i in range(state.shape[0]):
-        _member_step(i, signals, io, config, rows, fifo, delay_steps, head, n_sub, state, contact, obs)
+        _member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs)
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _control_step_parallel(signals, io, config, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
+def _control_step_parallel(step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
     """:func:`_control_step` with the members spread over numba's threads (same bits:
     members are independent)."""
     for i in numba.prange(state.shape[0]):
-        _member_step(i, signals, io, config, rows, fifo, delay_steps, head, n_sub, state, contact, obs)
+        _member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs)
 
 
 class Simulation:
@@ -198,7 +199,7 @@ class Simulation:
         self.start_position_range = self._check_range(
             "start_position_range", start_position_range, 0.0, min(p.stroke for p in nominal), "m")
         self.velocity_filter = float(velocity_filter)
-        self.reward_model = reward or TrackingReward()
+        self.tracking_reward = reward or TrackingReward()
         self.default_reference = resolve_reference(reference, nominal[0])
         if isinstance(self.default_reference, Reference):
             for p in nominal[1:]:
@@ -210,28 +211,49 @@ class Simulation:
         self.head = 0
         self.noise_std = np.array([[p.position_noise, p.pressure_noise] for p in nominal])
         self.noisy = bool(np.any(self.noise_std > 0.0))
-        self.io = np.zeros((self.num_members, 8))
-        self.noise = self.io[:, NOISE_X:NOISE_P + 1]
+        self.sensing = np.zeros((self.num_members, 8))
         self._noise_block = np.zeros((self.num_members, _NOISE_BLOCK, 2))
         self._noise_cursor = np.full(self.num_members, _NOISE_BLOCK, dtype=np.int64)
         self.noise_rngs: list[np.random.Generator | None] = [None] * self.num_members
-        self.sensor = self.io[:, MEAS_X:LAST_ACTION + 1]  # last measured x [m], v estimate [m/s], last action [mm^2]
         self.steps = np.zeros(self.num_members, dtype=np.int64)
         self.references: list[Reference] = [None] * self.num_members  # type: ignore[list-item]
         self._plan: list[tuple[np.ndarray, Reference, bool]] | None = None
         self._synchronous: bool | None = None
         self._named: dict[tuple[str, float], Reference | RandomReference] = {}
-        self.ref = self.io[:, REF:REF_A + 1]  # r [m], dr/dt [m/s], d2r/dt2 [m/s^2]
         self.obs = np.zeros((self.num_members, OBSERVATION.size), dtype=np.float32)
-        self.signals = np.zeros((self.num_members, 4))
-        self.action = self.signals[:, ACTION]  # as given [mm^2]
-        self.applied = self.signals[:, APPLIED]  # saturated [mm^2]
-        self.command = self.signals[:, COMMAND]  # at the valve after the delay line [m^2]
-        self.reward = self.signals[:, REWARD]
+        self.step_values = np.zeros((self.num_members, 4))
+        self._bind_views()
         self._times = np.zeros(self.num_members)
-        self.config = np.concatenate([[self.physics_dt, self.velocity_filter / (self.velocity_filter + self.dt),
-                                       1.0 / self.dt, self.reward_model.error_scale,
-                                       self.reward_model.action_change_weight, 0.0], _INV_SCALES])
+        self.constants = np.concatenate([[self.physics_dt, self.velocity_filter / (self.velocity_filter + self.dt),
+                                       1.0 / self.dt, self.tracking_reward.error_scale,
+                                       self.tracking_reward.action_change_weight, 0.0], _INV_SCALES])
+
+    def _bind_views(self) -> None:
+        """Named views into the packed arrays the compiled step writes. A copy or an
+        unpickled simulation must rebind them (copying a view makes an independent array,
+        which the step would no longer write)."""
+        self.noise = self.sensing[:, NOISE_X:NOISE_P + 1]  # this step's sensor noise (x [m], P [Pa])
+        self.sensor = self.sensing[:, MEAS_X:LAST_ACTION + 1]  # last measured x [m], v estimate [m/s], last action [mm^2]
+        self.ref = self.sensing[:, REF:REF_A + 1]  # r [m], dr/dt [m/s], d2r/dt2 [m/s^2]
+        self.action = self.step_values[:, ACTION]  # as given [mm^2]
+        self.applied = self.step_values[:, APPLIED]  # saturated [mm^2]
+        self.command = self.step_values[:, COMMAND]  # at the valve after the delay line [m^2]
+        self.rewards = self.step_values[:, REWARD]
+        self.state = self.plants.state  # true plant state (N, 5): x [m], v [m/s], P [Pa abs], spool [m^2], air [kg]
+        self.contact = self.plants.contact  # (N,) -1 lower stop, 0 free, +1 upper stop
+
+    _VIEWS = ("noise", "sensor", "ref", "action", "applied", "command", "rewards", "state", "contact")
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._bind_views()
+
+    def member_params(self) -> list[PAMParams]:
+        """The parameters of each member in its current episode (a drawn mass included)."""
+        return list(self.plants.params)
 
     # ----------------------------------------------------------------- checks
     @staticmethod
@@ -312,7 +334,7 @@ class Simulation:
                   self.ref[i, 0], self.ref[i, 1], self.ref[i, 2], self.ref[i, 0] - x_meas, 0.0)
         self.obs[i] = np.asarray(values) * _INV_SCALES
         self.applied[i] = 0.0
-        self.reward[i] = 0.0
+        self.rewards[i] = 0.0
 
     @staticmethod
     def _check_state(state, params: PAMParams) -> tuple[float, float, float]:
@@ -371,7 +393,7 @@ class Simulation:
         if self._synchronous is None:  # members keep their relative timing until the next reset
             self._synchronous = bool(np.all(self.steps == self.steps[0]))
         shared = len(self._plan) == 1 and self._plan[0][2] and self._synchronous
-        self.config[SHARED_REF] = 1.0 if shared else 0.0
+        self.constants[SHARED_REF] = 1.0 if shared else 0.0
         if shared:  # one reference at one time: evaluate once, _sense copies it to every member
             self._times[0] = self.steps.item(0) * self.dt
             self._plan[0][1].evaluate_into(self._times[:1], self.ref[:1])
@@ -384,11 +406,5 @@ class Simulation:
         self._draw_noise()
         plants = self.plants
         kernel = _control_step if self.num_members < plant.PARALLEL_MIN_PLANTS else _control_step_parallel
-        kernel(self.signals, self.io, self.config, plants.rows, self.fifo, self.delay_steps, self.head,
+        kernel(self.step_values, self.sensing, self.constants, plants.rows, self.fifo, self.delay_steps, self.head,
                self.n_substeps, plants.state, plants.contact, self.obs)
-
-    # ---------------------------------------------------------------- access
-    @property
-    def time(self) -> np.ndarray:
-        """Time since each member's reset [s]."""
-        return self.steps * self.dt

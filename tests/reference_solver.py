@@ -1,7 +1,7 @@
 """An independent tight-tolerance solution of the plant of PHYSICS.md with scipy's solve_ivp.
 
 Written from the equations in ``shared/PHYSICS.md`` alone (it shares no code
-with ``pam_gym.plant``): DOP853 at rtol 1e-12, end-stop contacts and lift-offs
+with ``pam_gym.physics.plant``): DOP853 at rtol 1e-12, end-stop contacts and lift-offs
 as terminal events, the command held constant over each control period.
 """
 

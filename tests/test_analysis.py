@@ -1,4 +1,4 @@
-"""Static and dynamic limits of the plant (pam_gym.analysis).
+"""Static and dynamic limits of the plant (pam_gym.physics.analysis).
 
 Independent truth: the PHYSICS.md reference figures, a quasi-static speed
 computed in this file from the PHYSICS.md equations (own orifice law), and a
@@ -16,11 +16,11 @@ from hypothesis import strategies as st
 from scipy.optimize import brentq
 
 from pam_gym import PAMParams
-from pam_gym.analysis import (
-    Feasibility, check_feasible, equilibrium_pressure, full_stroke_times, max_sine_amplitude, speed_limits,
+from pam_gym.physics.analysis import (
+    Feasibility, check_feasible, full_stroke_times, max_sine_amplitude, speed_limits,
 )
-from pam_gym.plant import PlantBatch
-from pam_gym.references import Constant, Sine, Step, Trapezoid
+from pam_gym.physics.plant import PlantBatch
+from pam_gym.signals.references import Constant, Sine, Step, Trapezoid
 
 FAST = settings(max_examples=50, deadline=None)
 PAPER = PAMParams.paper()
@@ -76,22 +76,22 @@ def _quasi_static_speed(p: PAMParams, x: float, rising: bool) -> float:
 # ------------------------------------------------------ equilibrium pressure
 @pytest.mark.parametrize("x_mm,gauge_kpa", [(0.0, 3.9), (50.0, 7.2), (100.0, 26.2)])
 @pytest.mark.parametrize("preset", list(PRESETS))
-def test_equilibrium_pressure_reference_figures(preset, x_mm, gauge_kpa):
-    assert equilibrium_pressure(PRESETS[preset], x_mm * 1e-3) / 1e3 == pytest.approx(gauge_kpa, abs=0.05)
+def test_holding_gauge_pressure_reference_figures(preset, x_mm, gauge_kpa):
+    assert PRESETS[preset].holding_gauge_pressure(x_mm * 1e-3) / 1e3 == pytest.approx(gauge_kpa, abs=0.05)
 
 
 @given(x=st.floats(0.0, 0.1), mass=st.floats(0.5, 20.0))
 @FAST
-def test_equilibrium_pressure_balances_the_load(x, mass):
+def test_holding_gauge_pressure_balances_the_load(x, mass):
     p = PAPER.replace(mass=mass)
     L = 0.4 - x
     area = (3 * L * L - 0.483**2) / (4 * math.pi * 1.25**2)
-    assert float(equilibrium_pressure(p, x)) == pytest.approx(mass * 9.81 / area, rel=1e-12)
+    assert float(p.holding_gauge_pressure(x)) == pytest.approx(mass * 9.81 / area, rel=1e-12)
 
 
-def test_equilibrium_pressure_vectorised_and_increasing():
+def test_holding_gauge_pressure_vectorised_and_increasing():
     x = np.linspace(0.0, 0.1, 51)
-    gauge = equilibrium_pressure(PAPER, x)
+    gauge = PAPER.holding_gauge_pressure(x)
     assert gauge.shape == x.shape
     assert np.all(np.diff(gauge) > 0.0)  # the area shrinks with contraction
 

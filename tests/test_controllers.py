@@ -6,7 +6,7 @@ import pytest
 from controllers import PID, SMC, TABLE2_GAINS
 from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
 from pam_gym.evaluation import Scenario, evaluate, run_scenarios
-from pam_gym.spaces import OBSERVATION
+from pam_gym.envs.spaces import OBSERVATION
 
 
 def obs_with_error(errors_mm):
@@ -103,7 +103,7 @@ def test_table2_gains():
 
 
 # -------------------------------------------------------------- on the plant
-SINE = "sine"  # 0 to 80 mm at 0.05 Hz: 76 % of the speed limit (pam_gym.analysis)
+SINE = "sine"  # 0 to 80 mm at 0.05 Hz: 76 % of the speed limit (pam_gym.physics.analysis)
 
 
 def test_smc_tracks_the_sine_on_the_exact_nominal_model():
@@ -117,14 +117,14 @@ def test_smc_is_robust_to_a_40_percent_mass_error(mass):
     m = results["sine"].metrics
     assert m["rms_error_mm"] < 2.0
     # stable: the error of the last period is no larger than that of the first
-    e = np.abs(results["sine"].trajectory["reference"] - results["sine"].trajectory["position"])
+    e = np.abs(results["sine"].recording.reference - results["sine"].recording.position)
     assert e[-5000:].max() <= e[:5000].max() + 1e-4
 
 
 def test_hand_tuned_pid_is_stable_on_the_default_plant():
     _, results = run_scenarios(PID(2.0, 1.0, 0.05), [Scenario("sine", SINE)])
     assert results["sine"].metrics["rms_error_mm"] < 3.0
-    e = np.abs(results["sine"].trajectory["reference"] - results["sine"].trajectory["position"])
+    e = np.abs(results["sine"].recording.reference - results["sine"].recording.position)
     assert e[-5000:].max() < 2.0
 
 
@@ -139,8 +139,8 @@ def test_same_policy_object_runs_on_scalar_and_vector_envs():
     pid = PID(2.0, 1.0, 0.05)
     scalar = evaluate(pid, PAMPositionEnv(episode_seconds=2.0), seed=0)
     vector = evaluate(pid, PAMPositionVectorEnv(num_envs=2, episode_seconds=2.0), seed=[0, 0])
-    np.testing.assert_array_equal(scalar.trajectory["position"], vector.trajectory["position"][0])
-    np.testing.assert_array_equal(vector.trajectory["position"][0], vector.trajectory["position"][1])
+    np.testing.assert_array_equal(scalar.recording.position, vector.recording.position[0])
+    np.testing.assert_array_equal(vector.recording.position[0], vector.recording.position[1])
     assert vector.metrics["itae"].shape == (2,)
     assert scalar.metrics["itae"] == pytest.approx(vector.metrics["itae"][0], rel=1e-12)  # summation order
 

@@ -11,8 +11,9 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import pam_gym
 from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
-from pam_gym.references import RandomReference, Sine
-from pam_gym.spaces import OBSERVATION
+from pam_gym.signals.named import random_reference
+from pam_gym.signals.references import Sine
+from pam_gym.envs.spaces import OBSERVATION
 
 # The one checker warning we keep: the action is in mm^2 of valve opening (the
 # physical unit is the interface; wrap with gymnasium.wrappers.RescaleAction
@@ -329,7 +330,7 @@ def test_vector_env_renders_every_sub_environment():
 
 
 def test_random_reference_generator_draws_a_new_reference_per_reset():
-    env = PAMPositionEnv(reference=RandomReference(PAMParams()))
+    env = PAMPositionEnv(reference=random_reference(PAMParams()))
     env.reset(seed=0)
     first = env.reference
     env.reset()
@@ -356,7 +357,7 @@ def test_human_render_runs_headless(monkeypatch):
 def test_aprbs_excitation_covers_the_stroke_and_the_valve_range_open_loop(seed):
     """The two-sided APRBS (for training an inverse model) drives the mass over the
     whole stroke without sitting on the stops, with openings across +-A_max."""
-    from pam_gym.references import APRBS
+    from pam_gym.signals.excitations import APRBS
 
     excitation = APRBS(duration=60.0, seed=seed)
     env = PAMPositionEnv(episode_seconds=60.0, reference="constant")

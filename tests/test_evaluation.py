@@ -10,7 +10,7 @@ import torch
 from controllers import PID, SMC
 from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
 from pam_gym.evaluation import ResultsTable, Scenario, evaluate, run_scenarios
-from pam_gym.references import Step
+from pam_gym.signals.references import Step
 
 SCENARIOS = [
     Scenario("sine", "sine", duration=4.0),
@@ -27,7 +27,8 @@ def test_batched_scenarios_equal_one_by_one(policy):
     single, rs = run_scenarios(policy, SCENARIOS, name="p", batch=False)
     for s in SCENARIOS:
         for key in ("position", "pressure", "action_applied"):
-            np.testing.assert_allclose(rb[s.name].trajectory[key], rs[s.name].trajectory[key], rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(getattr(rb[s.name].recording, key), getattr(rs[s.name].recording, key),
+                                       rtol=1e-9, atol=1e-12)
         for key, value in rs[s.name].metrics.items():
             assert rb[s.name].metrics[key] == pytest.approx(value, rel=1e-9, abs=1e-12, nan_ok=True), key
     assert len(batched.rows) == len(single.rows) == 3
@@ -36,8 +37,8 @@ def test_batched_scenarios_equal_one_by_one(policy):
 def test_metrics_are_reproducible_from_the_recorded_trajectory():
     _, results = run_scenarios(PID(2.0, 1.0, 0.05), [Scenario("sine", "sine", duration=3.0, warmup=0.5)])
     r = results["sine"]
-    tr = r.trajectory
-    t, e = tr["t"], (tr["reference"] - tr["position"]) * 1e3  # mm
+    rec = r.recording
+    t, e = rec.t, (rec.reference - rec.position) * 1e3  # mm
     keep = t >= 0.5
     tk, ek = t[keep], e[keep]
 
@@ -50,9 +51,7 @@ def test_metrics_are_reproducible_from_the_recorded_trajectory():
     assert r.metrics["max_error_mm"] == pytest.approx(np.max(np.abs(ek)), rel=1e-12)
     assert r.metrics["rms_error_mm"] == pytest.approx(np.sqrt(trap(ek**2, tk) / 2.5), rel=1e-9)
     assert r.metrics["max_error_percent_stroke"] == pytest.approx(r.metrics["max_error_mm"] / 100 * 100, rel=1e-12)
-    assert tr["t"].shape == tr["position"].shape == tr["action"].shape == (3001,)
-    assert set(tr) == {"t", "reference", "position_measured", "position", "velocity", "pressure", "action",
-                       "action_applied"}
+    assert rec.t.shape == rec.position.shape == rec.action.shape == rec.velocity_measured.shape == (3001,)
 
 
 def test_step_metrics_on_a_step_reference():
@@ -96,10 +95,10 @@ def test_stable_baselines3_model_is_a_policy_as_it_is():
     model.learn(64)
     scalar = evaluate(model, gym.make("PAMPosition-v0", episode_seconds=0.2), seed=1)
     vector = evaluate(model, PAMPositionVectorEnv(num_envs=3, episode_seconds=0.2), seed=1)
-    assert np.all(np.isfinite(scalar.trajectory["position"])) and scalar.metrics["iae"] >= 0
-    assert vector.trajectory["position"].shape == (3, 201)
+    assert np.all(np.isfinite(scalar.recording.position)) and scalar.metrics["iae"] >= 0
+    assert vector.recording.position.shape == (3, 201)
     # deterministic predict: sub-environment 0 of the vector env (seed 1) is the scalar env (seed 1)
-    np.testing.assert_allclose(vector.trajectory["position"][0], scalar.trajectory["position"], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(vector.recording.position[0], scalar.recording.position, rtol=1e-6, atol=1e-9)
 
 
 def test_evaluate_refuses_an_episode_that_ends_early():
@@ -113,7 +112,7 @@ def test_evaluate_refuses_an_episode_that_ends_early():
 
 
 def test_classical_comparison_runs_every_policy_on_every_scenario(tmp_path, capsys):
-    from pam_gym.comparison import comparison_scenarios, run_comparison
+    from pam_gym_cli.comparison import comparison_scenarios, run_comparison
 
     table = run_comparison(duration=0.5, output=tmp_path / "cmp")
     assert len(table.rows) == 3 * len(comparison_scenarios())

@@ -1,4 +1,4 @@
-"""Tracking metrics against hand-computed truth (pam_gym.metrics)."""
+"""Tracking metrics against hand-computed truth (pam_gym.evaluation.metrics)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from pam_gym import metrics as M
+from pam_gym.evaluation import metrics as M
 
 A_MAX = 6.28  # mm^2
 STROKE = 0.100  # m

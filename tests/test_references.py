@@ -12,11 +12,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pam_gym import PAMParams
-from pam_gym.analysis import check_feasible, speed_limits
-from pam_gym.references import (
-    APRBS, REFERENCE_NAMES, Constant, Eq21Excitation, MultiSine, RandomReference, Reference, Sine,
-    Step, Trapezoid, named_reference,
-)
+from pam_gym.physics.analysis import check_feasible, speed_limits
+from pam_gym.signals.excitations import APRBS, Eq21Excitation
+from pam_gym.signals.named import REFERENCE_NAMES, named_reference, random_reference
+from pam_gym.signals.references import Constant, MultiSine, RandomReference, Reference, Sine, Step, Trapezoid
 
 FAST = settings(max_examples=50, deadline=None)
 PRESETS = {"default": PAMParams(), "paper": PAMParams.paper()}
@@ -289,7 +288,7 @@ def test_trapezoid_rejects_bad_arguments(kwargs):
 
 
 # ------------------------------------------------------- RandomReference
-RANDOM = {name: RandomReference(p) for name, p in PRESETS.items()}
+RANDOM = {name: random_reference(p) for name, p in PRESETS.items()}
 GRID = np.arange(0.0, 60.0 + 1e-9, 0.005)
 
 
@@ -316,7 +315,7 @@ def test_random_reference_samples_stay_inside_and_are_feasible(preset, seed):
 @FAST
 def test_random_reference_options_respected(seed, components, margin, fraction):
     params = PRESETS["paper"]
-    gen = RandomReference(params, components=components, margin=margin, speed_fraction=fraction,
+    gen = random_reference(params, components=components, margin=margin, speed_fraction=fraction,
                           frequency_range=(0.05, 1.0))
     ref = gen.sample(np.random.default_rng(seed))
     assert ref.amplitudes.size == components
@@ -348,7 +347,7 @@ def test_random_reference_is_deterministic_per_seed(seed):
 ])
 def test_random_reference_rejects_bad_arguments(kwargs):
     with pytest.raises(ValueError):
-        RandomReference(PAMParams(), **kwargs)
+        random_reference(PAMParams(), **kwargs)
 
 
 # ------------------------------------------------------------ Eq. 21
@@ -502,7 +501,7 @@ def test_multisine_rejects_nan_phase():
 
 
 def test_random_reference_with_zero_margin_samples():
-    gen = RandomReference(PAMParams.paper(), components=2, margin=0.0, speed_fraction=1.0,
+    gen = random_reference(PAMParams.paper(), components=2, margin=0.0, speed_fraction=1.0,
                           frequency_range=(0.05, 1.0))
     for seed in range(300):  # seed 113 once rounded to -8.7e-19 m
         ref = gen.sample(np.random.default_rng(seed))

@@ -6,7 +6,7 @@ import pytest
 from controllers import PID
 from controllers.tuning import (TuningProblem, load_tuned, pid_problem, save_tuned, tune, tune_pid)
 from pam_gym import PAMParams
-from pam_gym.comparison import HAND_TUNED_PID
+from controllers import HAND_TUNED_GAINS
 from pam_gym.evaluation import Scenario, run_scenarios
 
 SHORT = [Scenario(f"sine {m:g} kg", "sine", PAMParams(mass=m), duration=3.0) for m in (3.0, 7.0)]
@@ -35,7 +35,7 @@ def test_penalties_add_to_the_cost():
 
 def test_tuned_pid_beats_the_hand_tuned_gains():
     result = tune_pid(SHORT, swarm_size=10, iterations=8, seed=1)
-    hand = pid_problem(SHORT).cost_function()(np.array([[HAND_TUNED_PID[k] for k in ("kp", "ki", "kd")]]))[0]
+    hand = pid_problem(SHORT).cost_function()(np.array([[HAND_TUNED_GAINS[k] for k in ("kp", "ki", "kd")]]))[0]
     assert result.cost < hand
     assert result.nfev == 10 * 9
     assert result.history_best[-1] == result.cost

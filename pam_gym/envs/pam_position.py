@@ -11,10 +11,10 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from pam_gym.params import PAMParams
-from pam_gym.references import RandomReference, Reference
+from pam_gym.physics.params import PAMParams
+from pam_gym.signals.references import RandomReference, Reference
 from pam_gym.simulation import Simulation, TrackingReward
-from pam_gym.spaces import OBSERVATION, action_space, observation_space
+from pam_gym.envs.spaces import OBSERVATION, action_space, observation_space
 
 __all__ = ["PAMPositionEnv", "PAMPositionVectorEnv"]
 
@@ -27,7 +27,7 @@ _COMMON_DOC = """
     must make the contraction ``x`` follow a reference over the whole stroke
     (0 to 100 mm). Filling from a 6 bar supply is fast; venting into the
     atmosphere is about 11 times slower, so the mass descends at most at
-    11-29 mm/s (see ``pam_gym.analysis``).
+    11-29 mm/s (see ``pam_gym.physics.analysis``).
 
     ## Action Space
 
@@ -41,9 +41,9 @@ _COMMON_DOC = """
 
     ``Box(low, high, (8,), float32)``, physical values divided by fixed
     scales so that agents see numbers of order one (bounds: generous
-    physical limits, ``pam_gym.spaces.observation_space``; names in
+    physical limits, ``pam_gym.envs.spaces.observation_space``; names in
     ``env.unwrapped.observation_names``, decoding in
-    ``pam_gym.spaces.OBSERVATION.si``):
+    ``pam_gym.envs.spaces.OBSERVATION.si``):
 
     | idx | name                   | quantity                         | scale        |
     |-----|------------------------|----------------------------------|--------------|
@@ -87,7 +87,7 @@ _COMMON_DOC = """
     | params               | ``PAMParams()``    | plant parameters (``PAMParams.paper()``: model as printed) |
     | dt                   | 0.001              | control period [s]                                         |
     | physics_dt           | ``dt``             | RK4 step [s]; ``dt`` must be a whole multiple of it        |
-    | reference            | ``"sine"``         | a name in ``pam_gym.references.REFERENCE_NAMES``, a        |
+    | reference            | ``"sine"``         | a name in ``pam_gym.signals.named.REFERENCE_NAMES``, a            |
     |                      |                    | ``Reference`` or a ``RandomReference`` generator            |
     | episode_seconds      | 20.0               | episode length [s]                                         |
     | mass_range           | None               | (low, high) kg: mass drawn at every reset                  |
@@ -115,6 +115,15 @@ def _check_episode_seconds(episode_seconds: float, dt: float) -> int:
     if steps < 1:
         raise ValueError(f"episode_seconds = {episode_seconds!r} s is shorter than one control period dt = {dt!r} s")
     return int(steps)
+
+
+def _describe(sim: Simulation, env_id: str, episode_seconds: float) -> dict[str, Any]:
+    params = [p.to_dict() for p in sim.member_params()]  # as drawn for this episode (mass_range)
+    return {"source": "simulation", "env": env_id, "params": params[0] if len(params) == 1 else params,
+            "dt": sim.dt, "physics_dt": sim.physics_dt, "episode_seconds": episode_seconds,
+            "mass_range": sim.mass_range, "start_position_range": sim.start_position_range,
+            "velocity_filter": sim.velocity_filter, "reward": repr(sim.tracking_reward),
+            "default_reference": repr(sim.default_reference)}
 
 
 def _render_mode(render_mode: str | None, modes: list[str]) -> str | None:
@@ -145,26 +154,39 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.observation_space = observation_space(self.params)
         self.observation_names = OBSERVATION.names
         self.observation_layout = OBSERVATION
+        self.num_members = 1
+        self.stroke = self.params.stroke
         self._limit = float(self.action_space.high[0])
+        self.valve_limit = self.params.max_valve_area * 1e6  # [mm^2], what the plant saturates to
         self._action = np.zeros(1)
         self._renderer = None
         self._last_frame_time = -math.inf
+
+    has_true_state = True
 
     @property
     def reference(self) -> Reference:
         """The reference of the current episode."""
         return self.sim.references[0]
 
+    def current_references(self) -> tuple[Reference]:
+        """The reference of the current episode, as a tuple of one (the PAM interface)."""
+        return (self.sim.references[0],)
+
+    def describe(self) -> dict[str, Any]:
+        """The plant and the options, JSON-serialisable (copied into every recording)."""
+        return _describe(self.sim, "PAMPosition-v0", self.episode_seconds)
+
     @property
     def state(self) -> np.ndarray:
         """True plant state (x [m], v [m/s], P [Pa abs], spool [m^2]), a copy."""
-        return self.sim.plants.state[0].copy()
+        return self.sim.state[0, :4].copy()
 
     def _info(self) -> dict[str, Any]:
         sim = self.sim
-        x, v, p = sim.plants.state[0, :3].tolist()
+        x, v, p = sim.state[0, :3].tolist()
         return {"x": x, "v": v, "p": p, "reference": sim.ref.item(0, 0), "action_applied": sim.applied.item(0),
-                "t": sim.steps.item(0) * self.dt, "contact": sim.plants.contact.item(0)}
+                "t": sim.steps.item(0) * self.dt, "contact": sim.contact.item(0)}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -192,7 +214,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         truncated = self.sim.steps.item(0) >= self.episode_steps
         if self.render_mode == "human":
             self.render()
-        return self.sim.obs[0].copy(), self.sim.reward.item(0), False, truncated, self._info()
+        return self.sim.obs[0].copy(), self.sim.rewards.item(0), False, truncated, self._info()
 
     def render(self):
         if self.render_mode is None:
@@ -209,7 +231,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
             if t - self._last_frame_time < 1.0 / self.metadata["render_fps"]:
                 return None
             self._last_frame_time = t
-        s = self.sim.plants.state[0]
+        s = self.sim.state[0]
         return self._renderer.draw(x=s[0], p=s[2], reference=self.sim.ref[0, 0], action=self.sim.applied[0], t=t)
 
     def close(self):
@@ -253,6 +275,9 @@ class PAMPositionVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.observation_names = OBSERVATION.names
         self.observation_layout = OBSERVATION
+        self.num_members = self.num_envs
+        self.stroke = np.array([p.stroke for p in self.sim.nominal])
+        self.valve_limit = np.array([p.max_valve_area * 1e6 for p in self.sim.nominal])  # [mm^2]
         self._limit = float(self.single_action_space.high[0])
         self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
         self._needs_reset = np.zeros(self.num_envs, dtype=bool)
@@ -264,11 +289,21 @@ class PAMPositionVectorEnv(VectorEnv):
     def np_random(self) -> list[np.random.Generator]:  # one generator per sub-environment
         return self._rngs
 
+    has_true_state = True
+
+    def current_references(self) -> tuple[Reference, ...]:
+        """The reference of each sub-environment in its current episode."""
+        return tuple(self.sim.references)
+
+    def describe(self) -> dict[str, Any]:
+        """The plants and the options, JSON-serialisable (copied into every recording)."""
+        return _describe(self.sim, "PAMPosition-v0 (vector)", self.episode_seconds)
+
     def _info(self) -> dict[str, Any]:
         sim = self.sim
-        x, v, p = sim.plants.state[:, :3].T.copy()  # one copy, three contiguous rows
+        x, v, p = sim.state[:, :3].T.copy()  # one copy, three contiguous rows
         info = {"x": x, "v": v, "p": p, "reference": sim.ref[:, 0].copy(), "action_applied": sim.applied.copy(),
-                "t": sim.steps * self.dt, "contact": sim.plants.contact.astype(np.int64)}
+                "t": sim.steps * self.dt, "contact": sim.contact.astype(np.int64)}
         for key in list(info):
             info["_" + key] = self._all_true
         return info
@@ -306,7 +341,7 @@ class PAMPositionVectorEnv(VectorEnv):
                              f"[{-self._limit:g}, {self._limit:g}] mm^2 (values outside are saturated)")
         sim = self.sim
         sim.step(actions)
-        rewards = sim.reward.copy()
+        rewards = sim.rewards.copy()
         truncated = sim.steps >= self.episode_steps
         if self._needs_reset.any():
             for i in np.flatnonzero(self._needs_reset):
@@ -325,7 +360,7 @@ class PAMPositionVectorEnv(VectorEnv):
         sim = self.sim
         if not self._renderers:
             self._renderers = [MuscleRenderer(p, human=False, fps=self.metadata["render_fps"]) for p in sim.nominal]
-        s = sim.plants.state
+        s = sim.state
         return tuple(r.draw(x=s[i, 0], p=s[i, 2], reference=sim.ref[i, 0], action=sim.applied[i],
                             t=float(sim.steps[i]) * self.dt) for i, r in enumerate(self._renderers))
 

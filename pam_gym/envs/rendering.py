@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 
-from pam_gym.params import PAMParams
+from pam_gym.physics import formulas
+from pam_gym.physics.params import PAMParams
 
 _WIDTH, _HEIGHT = 360, 540
 
@@ -36,8 +37,7 @@ class MuscleRenderer:
         self.scale = 0.7 * _HEIGHT / (params.rest_length + 0.08)
 
     def _muscle_diameter(self, length: float) -> float:
-        p = self.params
-        return math.sqrt(max(p.thread_length**2 - length**2, 0.0)) / (p.turns * math.pi)
+        return formulas.diameter(length, self.params.braid_constants[0], self.params.turns)
 
     def draw(self, x: float, p: float, reference: float, action: float, t: float):
         pg = self.pygame

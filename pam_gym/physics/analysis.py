@@ -28,16 +28,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from pam_gym.params import PAMParams
-from pam_gym.plant import _mass_flow, pack_params
+from pam_gym.physics.params import PAMParams
+from pam_gym.physics import formulas
 
-__all__ = ["equilibrium_pressure", "speed_limits", "SpeedLimits", "max_sine_amplitude",
+__all__ = ["speed_limits", "SpeedLimits", "max_sine_amplitude",
            "check_feasible", "Feasibility", "full_stroke_times"]
-
-
-def equilibrium_pressure(params: PAMParams, x: np.ndarray | float) -> np.ndarray | float:
-    """Gauge pressure [Pa] that holds the mass still at contraction ``x`` [m]."""
-    return params.holding_pressure(x) - params.atmospheric_pressure
 
 
 @dataclass(frozen=True)
@@ -53,22 +48,26 @@ class SpeedLimits:
         return np.interp(x, self.x, self.rise), np.interp(x, self.x, self.descent)
 
 
-def _steady_speed(params: PAMParams, row: np.ndarray, x: float, opening: float) -> float:
+def _steady_speed(params: PAMParams, x: float, opening: float) -> float:
+    """Constant speed [m/s] at contraction x [m] under a constant signed opening [m^2]:
+    the speed at which the orifice flow keeps the pressure on the force balance."""
     a_in, a_out, a_v = params.exponents
     mg = params.mass * params.gravity
     c = params.damping
+    b2, k = params.braid_constants
+    k_choked, k_sub = params.orifice_constants
     length = params.rest_length - x
-    inv = 1.0 / (4.0 * math.pi * params.turns**2)
-    area = (3.0 * length**2 - params.thread_length**2) * inv
-    darea = -6.0 * length * inv
-    vol = length * (params.thread_length**2 - length**2) * inv
+    area = formulas.effective_area(length, b2, k)
+    darea = formulas.effective_area_slope(length, k)
+    vol = formulas.volume(length, b2, k)
     rt = params.gas_constant * params.temperature
 
     def residual(v: float) -> float:
         load = mg + c * v + params.coulomb_friction * math.tanh(v / params.coulomb_velocity)
         p = params.atmospheric_pressure + load / area
         dp_dx = -load * darea / area**2
-        mdot = _mass_flow(p, opening, row)
+        mdot = formulas.mass_flow(p, opening, params.supply_pressure, params.atmospheric_pressure, k_choked,
+                                  k_sub, params.critical_ratio, 1.0 / params.gamma)
         exponent = a_in if mdot >= 0.0 else a_out
         return v - rt * exponent * mdot / (vol * dp_dx + a_v * p * area)
 
@@ -86,10 +85,9 @@ def speed_limits(params: PAMParams, x: np.ndarray | None = None) -> SpeedLimits:
         x: contractions [m] (default: 101 points over the stroke).
     """
     x = np.linspace(0.0, params.stroke, 101) if x is None else np.asarray(x, dtype=float)
-    row = pack_params(params)
     a_max = params.max_valve_area
-    rise = np.array([_steady_speed(params, row, float(xi), a_max) for xi in x])
-    descent = np.array([_steady_speed(params, row, float(xi), -a_max) for xi in x])
+    rise = np.array([_steady_speed(params, float(xi), a_max) for xi in x])
+    descent = np.array([_steady_speed(params, float(xi), -a_max) for xi in x])
     return SpeedLimits(x=x, rise=rise, descent=descent)
 
 

@@ -7,8 +7,8 @@ environment checks :meth:`Reference.bounds` against the plant's stroke at
 reset. Derivatives of piecewise-linear signals are one-sided (the impulses at
 corners are left out).
 
-An :class:`Excitation` is an open-loop valve command ``u(t)`` [mm^2] for
-identification and for training an inverse model (paper Section 5.1).
+References know nothing of a plant: :mod:`pam_gym.signals.named` scales the
+built-in ones to a plant's stroke and speed limits.
 """
 
 from __future__ import annotations
@@ -20,10 +20,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-__all__ = [
-    "Reference", "Constant", "Step", "MultiSine", "Sine", "Trapezoid", "RandomReference",
-    "Excitation", "Eq21Excitation", "APRBS", "named_reference", "REFERENCE_NAMES",
-]
+__all__ = ["Reference", "Constant", "Step", "MultiSine", "Sine", "Trapezoid", "RandomReference"]
 
 TWO_PI = 2.0 * math.pi
 
@@ -293,40 +290,40 @@ class RandomReference:
     log-uniform frequencies in ``frequency_range`` [Hz] and random phases,
     around a random offset. The amplitudes are scaled so that the reference
     stays inside ``[margin, stroke - margin]`` and its speed never exceeds
-    ``speed_fraction`` of the slowest full-opening descent speed over the stroke
-    (:func:`pam_gym.analysis.speed_limits`), so every sample is feasible.
+    ``max_speed``. :func:`pam_gym.signals.named.random_reference` sets
+    ``max_speed`` from a plant's slowest full-opening speed, so that every
+    sample is feasible on that plant.
 
     Args:
-        params: the plant (``PAMParams``) whose limits bound the samples.
+        stroke: upper end of the travel [m].
+        max_speed: largest speed of a sample [m/s].
         components: number of sines per sample.
         frequency_range: (low, high) Hz.
         margin: distance kept from both stops [m].
-        speed_fraction: fraction of the slowest descent speed allowed.
     """
 
-    def __init__(self, params, components: int = 3, frequency_range: tuple[float, float] = (0.02, 0.5),
-                 margin: float = 0.005, speed_fraction: float = 0.8) -> None:
-        from pam_gym.analysis import speed_limits
-
+    def __init__(self, stroke: float, max_speed: float, components: int = 3,
+                 frequency_range: tuple[float, float] = (0.02, 0.5), margin: float = 0.005) -> None:
+        if not (stroke > 0.0 and math.isfinite(stroke)):
+            raise ValueError(f"RandomReference: stroke = {stroke!r} m must be positive and finite")
+        if not (max_speed > 0.0 and math.isfinite(max_speed)):
+            raise ValueError(f"RandomReference: max_speed = {max_speed!r} m/s must be positive and finite")
         low, high = frequency_range
         if not (0.0 < low <= high and math.isfinite(high)):
             raise ValueError(f"RandomReference: frequency_range = {frequency_range!r} Hz must satisfy 0 < low <= high")
         if components < 1:
             raise ValueError(f"RandomReference: components = {components!r} must be >= 1")
-        if not (0.0 <= margin < 0.5 * params.stroke):
-            raise ValueError(f"RandomReference: margin = {margin!r} m must be in [0, stroke/2 = {params.stroke / 2:g}) m")
-        if not (0.0 < speed_fraction <= 1.0):
-            raise ValueError(f"RandomReference: speed_fraction = {speed_fraction!r} must be in (0, 1]")
-        self.params = params
+        if not (0.0 <= margin < 0.5 * stroke):
+            raise ValueError(f"RandomReference: margin = {margin!r} m must be in [0, stroke/2 = {stroke / 2:g}) m")
+        self.stroke = float(stroke)
+        self.max_speed = float(max_speed)
         self.components = int(components)
         self.frequency_range = (float(low), float(high))
         self.margin = float(margin)
-        limits = speed_limits(params, np.linspace(0.0, params.stroke, 41))
-        self.max_speed = float(speed_fraction * min(np.min(limits.descent), np.min(limits.rise)))
 
     def sample(self, rng: np.random.Generator) -> MultiSine:
         """A new feasible reference drawn from ``rng``."""
-        lo, hi = self.margin, self.params.stroke - self.margin
+        lo, hi = self.margin, self.stroke - self.margin
         offset = rng.uniform(lo, hi)
         log_f = rng.uniform(math.log(self.frequency_range[0]), math.log(self.frequency_range[1]), self.components)
         frequencies = np.exp(log_f)
@@ -339,111 +336,5 @@ class RandomReference:
         return MultiSine(offset, weights * scale, frequencies, phases)
 
     def __repr__(self) -> str:
-        return (f"RandomReference(components={self.components}, frequency_range={self.frequency_range}, "
-                f"margin={self.margin}, max_speed={self.max_speed:.4g} m/s)")
-
-
-class Excitation(ABC):
-    """An open-loop valve command u(t) in mm^2 of signed opening."""
-
-    @abstractmethod
-    def command(self, t: float | np.ndarray) -> float | np.ndarray:
-        """Valve opening [mm^2] at time(s) t [s]."""
-
-
-class Eq21Excitation(Excitation):
-    """The paper's eq. 21 data-generation signal with Table 3's values.
-
-    ``value(t) = a4 * sum_i (a_i sin(2 pi f_i t) + b_i) + b4`` exactly as
-    printed (the paper gives no unit; it calls it "around 0.5 V"). With
-    a4 = 3.33e-8 the sum only makes sense as m^2 of valve opening (PHYSICS.md):
-    :meth:`command` returns ``a4 * sum_i (...)`` read as m^2, in mm^2, without
-    the b4 bias (-0.07 to 1.87 mm^2: almost only filling, of small amplitude).
-    """
-
-    def __init__(self, a: Sequence[float] = (10.5, 9.1, 9.5), f: Sequence[float] = (2.0, 5.0, 20.0),
-                 b: Sequence[float] = (9.0, 9.0, 9.0), a4: float = 3.33e-8, b4: float = 0.5) -> None:
-        self.a, self.f, self.b = (np.asarray(v, dtype=float) for v in (a, f, b))
-        self.a4, self.b4 = float(a4), float(b4)
-
-    def _sum(self, t):
-        t = np.asarray(t, dtype=float)[..., None]
-        return np.sum(self.a * np.sin(TWO_PI * self.f * t) + self.b, axis=-1)
-
-    def value(self, t):
-        """Eq. 21 as printed."""
-        return self.a4 * self._sum(t) + self.b4
-
-    def command(self, t):
-        return self.a4 * self._sum(t) * 1e6
-
-
-class APRBS(Excitation):
-    """Amplitude-modulated pseudo-random binary sequence over the whole valve range.
-
-    Levels are uniform in ``[-max_opening, max_opening]`` mm^2, each held for a
-    time uniform in ``hold_range`` [s]. Filling is about 11 times faster than
-    venting on this plant, so filling levels are held ``fill_hold_ratio`` as
-    long; without it an open-loop run sits on the upper stop. The sequence is
-    fixed by ``seed`` and ``duration``.
-    """
-
-    def __init__(self, duration: float, max_opening: float = 6.28, hold_range: tuple[float, float] = (0.05, 0.5),
-                 fill_hold_ratio: float = 0.1, seed: int = 0) -> None:
-        if not (duration > 0.0 and math.isfinite(duration)):
-            raise ValueError(f"APRBS: duration = {duration!r} s must be positive and finite")
-        if not (0.0 < hold_range[0] <= hold_range[1]):
-            raise ValueError(f"APRBS: hold_range = {hold_range!r} s must satisfy 0 < low <= high")
-        if not (0.0 < fill_hold_ratio <= 1.0):
-            raise ValueError(f"APRBS: fill_hold_ratio = {fill_hold_ratio!r} must be in (0, 1]")
-        rng = np.random.default_rng(seed)
-        levels, starts, t = [], [], 0.0
-        while t < duration:
-            level = rng.uniform(-max_opening, max_opening)
-            hold = rng.uniform(*hold_range) * (fill_hold_ratio if level > 0.0 else 1.0)
-            levels.append(level)
-            starts.append(t)
-            t += hold
-        self.levels = np.array(levels)
-        self.starts = np.array(starts)
-        self.duration = float(duration)
-
-    def command(self, t):
-        i = np.searchsorted(self.starts, t, side="right") - 1
-        return self.levels[np.clip(i, 0, self.levels.size - 1)]
-
-
-# ----------------------------------------------------------- named references
-REFERENCE_NAMES = ("sine", "trapezoid", "step", "constant", "random", "slow_sine", "fast_sine")
-
-
-def named_reference(name: str, params) -> Reference | RandomReference:
-    """The built-in references, scaled to the stroke of ``params``.
-
-    * ``sine``: 80 % of the stroke (0 to 80 %) at 0.05 Hz, starting at 0 where the
-      mass rests at reset; the paper-style tracking benchmark (feasible: at most
-      71 % of the speed limit on both presets, see :mod:`pam_gym.analysis`).
-    * ``trapezoid``: 5 % to 85 % of the stroke, rise 4 s, dwell 3 s, fall 8 s, dwell 5 s.
-    * ``slow_sine``: the full stroke (2 % to 98 %) at 0.025 Hz.
-    * ``fast_sine``: 6 mm amplitude at 0.5 Hz around mid-stroke (the fast end of feasibility).
-    * ``step``: 0 to mid-stroke at 0.5 s (for rise and settling time; a jump is
-      not feasible by definition).
-    * ``constant``: mid-stroke.
-    * ``random``: a :class:`RandomReference` generator (a new sample every reset).
-    """
-    s = params.stroke
-    if name == "sine":
-        return Sine(amplitude=0.40 * s, frequency=0.05, offset=0.40 * s)
-    if name == "trapezoid":
-        return Trapezoid(low=0.05 * s, high=0.85 * s, rise_time=4.0, high_dwell=3.0, fall_time=8.0, low_dwell=5.0)
-    if name == "slow_sine":
-        return Sine(amplitude=0.48 * s, frequency=0.025, offset=0.50 * s)
-    if name == "fast_sine":
-        return Sine(amplitude=0.006, frequency=0.5, offset=0.50 * s)
-    if name == "step":
-        return Step(final=0.5 * s, time=0.5)
-    if name == "constant":
-        return Constant(0.5 * s)
-    if name == "random":
-        return RandomReference(params)
-    raise ValueError(f"unknown reference {name!r}; the built-in names are {list(REFERENCE_NAMES)}")
+        return (f"RandomReference(stroke={self.stroke!r}, max_speed={self.max_speed!r}, components={self.components}, "
+                f"frequency_range={self.frequency_range}, margin={self.margin})")

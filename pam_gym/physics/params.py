@@ -1,6 +1,6 @@
 """Plant parameters of the muscle-and-valve model, in SI units.
 
-The model is Section 2 of the seed paper as corrected in ``shared/PHYSICS.md``:
+The model is Section 2 of the seed paper with its typos corrected (``docs/model.md``):
 Chou-Hannaford geometry, Shen's force law, adiabatic pressure dynamics and the
 standard orifice law, with optional extensions (friction, valve lag, dead
 band, command delay, sensor noise).
@@ -13,6 +13,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from pam_gym.physics import formulas
 
 __all__ = ["PAMParams"]
 
@@ -40,10 +42,13 @@ class PAMParams:
       natural frequencies of this plant (9.0 Hz at 0 mm, 4.7 Hz at 50 mm,
       3.4 Hz at 90 mm, 5 kg) 200 N s/m gives damping ratios of about 0.35,
       0.68 and 0.94: lightly damped at the bottom, near critical at the top,
-      and a mid-stroke ratio of 0.68 inside the 0.5-1.0 band PHYSICS.md asks
-      for.
+      and a mid-stroke ratio of 0.68, inside the 0.5-1.0 band that keeps a PID
+      stable without hiding the plant's character (``docs/model.md``).
     * ``PAMParams.paper()``: the model exactly as printed, every extension off
-      (this preset matches the reference figures of PHYSICS.md).
+      (this preset matches the reference figures of ``docs/model.md``).
+    * ``PAMParams.bench()``: the default plant plus what a real bench adds
+      (valve lag and dead band, sensor noise, braid friction, one period of
+      command delay), each value with its source in the method's docstring.
 
     Fields (units):
 
@@ -112,6 +117,63 @@ class PAMParams:
 
         ``overrides`` change fields on top of it (``paper(mass=7.0)``)."""
         return cls(**{"damping": 0.0, **overrides})
+
+    @classmethod
+    def bench(cls, control_period: float = 1e-3, **overrides: float) -> "PAMParams":
+        """The default plant plus what the paper's real bench adds (a sensed, lagging, imperfect loop).
+
+        Each value and its basis:
+
+        * ``valve_time_constant = 1.6 ms``: Festo's MPYE-5-1/8 data sheet gives a
+          critical (-3 dB) frequency of about 100 Hz; a first-order lag with that
+          bandwidth has tau = 1 / (2 pi 100 Hz) = 1.59 ms.
+        * ``valve_deadband = 0.08`` (of the full opening on each side): the opening
+          curve of an MPYE fitted in public firmware delivers under 10 % of the full
+          opening within +-0.4 V of the 5 V neutral, an effective dead band of about
+          +-0.4-0.6 V of the +-5 V command span; we take the lower end, 0.4 V / 5 V.
+          The paper compensates such a dead band in software (Section 6).
+        * ``position_noise = 0.01 mm``: the resolution of the paper's Opkon linear
+          potentiometer (Section 2). A 16-bit DAQ on +-10 V with a 10 V excitation
+          over the 100 mm stroke resolves 20 V / 2^16 = 0.31 mV = 3 um, a third of
+          that, so quantisation is not modelled separately here (the emulated bench
+          quantises at the voltage level).
+        * ``pressure_noise = 0.5 kPa``: the WIKA ECO-1 transmitter's 4-20 mA through
+          250 ohm gives 1-5 V for its span (0-10 bar); 2 mV rms of loop and DAQ
+          noise is 500 Pa. Its accuracy class (about 0.5 % of span) is a calibration
+          offset, not noise. The 16-bit step, 0.3 mV = 76 Pa, is far below.
+        * ``coulomb_friction = 2 N`` (smoothed over 1 mm/s): measured force-contraction
+          loops of Festo fluidic muscles (e.g. Sarosi, Tehnicki vjesnik 22(6), 2015;
+          Capace et al., Actuators 8(2):49, 2019) show a hysteresis band of a few
+          percent of the force; 2 N is 4 % of the 49 N load. No identification of the
+          DMSP-40 at this load was found: treat it as an estimate.
+        * ``command_delay = control_period``: the DAQ writes the command computed from
+          the previous sample (one period of transport delay, default 1 ms).
+
+        The damping and every Table 1 value stay those of ``PAMParams()``.
+        ``overrides`` change fields on top (``bench(mass=7.0)``).
+        """
+        if not (isinstance(control_period, (int, float)) and math.isfinite(control_period) and control_period > 0):
+            raise ValueError(f"control_period = {control_period!r} s must be positive and finite")
+        values = {"valve_time_constant": 1.0 / (2.0 * math.pi * 100.0), "valve_deadband": 0.08,
+                  "position_noise": 1.0e-5, "pressure_noise": 500.0, "coulomb_friction": 2.0,
+                  "coulomb_velocity": 1.0e-3, "command_delay": float(control_period)}
+        return cls(**{**values, **overrides})
+
+    def to_dict(self) -> dict[str, float | None]:
+        """The fields as a plain dict (SI, JSON-serialisable)."""
+        return {f.name: (None if getattr(self, f.name) is None else float(getattr(self, f.name)))
+                for f in dataclasses.fields(self)}
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "PAMParams":
+        """The inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
+        if not isinstance(values, dict):
+            raise TypeError(f"PAMParams.from_dict expects a dict, got {type(values).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown PAMParams fields {unknown}; the fields are {sorted(known)}")
+        return cls(**values)
 
     def replace(self, **changes: float) -> "PAMParams":
         """A copy with some fields changed (validated again)."""
@@ -187,16 +249,29 @@ class PAMParams:
         return tuple(g if e is None else float(e) for e in  # type: ignore[return-value]
                      (self.inflow_exponent, self.outflow_exponent, self.volume_exponent))
 
+    @property
+    def braid_constants(self) -> tuple[float, float]:
+        """(b^2 [m^2], 1 / (4 pi n^2)) of the braid (see :mod:`pam_gym.physics.formulas`)."""
+        return formulas.braid_constants(self.thread_length, self.turns)
+
+    @property
+    def orifice_constants(self) -> tuple[float, float]:
+        """(k_choked, k_sub) [s/m] of the valve's orifice law (see :mod:`pam_gym.physics.formulas`)."""
+        return formulas.orifice_constants(self.discharge_coefficient, self.gamma, self.gas_constant,
+                                          self.temperature)
+
     def effective_area(self, x: np.ndarray | float) -> np.ndarray | float:
-        """A(x) = dV/dx = (3 L^2 - b^2) / (4 pi n^2) [m^2], L = L0 - x."""
-        length = self.rest_length - np.asarray(x, dtype=float)
-        return (3.0 * length**2 - self.thread_length**2) / (4.0 * math.pi * self.turns**2)
+        """Effective area A(x) = dV/dx [m^2] at contraction x [m]."""
+        return formulas.effective_area(self.rest_length - np.asarray(x, dtype=float), *self.braid_constants)
 
     def volume(self, x: np.ndarray | float) -> np.ndarray | float:
-        """V(x) = L (b^2 - L^2) / (4 pi n^2) [m^3]."""
-        length = self.rest_length - np.asarray(x, dtype=float)
-        return length * (self.thread_length**2 - length**2) / (4.0 * math.pi * self.turns**2)
+        """Muscle volume V(x) [m^3] at contraction x [m]."""
+        return formulas.volume(self.rest_length - np.asarray(x, dtype=float), *self.braid_constants)
 
     def holding_pressure(self, x: np.ndarray | float) -> np.ndarray | float:
-        """Absolute pressure [Pa] whose force holds the mass still at contraction x."""
+        """Absolute pressure [Pa] whose force holds the mass still at contraction x [m]."""
         return self.atmospheric_pressure + self.mass * self.gravity / self.effective_area(x)
+
+    def holding_gauge_pressure(self, x: np.ndarray | float) -> np.ndarray | float:
+        """Gauge pressure [Pa] (above atmospheric) that holds the mass still at contraction x [m]."""
+        return self.mass * self.gravity / self.effective_area(x)

@@ -11,16 +11,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from controllers import HAND_TUNED_GAINS, PID, SMC
 from pam_gym.evaluation import ResultsTable, Scenario, run_scenarios
-from pam_gym.params import PAMParams
+from pam_gym.physics.params import PAMParams
 
-__all__ = ["HAND_TUNED_PID", "comparison_scenarios", "classical_policies", "run_comparison"]
-
-#: Picked by hand from a 48-point grid (kp 2-6, ki 1-6, kd 0.02-0.2) on the default
-#: plant's sine, for RMS error with little chattering, and checked at 3 and 7 kg
-#: (error in mm -> opening in mm^2).
-HAND_TUNED_PID = {"kp": 2.0, "ki": 6.0, "kd": 0.1}
-
+__all__ = ["comparison_scenarios", "classical_policies", "run_comparison"]
 
 def comparison_scenarios(duration: float = 20.0) -> list[Scenario]:
     """Sine and trapezoid on both presets, and the sine with the mass 40 % off."""
@@ -37,11 +32,10 @@ def comparison_scenarios(duration: float = 20.0) -> list[Scenario]:
 
 def classical_policies() -> dict[str, object]:
     """The classical policies, each on the nominal (default) model where it needs one."""
-    from controllers import PID, SMC
 
     return {
         "SMC": SMC(PAMParams()),
-        "PID hand-tuned": PID(**HAND_TUNED_PID),
+        "PID hand-tuned": PID(**HAND_TUNED_GAINS),
         "PID Table 2": PID.paper_table2(),
     }
 

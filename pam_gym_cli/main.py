@@ -8,8 +8,8 @@ from pathlib import Path
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from pam_gym.benchmarking import run
-    from pam_gym.comparison import run_comparison
+    from pam_gym_cli.throughput import run
+    from pam_gym_cli.comparison import run_comparison
 
     run(args.output / "throughput.json", quick=args.quick)
     print()
@@ -18,7 +18,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from pam_gym.comparison import run_comparison
+    from pam_gym_cli.comparison import run_comparison
 
     run_comparison(duration=args.duration, output=args.output)
     return 0
@@ -27,16 +27,17 @@ def _compare(args: argparse.Namespace) -> int:
 def _analyse(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from pam_gym.analysis import check_feasible, equilibrium_pressure, max_sine_amplitude, speed_limits
-    from pam_gym.params import PAMParams
-    from pam_gym.references import REFERENCE_NAMES, RandomReference, named_reference
+    from pam_gym.physics.analysis import check_feasible, max_sine_amplitude, speed_limits
+    from pam_gym.physics.params import PAMParams
+    from pam_gym.signals.named import REFERENCE_NAMES, named_reference
+    from pam_gym.signals.references import RandomReference
 
     params = PAMParams.paper() if args.preset == "paper" else PAMParams()
     x = np.linspace(0.0, params.stroke, 5)
     limits = speed_limits(params, x)
     print(f"preset: {args.preset}")
     print(f"{'x [mm]':>8} {'hold [kPa g]':>13} {'rise [mm/s]':>12} {'descent [mm/s]':>15}")
-    for xi, p, up, down in zip(x, equilibrium_pressure(params, x), limits.rise, limits.descent):
+    for xi, p, up, down in zip(x, params.holding_gauge_pressure(x), limits.rise, limits.descent):
         print(f"{xi * 1e3:8.1f} {p / 1e3:13.1f} {up * 1e3:12.1f} {down * 1e3:15.1f}")
     for f in (0.05, 0.1, 0.5, 1.0):
         print(f"largest feasible sine amplitude at {f:g} Hz around mid-stroke: "
@@ -54,7 +55,7 @@ def _tune(args: argparse.Namespace) -> int:
 
     from controllers import PID, pso
     from controllers.tuning import default_scenarios, save_tuned, tune_pid
-    from pam_gym.comparison import HAND_TUNED_PID
+    from controllers import HAND_TUNED_GAINS
     from pam_gym.evaluation import ResultsTable, run_scenarios
 
     torch.set_num_threads(1)
@@ -72,7 +73,7 @@ def _tune(args: argparse.Namespace) -> int:
         pso.plot_convergence(result.history(), path=args.plot)
         print(f"saved {args.plot}")
     table = ResultsTable()
-    for name, policy in (("PID PSO-tuned", PID(**result.parameters)), ("PID hand-tuned", PID(**HAND_TUNED_PID))):
+    for name, policy in (("PID PSO-tuned", PID(**result.parameters)), ("PID hand-tuned", PID(**HAND_TUNED_GAINS))):
         table.extend(run_scenarios(policy, scenarios, name=name)[0])
     print(table.format(("itae", "iae", "rms_error_mm", "max_error_mm", "saturation_fraction")))
     return 0

@@ -34,13 +34,16 @@ import math
 import numba
 import numpy as np
 
-from pam_gym.params import PAMParams
+from pam_gym.physics import formulas
+from pam_gym.physics.params import PAMParams
 
-__all__ = ["PlantBatch", "pack_params", "advance", "advance_parallel", "advance_any"]
+__all__ = ["PlantBatch", "pack_params", "physics_step", "advance", "advance_parallel", "advance_any", "set_contacts",
+           "check_step_stability"]
 
 # Column layout of a packed parameter row (derived constants precomputed once).
-(M, G, PS, PATM, RT, K_CHOKED, K_SUB, CR, INV_GAMMA, L0, B2, INV_4PIN2, AMAX, STROKE,
- C_VISC, F_C, V_C, TAU, DEADBAND, A_IN, A_OUT, A_V, INV_M, WEIGHT, RT_IN, RT_OUT) = range(26)
+(MASS, GRAVITY, SUPPLY, PATM, RT, K_CHOKED, K_SUB, CRITICAL_RATIO, INV_GAMMA, REST_LENGTH, B2, BRAID_K,
+ MAX_OPENING, STROKE, DAMPING, COULOMB, COULOMB_VELOCITY, VALVE_TAU, DEADBAND, A_IN, A_OUT, A_V, INV_MASS, WEIGHT,
+ RT_IN, RT_OUT) = range(26)
 N_PARAM_COLUMNS = 26
 N_STATE = 5
 FREE, LOWER, UPPER = 0, -1, 1
@@ -49,34 +52,35 @@ _MAX_SEGMENTS = 10  # events and kinks handled inside one physics step before gi
 
 def pack_params(params: PAMParams) -> np.ndarray:
     """Pack ``params`` into the float64 row the kernels read."""
-    g = params.gamma
-    rt = params.gas_constant * params.temperature
     a_in, a_out, a_v = params.exponents
+    rt = params.gas_constant * params.temperature
+    b2, braid_k = formulas.braid_constants(params.thread_length, params.turns)
+    k_choked, k_sub = formulas.orifice_constants(params.discharge_coefficient, params.gamma,
+                                                 params.gas_constant, params.temperature)
     row = np.empty(N_PARAM_COLUMNS)
-    row[M] = params.mass
-    row[G] = params.gravity
-    row[PS] = params.supply_pressure
+    row[MASS] = params.mass
+    row[GRAVITY] = params.gravity
+    row[SUPPLY] = params.supply_pressure
     row[PATM] = params.atmospheric_pressure
     row[RT] = rt
-    row[K_CHOKED] = params.discharge_coefficient * math.sqrt(
-        g / rt * (2.0 / (g + 1.0)) ** ((g + 1.0) / (g - 1.0)))
-    row[K_SUB] = params.discharge_coefficient * math.sqrt(2.0 * g / (rt * (g - 1.0)))
-    row[CR] = params.critical_ratio
-    row[INV_GAMMA] = 1.0 / g
-    row[L0] = params.rest_length
-    row[B2] = params.thread_length**2
-    row[INV_4PIN2] = 1.0 / (4.0 * math.pi * params.turns**2)
-    row[AMAX] = params.max_valve_area
+    row[K_CHOKED] = k_choked
+    row[K_SUB] = k_sub
+    row[CRITICAL_RATIO] = params.critical_ratio
+    row[INV_GAMMA] = 1.0 / params.gamma
+    row[REST_LENGTH] = params.rest_length
+    row[B2] = b2
+    row[BRAID_K] = braid_k
+    row[MAX_OPENING] = params.max_valve_area
     row[STROKE] = params.stroke
-    row[C_VISC] = params.damping
-    row[F_C] = params.coulomb_friction
-    row[V_C] = params.coulomb_velocity
-    row[TAU] = params.valve_time_constant
+    row[DAMPING] = params.damping
+    row[COULOMB] = params.coulomb_friction
+    row[COULOMB_VELOCITY] = params.coulomb_velocity
+    row[VALVE_TAU] = params.valve_time_constant
     row[DEADBAND] = params.valve_deadband * params.max_valve_area
     row[A_IN] = a_in
     row[A_OUT] = a_out
     row[A_V] = a_v
-    row[INV_M] = 1.0 / params.mass
+    row[INV_MASS] = 1.0 / params.mass
     row[WEIGHT] = params.mass * params.gravity
     row[RT_IN] = rt * a_in
     row[RT_OUT] = rt * a_out
@@ -103,57 +107,39 @@ def _opening(spool, q):
     mag = abs(spool) - d
     if mag <= 0.0:
         return 0.0
-    mag *= q[AMAX] / (q[AMAX] - d)
+    mag *= q[MAX_OPENING] / (q[MAX_OPENING] - d)
     return mag if spool > 0.0 else -mag
 
 
 @_jit
 def _mass_flow(p, area, q):
     """Mass flow [kg/s] into the muscle (negative: out) through signed opening ``area``."""
-    if area == 0.0:
-        return 0.0
-    if area > 0.0:
-        pu = q[PS]
-        pd = p
-        sign = 1.0
-    else:
-        pu = p
-        pd = q[PATM]
-        sign = -1.0
-    if pd > pu:  # pressures the other way round: the flow reverses physically
-        pu, pd = pd, pu
-        sign = -sign
-    r = pd / pu
-    if r <= q[CR]:
-        psi = q[K_CHOKED] * pu
-    else:
-        s = r ** q[INV_GAMMA]  # r^(2/g) - r^((g+1)/g) = s*s - s*r, one pow instead of two
-        psi = q[K_SUB] * pu * math.sqrt(max(s * s - s * r, 0.0))
-    return sign * abs(area) * psi
+    return formulas.mass_flow(p, area, q[SUPPLY], q[PATM], q[K_CHOKED], q[K_SUB], q[CRITICAL_RATIO],
+                              q[INV_GAMMA])
 
 
 @_jit
 def _derivatives(x, v, p, area, q, free):
     """(dv/dt, dP/dt, mass flow in) at a state; in contact (free=False) v is zero and x fixed."""
-    length = q[L0] - x
-    a_eff = (3.0 * length * length - q[B2]) * q[INV_4PIN2]
-    vol = length * (q[B2] - length * length) * q[INV_4PIN2]
+    length = q[REST_LENGTH] - x
+    a_eff = formulas.effective_area(length, q[B2], q[BRAID_K])
+    vol = formulas.volume(length, q[B2], q[BRAID_K])
     mdot = _mass_flow(p, area, q)
     flow_term = (q[RT_IN] if mdot >= 0.0 else q[RT_OUT]) * mdot
     inv_vol = 1.0 / vol
     if not free:
         return 0.0, flow_term * inv_vol, mdot
     dp = (flow_term - q[A_V] * p * a_eff * v) * inv_vol
-    force = a_eff * (p - q[PATM]) - q[WEIGHT] - q[C_VISC] * v
-    if q[F_C] > 0.0:
-        force -= q[F_C] * math.tanh(v / q[V_C])
-    return force * q[INV_M], dp, mdot
+    force = formulas.muscle_force(a_eff, p, q[PATM]) - q[WEIGHT] - q[DAMPING] * v
+    if q[COULOMB] > 0.0:
+        force -= q[COULOMB] * math.tanh(v / q[COULOMB_VELOCITY])
+    return force * q[INV_MASS], dp, mdot
 
 
 @_jit
 def _rk4(x, v, p, s, air, u, q, h, free):
     """One classic RK4 step of length h; the spool follows its lag exactly."""
-    tau = q[TAU]
+    tau = q[VALVE_TAU]
     if tau > 0.0:
         decay_half = math.exp(-0.5 * h / tau)
         s_half = u + (s - u) * decay_half
@@ -186,9 +172,8 @@ def _rk4(x, v, p, s, air, u, q, h, free):
 @_jit
 def _net_force(x, p, q):
     """Muscle force minus weight [N] at rest (v = 0) at contraction x."""
-    length = q[L0] - x
-    a_eff = (3.0 * length * length - q[B2]) * q[INV_4PIN2]
-    return a_eff * (p - q[PATM]) - q[WEIGHT]
+    area = formulas.effective_area(q[REST_LENGTH] - x, q[B2], q[BRAID_K])
+    return formulas.muscle_force(area, p, q[PATM]) - q[WEIGHT]
 
 
 @_jit
@@ -251,7 +236,7 @@ def _crosses_reservoir(p0, p1, u, s, q):
     """Whether a step took P across the pressure of the reservoir the valve is open
     to. There the orifice flow goes like sqrt(|P - P_reservoir|) (an infinite slope)
     and a plain RK4 step loses most of its order."""
-    if (u > 0.0 or s > 0.0) and (p0 - q[PS]) * (p1 - q[PS]) < 0.0:
+    if (u > 0.0 or s > 0.0) and (p0 - q[SUPPLY]) * (p1 - q[SUPPLY]) < 0.0:
         return True
     return (u < 0.0 or s < 0.0) and (p0 - q[PATM]) * (p1 - q[PATM]) < 0.0
 
@@ -261,7 +246,7 @@ def _time_to_kink(s, u, q, h):
     """Time (<= h) until the lagging spool reaches the next edge of the dead band
     (or zero without one), where the flow law has a kink; h if none comes first.
     The spool path s(t) = u + (s - u) exp(-t / tau) is exact, so is the time."""
-    tau = q[TAU]
+    tau = q[VALVE_TAU]
     if tau <= 0.0 or s == u:
         return h
     d = q[DEADBAND]
@@ -327,7 +312,7 @@ _REFINE = 16  # sub-steps for a step that crosses the reservoir pressure (error 
 
 
 @_jit_inline
-def _physics_step(state, contact, q, u, h, i):
+def physics_step(state, contact, q, u, h, i):
     """Advance plant i by h in place (refined where the flow law is singular)."""
     x0, v0, p0, s0, air0 = state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4]
     c0 = contact[i]
@@ -353,7 +338,7 @@ def advance(state, contact, params, command, h, n_substeps):
     """
     for i in range(state.shape[0]):
         for _ in range(n_substeps):
-            _physics_step(state, contact, params[i], command[i], h, i)
+            physics_step(state, contact, params[i], command[i], h, i)
 
 
 @numba.njit(cache=True, nogil=True, parallel=True, fastmath={"nsz", "arcp", "contract", "reassoc"},
@@ -363,7 +348,7 @@ def advance_parallel(state, contact, params, command, h, n_substeps):
     bit for bit: plants are independent)."""
     for i in numba.prange(state.shape[0]):
         for _ in range(n_substeps):
-            _physics_step(state, contact, params[i], command[i], h, i)
+            physics_step(state, contact, params[i], command[i], h, i)
 
 
 PARALLEL_MIN_PLANTS = 256  # below this, thread start-up costs more than it saves (measured)

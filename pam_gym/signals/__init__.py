@@ -1,0 +1,1 @@
+"""Signals: position references (what to track) and valve excitations (open-loop commands)."""

@@ -1,0 +1,5 @@
+import sys
+
+from pam_gym_cli.main import main
+
+sys.exit(main())
