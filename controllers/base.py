@@ -117,7 +117,7 @@ class Policy(ABC):
         finite = np.isfinite(obs)
         if not finite.all():
             i, j = np.argwhere(~finite)[0]
-            raise ValueError(f"observation[{i}] {self.layout.names[j]!r} = {obs[i, j]!r} is not finite: "
+            raise ValueError(f"observation[{i}] {self.layout.names[j]!r} = {float(obs[i, j])!r} is not finite: "
                              f"{type(self).__name__} refuses it rather than carry it in its memory")
         n = obs.shape[0]
         if self._batch != n:

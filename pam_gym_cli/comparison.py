@@ -1,10 +1,14 @@
 """The classical controller comparison: PID (hand-tuned and the paper's Table 2) and SMC.
 
 The scenarios follow the paper's Section 5.2: a sine and a trapezoid over
-80 % of the stroke, on the default plant and on the printed model, and the
-mass uncertainty (+-40 %) the paper inserts. Everything runs through
+80 % of the stroke and the mass uncertainty (+-40 %) the paper inserts, on
+three plants: the default one, the printed model and the bench preset
+(``PAMParams.bench()``: valve lag and dead band, sensor noise, friction, one
+period of command delay). The SMC's nominal model is each plant's own preset
+at the nominal 5 kg, so no controller is judged on a plant it was not built
+for; the PID gains are fixed numbers. Everything runs through
 :func:`pam_gym.evaluation.run_scenarios`, one batched vector environment per
-policy.
+policy and plant.
 """
 
 from __future__ import annotations
@@ -15,39 +19,36 @@ from controllers import HAND_TUNED_GAINS, PID, SMC
 from pam_gym.evaluation import ResultsTable, Scenario, run_scenarios
 from pam_gym.physics.params import PAMParams
 
-__all__ = ["comparison_scenarios", "classical_policies", "run_comparison"]
+__all__ = ["PLANTS", "comparison_scenarios", "classical_policies", "run_comparison"]
 
-def comparison_scenarios(duration: float = 20.0) -> list[Scenario]:
-    """Sine and trapezoid on both presets, and the sine with the mass 40 % off."""
-    default, paper = PAMParams(), PAMParams.paper()
-    return [
-        Scenario("sine", "sine", default, duration=duration),
-        Scenario("trapezoid", "trapezoid", default, duration=duration),
-        Scenario("sine, mass 3 kg", "sine", default.replace(mass=3.0), duration=duration),
-        Scenario("sine, mass 7 kg", "sine", default.replace(mass=7.0), duration=duration),
-        Scenario("sine, printed model", "sine", paper, duration=duration),
-        Scenario("trapezoid, printed model", "trapezoid", paper, duration=duration),
-    ]
+#: The plants of the comparison, by the name used in scenario labels.
+PLANTS = {"default": PAMParams(), "printed model": PAMParams.paper(), "bench": PAMParams.bench()}
 
 
-def classical_policies() -> dict[str, object]:
-    """The classical policies, each on the nominal (default) model where it needs one."""
+def comparison_scenarios(plant: str, duration: float = 20.0) -> list[Scenario]:
+    """Sine and trapezoid on ``plant`` (a key of :data:`PLANTS`), and the sine with the mass 40 % off."""
+    params = PLANTS[plant]
+    scenarios = [Scenario(f"sine, {plant}", "sine", params, duration=duration),
+                 Scenario(f"trapezoid, {plant}", "trapezoid", params, duration=duration)]
+    if plant != "printed model":
+        scenarios += [Scenario(f"sine, {plant}, mass {m:g} kg", "sine", params.replace(mass=m), duration=duration)
+                      for m in (3.0, 7.0)]
+    return scenarios
 
-    return {
-        "SMC": SMC(PAMParams()),
-        "PID hand-tuned": PID(**HAND_TUNED_GAINS),
-        "PID Table 2": PID.paper_table2(),
-    }
+
+def classical_policies(plant: str) -> dict[str, object]:
+    """The classical policies for ``plant``: the SMC on that plant's nominal model."""
+    return {"SMC": SMC(PLANTS[plant]), "PID hand-tuned": PID(**HAND_TUNED_GAINS), "PID Table 2": PID.paper_table2()}
 
 
 def run_comparison(duration: float = 20.0, output: Path | None = None) -> ResultsTable:
-    """Run every classical policy on every scenario; print and optionally save (CSV, JSON)."""
+    """Run every classical policy on every plant's scenarios; print and optionally save (CSV, JSON)."""
     table = ResultsTable()
-    for name, policy in classical_policies().items():
-        t, _ = run_scenarios(policy, comparison_scenarios(duration), name=name)
-        table.extend(t)
+    for plant in PLANTS:
+        for name, policy in classical_policies(plant).items():
+            table.extend(run_scenarios(policy, comparison_scenarios(plant, duration), name=name)[0])
     print(f"Controller comparison, {duration:g} s per scenario, whole-episode window "
-          "(SMC on the nominal 5 kg default model in every scenario)")
+          "(SMC on each plant's nominal 5 kg model)")
     print(table.format(("itae", "ise", "iae", "rms_error_mm", "max_error_mm", "saturation_fraction",
                         "action_variation_per_second")))
     if output is not None:

@@ -1,7 +1,7 @@
 """Static and dynamic limits of the plant (pam_gym.physics.analysis).
 
-Independent truth: the PHYSICS.md reference figures, a quasi-static speed
-computed in this file from the PHYSICS.md equations (own orifice law), and a
+Independent truth: the docs/model.md reference figures, a quasi-static speed
+computed in this file from the docs/model.md equations (own orifice law), and a
 simulation of the plant itself with the valve wide open.
 """
 
@@ -31,7 +31,7 @@ LIMITS = {name: speed_limits(p) for name, p in PRESETS.items()}
 
 # ------------------------------------------ an independent quasi-static model
 def _psi(pu: float, pd: float, p: PAMParams) -> float:
-    """Orifice flux per unit area [kg/(s m^2)], PHYSICS.md eq. 13 (corrected)."""
+    """Orifice flux per unit area [kg/(s m^2)], docs/model.md eq. 13 (corrected)."""
     g, rt = p.gamma, p.gas_constant * p.temperature
     r = pd / pu
     if r <= p.critical_ratio:
@@ -110,7 +110,7 @@ def test_speed_limits_grid_and_signs():
 
 @pytest.mark.parametrize("preset", list(PRESETS))
 def test_descent_speeds_in_reference_band(preset):
-    # PHYSICS.md: with the valve wide open the mass descends at only 12-28 mm/s
+    # docs/model.md: with the valve wide open the mass descends at only 12-28 mm/s
     d = LIMITS[preset].descent * 1e3
     assert d.min() >= 10.0 and d.max() <= 30.0
     assert d.min() <= 14.0 and d.max() >= 25.0  # the band is actually spanned
@@ -119,7 +119,7 @@ def test_descent_speeds_in_reference_band(preset):
 @pytest.mark.parametrize("preset", list(PRESETS))
 def test_rise_much_faster_than_descent(preset):
     lim = LIMITS[preset]
-    ratio = lim.rise.mean() / lim.descent.mean()  # PHYSICS.md: about 11
+    ratio = lim.rise.mean() / lim.descent.mean()  # docs/model.md: about 11
     assert 6.0 <= ratio <= 20.0
     assert np.all(lim.rise > 3.0 * lim.descent)
 
@@ -194,14 +194,14 @@ def test_simulated_rise_matches_quasi_static_speed():
     t80 = float(np.interp(0.08, xs, ts))
     lim = speed_limits(p, np.linspace(0.02, 0.08, 201))
     assert 0.06 / (t80 - t20) == pytest.approx(0.06 / np.trapezoid(1.0 / lim.rise, lim.x), rel=0.2)
-    # PHYSICS.md: the top stop after about 0.56 s at full opening from rest at Patm
+    # docs/model.md: the top stop after about 0.56 s at full opening from rest at Patm
     assert ts[-1] == pytest.approx(0.56, abs=0.03)
 
 
 # ------------------------------------------------------- max sine amplitude
 @pytest.mark.parametrize("preset", list(PRESETS))
 def test_max_sine_amplitude_at_half_a_hertz(preset):
-    # PHYSICS.md: a 0.5 Hz sine is feasible only up to about 7-9 mm amplitude
+    # docs/model.md: a 0.5 Hz sine is feasible only up to about 7-9 mm amplitude
     amp = max_sine_amplitude(PRESETS[preset], 0.5, limits=LIMITS[preset])
     assert 0.0065 <= amp <= 0.009
 

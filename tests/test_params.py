@@ -1,7 +1,7 @@
 """PAMParams: Table 1 presets, validation, and the Chou-Hannaford geometry.
 
 Truth comes from Table 1 of the paper, from the reference figures of
-shared/PHYSICS.md and from values computed by hand in this file.
+docs/model.md and from values computed by hand in this file.
 """
 
 from __future__ import annotations

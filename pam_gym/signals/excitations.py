@@ -27,7 +27,7 @@ class Eq21Excitation(Excitation):
 
     ``value(t) = a4 * sum_i (a_i sin(2 pi f_i t) + b_i) + b4`` exactly as
     printed (the paper gives no unit; it calls it "around 0.5 V"). With
-    a4 = 3.33e-8 the sum only makes sense as m^2 of valve opening (PHYSICS.md):
+    a4 = 3.33e-8 the sum only makes sense as m^2 of valve opening (docs/model.md):
     :meth:`command` returns ``a4 * sum_i (...)`` read as m^2, in mm^2, without
     the b4 bias (-0.07 to 1.87 mm^2: almost only filling, of small amplitude).
     """
