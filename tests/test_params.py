@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pam_gym import PAMParams
+from pam_gym import PAMParams, PAMPositionEnv
 
 FAST = settings(max_examples=50, deadline=None)
 
@@ -322,3 +322,38 @@ def test_exponents_resolve_to_gamma_or_override():
     assert PAMParams(inflow_exponent=1.0, volume_exponent=1.2).exponents == (1.0, 1.4, 1.2)
     with pytest.raises(ValueError, match="outflow_exponent"):
         PAMParams(outflow_exponent=1.5)  # above gamma
+
+
+# ------------------------------------------------------------------ bench preset
+def test_bench_preset_is_the_default_plant_plus_the_bench_effects():
+    """Only the documented bench fields differ from the default plant, with the values of its docstring."""
+    bench, default = PAMParams.bench().to_dict(), PAMParams().to_dict()
+    changed = {k: v for k, v in bench.items() if v != default[k]}
+    assert changed == pytest.approx({
+        "valve_time_constant": 1.0 / (2.0 * math.pi * 100.0),  # 100 Hz critical frequency
+        "valve_deadband": 0.4 / 5.0,  # +-0.4 V of the +-5 V span
+        "position_noise": 1e-5,  # 0.01 mm potentiometer resolution
+        "pressure_noise": 500.0,  # 2 mV on the 4 V span of a 10 bar transmitter
+        "coulomb_friction": 2.0,
+        "command_delay": 1e-3,  # one control period
+    }, rel=1e-12)
+    doc = PAMParams.bench.__doc__
+    for cited in ("MPYE", "100 Hz", "0.4 V", "Opkon", "WIKA ECO-1", "250 ohm", "Sarosi", "Capace"):
+        assert cited in doc, cited
+
+
+def test_bench_preset_follows_the_control_period_and_overrides():
+    slow = PAMParams.bench(control_period=2e-3, mass=7.0)
+    assert slow.command_delay == 2e-3 and slow.mass == 7.0
+    env = PAMPositionEnv(params=slow, dt=2e-3, episode_seconds=0.1)
+    env.reset(seed=0)
+    env.step(np.array([3.0], dtype=np.float32))
+    with pytest.raises(ValueError, match="control_period"):
+        PAMParams.bench(control_period=0.0)
+
+
+def test_params_round_trip_through_a_dict():
+    p = PAMParams.bench(mass=6.5, inflow_exponent=1.2)
+    assert PAMParams.from_dict(p.to_dict()) == p
+    with pytest.raises(ValueError, match=r"unknown PAMParams fields \['masss'\]"):
+        PAMParams.from_dict({"masss": 5.0})
