@@ -2,14 +2,27 @@
 
 ``import pam_gym`` registers ``PAMPosition-v0`` (scalar, with a native vector
 entry point for ``gym.make_vec(..., vectorization_mode="vector_entry_point")``).
+
+Layers, each importing only those before it:
+
+* :mod:`pam_gym.physics`: parameters, formulas, the compiled plant core, limits;
+* :mod:`pam_gym.signals`: references and valve excitations;
+* :mod:`pam_gym.simulation`: the simulated bench behind the environments;
+* :mod:`pam_gym.envs`: the spaces, the PAM environment interface, the environments;
+* :mod:`pam_gym.recording` and :mod:`pam_gym.evaluation`: the episode format, the
+  harness, the metrics and result tables.
+
+The controllers (package ``controllers``) and the command line (``pam_gym_cli``)
+build on this package; it never imports them.
 """
 
 from gymnasium.envs.registration import register, registry
 
 from pam_gym.envs import PAMPositionEnv, PAMPositionVectorEnv
 from pam_gym.physics.params import PAMParams
+from pam_gym.recording import Recording
 
-__all__ = ["PAMParams", "PAMPositionEnv", "PAMPositionVectorEnv"]
+__all__ = ["PAMParams", "PAMPositionEnv", "PAMPositionVectorEnv", "Recording"]
 __version__ = "0.1.0"
 
 if "PAMPosition-v0" not in registry:
