@@ -51,9 +51,18 @@ improved by more than ``stall_tolerance`` (absolute) over the last
 Reproducibility: one ``numpy.random.Generator(PCG64(seed))`` draws everything,
 in a fixed order, so a seed fixes the run bit for bit on a given machine.
 ``checkpoint=path`` writes the whole state (swarm, bests, history, iteration,
-the generator's state and the options) as JSON after every completed
-iteration, atomically; a run resumed from it (``resume=True``) ends with the
-same result, bit for bit, as the run that was never interrupted.
+the generator's state, the options, the caller's ``problem`` description and
+the wall time spent so far) as JSON after every completed iteration,
+atomically; a run resumed from it (``resume=True``) ends with the same result,
+bit for bit, as the run that was never interrupted.
+
+A checkpoint resumes only under the trajectory options it was written with and
+the same ``problem`` (a JSON description of whatever defines the cost: the
+optimiser cannot see inside the cost, so the caller says what it is). A file
+that is not valid JSON, lacks a key, holds a value of the wrong type or shape,
+or a state the algorithm cannot reach (a position outside the bounds, a
+non-finite velocity, an iteration beyond the budget) raises
+:class:`CheckpointError` naming the file and the value.
 """
 
 from __future__ import annotations
@@ -71,7 +80,7 @@ from typing import Any, Callable, Sequence, TextIO
 import numpy as np
 
 __all__ = ["minimize", "PSOResult", "PSOHistory", "PSOState", "ProgressPrinter", "plot_convergence",
-           "W_CONSTRICTION", "C_CONSTRICTION"]
+           "CheckpointError", "W_CONSTRICTION", "C_CONSTRICTION"]
 
 #: Clerc & Kennedy's constriction coefficient chi for phi = c1 + c2 = 4.1.
 W_CONSTRICTION = 0.7298
@@ -79,7 +88,7 @@ W_CONSTRICTION = 0.7298
 C_CONSTRICTION = 1.49618
 
 CHECKPOINT_FORMAT = "pam-gym-pso-checkpoint"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2  # 2: the problem description and the accumulated wall time
 
 Cost = Callable[[np.ndarray], np.ndarray]
 
@@ -126,6 +135,9 @@ class PSOResult:
         message: the same in words.
         seed: the seed of the run (drawn from OS entropy when none was given):
             pass it again to repeat the run.
+        elapsed: wall time of this call [s].
+        total_elapsed: wall time of this call and of the runs it resumed, up to
+            their last checkpoint [s] (equal to ``elapsed`` for a fresh run).
     """
 
     x: np.ndarray
@@ -136,6 +148,8 @@ class PSOResult:
     reason: str
     message: str
     seed: int
+    elapsed: float
+    total_elapsed: float
 
 
 @dataclass(frozen=True)
@@ -217,6 +231,7 @@ class _Options:
     max_evaluations: int | None
     stall_iterations: int | None
     stall_tolerance: float
+    problem: Any  # the caller's description of the cost, as JSON data: checkpoints resume only under it
 
     @property
     def dim(self) -> int:
@@ -265,7 +280,7 @@ class _Options:
             "c1": self.c1,
             "c2": self.c2,
             "inertia": self.inertia if isinstance(self.inertia, float) else list(self.inertia),
-            "max_velocity": self.max_velocity.tolist(),
+            "max_velocity": _encode(self.max_velocity),  # inf (no clamp) as the string 'inf': strict JSON
             "topology": self.topology,
             "initial": None if self.initial is None else self.initial.tolist(),
         }
@@ -338,9 +353,18 @@ def _bounds(lower: Any, upper: Any, scale: str | Sequence[str]) -> tuple[np.ndar
     return lo, hi, log
 
 
+def _json_data(name: str, value: Any) -> Any:
+    """``value`` as plain JSON data (tuples become lists), so that it compares equal to what a checkpoint holds."""
+    try:
+        return json.loads(json.dumps(value, allow_nan=False))
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} = {value!r} must be JSON data (dicts, lists, strings, finite numbers, "
+                         f"booleans, None): {err}") from None
+
+
 def _options(lower: Any, upper: Any, *, swarm_size: Any, iterations: Any, seed: Any, scale: Any, inertia: Any,
              c1: Any, c2: Any, max_velocity: Any, topology: Any, initial: Any, max_evaluations: Any,
-             stall_iterations: Any, stall_tolerance: Any) -> _Options:
+             stall_iterations: Any, stall_tolerance: Any, problem: Any) -> _Options:
     """Validate the arguments of :func:`minimize`."""
     lo, hi, log = _bounds(lower, upper, scale)
     dim = lo.size
@@ -379,7 +403,8 @@ def _options(lower: Any, upper: Any, *, swarm_size: Any, iterations: Any, seed: 
     return _Options(lower=lo, upper=hi, log=log, swarm_size=swarm_size, iterations=iterations, seed=seed,
                     c1=_real("c1", c1, 0.0), c2=_real("c2", c2, 0.0), inertia=weight, max_velocity=vmax,
                     topology=topology, initial=start, max_evaluations=max_evaluations,
-                    stall_iterations=stall_iterations, stall_tolerance=_real("stall_tolerance", stall_tolerance, 0.0))
+                    stall_iterations=stall_iterations, stall_tolerance=_real("stall_tolerance", stall_tolerance, 0.0),
+                    problem=_json_data("problem", problem))
 
 
 # ----------------------------------------------------------------------------- the swarm
@@ -400,6 +425,7 @@ class _Swarm:
     history_mean: list[float]
     history_nfev: list[int]
     rng: np.random.Generator
+    seconds: float = 0.0  # wall time of the earlier runs this one resumed, up to their last checkpoint [s]
 
     def leader(self) -> int:
         """Index of the best personal best (the first one on ties)."""
@@ -504,6 +530,23 @@ def _message(reason: str, opts: _Options) -> str:
 # ----------------------------------------------------------------------------- checkpoints
 
 
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be resumed: not valid JSON, corrupt or edited, or written for other options."""
+
+
+#: The keys a checkpoint must hold (``best`` is there for readers, not read back).
+_KEYS = ("options", "problem", "stopping", "iteration", "nfev", "seconds", "positions", "velocities",
+         "personal_best_positions", "personal_best_x", "personal_best_costs", "history", "rng")
+#: How _encode writes the non-finite floats.
+_NON_FINITE = ("inf", "-inf", "nan")
+#: Differences listed in a refusal before "and N more".
+_SHOWN = 4
+
+
+def _corrupt(path: Path, detail: str) -> CheckpointError:
+    return CheckpointError(f"checkpoint {path} is corrupt or was edited: {detail}; delete it to start afresh")
+
+
 def _encode(values: np.ndarray) -> list:
     """An array as nested lists of floats (repr round-trips float64 exactly); non-finite as strings."""
     def item(v: float) -> float | str:
@@ -513,20 +556,18 @@ def _encode(values: np.ndarray) -> list:
     return [_encode(row) for row in values]
 
 
-def _decode(values: list) -> np.ndarray:
-    return np.array(values, dtype=np.float64)
-
-
-def _save(path: Path, swarm: _Swarm, opts: _Options) -> None:
-    """Write the state atomically: a temporary file in the same folder, then os.replace."""
+def _save(path: Path, swarm: _Swarm, opts: _Options, seconds: float) -> None:
+    """Write the state and the wall time so far [s] atomically: a temporary file in the same folder, then os.replace."""
     leader = swarm.leader()
     document = {
         "format": CHECKPOINT_FORMAT,
         "version": CHECKPOINT_VERSION,
         "options": opts.trajectory(),
+        "problem": opts.problem,
         "stopping": opts.stopping(),
         "iteration": swarm.iteration,
         "nfev": swarm.nfev,
+        "seconds": seconds,
         "best": {"cost": float(swarm.best_f[leader]), "x": _encode(swarm.best_x[leader])},
         "positions": _encode(swarm.z),
         "velocities": _encode(swarm.v),
@@ -551,32 +592,185 @@ def _save(path: Path, swarm: _Swarm, opts: _Options) -> None:
         raise
 
 
+def _require(path: Path, where: str, value: Any, keys: Sequence[str]) -> None:
+    """``value`` is a JSON object holding ``keys``."""
+    if not isinstance(value, dict):
+        raise _corrupt(path, f"{where} is a {type(value).__name__}, not an object")
+    missing = [key for key in keys if key not in value]
+    if missing:
+        raise _corrupt(path, f"{where} lacks the key(s) {', '.join(map(repr, missing))}")
+
+
 def _read(path: Path) -> dict[str, Any]:
-    """The document of a checkpoint file, checked to be one."""
-    with open(path) as fh:
-        document = json.load(fh)
-    if not isinstance(document, dict) or document.get("format") != CHECKPOINT_FORMAT \
-            or document.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{path} is not a version-{CHECKPOINT_VERSION} PSO checkpoint")
+    """The document of a checkpoint file, checked to be a complete checkpoint of this version."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            document = json.load(fh)
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise _corrupt(path, f"it is not valid JSON ({err})") from None
+    if not isinstance(document, dict) or document.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path} is not a PSO checkpoint (no \"format\": \"{CHECKPOINT_FORMAT}\"): "
+                              "name a checkpoint written by a run, or a new file to start afresh")
+    if document.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"checkpoint {path} has version {document.get('version')!r}; this version of "
+                              f"pam-gym reads version {CHECKPOINT_VERSION} only: delete it to start afresh")
+    _require(path, "the checkpoint", document, _KEYS)
+    _require(path, "options", document["options"], ("seed",))
+    _require(path, "stopping", document["stopping"], ("iterations",))
+    _require(path, "history", document["history"], ("best", "mean", "nfev"))
     return document
 
 
-def _restore(document: dict[str, Any], opts: _Options, path: Path) -> _Swarm:
-    """The state in a checkpoint, refused unless written under the same trajectory options."""
-    stored, wanted = document["options"], json.loads(json.dumps(opts.trajectory()))
-    differ = [key for key in sorted(set(stored) | set(wanted)) if stored.get(key) != wanted.get(key)]
+def _stored_integer(path: Path, name: str, value: Any, minimum: int) -> int:
+    """An integer >= minimum stored under ``name`` (bools refused)."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise _corrupt(path, f"{name} = {value!r} is not an integer in the allowed range [{minimum}, inf)")
+    return value
+
+
+def _is_number(value: Any) -> bool:
+    """A JSON number (not a bool), or one of the strings _encode writes for non-finite floats."""
+    return (isinstance(value, (int, float)) and not isinstance(value, bool)) or value in _NON_FINITE
+
+
+def _stored_array(path: Path, name: str, value: Any, shape: tuple[int, ...], meaning: str) -> np.ndarray:
+    """The float64 array of ``shape`` (``meaning`` says what its axes count) stored as nested lists under ``name``."""
+    if not isinstance(value, list):
+        raise _corrupt(path, f"{name} is a {type(value).__name__}, not a list of shape {shape} = {meaning}")
+    try:
+        cells = np.array(value, dtype=object)
+    except ValueError:  # nested too irregularly for numpy to hold even as objects
+        cells = None
+    if cells is None or cells.shape != shape:
+        found = "an irregular nesting" if cells is None else f"shape {cells.shape}"
+        raise _corrupt(path, f"{name} has {found}; expected shape {shape} = {meaning}")
+    for index, cell in np.ndenumerate(cells):
+        if not _is_number(cell):
+            raise _corrupt(path, f"{name}[{', '.join(map(str, index))}] = {cell!r} is not a number")
+    return cells.astype(np.float64)
+
+
+def _check_inside(path: Path, name: str, values: np.ndarray, lo: np.ndarray, hi: np.ndarray, what: str) -> None:
+    """Every entry of ``values`` (N, D) finite and inside ``[lo, hi]`` (D,) of its dimension."""
+    outside = ~(np.isfinite(values) & (values >= lo) & (values <= hi))
+    if outside.any():
+        r, c = (int(i[0]) for i in np.nonzero(outside))
+        raise _corrupt(path, f"{name}[{r}, {c}] = {float(values[r, c])!r} is outside the {what} "
+                             f"[{float(lo[c])!r}, {float(hi[c])!r}] of dimension {c}")
+
+
+class _Absent:
+    """Stands for a key one side of a comparison lacks."""
+
+    def __repr__(self) -> str:
+        return "absent"
+
+
+def _differences(stored: Any, wanted: Any, where: str) -> list[str]:
+    """'where: checkpoint X, this call Y' for each value that differs, inside objects and lists of objects."""
+    if isinstance(stored, dict) and isinstance(wanted, dict):
+        return [line for key in sorted(set(stored) | set(wanted), key=str)
+                for line in _differences(stored.get(key, _Absent()), wanted.get(key, _Absent()),
+                                         f"{where}.{key}" if where else str(key))]
+    if (isinstance(stored, list) and isinstance(wanted, list) and len(stored) == len(wanted)
+            and any(isinstance(item, dict) for item in stored + wanted)):
+        return [line for i, (a, b) in enumerate(zip(stored, wanted)) for line in _differences(a, b, f"{where}[{i}]")]
+    if isinstance(stored, _Absent) or isinstance(wanted, _Absent) or stored != wanted:
+        return [f"{where}: checkpoint {stored!r}, this call {wanted!r}"]
+    return []
+
+
+def _check_same(path: Path, document: dict[str, Any], opts: _Options) -> None:
+    """Refuse a checkpoint written under other trajectory options or for another problem."""
+    differ = (_differences(document["options"], json.loads(json.dumps(opts.trajectory())), "")
+              + _differences(document["problem"], opts.problem, "problem"))
     if differ:
-        details = "; ".join(f"{key}: checkpoint {stored.get(key)!r}, this call {wanted.get(key)!r}" for key in differ)
-        raise ValueError(f"cannot resume from {path}: it was written with other options ({details})")
+        shown = "; ".join(differ[:_SHOWN]) + (f"; and {len(differ) - _SHOWN} more" if len(differ) > _SHOWN else "")
+        raise CheckpointError(f"cannot resume from {path}: it was written with other options ({shown}); delete "
+                              "the file to start afresh, or rerun with the options it was written with")
+
+
+def _restored_iteration(path: Path, document: dict[str, Any], opts: _Options) -> int:
+    """The completed iteration stored, within the budget it was written under and this call's."""
+    iteration = _stored_integer(path, "iteration", document["iteration"], 0)
+    budget = _stored_integer(path, "stopping.iterations", document["stopping"]["iterations"], 1)
+    if iteration > budget:
+        raise _corrupt(path, f"iteration = {iteration} is beyond the iteration budget it was written under "
+                             f"(stopping.iterations = {budget})")
+    if iteration > opts.iterations:
+        raise CheckpointError(f"cannot resume from {path}: it holds iteration {iteration}, beyond this call's "
+                              f"budget iterations = {opts.iterations}; ask for iterations >= {iteration}, or "
+                              "delete the file to start afresh")
+    return iteration
+
+
+def _restored_costs(path: Path, value: Any, n: int) -> np.ndarray:
+    """The personal best costs (N,): each finite or +inf (never evaluated finite), at least one finite."""
+    f = _stored_array(path, "personal_best_costs", value, (n,), f"(swarm_size,) = ({n},)")
+    bad = np.isnan(f) | (f == -np.inf)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise _corrupt(path, f"personal_best_costs[{i}] = {float(f[i])!r} is outside the allowed range "
+                             "(-inf, inf] (non-finite costs count as 'inf')")
+    if not np.isfinite(f).any():
+        raise _corrupt(path, "no personal best cost is finite, while the initial swarm always has one")
+    return f
+
+
+def _restored_history(path: Path, history: dict[str, Any], iteration: int, n: int) -> tuple[list, list, list]:
+    """(best, mean, nfev) per iteration 0 ... iteration: best finite, mean finite or NaN, nfev n per iteration."""
+    k = iteration + 1
+    meaning = f"(iteration + 1,) = ({k},)"
+    best = _stored_array(path, "history.best", history["best"], (k,), meaning)
+    mean = _stored_array(path, "history.mean", history["mean"], (k,), meaning)
+    for name, bad in (("history.best", ~np.isfinite(best)), ("history.mean", np.isinf(mean))):
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            value = (best if name == "history.best" else mean)[i]
+            raise _corrupt(path, f"{name}[{i}] = {float(value)!r} is not finite")
+    nfev = [n * (j + 1) for j in range(k)]
+    if history["nfev"] != nfev:
+        raise _corrupt(path, f"history.nfev does not count {n} evaluations per iteration over iterations "
+                             f"0 ... {iteration}")
+    return best.tolist(), mean.tolist(), nfev
+
+
+def _restored_rng(path: Path, state: Any) -> np.random.Generator:
+    """The generator in the state it had at the checkpoint."""
     rng = np.random.Generator(np.random.PCG64())
-    rng.bit_generator.state = document["rng"]
-    history = document["history"]
-    return _Swarm(iteration=int(document["iteration"]), nfev=int(document["nfev"]),
-                  z=_decode(document["positions"]), v=_decode(document["velocities"]),
-                  best_z=_decode(document["personal_best_positions"]), best_x=_decode(document["personal_best_x"]),
-                  best_f=_decode(document["personal_best_costs"]),
-                  history_best=_decode(history["best"]).tolist(), history_mean=_decode(history["mean"]).tolist(),
-                  history_nfev=[int(n) for n in history["nfev"]], rng=rng)
+    try:
+        rng.bit_generator.state = state
+    except (TypeError, ValueError, KeyError, OverflowError) as err:
+        raise _corrupt(path, f"rng is not the state of a PCG64 generator ({type(err).__name__}: {err})") from None
+    return rng
+
+
+def _restore(document: dict[str, Any], opts: _Options, path: Path) -> _Swarm:
+    """The state in a checkpoint: refused unless written under the same options and problem, and
+    checked to be a state the algorithm can reach."""
+    _check_same(path, document, opts)
+    iteration = _restored_iteration(path, document, opts)
+    n, shape = opts.swarm_size, (opts.swarm_size, opts.dim)
+    meaning = f"(swarm_size, dimension) = {shape}"
+    nfev = _stored_integer(path, "nfev", document["nfev"], n)
+    if nfev != n * (iteration + 1):
+        raise _corrupt(path, f"nfev = {nfev} does not match iteration = {iteration}: a swarm of {n} has made "
+                             f"{n * (iteration + 1)} evaluations by then")
+    z, best_z, best_x, v = (_stored_array(path, key, document[key], shape, meaning) for key in
+                            ("positions", "personal_best_positions", "personal_best_x", "velocities"))
+    scaled = "scaled bounds (log10 on log-scale dimensions)"
+    _check_inside(path, "positions", z, opts.z_lo, opts.z_hi, scaled)
+    _check_inside(path, "personal_best_positions", best_z, opts.z_lo, opts.z_hi, scaled)
+    _check_inside(path, "personal_best_x", best_x, opts.lower, opts.upper, "bounds")
+    _check_inside(path, "velocities", v, -opts.vmax, opts.vmax, "velocity clamp")
+    seconds = document["seconds"]
+    if not (_is_number(seconds) and not isinstance(seconds, str) and math.isfinite(seconds) and seconds >= 0):
+        raise _corrupt(path, f"seconds = {seconds!r} is not a wall time in the allowed range [0, inf) s")
+    best, mean, history_nfev = _restored_history(path, document["history"], iteration, n)
+    return _Swarm(iteration=iteration, nfev=nfev, z=z, v=v, best_z=best_z, best_x=best_x,
+                  best_f=_restored_costs(path, document["personal_best_costs"], n), history_best=best,
+                  history_mean=mean, history_nfev=history_nfev, rng=_restored_rng(path, document["rng"]),
+                  seconds=float(seconds))
 
 
 # ----------------------------------------------------------------------------- entry point
@@ -600,11 +794,11 @@ def _resume_source(checkpoint: str | os.PathLike | None, resume: bool | str | os
 def _after_iteration(swarm: _Swarm, opts: _Options, target: Path | None,
                      callback: Callable[[PSOState], bool | None] | None, started: float, nfev_at_start: int) -> bool:
     """Checkpoint the completed iteration, report it; whether the callback asks to stop."""
+    elapsed = time.perf_counter() - started
     if target is not None:
-        _save(target, swarm, opts)
+        _save(target, swarm, opts, seconds=swarm.seconds + elapsed)
     if callback is None:
         return False
-    elapsed = time.perf_counter() - started
     done = swarm.nfev - nfev_at_start
     rate = done / elapsed if elapsed > 0 else math.inf
     remaining = opts.iterations - swarm.iteration
@@ -625,7 +819,8 @@ def minimize(cost: Cost, lower: Sequence[float] | np.ndarray, upper: Sequence[fl
              topology: str = "global", initial: np.ndarray | None = None, max_evaluations: int | None = None,
              stall_iterations: int | None = None, stall_tolerance: float = 0.0,
              callback: Callable[[PSOState], bool | None] | None = None,
-             checkpoint: str | os.PathLike | None = None, resume: bool | str | os.PathLike = False) -> PSOResult:
+             checkpoint: str | os.PathLike | None = None, resume: bool | str | os.PathLike = False,
+             problem: Any = None) -> PSOResult:
     """Minimise ``cost`` over the box ``[lower, upper]`` with a particle swarm (see the module docstring).
 
     Args:
@@ -655,24 +850,32 @@ def minimize(cost: Cost, lower: Sequence[float] | np.ndarray, upper: Sequence[fl
             checkpointing to it unless ``checkpoint`` names another).
             Refused if the checkpoint was written with other trajectory options
             (bounds, scale, swarm size, seed, weights, velocity clamp, topology,
-            initial points; with an inertia schedule, iterations too); the
+            initial points; with an inertia schedule, iterations too) or another
+            ``problem``, or holds an iteration beyond ``iterations``; the
             stopping options may change (e.g. more iterations extend a finished run).
+        problem: JSON data describing what defines the cost (for a simulation:
+            its scenarios, objective, penalty weights ...), stored in the
+            checkpoint: a resume under another description is refused, so that a
+            run never mixes costs of two problems. The cost itself is opaque to
+            the optimiser; this is the caller's word for it.
 
     Returns:
         :class:`PSOResult`.
 
     Raises:
-        ValueError: on invalid arguments, a cost of the wrong shape, an initial
-            swarm without a finite cost, or a checkpoint written with other options.
+        CheckpointError: (a ValueError) a checkpoint that is not valid JSON, corrupt
+            or edited, or written with other options or another problem.
+        ValueError: on invalid arguments, a cost of the wrong shape, or an initial
+            swarm without a finite cost.
     """
     source = _resume_source(checkpoint, resume)
     document = _read(source) if source is not None else None
     if document is not None and seed is None:
-        seed = document["options"]["seed"]
+        seed = _stored_integer(source, "options.seed", document["options"]["seed"], 0)
     opts = _options(lower, upper, swarm_size=swarm_size, iterations=iterations, seed=seed, scale=scale,
                     inertia=inertia, c1=c1, c2=c2, max_velocity=max_velocity, topology=topology, initial=initial,
                     max_evaluations=max_evaluations, stall_iterations=stall_iterations,
-                    stall_tolerance=stall_tolerance)
+                    stall_tolerance=stall_tolerance, problem=problem)
     target = Path(checkpoint) if checkpoint is not None else source
     started = time.perf_counter()
     if document is not None:
@@ -691,9 +894,10 @@ def minimize(cost: Cost, lower: Sequence[float] | np.ndarray, upper: Sequence[fl
     leader = swarm.leader()
     history = PSOHistory(iteration=np.arange(swarm.iteration + 1), best=np.array(swarm.history_best),
                          mean=np.array(swarm.history_mean), nfev=np.array(swarm.history_nfev))
+    elapsed = time.perf_counter() - started
     return PSOResult(x=swarm.best_x[leader].copy(), cost=float(swarm.best_f[leader]), history=history,
                      nfev=swarm.nfev, nit=swarm.iteration, reason=reason, message=_message(reason, opts),
-                     seed=opts.seed)
+                     seed=opts.seed, elapsed=elapsed, total_elapsed=swarm.seconds + elapsed)
 
 
 # ----------------------------------------------------------------------------- plotting

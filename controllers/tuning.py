@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -83,6 +82,14 @@ class TuningProblem:
 
     def cost_function(self) -> "SwarmCost":
         return SwarmCost(self)
+
+    def describe(self) -> dict[str, Any]:
+        """What defines the cost besides the bounds and scale, as JSON data: a tuning checkpoint
+        resumes only under the same description (:func:`controllers.pso.minimize` checks the
+        bounds and scale itself). The factory is code: the controller's name stands for it."""
+        return {"controller": self.name, "parameters": list(self.names), "objective": self.objective,
+                "saturation_weight": float(self.saturation_weight), "chattering_weight": float(self.chattering_weight),
+                "scenarios": [s.describe() for s in self.scenarios]}
 
 
 class SwarmCost:
@@ -166,10 +173,11 @@ class TuningResult:
     swarm_size: int
     iterations: int
     nfev: int
-    seconds: float
+    seconds: float  # wall time of this run [s]
     history_best: list[float]
     history_mean: list[float]
     history_nfev: list[int]
+    total_seconds: float  # wall time of this run and of the runs it resumed from a checkpoint [s]
 
     def history(self) -> pso.PSOHistory:
         """The convergence record as :class:`controllers.pso.PSOHistory` (for ``plot_convergence``)."""
@@ -189,22 +197,23 @@ def tune(problem: TuningProblem, *, swarm_size: int = 30, iterations: int = 50, 
 
     ``progress``: print a line every that many iterations (True: 5). Other keywords go
     to :func:`controllers.pso.minimize` (``resume``, ``stall_iterations``, ``callback`` ...).
+    A checkpoint carries :meth:`TuningProblem.describe`: resuming it under other
+    scenarios, objective or penalty weights raises :class:`controllers.pso.CheckpointError`.
     """
     cost = problem.cost_function()
     callback = pso_options.pop("callback", None)
     if progress and callback is None:
         callback = pso.ProgressPrinter(every=5 if progress is True else int(progress))
-    start = time.perf_counter()
     res = pso.minimize(cost, problem.lower, problem.upper, swarm_size=swarm_size, iterations=iterations,
-                       seed=seed, scale=problem.scale, callback=callback, checkpoint=checkpoint, **pso_options)
-    seconds = time.perf_counter() - start
+                       seed=seed, scale=problem.scale, callback=callback, checkpoint=checkpoint,
+                       problem=problem.describe(), **pso_options)
     return TuningResult(controller=problem.name, parameters=dict(zip(problem.names, map(float, res.x))),
                         cost=float(res.cost), objective=problem.objective,
-                        scenarios=[s.describe() for s in problem.scenarios], seed=seed, swarm_size=swarm_size,
-                        iterations=int(res.nit), nfev=int(res.nfev), seconds=seconds,
+                        scenarios=[s.describe() for s in problem.scenarios], seed=res.seed, swarm_size=swarm_size,
+                        iterations=int(res.nit), nfev=int(res.nfev), seconds=res.elapsed,
                         history_best=[float(v) for v in res.history.best],
                         history_mean=[float(v) for v in res.history.mean],
-                        history_nfev=[int(v) for v in res.history.nfev])
+                        history_nfev=[int(v) for v in res.history.nfev], total_seconds=res.total_elapsed)
 
 
 def tune_pid(scenarios: Sequence[Scenario] | None = None, *, swarm_size: int = 30, iterations: int = 50,
@@ -230,4 +239,5 @@ def load_tuned(path: str | Path) -> TuningResult:
     if data.pop("format", None) != "pam-gym tuned parameters":
         raise ValueError(f"{path} is not a pam-gym tuned-parameters file")
     data.pop("version", None)
+    data.setdefault("total_seconds", data.get("seconds"))  # files from before resumed runs were timed: one run
     return TuningResult(**data)

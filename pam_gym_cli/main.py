@@ -1,10 +1,116 @@
-"""The ``pam-gym`` command line: one subcommand per job, each a thin shell over a Python function."""
+"""The ``pam-gym`` command line: one subcommand per job, each a thin shell over a Python function.
+
+Every option is checked while the command line is parsed, before any work
+starts: a value outside its range, or an output path that cannot be written
+(a file where a folder is needed, a folder where a file is needed), is an
+argparse error (exit status 2). Ctrl-C ends a job with one line and exit
+status 130.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
 from pathlib import Path
+
+#: The shortest scenario [s]: one control period of the scenarios (their dt, 1 ms).
+MIN_DURATION = 1e-3
+#: Exit status after Ctrl-C: 128 + SIGINT, as a shell reports a job it interrupted.
+INTERRUPTED = 130
+
+
+# ----------------------------------------------------------------------------- option types
+
+
+def _duration(text: str) -> float:
+    """A scenario duration [s]: a finite number >= MIN_DURATION."""
+    allowed = f"the allowed range [{MIN_DURATION:g}, inf) s (at least one control period)"
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds; {allowed}") from None
+    if not (math.isfinite(value) and value >= MIN_DURATION):
+        raise argparse.ArgumentTypeError(f"{text} s is outside {allowed}")
+    return value
+
+
+def _integer(minimum: int, what: str):
+    """An option type: an integer >= minimum, ``what`` naming what it counts in the messages."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer; {what} must be in the allowed "
+                                             f"range [{minimum}, inf)") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} is outside the allowed range [{minimum}, inf) of {what}")
+        return value
+    return parse
+
+
+def _unwritable(folder: Path) -> str | None:
+    """Why files cannot be written in ``folder`` (created if missing), or None when they can."""
+    existing = folder.absolute()
+    while not existing.exists():  # the folders would be created inside the nearest existing ancestor
+        existing = existing.parent
+    if not existing.is_dir():
+        return f"{existing} is a file, not a folder"
+    if not os.access(existing, os.W_OK | os.X_OK):
+        return f"the folder {existing} is not writable"
+    return None
+
+
+def _output_folder(text: str) -> Path:
+    """A folder to write files in: an existing folder, or one that can be created."""
+    path = Path(text)
+    reason = _unwritable(path)
+    if reason is not None:
+        raise argparse.ArgumentTypeError(f"cannot write in the folder {text}: {reason}")
+    return path
+
+
+def _output_file(text: str) -> Path:
+    """A file to write: not an existing folder, in a folder that exists or can be created."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a folder; expected a file path")
+    reason = _unwritable(path.parent)
+    if reason is not None:
+        raise argparse.ArgumentTypeError(f"cannot write {text}: {reason}")
+    return path
+
+
+def _plot_file(text: str) -> Path:
+    """An image file matplotlib can write (checked now: the plot is drawn after the tuning)."""
+    path = _output_file(text)
+    try:
+        from matplotlib.backend_bases import FigureCanvasBase
+    except ImportError:
+        raise argparse.ArgumentTypeError(f"drawing {text} needs matplotlib: pip install matplotlib, "
+                                         "or pass --no-plot") from None
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if path.suffix[1:].lower() not in formats:
+        raise argparse.ArgumentTypeError(f"{text} has no image suffix matplotlib writes; allowed: "
+                                         f"{', '.join('.' + f for f in sorted(formats))}")
+    return path
+
+
+class _Version(argparse.Action):
+    """``--version``: print the package version and exit (imported only when asked: it loads the plant)."""
+
+    def __init__(self, option_strings: list[str], dest: str = argparse.SUPPRESS, help: str | None = None) -> None:
+        super().__init__(option_strings, dest, default=argparse.SUPPRESS, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        from pam_gym import __version__
+
+        print(f"{parser.prog} {__version__}")  # on stdout, as argparse's own version action
+        parser.exit()
+
+
+# ----------------------------------------------------------------------------- subcommands
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -24,21 +130,36 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
-def _analyse(args: argparse.Namespace) -> int:
+def _preset(name: str):
+    """The plant preset ``name`` of ``pam-gym analyse --preset``."""
+    from pam_gym.physics.params import PAMParams
+
+    return {"default": PAMParams, "paper": PAMParams.paper, "bench": PAMParams.bench}[name]()
+
+
+def _limits_table(params, points: int = 5) -> list[str]:
+    """Lines of a table, one row per position x over the stroke [mm]: the gauge pressure that holds
+    the mass at x [kPa] and the fastest rise and descent at full valve opening at x [mm/s]."""
     import numpy as np
 
-    from pam_gym.physics.analysis import check_feasible, max_sine_amplitude, speed_limits
-    from pam_gym.physics.params import PAMParams
+    from pam_gym.physics.analysis import speed_limits
+
+    limits = speed_limits(params, np.linspace(0.0, params.stroke, points))
+    hold = params.holding_gauge_pressure(limits.x)
+    lines = [f"{'x [mm]':>8} {'hold [kPa g]':>13} {'rise [mm/s]':>12} {'descent [mm/s]':>15}"]
+    for x, p, up, down in zip(limits.x, hold, limits.rise, limits.descent):
+        lines.append(f"{x * 1e3:8.1f} {p / 1e3:13.1f} {up * 1e3:12.1f} {down * 1e3:15.1f}")
+    return lines
+
+
+def _analyse(args: argparse.Namespace) -> int:
+    from pam_gym.physics.analysis import check_feasible, max_sine_amplitude
     from pam_gym.signals.named import REFERENCE_NAMES, named_reference
     from pam_gym.signals.references import RandomReference
 
-    params = PAMParams.paper() if args.preset == "paper" else PAMParams()
-    x = np.linspace(0.0, params.stroke, 5)
-    limits = speed_limits(params, x)
+    params = _preset(args.preset)
     print(f"preset: {args.preset}")
-    print(f"{'x [mm]':>8} {'hold [kPa g]':>13} {'rise [mm/s]':>12} {'descent [mm/s]':>15}")
-    for xi, p, up, down in zip(x, params.holding_gauge_pressure(x), limits.rise, limits.descent):
-        print(f"{xi * 1e3:8.1f} {p / 1e3:13.1f} {up * 1e3:12.1f} {down * 1e3:15.1f}")
+    print("\n".join(_limits_table(params)))
     for f in (0.05, 0.1, 0.5, 1.0):
         print(f"largest feasible sine amplitude at {f:g} Hz around mid-stroke: "
               f"{max_sine_amplitude(params, f) * 1e3:.1f} mm")
@@ -53,20 +174,29 @@ def _analyse(args: argparse.Namespace) -> int:
 def _tune(args: argparse.Namespace) -> int:
     import torch
 
-    from controllers import PID, pso
+    from controllers import HAND_TUNED_GAINS, PID, pso
     from controllers.tuning import default_scenarios, save_tuned, tune_pid
-    from controllers import HAND_TUNED_GAINS
     from pam_gym.evaluation import ResultsTable, run_scenarios
 
     torch.set_num_threads(1)
     scenarios = default_scenarios(args.duration)
     print(f"PSO tuning of the PID by ITAE: {args.swarm} particles x {args.iterations} iterations on "
           f"{len(scenarios)} scenarios of {args.duration:g} s ({', '.join(s.name for s in scenarios)})")
-    result = tune_pid(scenarios, swarm_size=args.swarm, iterations=args.iterations, seed=args.seed,
-                      progress=max(1, args.iterations // 10), checkpoint=args.checkpoint,
-                      resume=args.checkpoint is not None and args.checkpoint.exists())
+    resumed = args.checkpoint is not None and args.checkpoint.exists()
+    if resumed:
+        print(f"resuming from {args.checkpoint}")
+    try:
+        result = tune_pid(scenarios, swarm_size=args.swarm, iterations=args.iterations, seed=args.seed,
+                          progress=max(1, args.iterations // 10), checkpoint=args.checkpoint,
+                          resume=args.checkpoint is not None)
+    except pso.CheckpointError as err:  # checked before the first simulation
+        print(f"pam-gym tune: error: {err}", file=sys.stderr)
+        return 2
     gains = ", ".join(f"{k} = {v:.4g}" for k, v in result.parameters.items())
-    print(f"tuned in {result.seconds:.1f} s ({result.nfev} evaluations): {gains}; mean ITAE {result.cost:.4g} mm s^2")
+    timing = f"{result.seconds:.1f} s"
+    if resumed:
+        timing += f" in this run, {result.total_seconds:.1f} s over all the runs of {args.checkpoint}"
+    print(f"tuned in {timing} ({result.nfev} evaluations): {gains}; mean ITAE {result.cost:.4g} mm s^2")
     save_tuned(result, args.output)
     print(f"saved {args.output}")
     if args.plot is not None:
@@ -79,34 +209,65 @@ def _tune(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="pam-gym", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+def _interrupted(args: argparse.Namespace) -> str:
+    """The one line that reports a Ctrl-C: with a checkpoint on disk, how to resume."""
+    checkpoint = getattr(args, "checkpoint", None)
+    if checkpoint is not None and checkpoint.is_file():
+        return (f"pam-gym {args.command}: interrupted; {checkpoint} holds the last completed iteration: "
+                "run the same command again to resume")
+    return f"pam-gym {args.command}: interrupted"
+
+
+# ----------------------------------------------------------------------------- the parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``pam-gym`` and its subcommands (every option with its help and its checked type)."""
+    parser = argparse.ArgumentParser(prog="pam-gym", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action=_Version, help="print the version of pam-gym and exit")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", help="the job to run")
     bench = sub.add_parser("bench", help="the main benchmark: environment throughput against peers, "
                                          "then the classical controller comparison")
-    bench.add_argument("--output", type=Path, default=Path("results"), help="folder for the tables")
+    bench.add_argument("--output", type=_output_folder, default="results", help="folder for the tables")
     bench.add_argument("--quick", action="store_true", help="short runs (smoke test)")
     bench.set_defaults(func=_bench)
     compare = sub.add_parser("compare", help="PID (hand-tuned, Table 2) and SMC on the paper-style scenarios")
-    compare.add_argument("--duration", type=float, default=20.0, help="seconds per scenario")
-    compare.add_argument("--output", type=Path, default=Path("results/comparison"),
+    compare.add_argument("--duration", type=_duration, default=20.0, help="seconds per scenario (>= 0.001)")
+    compare.add_argument("--output", type=_output_file, default="results/comparison",
                          help="path stem for the .csv and .json tables")
     compare.set_defaults(func=_compare)
     tune = sub.add_parser("tune", help="PSO-tune the PID by ITAE (the paper's optimal PID)")
-    tune.add_argument("--swarm", type=int, default=30, help="particles")
-    tune.add_argument("--iterations", type=int, default=50)
-    tune.add_argument("--seed", type=int, default=0)
-    tune.add_argument("--duration", type=float, default=20.0, help="seconds per scenario")
-    tune.add_argument("--output", type=Path, default=Path("results/tuned_pid.json"))
-    tune.add_argument("--plot", type=Path, default=Path("results/tuning_convergence.png"))
-    tune.add_argument("--checkpoint", type=Path, default=None,
-                      help="checkpoint file: written every iteration, resumed from when it exists")
+    tune.add_argument("--swarm", type=_integer(2, "the swarm size"), default=30, help="particles (>= 2)")
+    tune.add_argument("--iterations", type=_integer(1, "the iterations"), default=50,
+                      help="PSO iterations after the initial swarm (>= 1)")
+    tune.add_argument("--seed", type=_integer(0, "the seed"), default=0, help="seed of the swarm (>= 0)")
+    tune.add_argument("--duration", type=_duration, default=20.0, help="seconds per scenario (>= 0.001)")
+    tune.add_argument("--output", type=_output_file, default="results/tuned_pid.json",
+                      help="JSON file for the tuned gains and their provenance")
+    tune.add_argument("--plot", type=_plot_file, default="results/tuning_convergence.png",
+                      help="image file for the convergence plot (format from the suffix; needs matplotlib)")
+    tune.add_argument("--no-plot", dest="plot", action="store_const", const=None, help="draw no convergence plot")
+    tune.add_argument("--checkpoint", type=_output_file, default=None,
+                      help="checkpoint file: written every iteration, resumed from when it exists "
+                           "(only with the options it was written with)")
     tune.set_defaults(func=_tune)
     analyse = sub.add_parser("analyse", help="static and dynamic limits of a preset and feasibility of the references")
-    analyse.add_argument("--preset", choices=("default", "paper"), default="default")
+    analyse.add_argument("--preset", choices=("default", "paper", "bench"), default="default",
+                         help="plant: PAMParams(), PAMParams.paper() (as printed) or PAMParams.bench() "
+                              "(with the real bench's lag, dead band, noise and friction)")
     analyse.set_defaults(func=_analyse)
-    args = parser.parse_args(argv)
-    return args.func(args)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``pam-gym`` with ``argv`` (default: the process's arguments); the exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        print(_interrupted(args), file=sys.stderr)
+        return INTERRUPTED
 
 
 if __name__ == "__main__":

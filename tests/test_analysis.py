@@ -327,3 +327,12 @@ def test_full_stroke_times(preset):
     assert descent == pytest.approx(down, rel=1e-3)
     # the descent at 12-28 mm/s takes 100 mm / (28..12 mm/s) = 3.6-8.3 s
     assert 3.5 < descent < 8.5
+
+
+def test_infeasibility_message_names_the_position_of_the_limit_it_quotes():
+    """A jump from 0 to 50 mm: the quoted limit is the one at 25 mm, and the message says so."""
+    result = check_feasible(Step(final=0.05, time=0.5), DEFAULT, 1.0)
+    assert not result.feasible
+    rise_at_25mm = float(speed_limits(DEFAULT, np.array([0.025])).rise[0])
+    assert f"at 25.0 mm, the middle of that move, at most {rise_at_25mm * 1e3:.1f} mm/s" in result.message
+    assert "from 0.0 to 50.0 mm" in result.message

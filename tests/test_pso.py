@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controllers.pso import PSOHistory, PSOState, ProgressPrinter, minimize, plot_convergence
+from controllers.pso import CheckpointError, PSOHistory, PSOState, ProgressPrinter, minimize, plot_convergence
 
 
 def sphere(x: np.ndarray) -> np.ndarray:
@@ -231,6 +231,50 @@ def test_resume_with_other_options_is_refused(tmp_path, change, name):
         minimize(sphere, checkpoint=path, resume=True, **{**base, **change})
 
 
+def test_resume_for_another_problem_is_refused(tmp_path):
+    path = tmp_path / "pso.json"
+    base = dict(lower=np.full(2, -5.0), upper=np.full(2, 5.0), iterations=3, seed=7, checkpoint=path)
+    written = {"scenarios": [{"name": "a", "duration": 0.3}], "objective": "itae"}
+    minimize(sphere, **base, problem=written)
+    other = {"scenarios": [{"name": "a", "duration": 0.5}], "objective": "itae"}
+    with pytest.raises(CheckpointError, match=rf"cannot resume from {path}: .*other options "
+                                              r"\(problem\.scenarios\[0\]\.duration: checkpoint 0\.3, this call 0\.5\)"
+                                              r".*delete the file"):
+        minimize(sphere, **base, resume=True, problem=other)
+    with pytest.raises(CheckpointError, match=r"problem: checkpoint \{.*\}, this call None"):
+        minimize(sphere, **base, resume=True)
+    same = minimize(sphere, **{**base, "iterations": 5}, resume=True, problem=json.loads(json.dumps(written)))
+    assert same.nit == 5
+
+
+def test_problem_must_be_json_data():
+    with pytest.raises(ValueError, match=r"problem = .* must be JSON data"):
+        minimize(sphere, [0.0], [1.0], iterations=1, problem={"scenario": object()})
+    with pytest.raises(ValueError, match=r"problem = .* must be JSON data"):
+        minimize(sphere, [0.0], [1.0], iterations=1, problem={"weight": float("nan")})
+
+
+def test_unclamped_velocity_is_checkpointed_and_resumed(tmp_path):
+    path = tmp_path / "pso.json"
+    lo, hi = np.full(2, -5.0), np.full(2, 5.0)
+    minimize(sphere, lo, hi, iterations=3, seed=1, max_velocity=np.inf, checkpoint=path)
+    assert json.loads(path.read_text())["options"]["max_velocity"] == ["inf", "inf"]
+    resumed = minimize(sphere, lo, hi, iterations=6, seed=1, max_velocity=np.inf, checkpoint=path, resume=True)
+    assert_same(resumed, minimize(sphere, lo, hi, iterations=6, seed=1, max_velocity=np.inf))
+
+
+def test_wall_time_accumulates_over_resumed_runs(tmp_path):
+    path = tmp_path / "pso.json"
+    lo, hi = np.full(3, -5.0), np.full(3, 5.0)
+    first = minimize(sphere, lo, hi, iterations=5, seed=2, checkpoint=path)
+    assert first.total_elapsed == first.elapsed > 0
+    stored = json.loads(path.read_text())["seconds"]
+    assert 0 < stored <= first.elapsed
+    second = minimize(sphere, lo, hi, iterations=10, seed=2, checkpoint=path, resume=True)
+    assert second.total_elapsed == pytest.approx(stored + second.elapsed, rel=1e-12)
+    assert stored < json.loads(path.read_text())["seconds"] <= second.total_elapsed
+
+
 def test_resume_needs_a_file(tmp_path):
     with pytest.raises(ValueError, match="resume=True needs checkpoint"):
         minimize(sphere, [0.0], [1.0], resume=True)
@@ -238,6 +282,152 @@ def test_resume_needs_a_file(tmp_path):
         minimize(sphere, [0.0], [1.0], resume=tmp_path / "missing.json")
     fresh = minimize(sphere, [0.0], [1.0], iterations=3, seed=0, checkpoint=tmp_path / "new.json", resume=True)
     assert fresh.nit == 3  # no file yet: a fresh start
+
+
+# --------------------------------------------------------------------------- corrupt checkpoints
+
+#: The run whose checkpoint the corruption tests edit: 3 particles in 2 dimensions (one on a log scale).
+CORRUPT_RUN = dict(lower=[1e-2, -5.0], upper=[10.0, 5.0], scale=["log", "linear"], swarm_size=3, iterations=4,
+                   seed=3)
+
+
+@pytest.fixture(scope="module")
+def written_checkpoint(tmp_path_factory) -> str:
+    """The text of the checkpoint of CORRUPT_RUN after its 4 iterations."""
+    path = tmp_path_factory.mktemp("checkpoint") / "pso.json"
+    minimize(sphere, **CORRUPT_RUN, checkpoint=path)
+    return path.read_text()
+
+
+def edited(document: dict, key: str, value) -> dict:
+    """The document with ``key`` ("a.b" reaches inside "a") set to ``value``, or deleted when value is DELETE."""
+    *outer, last = key.split(".")
+    inner = document
+    for name in outer:
+        inner = inner[name]
+    if value is DELETE:
+        del inner[last]
+    else:
+        inner[last] = value
+    return document
+
+
+DELETE = object()
+
+CORRUPTIONS = {
+    "missing positions": ("positions", DELETE, r"the checkpoint lacks the key\(s\) 'positions'"),
+    "missing history.best": ("history.best", DELETE, r"history lacks the key\(s\) 'best'"),
+    "missing seed": ("options.seed", DELETE, r"options lacks the key\(s\) 'seed'"),
+    "history not an object": ("history", [1, 2], r"history is a list, not an object"),
+    "iteration a string": ("iteration", "4", r"iteration = '4' is not an integer in the allowed range \[0, inf\)"),
+    "iteration not an integer": ("iteration", 2.5, r"iteration = 2.5 is not an integer"),
+    "iteration negative": ("iteration", -1, r"iteration = -1 is not an integer in the allowed range \[0, inf\)"),
+    "iteration a bool": ("iteration", True, r"iteration = True is not an integer"),
+    "iteration beyond its budget": ("iteration", 9, r"iteration = 9 is beyond the iteration budget it was written "
+                                                    r"under \(stopping.iterations = 4\)"),
+    "nfev off": ("nfev", 14, r"nfev = 14 does not match iteration = 4: a swarm of 3 has made 15 evaluations"),
+    "positions a string": ("positions", "abc", r"positions is a str, not a list of shape \(3, 2\)"),
+    "positions of another dimension": ("positions", [[0.0, 0.0, 0.0]] * 3,
+                                       r"positions has shape \(3, 3\); expected shape \(3, 2\) = "
+                                       r"\(swarm_size, dimension\)"),
+    "positions of another swarm size": ("positions", [[0.0, 0.0]] * 4, r"positions has shape \(4, 2\); expected"),
+    "positions ragged": ("positions", [[0.0, 0.0], [0.0], [0.0, 0.0]], r"positions has shape \(3,\); expected"),
+    "position not a number": ("positions", [[0.0, 0.0], [0.0, "x"], [0.0, 0.0]],
+                              r"positions\[1, 1\] = 'x' is not a number"),
+    "position outside the bounds": ("positions", [[0.0, 0.0], [0.0, 6.0], [0.0, 0.0]],
+                                    r"positions\[1, 1\] = 6.0 is outside the scaled bounds .* \[-5.0, 5.0\] "
+                                    r"of dimension 1"),
+    "log position outside the bounds": ("personal_best_positions", [[0.0, 0.0], [0.0, 0.0], [1.5, 0.0]],
+                                        r"personal_best_positions\[2, 0\] = 1.5 is outside the scaled bounds "
+                                        r"\(log10 on log-scale dimensions\) \[-2.0, 1.0\]"),
+    "personal best outside the bounds": ("personal_best_x", [[1.0, 0.0], [1.0, 0.0], [20.0, 0.0]],
+                                         r"personal_best_x\[2, 0\] = 20.0 is outside the bounds \[0.01, 10.0\]"),
+    "velocity nan": ("velocities", [[0.0, 0.0], [0.0, "nan"], [0.0, 0.0]],
+                     r"velocities\[1, 1\] = nan is outside the velocity clamp \[-5.0, 5.0\]"),
+    "velocity inf": ("velocities", [["inf", 0.0], [0.0, 0.0], [0.0, 0.0]],
+                     r"velocities\[0, 0\] = inf is outside the velocity clamp \[-1.5, 1.5\]"),
+    "velocity beyond the clamp": ("velocities", [[0.0, 0.0], [0.0, 0.0], [0.0, -7.0]],
+                                  r"velocities\[2, 1\] = -7.0 is outside the velocity clamp"),
+    "cost nan": ("personal_best_costs", [1.0, "nan", 2.0],
+                 r"personal_best_costs\[1\] = nan is outside the allowed range \(-inf, inf\]"),
+    "no finite cost": ("personal_best_costs", ["inf", "inf", "inf"], r"no personal best cost is finite"),
+    "costs of another swarm size": ("personal_best_costs", [1.0, 2.0],
+                                    r"personal_best_costs has shape \(2,\); expected shape \(3,\)"),
+    "history too short": ("history.best", [1.0, 1.0], r"history.best has shape \(2,\); expected shape \(5,\) = "
+                                                      r"\(iteration \+ 1,\)"),
+    "history best infinite": ("history.best", [1.0, 1.0, "inf", 1.0, 1.0], r"history.best\[2\] = inf is not finite"),
+    "history nfev off": ("history.nfev", [3, 6, 9, 12, 16], r"history.nfev does not count 3 evaluations per "
+                                                            r"iteration"),
+    "rng garbage": ("rng", {"bit_generator": "PCG64", "state": "x"}, r"rng is not the state of a PCG64 generator"),
+    "rng not an object": ("rng", 5, r"rng is not the state of a PCG64 generator"),
+    "seconds negative": ("seconds", -1.0, r"seconds = -1.0 is not a wall time in the allowed range \[0, inf\) s"),
+    "seconds a string": ("seconds", "inf", r"seconds = 'inf' is not a wall time"),
+}
+
+
+@pytest.mark.parametrize("key, value, match", CORRUPTIONS.values(), ids=CORRUPTIONS.keys())
+def test_corrupt_checkpoint_is_named_with_what_is_wrong(tmp_path, written_checkpoint, key, value, match):
+    path = tmp_path / "pso.json"
+    path.write_text(json.dumps(edited(json.loads(written_checkpoint), key, value)))
+    with pytest.raises(CheckpointError, match=rf"checkpoint {path} is corrupt or was edited: {match}.*"
+                                              r"delete it to start afresh"):
+        minimize(sphere, **{**CORRUPT_RUN, "iterations": 6}, checkpoint=path, resume=True)
+
+
+@pytest.mark.parametrize("content, match", [
+    (lambda good: good[: len(good) // 2].encode(), r"is corrupt or was edited: it is not valid JSON \(.*line \d+ "
+                                                   r"column"),
+    (lambda good: b"", r"it is not valid JSON"),
+    (lambda good: b"\xff\xfe{", r"it is not valid JSON"),
+    (lambda good: b"[1, 2]", r"is not a PSO checkpoint"),
+    (lambda good: b'{"format": "something else"}', r"is not a PSO checkpoint"),
+    (lambda good: good.replace('"version": 2', '"version": 1').encode(),
+     r"has version 1; this version of pam-gym reads version 2 only: delete it"),
+], ids=["truncated", "empty", "not utf-8", "not an object", "another format", "another version"])
+def test_unreadable_checkpoint_is_named(tmp_path, written_checkpoint, content, match):
+    path = tmp_path / "pso.json"
+    path.write_bytes(content(written_checkpoint))
+    with pytest.raises(CheckpointError, match=rf"{path}.*{match}"):
+        minimize(sphere, **CORRUPT_RUN, checkpoint=path, resume=True)
+
+
+def test_checkpoint_beyond_this_budget_is_refused(tmp_path, written_checkpoint):
+    path = tmp_path / "pso.json"
+    path.write_text(written_checkpoint)
+    with pytest.raises(CheckpointError, match=rf"cannot resume from {path}: it holds iteration 4, beyond this "
+                                              r"call's budget iterations = 2; ask for iterations >= 4"):
+        minimize(sphere, **{**CORRUPT_RUN, "iterations": 2}, checkpoint=path, resume=True)
+    assert path.read_text() == written_checkpoint  # a refused checkpoint is left as it was
+
+
+def test_the_written_checkpoint_resumes(tmp_path, written_checkpoint):
+    """The corruption tests edit a checkpoint that is valid as written."""
+    path = tmp_path / "pso.json"
+    path.write_text(written_checkpoint)
+    resumed = minimize(sphere, **{**CORRUPT_RUN, "iterations": 6}, checkpoint=path, resume=True)
+    assert_same(resumed, minimize(sphere, **{**CORRUPT_RUN, "iterations": 6}))
+
+
+# --------------------------------------------------------------------------- velocity clamp
+
+
+def test_velocity_never_exceeds_the_clamp(tmp_path):
+    """Every velocity component of every particle, at every iteration, within max_velocity x the scaled range."""
+    path = tmp_path / "pso.json"
+    lower, upper = np.array([1e-3, -10.0, 0.0]), np.array([10.0, 10.0, 1.0])
+    max_velocity = np.array([0.05, 0.02, 0.1])
+    vmax = max_velocity * np.array([4.0, 20.0, 1.0])  # ranges in the scaled coordinates: log10 for the first
+    seen = []
+
+    def observe(state):
+        seen.append(np.array(json.loads(path.read_text())["velocities"], dtype=float))  # written before the call
+
+    minimize(lambda x: np.sum((x - [3.0, 7.0, 0.9]) ** 2, axis=1), lower, upper, scale=["log", "linear", "linear"],
+             max_velocity=max_velocity, swarm_size=10, iterations=30, seed=0, checkpoint=path, callback=observe)
+    v = np.stack(seen)  # (iterations + 1, N, D)
+    assert v.shape == (31, 10, 3)
+    assert np.all(np.abs(v) <= vmax)
+    assert np.all(np.isclose(np.abs(v), vmax, rtol=1e-12).any(axis=(0, 1)))  # the clamp acted in every dimension
 
 
 # --------------------------------------------------------------------------- bounds

@@ -1,9 +1,13 @@
-"""PSO tuning on the harness: the batched cost is the harness's ITAE, tuning beats hand gains, files round-trip."""
+"""PSO tuning on the harness: the batched cost is the harness's ITAE, tuning beats hand gains, files round-trip,
+checkpoints resume only for the problem they were written for."""
+
+import json
 
 import numpy as np
 import pytest
 
 from controllers import PID
+from controllers.pso import CheckpointError
 from controllers.tuning import (TuningProblem, load_tuned, pid_problem, save_tuned, tune, tune_pid)
 from pam_gym import PAMParams
 from controllers import HAND_TUNED_GAINS
@@ -69,3 +73,62 @@ def test_problem_validation():
         pid_problem([Scenario("a", duration=2.0), Scenario("b", duration=3.0)])
     with pytest.raises(ValueError, match="saturation_weight"):
         pid_problem(SHORT, saturation_weight=-1.0)
+
+
+TINY = [Scenario("sine 5 kg", "sine", PAMParams(), duration=0.3)]
+
+
+@pytest.mark.parametrize("change, differs", [
+    (dict(scenarios=[Scenario("sine 5 kg", "sine", PAMParams(), duration=0.5)]),
+     r"problem\.scenarios\[0\]\.duration: checkpoint 0\.3, this call 0\.5"),
+    (dict(scenarios=[Scenario("sine 5 kg", "sine", PAMParams(mass=7.0), duration=0.3)]),
+     r"problem\.scenarios\[0\]\.params_changed\.mass: checkpoint absent, this call 7\.0"),
+    (dict(scenarios=TINY * 2), r"problem\.scenarios: checkpoint \[.*\], this call \[.*\]"),
+    (dict(objective="iae"), r"problem\.objective: checkpoint 'itae', this call 'iae'"),
+    (dict(saturation_weight=2.0), r"problem\.saturation_weight: checkpoint 0\.0, this call 2\.0"),
+    (dict(chattering_weight=0.1), r"problem\.chattering_weight: checkpoint 0\.0, this call 0\.1"),
+    (dict(upper=(30.0, 300.0, 2.0)), r"upper: checkpoint \[30\.0, 300\.0, 3\.0\], this call \[30\.0, 300\.0, 2\.0\]"),
+    (dict(scale="linear"), r"scale: checkpoint \['log', 'log', 'log'\], this call \['linear', 'linear', 'linear'\]"),
+    (dict(swarm_size=4), r"swarm_size: checkpoint 3, this call 4"),
+    (dict(seed=1), r"seed: checkpoint 0, this call 1"),
+], ids=["duration", "mass", "scenarios", "objective", "saturation", "chattering", "bounds", "scale", "swarm", "seed"])
+def test_checkpoint_of_another_problem_is_refused(tmp_path, change, differs):
+    path = tmp_path / "tune.json"
+    base = dict(scenarios=TINY, swarm_size=3, iterations=1, seed=0, checkpoint=path)
+    tune_pid(**base)
+    written = path.read_text()
+    with pytest.raises(CheckpointError, match=rf"cannot resume from {path}: it was written with other options "
+                                              rf"\(.*{differs}.*\); delete the file to start afresh, or rerun "
+                                              "with the options it was written with"):
+        tune_pid(**{**base, "iterations": 2, **change}, resume=True)
+    assert path.read_text() == written
+
+
+def test_resumed_tuning_reports_this_run_and_the_total(tmp_path):
+    path = tmp_path / "tune.json"
+    first = tune_pid(TINY, swarm_size=3, iterations=1, seed=0, checkpoint=path)
+    assert first.total_seconds == first.seconds > 0
+    stored = json.loads(path.read_text())
+    assert stored["problem"] == json.loads(json.dumps(pid_problem(TINY).describe()))
+    resumed = tune_pid(TINY, swarm_size=3, iterations=2, seed=0, checkpoint=path, resume=True)
+    assert resumed.nfev == 9 and resumed.history_best[:2] == first.history_best
+    assert resumed.total_seconds == pytest.approx(stored["seconds"] + resumed.seconds, rel=1e-12)
+    save_tuned(resumed, tmp_path / "pid.json")
+    assert load_tuned(tmp_path / "pid.json").total_seconds == resumed.total_seconds
+
+
+def test_problem_description_names_what_defines_the_cost():
+    described = pid_problem(TINY, saturation_weight=1.5).describe()
+    assert described == {"controller": "PID", "parameters": ["kp", "ki", "kd"], "objective": "itae",
+                         "saturation_weight": 1.5, "chattering_weight": 0.0,
+                         "scenarios": [TINY[0].describe()]}
+    json.dumps(described, allow_nan=False)
+
+
+def test_tuned_file_without_total_seconds_loads_as_one_run(tmp_path):
+    result = tune_pid(TINY, swarm_size=3, iterations=1, seed=0)
+    save_tuned(result, tmp_path / "pid.json")
+    data = json.loads((tmp_path / "pid.json").read_text())
+    del data["total_seconds"]
+    (tmp_path / "old.json").write_text(json.dumps(data))
+    assert load_tuned(tmp_path / "old.json").total_seconds == result.seconds

@@ -142,9 +142,11 @@ def check_feasible(reference, params: PAMParams, duration: float, *, sample_time
     if worst <= 1.0:
         return Feasibility(True, worst, float(t[i]), f"feasible: at most {100 * worst:.0f} % of the speed limit")
     word = "rise" if direction[i] >= 0 else "descent"
+    middle = 0.5 * (r[i] + r[i + 1])  # where the limit was taken
     return Feasibility(False, worst, float(t[i]),
-                       f"at t = {t[i]:.3f} s the reference asks for {speed[i] * 1e3:.1f} mm/s of {word} at "
-                       f"{r[i] * 1e3:.1f} mm, where at most {available[i] * 1e3:.1f} mm/s is possible")
+                       f"between t = {t[i]:.3f} and {t[i + 1]:.3f} s the reference asks for {speed[i] * 1e3:.1f} "
+                       f"mm/s of {word} from {r[i] * 1e3:.1f} to {r[i + 1] * 1e3:.1f} mm; at {middle * 1e3:.1f} mm, "
+                       f"the middle of that move, at most {available[i] * 1e3:.1f} mm/s is possible")
 
 
 def max_sine_amplitude(params: PAMParams, frequency: float, offset: float | None = None, *,

@@ -1,0 +1,94 @@
+"""Every script of ``benchmarks/`` runs in its quick mode, well inside 20 s, and produces its output;
+optional peers that are not installed (pyswarms, nevergrad) are skipped with a message."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+#: The most CPU time a quick run may take [s]; the subprocess is killed after three times that of wall time.
+QUICK_SECONDS = 20.0
+
+
+def children_cpu_seconds() -> float:
+    """CPU time [s] of this process's finished children so far."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def run_quick(tmp_path: Path, script: str, *args: str) -> subprocess.CompletedProcess:
+    """Run ``benchmarks/script --quick args`` in ``tmp_path`` (so that nothing lands in the checkout).
+
+    The limit is on CPU time, not wall time: on a shared machine the wall time of the
+    same run varies several-fold with the load, its CPU time hardly."""
+    cpu, start = children_cpu_seconds(), time.perf_counter()
+    done = subprocess.run([sys.executable, str(BENCHMARKS / script), "--quick", *args], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=3 * QUICK_SECONDS)
+    cpu, wall = children_cpu_seconds() - cpu, time.perf_counter() - start
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr
+    assert cpu < QUICK_SECONDS, f"{script} --quick took {cpu:.1f} s of CPU time ({wall:.1f} s of wall time)"
+    return done
+
+
+def installed(module: str) -> bool:
+    return importlib.util.find_spec(module) is not None
+
+
+#: The scripts the tests below run: a new script needs its quick test here.
+TESTED = {"env_throughput.py", "plant_accuracy.py", "pso_vs_libraries.py", "tuning_speed.py"}
+
+
+def test_every_script_is_covered():
+    untested = sorted({p.name for p in BENCHMARKS.glob("*.py")} - TESTED)
+    assert not untested, f"no quick-mode test in tests/test_benchmark_scripts.py for {', '.join(untested)}"
+
+
+def test_env_throughput(tmp_path):
+    done = run_quick(tmp_path, "env_throughput.py", "--output", "throughput.json")
+    rows = json.loads((tmp_path / "throughput.json").read_text())
+    assert [r["case"] for r in rows] == ["scalar gym.make", "vector N=1", "vector N=16", "vector N=256",
+                                         "vector N=1024"]
+    assert all(r["pam_gym"] > 0 and r["peer_rate"] > 0 and r["ratio"] > 0 for r in rows)
+    assert "Pendulum-v1" in done.stdout and "CartPoleVectorEnv" in done.stdout
+
+
+def test_plant_accuracy(tmp_path):
+    done = run_quick(tmp_path, "plant_accuracy.py")
+    rows = [line.split() for line in done.stdout.splitlines() if line.startswith("free motion, default")]
+    assert len(rows) == 1
+    dx, dx_tolerance, dp, dp_tolerance = (float(rows[0][k]) for k in (3, 4, 6, 7))
+    assert 0 < dx < dx_tolerance and 0 < dp < dp_tolerance
+
+
+def test_pso_vs_libraries_skips_missing_peers(tmp_path):
+    done = run_quick(tmp_path, "pso_vs_libraries.py", "--output", "pso.json")
+    table = json.loads((tmp_path / "pso.json").read_text())
+    assert table["seeds"] == 3 and set(table["results"]) == {"rastrigin", "rosenbrock", "ackley"}
+    expected = {"ours", "ours-sched"}
+    for name, module in (("pyswarms", "pyswarms"), ("nevergrad", "nevergrad"), ("ng-ident", "nevergrad")):
+        if installed(module):
+            expected.add(name)
+        else:
+            assert f"skipping {name}: cannot import {module}" in done.stderr
+            assert f"pip install {module}" in done.stderr
+    assert all(set(rows) == expected for rows in table["results"].values())
+
+
+def test_tuning_speed_skips_the_naive_time_without_pyswarms(tmp_path):
+    done = run_quick(tmp_path, "tuning_speed.py", "--output", "tuning.json")
+    report = json.loads((tmp_path / "tuning.json").read_text())
+    assert report["swarm"] == 6 and report["iterations"] == 3 and report["duration_s"] == 1.0
+    assert report["throughput_ratio"] > 0 and report["time_to_target_s"]["batched"] >= 0
+    if installed("pyswarms"):
+        assert report["time_to_target_s"]["naive"] is not None
+    else:
+        assert report["time_to_target_s"]["naive"] is None
+        assert "skipping the naive time to ITAE" in done.stderr and "pip install pyswarms" in done.stderr
+    assert "same costs to 1e-9" in done.stdout

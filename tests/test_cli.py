@@ -1,0 +1,246 @@
+"""The ``pam-gym`` command line, run in process with tiny budgets: every subcommand, resume, the errors."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import pam_gym
+from pam_gym.physics.analysis import speed_limits
+from pam_gym.physics.params import PAMParams
+from pam_gym_cli.main import build_parser, main
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The tiny tuning run of these tests: 3 particles, 3 scenarios of 0.3 s.
+TUNE = ["tune", "--swarm", "3", "--duration", "0.3", "--output", "x.json", "--plot", "p.png", "--checkpoint", "c.json"]
+
+
+@pytest.fixture(autouse=True)
+def in_tmp(tmp_path, monkeypatch):
+    """Every test in its own folder: relative paths (and the default outputs) land there, not in the checkout."""
+    monkeypatch.chdir(tmp_path)
+
+
+def usage_error(capsys, argv: list[str]) -> str:
+    """The error line of an argparse error (exit status 2, no work done, no traceback)."""
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    out, err = capsys.readouterr()
+    assert exit_.value.code == 2
+    assert out == "" and "Traceback" not in err
+    assert err.startswith("usage: pam-gym")
+    return err.strip().splitlines()[-1]
+
+
+# --------------------------------------------------------------------------- the parser
+
+
+def actions(parser: argparse.ArgumentParser):
+    """Every action of the parser and of its subcommands, and the pseudo-actions that list the subcommands."""
+    for action in parser._actions:
+        yield action
+        if isinstance(action, argparse._SubParsersAction):
+            yield from action._choices_actions
+            for sub in action.choices.values():
+                yield from actions(sub)
+
+
+def test_every_option_has_help():
+    listed = [a for a in actions(build_parser()) if not isinstance(a, argparse._HelpAction)]
+    assert len(listed) > 15
+    missing = [a.option_strings or a.dest for a in listed if not (isinstance(a.help, str) and a.help.strip())]
+    assert missing == []
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    assert capsys.readouterr().out == f"pam-gym {pam_gym.__version__}\n"
+    assert pam_gym.__version__ == importlib.metadata.version("pam-gym")  # the code and the installed package agree
+
+
+def test_entry_point_runs():
+    script = Path(sys.executable).with_name("pam-gym")
+    command = [str(script)] if script.exists() else [sys.executable, "-m", "pam_gym_cli"]
+    done = subprocess.run([*command, "--version"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == f"pam-gym {pam_gym.__version__}\n"
+
+
+# --------------------------------------------------------------------------- analyse
+
+
+@pytest.mark.parametrize("preset, params", [("default", PAMParams()), ("paper", PAMParams.paper()),
+                                            ("bench", PAMParams.bench())])
+def test_analyse_rows_hold_the_limits_at_their_own_position(capsys, preset, params):
+    assert main(["analyse", "--preset", preset]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"preset: {preset}\n")
+    rows = [[float(v) for v in line.split()] for line in out.splitlines()
+            if re.fullmatch(r"\s*[\d.]+(\s+[\d.]+){3}", line)]
+    assert [r[0] for r in rows] == pytest.approx(np.linspace(0.0, params.stroke, 5) * 1e3, abs=0.05)
+    for x_mm, hold_kpa, rise, descent in rows:
+        x = x_mm * 1e-3
+        alone = speed_limits(params, np.array([x]))  # computed at this position only
+        assert hold_kpa == pytest.approx(params.holding_gauge_pressure(x) / 1e3, abs=0.051)
+        assert rise == pytest.approx(alone.rise[0] * 1e3, abs=0.051)
+        assert descent == pytest.approx(alone.descent[0] * 1e3, abs=0.051)
+    assert "sine: feasible" in out
+
+
+# --------------------------------------------------------------------------- compare and tune
+
+
+def test_compare_writes_its_tables(capsys, tmp_path):
+    assert main(["compare", "--duration", "0.5", "--output", "tables/cmp"]) == 0
+    out = capsys.readouterr().out
+    assert "Controller comparison, 0.5 s per scenario" in out
+    assert (tmp_path / "tables/cmp.csv").is_file()
+    assert json.loads((tmp_path / "tables/cmp.json").read_text())
+
+
+def tuned_line(out: str) -> re.Match:
+    """The 'tuned in ...' line: this run's seconds and, when resumed, the total."""
+    match = re.search(r"^tuned in ([\d.]+) s( in this run, ([\d.]+) s over all the runs of c\.json)? "
+                      r"\((\d+) evaluations\)", out, re.MULTILINE)
+    assert match, out
+    return match
+
+
+def test_tune_then_resume_reports_this_run_and_the_total(capsys, tmp_path):
+    assert main([*TUNE, "--iterations", "2"]) == 0
+    out = capsys.readouterr().out
+    first = tuned_line(out)
+    assert first.group(2) is None and first.group(4) == "9"
+    assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((tmp_path / "x.json").read_text())["nfev"] == 9
+    stored = json.loads((tmp_path / "c.json").read_text())["seconds"]
+
+    assert main([*TUNE, "--iterations", "3"]) == 0  # one more iteration
+    out = capsys.readouterr().out
+    assert "resuming from c.json" in out
+    again = tuned_line(out)
+    assert again.group(4) == "12"
+    saved = json.loads((tmp_path / "x.json").read_text())
+    assert saved["total_seconds"] == pytest.approx(stored + saved["seconds"], rel=1e-12)
+    assert float(again.group(1)) == pytest.approx(saved["seconds"], abs=0.051)
+    assert float(again.group(3)) == pytest.approx(saved["total_seconds"], abs=0.051)
+
+
+def test_resume_under_other_options_is_refused_before_any_work(capsys, tmp_path):
+    assert main([*TUNE, "--iterations", "1", "--no-plot"]) == 0
+    capsys.readouterr()
+    written = (tmp_path / "c.json").read_text()
+    assert main([*TUNE, "--iterations", "2", "--duration", "0.5"]) == 2
+    out, err = capsys.readouterr()
+    assert "tuned in" not in out and "Traceback" not in err
+    assert err.count("\n") == 1
+    assert err.startswith("pam-gym tune: error: cannot resume from c.json: it was written with other options "
+                          "(problem.scenarios[0].duration: checkpoint 0.3, this call 0.5;")
+    assert "delete the file to start afresh, or rerun with the options it was written with" in err
+    assert (tmp_path / "c.json").read_text() == written
+
+
+def test_corrupt_checkpoint_is_one_line_naming_the_file(capsys, tmp_path):
+    (tmp_path / "c.json").write_text('{"format": "pam-gym-pso-checkpoint", "version": 2, "iter')
+    assert main([*TUNE, "--iterations", "2"]) == 2
+    out, err = capsys.readouterr()
+    assert "tuned in" not in out and err.count("\n") == 1
+    assert err.startswith("pam-gym tune: error: checkpoint c.json is corrupt or was edited: it is not valid JSON (")
+    assert err.endswith("; delete it to start afresh\n")
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_ctrl_c_ends_tune_with_one_line_and_the_run_resumes(capsys, monkeypatch):
+    from controllers.tuning import SwarmCost
+
+    original = SwarmCost.__call__
+
+    def ctrl_c_after_the_initial_swarm(self, x):
+        if self.evaluations:
+            raise KeyboardInterrupt
+        return original(self, x)
+
+    monkeypatch.setattr(SwarmCost, "__call__", ctrl_c_after_the_initial_swarm)
+    assert main([*TUNE, "--iterations", "2", "--no-plot"]) == 130
+    out, err = capsys.readouterr()
+    assert err.splitlines()[-1] == ("pam-gym tune: interrupted; c.json holds the last completed iteration: "
+                                    "run the same command again to resume")
+    assert "Traceback" not in err and "tuned in" not in out
+    monkeypatch.setattr(SwarmCost, "__call__", original)
+    assert main([*TUNE, "--iterations", "2", "--no-plot"]) == 0
+    out = capsys.readouterr().out
+    assert "resuming from c.json" in out and tuned_line(out).group(4) == "9"
+
+
+def test_ctrl_c_without_checkpoint(capsys, monkeypatch):
+    import pam_gym_cli.comparison
+
+    def interrupted(**kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pam_gym_cli.comparison, "run_comparison", interrupted)
+    assert main(["compare"]) == 130
+    assert capsys.readouterr().err == "pam-gym compare: interrupted\n"
+
+
+# --------------------------------------------------------------------------- invalid values
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["tune", "--duration", "-5"], "argument --duration: -5 s is outside the allowed range [0.001, inf) s"),
+    (["tune", "--duration", "nan"], "argument --duration: nan s is outside the allowed range [0.001, inf) s"),
+    (["compare", "--duration", "inf"], "argument --duration: inf s is outside the allowed range [0.001, inf) s"),
+    (["compare", "--duration", "0.0001"], "argument --duration: 0.0001 s is outside the allowed range"),
+    (["tune", "--duration", "ten"], "argument --duration: 'ten' is not a number of seconds; the allowed range "
+                                    "[0.001, inf) s"),
+    (["tune", "--swarm", "0"], "argument --swarm: 0 is outside the allowed range [2, inf) of the swarm size"),
+    (["tune", "--swarm", "1"], "argument --swarm: 1 is outside the allowed range [2, inf)"),
+    (["tune", "--swarm", "2.5"], "argument --swarm: '2.5' is not an integer; the swarm size must be in the "
+                                 "allowed range [2, inf)"),
+    (["tune", "--iterations", "0"], "argument --iterations: 0 is outside the allowed range [1, inf) of the "
+                                    "iterations"),
+    (["tune", "--seed", "-1"], "argument --seed: -1 is outside the allowed range [0, inf) of the seed"),
+    (["analyse", "--preset", "lab"], "argument --preset: invalid choice: 'lab'"),
+], ids=lambda v: " ".join(v) if isinstance(v, list) else None)
+def test_invalid_value_is_a_usage_error(capsys, argv, message):
+    line = usage_error(capsys, argv)
+    assert line.startswith(f"pam-gym {argv[0]}: error: ")
+    assert message in line
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["tune", "--output", "afile/x.json"], "argument --output: cannot write afile/x.json: {tmp}/afile is a file, "
+                                           "not a folder"),
+    (["tune", "--plot", "afile/deeper/p.png"], "argument --plot: cannot write afile/deeper/p.png: {tmp}/afile is "
+                                               "a file, not a folder"),
+    (["tune", "--checkpoint", "afile/c.json"], "argument --checkpoint: cannot write afile/c.json: {tmp}/afile is "
+                                               "a file, not a folder"),
+    (["tune", "--checkpoint", "folder"], "argument --checkpoint: folder is a folder; expected a file path"),
+    (["tune", "--output", "folder"], "argument --output: folder is a folder; expected a file path"),
+    (["tune", "--plot", "p.txt"], "argument --plot: p.txt has no image suffix matplotlib writes; allowed: "),
+    (["compare", "--output", "afile/cmp"], "argument --output: cannot write afile/cmp: {tmp}/afile is a file"),
+    (["bench", "--output", "afile"], "argument --output: cannot write in the folder afile: {tmp}/afile is a file, "
+                                     "not a folder"),
+], ids=lambda v: " ".join(v) if isinstance(v, list) else None)
+def test_unwritable_output_is_refused_before_any_work(capsys, tmp_path, argv, message):
+    (tmp_path / "afile").write_text("")
+    (tmp_path / "folder").mkdir()
+    line = usage_error(capsys, argv)
+    assert message.format(tmp=tmp_path) in line
+
+
+def test_plot_without_matplotlib_is_refused_and_no_plot_needs_none(capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "matplotlib.backend_bases", None)  # its import now fails
+    line = usage_error(capsys, ["tune", "--plot", "p.png"])
+    assert "argument --plot: drawing p.png needs matplotlib: pip install matplotlib, or pass --no-plot" in line
+    assert build_parser().parse_args(["tune", "--no-plot"]).plot is None
