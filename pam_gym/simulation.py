@@ -11,17 +11,23 @@ Per control period, for each member:
 2. it enters the command-delay line; the plant receives the command from
    ``command_delay`` seconds ago (valve closed before the first command);
 3. the plant advances by ``dt`` with RK4 sub-steps of ``physics_dt``;
-4. the sensors read position and gauge pressure (plus Gaussian noise);
+4. the sensors read position and gauge pressure (plus Gaussian noise),
+   saturating at the ends of their range (the observation bounds);
 5. a velocity estimate differentiates the measured position through a
    first-order filter of time constant ``velocity_filter`` (0: a plain
    backward difference);
-6. the observation (layout in :mod:`pam_gym.envs.spaces`) and the reward are formed.
+6. the observation (layout in :mod:`pam_gym.envs.spaces`) and the reward are
+   formed; every channel saturates at the bounds of
+   :func:`pam_gym.envs.spaces.observation_bounds`, so observations always lie
+   in the observation space.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -31,13 +37,32 @@ from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch
 from pam_gym.signals.named import named_reference
 from pam_gym.signals.references import MultiSine, RandomReference, Reference
-from pam_gym.envs.spaces import OBSERVATION
+from pam_gym.envs.spaces import ACCELERATION_LIMIT, INV_SCALES as _INV_SCALES, OBSERVATION, VELOCITY_LIMIT
+from pam_gym.envs.spaces import observation_bounds
 
-__all__ = ["Simulation", "resolve_reference", "TrackingReward"]
+__all__ = ["Simulation", "resolve_reference", "TrackingReward", "as_real", "short_repr"]
 
 _NOISE_BLOCK = 256  # sensor-noise draws fetched from a member's generator at a time
-_SCALES = np.array(OBSERVATION.scales)
-_INV_SCALES = 1.0 / _SCALES
+MAX_DELAY_STEPS = 10_000  # delay-line length [control periods]: 80 kB a member, 1 s at 10 kHz
+MAX_VELOCITY_FILTER = 1.0  # [s]; a longer time constant no longer estimates a velocity
+
+
+def as_real(name: str, value, unit: str) -> float:
+    """``value`` as a float: any real number, numpy scalars included (not bool); else ``TypeError``.
+
+    A float32 (or float16) is read as its shortest decimal, the number it was
+    meant to be: ``np.float32(0.001)`` is 0.001, not 0.0010000000475."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} = {short_repr(value)} must be a real number in {unit}, got {type(value).__name__}")
+    if isinstance(value, np.floating) and value.itemsize < 8:
+        return float(str(value))
+    return float(value)
+
+
+def short_repr(value) -> str:
+    """``repr(value)``, cut to 80 characters (for error messages)."""
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 class TrackingReward:
@@ -50,6 +75,8 @@ class TrackingReward:
     """
 
     def __init__(self, error_scale: float = 0.01, action_change_weight: float = 0.01) -> None:
+        error_scale = as_real("error_scale", error_scale, "m")
+        action_change_weight = as_real("action_change_weight", action_change_weight, "-")
         if not (error_scale > 0.0 and math.isfinite(error_scale)):
             raise ValueError(f"error_scale = {error_scale!r} m must be positive and finite")
         if not (action_change_weight >= 0.0 and math.isfinite(action_change_weight)):
@@ -81,8 +108,9 @@ def resolve_reference(reference: str | Reference | RandomReference, params: PAMP
 ACTION, APPLIED, COMMAND, REWARD = range(4)
 # Columns of Simulation.sensing: sensor noise, sensor memory, reference
 NOISE_X, NOISE_P, MEAS_X, V_EST, LAST_ACTION, REF, REF_V, REF_A = range(8)
-# Entries of Simulation.constants (SHARED_REF: 1 when row 0 of the reference holds every member's)
-PHYSICS_DT, VELOCITY_ALPHA, INV_DT, ERROR_SCALE, CHANGE_WEIGHT, SHARED_REF, INV_SCALES = range(7)
+# Entries of Simulation.constants (SHARED_REF: 1 when row 0 of the reference holds every member's;
+# V_LIMIT, A_LIMIT: the velocity and acceleration bounds of the observation)
+PHYSICS_DT, VELOCITY_ALPHA, INV_DT, ERROR_SCALE, CHANGE_WEIGHT, SHARED_REF, V_LIMIT, A_LIMIT, INV_SCALES = range(9)
 # (packed so that a step is one compiled call of few arguments: numba's dispatch
 # costs about 80 ns an argument, which counts at the scalar env's 10 us a step)
 
@@ -98,29 +126,42 @@ def _actuate(i, step_values, rows, fifo, delay_steps, head):
 
 
 @numba.njit(cache=True, nogil=True)
+def _clip(value, low, high):
+    return min(max(value, low), high)
+
+
+@numba.njit(cache=True, nogil=True)
 def _sense(i, step_values, sensing, constants, rows, state, obs):
-    """Member i's sensors, velocity estimate, observation and reward after its plant step."""
+    """Member i's sensors, velocity estimate, observation and reward after its plant step.
+
+    Every channel saturates at the bounds of ``spaces.observation_bounds``, computed
+    here from the same numbers in the same way, so that the float32 observation
+    never leaves the observation space."""
     if constants[SHARED_REF] != 0.0 and i > 0:  # row 0 holds the reference of every member
         sensing[i, REF] = sensing[0, REF]
         sensing[i, REF_V] = sensing[0, REF_V]
         sensing[i, REF_A] = sensing[0, REF_A]
     alpha = constants[VELOCITY_ALPHA]
+    v_limit, a_limit = constants[V_LIMIT], constants[A_LIMIT]
     inv_scales = constants[INV_SCALES:]
+    stroke, patm = rows[i, plant.STROKE], rows[i, plant.PATM]
+    area = rows[i, plant.MAX_OPENING]
     applied = step_values[i, APPLIED]
-    x_meas = state[i, 0] + sensing[i, NOISE_X]
-    p_meas = state[i, 2] - rows[i, plant.PATM] + sensing[i, NOISE_P]
+    x_meas = _clip(state[i, 0] + sensing[i, NOISE_X], -stroke, 2.0 * stroke)
+    p_meas = _clip(state[i, 2] - patm + sensing[i, NOISE_P], -patm, 2.0 * rows[i, plant.SUPPLY])
+    # the filter runs on the unsaturated estimate; only what is observed saturates
     v_est = alpha * sensing[i, V_EST] + (1.0 - alpha) * (x_meas - sensing[i, MEAS_X]) * constants[INV_DT]
     error = sensing[i, REF] - x_meas
     change = (applied - sensing[i, LAST_ACTION]) / 6.28
     step_values[i, REWARD] = -(error / constants[ERROR_SCALE]) ** 2 - constants[CHANGE_WEIGHT] * change * change
     obs[i, 0] = x_meas * inv_scales[0]
-    obs[i, 1] = v_est * inv_scales[1]
+    obs[i, 1] = _clip(v_est, -v_limit, v_limit) * inv_scales[1]
     obs[i, 2] = p_meas * inv_scales[2]
-    obs[i, 3] = sensing[i, REF] * inv_scales[3]
-    obs[i, 4] = sensing[i, REF_V] * inv_scales[4]
-    obs[i, 5] = sensing[i, REF_A] * inv_scales[5]
-    obs[i, 6] = error * inv_scales[6]
-    obs[i, 7] = applied * 1e-6 * inv_scales[7]
+    obs[i, 3] = _clip(sensing[i, REF], -stroke, 2.0 * stroke) * inv_scales[3]
+    obs[i, 4] = _clip(sensing[i, REF_V], -v_limit, v_limit) * inv_scales[4]
+    obs[i, 5] = _clip(sensing[i, REF_A], -a_limit, a_limit) * inv_scales[5]
+    obs[i, 6] = _clip(error, -2.0 * stroke, 2.0 * stroke) * inv_scales[6]
+    obs[i, 7] = _clip(applied * 1e-6, -area, area) * inv_scales[7]
     sensing[i, MEAS_X] = x_meas
     sensing[i, V_EST] = v_est
     sensing[i, LAST_ACTION] = applied
@@ -150,20 +191,46 @@ def _control_step_parallel(step_values, sensing, constants, rows, fifo, delay_st
         _member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs)
 
 
+class MemberStart(NamedTuple):
+    """A member's checked reset options (None: drawn or default)."""
+
+    params: PAMParams | None  # with the given mass
+    state: tuple[float, float, float] | None  # x [m], v [m/s], P [Pa abs]
+    reference: Reference | RandomReference | None
+
+
+def _nominal_params(params, num_members: int) -> list[PAMParams]:
+    if isinstance(params, PAMParams):
+        return [params] * num_members
+    if not isinstance(params, (list, tuple)):
+        hint = " (from a dict: PAMParams.from_dict(...))" if isinstance(params, dict) else ""
+        raise TypeError(f"params = {short_repr(params)} must be a pam_gym.PAMParams or a list of {num_members} "
+                        f"of them, got {type(params).__name__}{hint}")
+    for k, p in enumerate(params):
+        if not isinstance(p, PAMParams):
+            raise TypeError(f"params[{k}] = {short_repr(p)} must be a pam_gym.PAMParams, got {type(p).__name__}")
+    if len(params) != num_members:
+        raise ValueError(f"{len(params)} parameter sets given for {num_members} members")
+    return list(params)
+
+
 class Simulation:
     """N simulated benches stepped together (the core of both environments).
 
     Args:
-        params: nominal ``PAMParams`` of every member (a single set, or one per member).
+        params: nominal ``PAMParams`` of every member (a single set, or a list of one per member).
         num_members: N.
-        dt: control period [s].
+        dt: control period [s], in (0, 1].
         physics_dt: RK4 step [s]; ``dt`` must be a whole multiple of it (default: ``dt``).
         reference: a built-in name, a ``Reference`` or a ``RandomReference`` (shared by all members).
-        mass_range: (low, high) [kg] to draw the mass from at every reset, or None.
-        start_position_range: (low, high) [m] to draw the start position from (at rest,
-            pressure at equilibrium), or None for the paper's start (lower stop, Patm).
-        velocity_filter: time constant [s] of the velocity estimate's low-pass (0: none).
+        mass_range: (low, high) [kg], 0 < low <= high, to draw the mass from at every reset, or None.
+        start_position_range: (low, high) [m] within the stroke to draw the start position from
+            (at rest, pressure at equilibrium), or None for the paper's start (lower stop, Patm).
+        velocity_filter: time constant [s] of the velocity estimate's low-pass, in [0, 1] (0: none).
         reward: a ``TrackingReward``.
+
+    Numbers may be numpy scalars; the command delay of every member must fit the
+    delay line (at most ``MAX_DELAY_STEPS`` control periods).
     """
 
     def __init__(self, params: PAMParams | Sequence[PAMParams], num_members: int, dt: float = 1e-3,
@@ -171,52 +238,60 @@ class Simulation:
                  mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None) -> None:
-        if isinstance(params, PAMParams):
-            nominal = [params] * num_members
-        else:
-            nominal = list(params)
-            if len(nominal) != num_members:
-                raise ValueError(f"{len(nominal)} parameter sets given for {num_members} members")
-        for p in nominal:
-            if not isinstance(p, PAMParams):
-                raise TypeError(f"params must be pam_gym.PAMParams, got {p!r}")
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and 0.0 < dt <= 1.0):
+        nominal = _nominal_params(params, num_members)
+        dt = as_real("dt", dt, "s")
+        if not (math.isfinite(dt) and 0.0 < dt <= 1.0):
             raise ValueError(f"dt = {dt!r} s is outside the allowed range (0, 1] s")
-        physics_dt = dt if physics_dt is None else physics_dt
-        if not (isinstance(physics_dt, (int, float)) and math.isfinite(physics_dt) and 0.0 < physics_dt <= dt):
+        physics_dt = dt if physics_dt is None else as_real("physics_dt", physics_dt, "s")
+        if not (math.isfinite(physics_dt) and 0.0 < physics_dt <= dt):
             raise ValueError(f"physics_dt = {physics_dt!r} s is outside the allowed range (0, dt = {dt:g}] s")
         n_sub = round(dt / physics_dt)
         if abs(n_sub * physics_dt - dt) > 1e-9 * dt:
             raise ValueError(f"dt = {dt:g} s is not a whole multiple of physics_dt = {physics_dt:g} s")
-        if not (math.isfinite(velocity_filter) and velocity_filter >= 0.0):
-            raise ValueError(f"velocity_filter = {velocity_filter!r} s must be >= 0 and finite")
+        velocity_filter = as_real("velocity_filter", velocity_filter, "s")
+        if not (0.0 <= velocity_filter <= MAX_VELOCITY_FILTER):
+            raise ValueError(f"velocity_filter = {velocity_filter!r} s is outside the allowed range "
+                             f"[0, {MAX_VELOCITY_FILTER:g}] s (a time constant, 0 for none; a cutoff "
+                             "frequency f_c [Hz] is the time constant 1 / (2 pi f_c))")
+        if reward is not None and not isinstance(reward, TrackingReward):
+            raise TypeError(f"reward = {short_repr(reward)} must be a pam_gym.simulation.TrackingReward or None")
         self.num_members = int(num_members)
-        self.dt = float(dt)
+        self.dt = dt
         self.physics_dt = dt / n_sub
         self.n_substeps = int(n_sub)
         self.nominal = nominal
-        self.mass_range = self._check_range("mass_range", mass_range, 0.0, math.inf, "kg")
+        self.mass_range = self._check_range("mass_range", mass_range, 0.0, math.inf, "kg", open_low=True)
+        if self.mass_range is not None:  # the lightest mass has the fastest friction rate
+            for p in set(nominal):
+                try:
+                    plant.check_step_stability(p.replace(mass=self.mass_range[0]), self.physics_dt)
+                except ValueError as exc:
+                    raise ValueError(f"mass_range low = {self.mass_range[0]:g} kg: {exc}") from None
         self.start_position_range = self._check_range(
-            "start_position_range", start_position_range, 0.0, min(p.stroke for p in nominal), "m")
-        self.velocity_filter = float(velocity_filter)
+            "start_position_range", start_position_range, 0.0, min(p.stroke for p in nominal), "m",
+            what="the stroke")
+        self.velocity_filter = velocity_filter
         self.tracking_reward = reward or TrackingReward()
         self.default_reference = resolve_reference(reference, nominal[0])
         if isinstance(self.default_reference, Reference):
             for p in nominal[1:]:
                 resolve_reference(self.default_reference, p)
 
-        self.plants = PlantBatch(nominal, physics_dt=self.physics_dt)
         self.delay_steps = np.array([self._delay_steps(p) for p in nominal], dtype=np.int64)
+        self.plants = PlantBatch(nominal, physics_dt=self.physics_dt)
         self.fifo = np.zeros((self.num_members, int(self.delay_steps.max()) + 1))
         self.head = 0
         self.noise_std = np.array([[p.position_noise, p.pressure_noise] for p in nominal])
         self.noisy = bool(np.any(self.noise_std > 0.0))
+        bounds = [observation_bounds(p) for p in nominal]
+        self._low = np.array([b[0] for b in bounds])  # (N, 8) SI bounds each channel saturates at
+        self._high = np.array([b[1] for b in bounds])
         self.sensing = np.zeros((self.num_members, 8))
         self._noise_block = np.zeros((self.num_members, _NOISE_BLOCK, 2))
         self._noise_cursor = np.full(self.num_members, _NOISE_BLOCK, dtype=np.int64)
         self.noise_rngs: list[np.random.Generator | None] = [None] * self.num_members
         self.steps = np.zeros(self.num_members, dtype=np.int64)
-        self.references: list[Reference] = [None] * self.num_members  # type: ignore[list-item]
+        self.references: list[Reference | None] = [None] * self.num_members  # None: never reset
         self._plan: list[tuple[np.ndarray, Reference, bool]] | None = None
         self._synchronous: bool | None = None
         self._named: dict[tuple[str, float], Reference | RandomReference] = {}
@@ -225,8 +300,9 @@ class Simulation:
         self._bind_views()
         self._times = np.zeros(self.num_members)
         self.constants = np.concatenate([[self.physics_dt, self.velocity_filter / (self.velocity_filter + self.dt),
-                                       1.0 / self.dt, self.tracking_reward.error_scale,
-                                       self.tracking_reward.action_change_weight, 0.0], _INV_SCALES])
+                                          1.0 / self.dt, self.tracking_reward.error_scale,
+                                          self.tracking_reward.action_change_weight, 0.0, VELOCITY_LIMIT,
+                                          ACCELERATION_LIMIT], _INV_SCALES])
 
     def _bind_views(self) -> None:
         """Named views into the packed arrays the compiled step writes. A copy or an
@@ -257,59 +333,103 @@ class Simulation:
 
     # ----------------------------------------------------------------- checks
     @staticmethod
-    def _check_range(name, value, low, high, unit):
+    def _check_range(name, value, low, high, unit, open_low=False, what=None):
         if value is None:
             return None
-        lo, hi = (float(v) for v in value)
-        if not (low <= lo <= hi <= high) or not (math.isfinite(lo) and math.isfinite(hi)):
-            raise ValueError(f"{name} = {value!r} {unit} must satisfy {low:g} <= low <= high <= {high:g} {unit}")
+        try:
+            lo, hi = value
+        except (TypeError, ValueError):
+            raise TypeError(f"{name} = {short_repr(value)} must be a pair (low, high) in {unit} or None") from None
+        lo, hi = as_real(f"{name}[0]", lo, unit), as_real(f"{name}[1]", hi, unit)
+        if not ((lo > low if open_low else lo >= low) and lo <= hi <= high and math.isfinite(hi)):
+            upper = "" if high == math.inf else f" <= {high:g}"
+            where = f" ({what})" if what else ""
+            raise ValueError(f"{name} = {value!r} {unit} is outside the allowed range: need "
+                             f"{low:g} {'<' if open_low else '<='} low <= high{upper} {unit}{where}")
         return lo, hi
 
     def _delay_steps(self, p: PAMParams) -> int:
         k = round(p.command_delay / self.dt)
+        if k > MAX_DELAY_STEPS:
+            raise ValueError(f"command_delay = {p.command_delay:g} s is {k} control periods of dt = {self.dt:g} s; "
+                             f"the delay line holds 0 to {MAX_DELAY_STEPS} periods (command_delay <= "
+                             f"{MAX_DELAY_STEPS * self.dt:g} s at this dt)")
         if abs(k * self.dt - p.command_delay) > 1e-9:
             raise ValueError(f"command_delay = {p.command_delay:g} s is not a whole number of control "
                              f"periods dt = {self.dt:g} s")
         return int(k)
 
     # ------------------------------------------------------------------ reset
-    def reset_member(self, i: int, rng: np.random.Generator, options: dict | None = None) -> None:
-        """Start member ``i`` anew, drawing its randomisation from ``rng``.
+    def check_reset_options(self, i: int, options: dict | None) -> MemberStart:
+        """Member ``i``'s reset options, checked (errors name the option, value and range); changes nothing.
 
         Options: ``"reference"`` (a name or a reference object), ``"state"``
-        ((x [m], v [m/s], P [Pa abs]), a start state), ``"mass"`` ([kg]).
-        Draws from ``rng`` in a fixed order (mass, start position, reference,
-        noise stream), so equal generators give equal members.
+        ((x [m], v [m/s], P [Pa abs]), a start state), ``"mass"`` ([kg], > 0).
         """
-        options = dict(options or {})
+        if options is None:
+            options = {}
+        elif not isinstance(options, dict):
+            raise TypeError(f"reset options = {short_repr(options)} must be a dict or None")
         unknown = set(options) - {"reference", "state", "mass"}
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: 'reference', 'state', 'mass'")
         nominal = self.nominal[i]
-        if "mass" in options:
-            params = nominal.replace(mass=float(options["mass"]))
+        params = self._check_mass(options["mass"], nominal) if "mass" in options else None
+        state = self._check_state(options["state"], nominal) if "state" in options else None
+        reference = None
+        if "reference" in options:
+            spec = options["reference"]
+            if isinstance(spec, str):  # one object per name and stroke: members share it (one evaluation)
+                key = (spec, nominal.stroke)
+                if key not in self._named:
+                    self._named[key] = resolve_reference(spec, nominal)
+                reference = self._named[key]
+            else:
+                reference = resolve_reference(spec, nominal)
+        return MemberStart(params, state, reference)
+
+    def reset_members(self, members: Sequence[int], rngs: Sequence[np.random.Generator],
+                      options: Sequence[dict | None]) -> None:
+        """Start ``members`` anew, all or none: every member's options are checked before
+        any member (or generator) changes. See :meth:`reset_member`."""
+        starts = []
+        for i, o in zip(members, options):
+            try:
+                starts.append(self.check_reset_options(i, o))
+            except (TypeError, ValueError) as exc:
+                raise type(exc)(f"member {i}: {exc}") from None
+        for i, rng, start in zip(members, rngs, starts):
+            self.start_member(i, rng, start)
+
+    def reset_member(self, i: int, rng: np.random.Generator, options: dict | None = None) -> None:
+        """Start member ``i`` anew, drawing its randomisation from ``rng``.
+
+        Options: see :meth:`check_reset_options`; a bad one raises before anything
+        changes. Draws from ``rng`` in a fixed order (mass, start position,
+        reference, noise stream), so equal generators give equal members.
+        """
+        self.start_member(i, rng, self.check_reset_options(i, options))
+
+    def start_member(self, i: int, rng: np.random.Generator, start: MemberStart) -> None:
+        """Start member ``i`` from options checked by :meth:`check_reset_options`.
+
+        Bad input cannot make it fail: the options are checked, and the constructor checked the
+        ranges drawn from (the lightest mass included)."""
+        nominal = self.nominal[i]
+        if start.params is not None:
+            params = start.params
         elif self.mass_range is not None:
             params = nominal.replace(mass=float(rng.uniform(*self.mass_range)))
         else:
             params = nominal
-        if "state" in options:
-            x, v, p = self._check_state(options["state"], params)
+        if start.state is not None:
+            x, v, p = start.state
         elif self.start_position_range is not None:
             x = float(rng.uniform(*self.start_position_range))
             v, p = 0.0, float(params.holding_pressure(x))
         else:
             x, v, p = 0.0, 0.0, params.atmospheric_pressure
-        if "reference" in options:
-            spec = options["reference"]
-            if isinstance(spec, str):  # one object per name and stroke: members share it (one evaluation)
-                key = (spec, params.stroke)
-                if key not in self._named:
-                    self._named[key] = resolve_reference(spec, params)
-                reference = self._named[key]
-            else:
-                reference = resolve_reference(spec, params)
-        else:
-            reference = self.default_reference
+        reference = self.default_reference if start.reference is None else start.reference
         if isinstance(reference, RandomReference):
             reference = reference.sample(rng)
         noise_seed = int(rng.integers(0, 2**63 - 1))
@@ -325,16 +445,29 @@ class Simulation:
         if self.references[i] is not reference:
             self.references[i] = reference
             self._plan = None
-        # Initial observation: sensors read the start state, no motion yet.
+        # Initial observation: sensors read the start state, no motion yet (saturating as in a step).
         self._draw_noise(np.array([i]))
-        x_meas = x + self.noise[i, 0]
+        low, high = self._low[i], self._high[i]
+        x_meas = min(max(x + self.noise[i, 0], low[0]), high[0])
+        p_meas = min(max(p - params.atmospheric_pressure + self.noise[i, 1], low[2]), high[2])
         self.sensor[i] = (x_meas, 0.0, 0.0)
         reference.evaluate_into(np.zeros(1), self.ref[i:i + 1])
-        values = (x_meas, 0.0, p - params.atmospheric_pressure + self.noise[i, 1],
-                  self.ref[i, 0], self.ref[i, 1], self.ref[i, 2], self.ref[i, 0] - x_meas, 0.0)
-        self.obs[i] = np.asarray(values) * _INV_SCALES
+        values = np.array([x_meas, 0.0, p_meas, self.ref[i, 0], self.ref[i, 1], self.ref[i, 2],
+                           self.ref[i, 0] - x_meas, 0.0])
+        self.obs[i] = np.clip(values, low, high) * _INV_SCALES
         self.applied[i] = 0.0
         self.rewards[i] = 0.0
+
+    def _check_mass(self, mass, nominal: PAMParams) -> PAMParams:
+        mass = as_real("options['mass']", mass, "kg")
+        if not (mass > 0.0 and math.isfinite(mass)):
+            raise ValueError(f"options['mass'] = {mass!r} kg is outside the allowed range (0, inf) kg")
+        params = nominal.replace(mass=mass)
+        try:
+            plant.check_step_stability(params, self.physics_dt)
+        except ValueError as exc:
+            raise ValueError(f"options['mass'] = {mass!r} kg: {exc}") from None
+        return params
 
     @staticmethod
     def _check_state(state, params: PAMParams) -> tuple[float, float, float]:
@@ -366,7 +499,13 @@ class Simulation:
     def _evaluation_plan(self) -> list[tuple[np.ndarray, Reference, bool]]:
         """Group members by shared reference; stack the unshared MultiSines into one.
 
-        Each entry: (members, evaluator, whether all members share one reference)."""
+        Each entry: (members, evaluator, whether all members share one reference).
+        Rebuilt only after a reset changed a reference, so this is also where a step
+        before the first reset is caught, at no cost to the step."""
+        never = [i for i, r in enumerate(self.references) if r is None]
+        if never:
+            which = f" (members {never} were never reset)" if self.num_members > 1 else ""
+            raise RuntimeError(f"step() called before reset(){which}: call reset() first")
         groups: dict[int, list[int]] = {}
         for i, r in enumerate(self.references):
             groups.setdefault(id(r), []).append(i)
@@ -385,11 +524,11 @@ class Simulation:
 
     def step(self, action: np.ndarray) -> None:
         """Advance every member by one control period; ``action`` (N,) [mm^2], finite."""
+        if self._plan is None:
+            self._plan = self._evaluation_plan()
         self.action[:] = action
         self.head = (self.head + 1) % self.fifo.shape[1]
         self.steps += 1
-        if self._plan is None:
-            self._plan = self._evaluation_plan()
         if self._synchronous is None:  # members keep their relative timing until the next reset
             self._synchronous = bool(np.all(self.steps == self.steps[0]))
         shared = len(self._plan) == 1 and self._plan[0][2] and self._synchronous

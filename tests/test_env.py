@@ -1,6 +1,8 @@
-"""PAMPosition-v0: the Gymnasium contract, the checkers, seeding, vector = scalar, and bad input."""
+"""PAMPosition-v0: the Gymnasium contract, the checkers, seeding, vector = scalar, copies, bad input
+and the observation bounds."""
 
 import math
+import re
 import warnings
 
 import gymnasium as gym
@@ -371,3 +373,285 @@ def test_aprbs_excitation_covers_the_stroke_and_the_valve_range_open_loop(seed):
     assert xs.min() == 0.0 and xs.max() >= 0.09
     assert np.mean((xs <= 1e-4) | (xs >= 0.0999)) < 0.05
     assert actions.min() < -5.5 and actions.max() > 5.5
+
+
+# ------------------------------------------------- copies, all-or-nothing resets, bad input, bounds
+COPYABLE = dict(reference="random", mass_range=(3.0, 7.0), start_position_range=(0.0, 0.08),
+                params=PAMParams.bench(), episode_seconds=0.12, render_mode="rgb_array")
+
+
+def _scalar_run(env, actions):
+    """Observations, rewards and true x of a scalar env (reset again at truncation)."""
+    trace = []
+    for a in actions:
+        obs, reward, _, truncated, info = env.step(a)
+        trace.append(np.concatenate([obs, [reward, info["x"], info["p"], info["t"]]]))
+        if truncated:
+            obs, info = env.reset()
+            trace.append(np.concatenate([obs, [0.0, info["x"], info["p"], info["t"]]]))
+    return np.array(trace)
+
+
+def _vector_run(env, actions):
+    trace = []
+    for a in actions:
+        obs, reward, _, truncated, info = env.step(a)
+        trace.append(np.column_stack([obs, reward, info["x"], info["p"], info["t"], truncated]))
+    return np.array(trace)
+
+
+def _deepcopy(env):
+    import copy
+    return copy.deepcopy(env)
+
+
+def _pickled(env):
+    import pickle
+    return pickle.loads(pickle.dumps(env))
+
+
+ENV_KINDS = {
+    "scalar": (lambda: PAMPositionEnv(**COPYABLE), (1,), _scalar_run),
+    "gym.make": (lambda: gym.make("PAMPosition-v0", **COPYABLE), (1,), _scalar_run),
+    "vector": (lambda: PAMPositionVectorEnv(num_envs=3, **COPYABLE), (3, 1), _vector_run),
+}
+
+
+@pytest.mark.parametrize("copier", [_deepcopy, _pickled], ids=["deepcopy", "pickle"])
+@pytest.mark.parametrize("kind", ENV_KINDS)
+@pytest.mark.parametrize("copy_after", [0, 70])
+def test_a_copy_is_independent_and_behaves_exactly_like_the_original(kind, copier, copy_after):
+    """A copy made after reset or mid-episode (with a renderer made, a random reference
+    drawn and autoresets ahead) continues exactly as an env never copied, and stepping it
+    leaves the original alone: both equal a fresh env given the same seed and actions."""
+    make, shape, run = ENV_KINDS[kind]
+    actions = np.random.default_rng(3).uniform(-7.0, 7.0, (copy_after + 200,) + shape).astype(np.float32)
+    truth_env = make()
+    truth_env.reset(seed=11)
+    truth = run(truth_env, actions)
+    original = make()
+    original.reset(seed=11)
+    before = run(original, actions[:copy_after])
+    frame = original.render()
+    clone = copier(original)
+    clone_frames = clone.render()  # the copy draws with a renderer of its own
+    assert np.array_equal(np.asarray(clone_frames), np.asarray(frame))
+    after_clone = run(clone, actions[copy_after:])  # the copy first: it must not move the original
+    after_original = run(original, actions[copy_after:])
+    expected = truth[len(before):] if copy_after else truth
+    assert np.array_equal(after_clone, expected)
+    assert np.array_equal(after_original, expected)
+    if kind == "vector":  # the shared flags of info stay read-only in the copy
+        _, info = clone.reset()
+        assert not info["_x"].flags.writeable
+    clone.close()
+    original.close()
+
+
+def _step_pair(a, b, steps=60):
+    actions = np.random.default_rng(5).uniform(-6.0, 6.0, (steps, a.num_envs, 1))
+    return _vector_run(a, actions), _vector_run(b, actions)
+
+
+@pytest.mark.parametrize("seed, options, error, match", [
+    (None, {"per_env": [{}, {"mass": -1.0}, {}]}, ValueError, r"member 1: options\['mass'\] = -1.0 kg"),
+    (9, {"per_env": [{}, {}, {"state": (0.05, 0.0, 9e5)}]}, ValueError, r"member 2: .*P = 900000.0 Pa"),
+    ([1, 2, 3], {"per_env": [{}, {"reference": "zigzag"}, {}]}, ValueError, "member 1: unknown reference"),
+    (None, {"per_env": [{}, {}, "mass"]}, TypeError, r"options\['per_env'\]\[2\] = 'mass' must be a dict"),
+    (4, {"mass": "heavy"}, TypeError, r"options\['mass'\] = 'heavy' must be a real number in kg"),
+    ([1, 2], {}, ValueError, "2 seeds given for 3"),
+    (1.5, {}, TypeError, "seed = 1.5 must be an int, a list of 3 ints"),
+    (None, {"per_env": {"mass": 4.0}}, TypeError, r"options\['per_env'\] = \{'mass': 4.0\} must be a list of 3"),
+])
+def test_a_bad_vector_reset_changes_nothing(seed, options, error, match):
+    """All or nothing: after the error the env (states, generators, references) is exactly
+    as before the call, so it goes on, and resets later, like a copy never asked."""
+    env = PAMPositionVectorEnv(num_envs=3, **RANDOMISED, episode_seconds=0.05)
+    env.reset(seed=0)
+    _step_pair(env, env, steps=20)
+    twin = _deepcopy(env)
+    with pytest.raises(error, match=match):
+        env.reset(seed=seed, options=options)
+    a, b = _step_pair(env, twin)  # 60 steps: autoresets from the generators included
+    assert np.array_equal(a, b)
+    env.reset(options={"per_env": [{}, {"mass": 4.0}, {}]})
+    twin.reset(options={"per_env": [{}, {"mass": 4.0}, {}]})
+    a, b = _step_pair(env, twin)
+    assert np.array_equal(a, b)
+
+
+def test_a_bad_scalar_reset_option_keeps_the_generator():
+    env = PAMPositionEnv(**RANDOMISED)
+    env.reset(seed=0)
+    twin = _deepcopy(env)
+    with pytest.raises(ValueError, match=r"options\['mass'\] = 0.0 kg is outside the allowed range \(0, inf\) kg"):
+        env.reset(seed=5, options={"mass": 0.0})
+    assert np.array_equal(rollout(env, None, 50), rollout(twin, None, 50))
+
+
+def test_step_before_reset_raises():
+    for env in (PAMPositionEnv(), PAMPositionVectorEnv(num_envs=2)):
+        with pytest.raises(RuntimeError, match=r"step\(\) called before reset\(\).*call reset\(\) first"):
+            env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+        env.reset(seed=0)
+        env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+    env = PAMPositionVectorEnv(num_envs=3)
+    env.reset(seed=0, options={"reset_mask": [True, False, True]})
+    with pytest.raises(RuntimeError, match=r"members \[1\] were never reset"):
+        env.step(np.zeros((3, 1)))
+
+
+@pytest.mark.parametrize("cls, kwargs, attribute, value", [
+    (PAMPositionEnv, {"dt": np.float32(0.001)}, "dt", 0.001),
+    (PAMPositionEnv, {"dt": np.float32(0.001)}, "episode_steps", 20000),
+    (PAMPositionEnv, {"episode_seconds": np.float64(2.0)}, "episode_steps", 2000),
+    (PAMPositionEnv, {"episode_seconds": np.float32(0.3)}, "episode_steps", 300),
+    (PAMPositionVectorEnv, {"num_envs": np.int64(3)}, "num_envs", 3),
+    (PAMPositionEnv, {"physics_dt": np.float32(2.5e-4)}, "sim.n_substeps", 4),
+    (PAMPositionEnv, {"velocity_filter": np.float32(0.002)}, "sim.velocity_filter", 0.002),
+    (PAMPositionEnv, {"mass_range": (np.float32(3.0), np.int64(7))}, "sim.mass_range", (3.0, 7.0)),
+])
+def test_numpy_scalar_arguments_are_accepted(cls, kwargs, attribute, value):
+    env = cls(**kwargs)
+    got = env
+    for name in attribute.split("."):
+        got = getattr(got, name)
+    assert got == value and type(got) is type(value)
+    env.reset(seed=0)
+    env.step(np.zeros(env.action_space.shape))
+
+
+@pytest.mark.parametrize("cls, kwargs, error, match", [
+    (PAMPositionEnv, {"params": "paper"}, TypeError, r"params = 'paper' must be a pam_gym.PAMParams or None"),
+    (PAMPositionEnv, {"params": {"mass": 3.0}}, TypeError, r"pam_gym.PAMParams .*PAMParams.from_dict"),
+    (PAMPositionEnv, {"params": [PAMParams()]}, TypeError, "list of parameter sets is for PAMPositionVectorEnv"),
+    (PAMPositionVectorEnv, {"num_envs": 2, "params": "paper"}, TypeError,
+     r"must be a pam_gym.PAMParams or a list of 2 of them, got str"),
+    (PAMPositionVectorEnv, {"num_envs": 2, "params": [PAMParams(), {"mass": 3.0}]}, TypeError,
+     r"params\[1\] = \{'mass': 3.0\} must be a pam_gym.PAMParams"),
+    (PAMPositionVectorEnv, {"num_envs": 3.0}, TypeError, "num_envs = 3.0 must be a positive integer"),
+    (PAMPositionVectorEnv, {"num_envs": 0}, ValueError, r"num_envs = 0 is outside the allowed range \[1, inf\)"),
+    (PAMPositionEnv, {"dt": "0.001"}, TypeError, "dt = '0.001' must be a real number in s"),
+    (PAMPositionEnv, {"dt": 2.0}, ValueError, r"dt = 2.0 s is outside the allowed range \(0, 1\] s"),
+    (PAMPositionEnv, {"mass_range": (0, 3)}, ValueError, r"mass_range = \(0, 3\) kg .*need 0 < low <= high"),
+    (PAMPositionEnv, {"mass_range": 3.0}, TypeError, r"mass_range = 3.0 must be a pair \(low, high\) in kg"),
+    (PAMPositionEnv, {"params": PAMParams(damping=3000.0), "mass_range": (0.5, 3.0)}, ValueError,
+     "mass_range low = 0.5 kg: physics_dt = 0.001 s is too long"),
+    (PAMPositionEnv, {"start_position_range": (0.05, 0.2)}, ValueError,
+     r"start_position_range = \(0.05, 0.2\) m .*0 <= low <= high <= 0.1 m \(the stroke\)"),
+    (PAMPositionEnv, {"start_position_range": (-0.01, 0.05)}, ValueError, r"start_position_range = \(-0.01, 0.05\)"),
+    (PAMPositionEnv, {"velocity_filter": 50.0}, ValueError,
+     r"velocity_filter = 50.0 s is outside the allowed range \[0, 1\] s .*cutoff frequency"),
+    (PAMPositionEnv, {"velocity_filter": -0.01}, ValueError, r"velocity_filter = -0.01 s is outside"),
+    (PAMPositionEnv, {"velocity_filter": None}, TypeError, "velocity_filter = None must be a real number in s"),
+    (PAMPositionEnv, {"episode_seconds": "10"}, TypeError, "episode_seconds = '10' must be a real number in s"),
+    (PAMPositionEnv, {"episode_seconds": -1.0}, ValueError, r"episode_seconds = -1.0 s is outside .*\(0, inf\) s"),
+    (PAMPositionEnv, {"render_mode": "rgb"}, ValueError, r"render_mode = 'rgb' is not one of \['human', 'rgb_array'\]"),
+    (PAMPositionVectorEnv, {"render_mode": "human"}, ValueError, r"render_mode = 'human' is not one of \['rgb_array'\]"),
+    (PAMPositionEnv, {"reward": "quadratic"}, TypeError, "reward = 'quadratic' must be a pam_gym.simulation.TrackingReward"),
+    (PAMPositionEnv, {"params": PAMParams(command_delay=1.0), "dt": 1e-5, "physics_dt": 1e-5}, ValueError,
+     r"command_delay = 1 s is 100000 control periods of dt = 1e-05 s; the delay line holds 0 to 10000 periods"),
+])
+def test_bad_keyword_arguments_raise_naming_value_and_range(cls, kwargs, error, match):
+    with pytest.raises(error, match=match):
+        cls(**kwargs)
+
+
+@pytest.mark.parametrize("field, value, largest, match", [
+    ("command_delay", 1e6, 1.0, r"PAMParams.command_delay = 1e\+06 is outside the allowed range \[0, 1\] s"),
+    ("position_noise", 5e-3, 1e-3, r"PAMParams.position_noise = 0.005 is outside the allowed range \[0, 0.001\] m"),
+    ("pressure_noise", 2e4, 1e4, r"PAMParams.pressure_noise = 20000 is outside the allowed range \[0, 10000\] Pa"),
+])
+def test_delay_and_noise_are_bounded_in_the_parameters(field, value, largest, match):
+    with pytest.raises(ValueError, match=match):  # (a delay of 1e6 s used to allocate 7 GiB in the env)
+        PAMParams(**{field: value})
+    assert getattr(PAMParams(**{field: largest}), field) == largest
+
+
+BAD_ACTIONS = ["1.5", True, np.array([True]), 1 + 2j, np.array([1.0 + 0j]), None, [None], [[1.0], [2.0, 3.0]]]
+
+
+@pytest.mark.parametrize("make", [PAMPositionEnv, lambda: gym.make("PAMPosition-v0")], ids=["scalar", "gym.make"])
+@pytest.mark.parametrize("bad", BAD_ACTIONS, ids=repr)
+def test_an_action_that_is_no_real_number_raises_and_loses_nothing(make, bad):
+    env = make()
+    env.reset(seed=0)
+    env.step(np.array([5.0], dtype=np.float32))
+    with pytest.raises(TypeError, match=r"action must be a real number in mm\^2 within \[-6.28, 6.28\] mm\^2.*got "
+                                        + re.escape(repr(bad)[:20])):
+        env.step(bad)
+    _, _, _, _, info = env.step(np.array([5.0], dtype=np.float32))
+    assert info["t"] == pytest.approx(0.002)
+    assert env.step(3)[4]["action_applied"] == 3.0  # integers are real numbers
+
+
+@pytest.mark.parametrize("bad", [["1", "2", "3"], [True, False, True], np.full(3, 1j), None, [None, 1.0, 2.0]], ids=repr)
+def test_vector_actions_that_are_no_real_numbers_raise(bad):
+    env = PAMPositionVectorEnv(num_envs=3)
+    env.reset(seed=0)
+    with pytest.raises(TypeError, match=r"actions must be real numbers in mm\^2 within \[-6.28, 6.28\] mm\^2.*got "
+                                        + re.escape(repr(bad)[:10])):
+        env.step(bad)
+    assert np.array_equal(env.step(np.array([1, 2, 3]))[4]["t"], np.full(3, 0.001))
+
+
+NOISIEST = PAMParams.bench(position_noise=1e-3, pressure_noise=1e4)  # the largest noise PAMParams allows
+
+
+@pytest.mark.parametrize("dt, reference", [(1e-3, "random"), (1e-3, "fast_sine"), (1e-4, "random")])
+def test_observations_stay_in_the_space_under_the_largest_noise(dt, reference):
+    """Every observation of a long random-action run (the velocity estimate of 1 mm noise
+    differenced over 0.1 ms has an 14 m/s std) lies in the space, saturating at its bounds."""
+    params = NOISIEST.replace(command_delay=dt)
+    env = PAMPositionEnv(params=params, dt=dt, reference=reference, episode_seconds=2.0)
+    space = env.observation_space
+    obs, _ = env.reset(seed=1)
+    rng = np.random.default_rng(1)
+    actions = rng.uniform(-8.0, 8.0, (20000, 1)).astype(np.float32)
+    velocity, acceleration = OBSERVATION.index("velocity"), OBSERVATION.index("reference_acceleration")
+    observed = [obs]
+    for a in actions:
+        obs, _, _, truncated, _ = env.step(a)
+        assert space.contains(obs), obs
+        observed.append(obs)
+        if truncated:
+            obs, _ = env.reset()
+    observed = np.array(observed)
+    saturated = np.isin(observed[:, velocity], [space.low[velocity], space.high[velocity]])
+    if dt == 1e-4:
+        assert saturated.mean() > 0.3  # the saturation is what keeps it in
+    else:
+        assert not saturated.any() and np.abs(observed[:, velocity]).max() > 30.0  # > 3 m/s: the noise is there
+    assert np.abs(observed[:, acceleration]).max() < 0.1  # the built-in references: < 0.1 m/s^2
+
+
+@pytest.mark.parametrize("reference", ["random", "fast_sine"])
+def test_vector_observations_stay_in_the_space_over_a_scenario_grid(reference):
+    """Members with different stroke, valve and supply: the space is the union of theirs."""
+    grid = [NOISIEST, NOISIEST.replace(stroke=0.06, max_valve_area=8e-6, supply_pressure=8e5),
+            NOISIEST.replace(mass=3.0)] * 2
+    env = PAMPositionVectorEnv(num_envs=6, params=grid, dt=1e-4, physics_dt=1e-4, reference=reference,
+                               episode_seconds=0.5)
+    obs, _ = env.reset(seed=2)
+    rng = np.random.default_rng(2)
+    applied = []
+    for _ in range(3000):
+        obs, _, _, _, info = env.step(rng.uniform(-8.5, 8.5, (6, 1)))
+        assert env.observation_space.contains(obs)
+        applied.append(info["action_applied"])
+    assert np.max(applied) == pytest.approx(8.0)  # member 1 opens beyond the others' 6.28 mm^2
+    assert env.single_observation_space.high[OBSERVATION.index("previous_action")] == np.float32(8e-6 / 6.28e-6)
+
+
+def test_a_reference_faster_than_the_bounds_saturates_at_them():
+    """A 200 Hz sine (12.6 m/s, 15800 m/s^2) is observed exactly at the velocity and acceleration bounds."""
+    fast = Sine(amplitude=0.01, frequency=200.0, offset=0.05)
+    for env in (PAMPositionEnv(reference=fast), PAMPositionVectorEnv(num_envs=2, reference=fast)):
+        space = getattr(env, "single_observation_space", env.observation_space)
+        observed = [env.reset(seed=0)[0]]
+        for _ in range(200):
+            observed.append(env.step(np.zeros(env.action_space.shape))[0])
+        observed = np.array(observed).reshape(-1, 8)
+        assert all(space.contains(o) for o in observed)
+        for k in (OBSERVATION.index("reference_velocity"), OBSERVATION.index("reference_acceleration")):
+            assert observed[:, k].min() == space.low[k] and observed[:, k].max() == space.high[k]

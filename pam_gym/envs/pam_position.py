@@ -13,7 +13,7 @@ from gymnasium.vector.utils import batch_space
 
 from pam_gym.physics.params import PAMParams
 from pam_gym.signals.references import RandomReference, Reference
-from pam_gym.simulation import Simulation, TrackingReward
+from pam_gym.simulation import Simulation, TrackingReward, as_real, short_repr
 from pam_gym.envs.spaces import OBSERVATION, action_space, observation_space
 
 __all__ = ["PAMPositionEnv", "PAMPositionVectorEnv"]
@@ -35,7 +35,8 @@ _COMMON_DOC = """
     (limit ``params.max_valve_area``). Positive fills from the supply,
     negative vents to the atmosphere, 0 closes both ports. Values outside the
     limit are saturated (``info["action_applied"]`` reports the applied
-    value); NaN or infinite values raise ``ValueError``.
+    value); NaN or infinite values raise ``ValueError``, anything that is not
+    a real number (a string, a bool, a complex number, None) ``TypeError``.
 
     ## Observation Space
 
@@ -43,7 +44,12 @@ _COMMON_DOC = """
     scales so that agents see numbers of order one (bounds: generous
     physical limits, ``pam_gym.envs.spaces.observation_space``; names in
     ``env.unwrapped.observation_names``, decoding in
-    ``pam_gym.envs.spaces.OBSERVATION.si``):
+    ``pam_gym.envs.spaces.OBSERVATION.si``). Every observation lies in the
+    space: each channel saturates at its bound, as a sensor or a DAQ channel
+    does at the end of its range. Within the noise ``PAMParams`` allows, only
+    the velocity estimate gets there (+-10 m/s), when the position noise is
+    large against ``dt`` (its noise std is sqrt(2) position_noise / dt); so
+    do the derivatives of a user's reference faster than 10 m/s or 1000 m/s^2:
 
     | idx | name                   | quantity                         | scale        |
     |-----|------------------------|----------------------------------|--------------|
@@ -71,7 +77,8 @@ _COMMON_DOC = """
     ## Starting State
 
     The paper's: the mass at rest on the lower stop, the muscle at
-    atmospheric pressure. ``start_position_range`` draws a rest position
+    atmospheric pressure (``step`` before the first ``reset`` raises
+    ``RuntimeError``). ``start_position_range`` draws a rest position
     (pressure at equilibrium) instead; ``options={"state": (x, v, P)}`` (SI,
     P absolute) starts from a given state.
 
@@ -85,16 +92,23 @@ _COMMON_DOC = """
     | keyword              | default            | meaning                                                    |
     |----------------------|--------------------|------------------------------------------------------------|
     | params               | ``PAMParams()``    | plant parameters (``PAMParams.paper()``: model as printed) |
-    | dt                   | 0.001              | control period [s]                                         |
+    | dt                   | 0.001              | control period [s], in (0, 1]                              |
     | physics_dt           | ``dt``             | RK4 step [s]; ``dt`` must be a whole multiple of it        |
-    | reference            | ``"sine"``         | a name in ``pam_gym.signals.named.REFERENCE_NAMES``, a            |
-    |                      |                    | ``Reference`` or a ``RandomReference`` generator            |
-    | episode_seconds      | 20.0               | episode length [s]                                         |
-    | mass_range           | None               | (low, high) kg: mass drawn at every reset                  |
-    | start_position_range | None               | (low, high) m: start position drawn at every reset         |
-    | velocity_filter      | 0.0                | time constant [s] of the velocity estimate's low-pass      |
-    | reward               | ``TrackingReward()`` | reward weights                                          |
+    | reference            | ``"sine"``         | a name in ``pam_gym.signals.named.REFERENCE_NAMES``, a     |
+    |                      |                    | ``Reference`` or a ``RandomReference`` generator           |
+    | episode_seconds      | 20.0               | episode length [s], > 0                                    |
+    | mass_range           | None               | (low, high) kg, 0 < low <= high: mass drawn at every reset |
+    | start_position_range | None               | (low, high) m within [0, stroke]: start position drawn at  |
+    |                      |                    | every reset                                                |
+    | velocity_filter      | 0.0                | time constant [s] of the velocity estimate's low-pass, in  |
+    |                      |                    | [0, 1] (0: a plain backward difference)                    |
+    | reward               | ``TrackingReward()`` | reward weights                                           |
     | render_mode          | None               | ``"human"`` or ``"rgb_array"``                             |
+
+    Numbers may be numpy scalars. A bad argument raises ``TypeError`` (wrong
+    type) or ``ValueError`` (out of range) naming the value, unit and range;
+    ``params.command_delay`` must be a whole number of control periods, at
+    most ``pam_gym.simulation.MAX_DELAY_STEPS`` of them.
 
     ``reset`` options: ``"reference"``, ``"state"`` (x [m], v [m/s], P [Pa abs]), ``"mass"`` [kg].
 
@@ -109,8 +123,9 @@ _COMMON_DOC = """
 
 
 def _check_episode_seconds(episode_seconds: float, dt: float) -> int:
-    if not (isinstance(episode_seconds, (int, float)) and math.isfinite(episode_seconds) and episode_seconds > 0):
-        raise ValueError(f"episode_seconds = {episode_seconds!r} s must be positive and finite")
+    episode_seconds = as_real("episode_seconds", episode_seconds, "s")
+    if not (math.isfinite(episode_seconds) and episode_seconds > 0):
+        raise ValueError(f"episode_seconds = {episode_seconds!r} s is outside the allowed range (0, inf) s")
     steps = round(episode_seconds / dt)
     if steps < 1:
         raise ValueError(f"episode_seconds = {episode_seconds!r} s is shorter than one control period dt = {dt!r} s")
@@ -124,6 +139,13 @@ def _describe(sim: Simulation, env_id: str, episode_seconds: float) -> dict[str,
             "mass_range": sim.mass_range, "start_position_range": sim.start_position_range,
             "velocity_filter": sim.velocity_filter, "reward": repr(sim.tracking_reward),
             "default_reference": repr(sim.default_reference)}
+
+
+def _action_error(given, limit: float, actions: bool = False) -> TypeError:
+    what = "actions must be real numbers" if actions else "action must be a real number"
+    kind = type(given).__name__ + (f" of {given.dtype}" if isinstance(given, np.ndarray) else "")
+    return TypeError(f"{what} in mm^2 within [{-limit:g}, {limit:g}] mm^2 (values outside are saturated), "
+                     f"got {short_repr(given)} ({kind})")
 
 
 def _render_mode(render_mode: str | None, modes: list[str]) -> str | None:
@@ -142,6 +164,11 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
                  render_mode: str | None = None, mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None, physics_dt: float | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None) -> None:
+        if params is not None and not isinstance(params, PAMParams):
+            hint = {dict: " (from a dict: PAMParams.from_dict(...))",
+                    list: " (a list of parameter sets is for PAMPositionVectorEnv)"}.get(type(params), "")
+            raise TypeError(f"params = {short_repr(params)} must be a pam_gym.PAMParams or None, "
+                            f"got {type(params).__name__}{hint}")
         self.params = PAMParams() if params is None else params
         self.sim = Simulation(self.params, 1, dt=dt, physics_dt=physics_dt, reference=reference,
                               mass_range=mass_range, start_position_range=start_position_range,
@@ -189,21 +216,27 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
                 "t": sim.steps.item(0) * self.dt, "contact": sim.contact.item(0)}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        start = self.sim.check_reset_options(0, options)  # a bad option raises before the generator is reseeded
         super().reset(seed=seed)
-        self.sim.reset_member(0, self.np_random, options)
+        self.sim.start_member(0, self.np_random, start)
         self._last_frame_time = -math.inf
         if self.render_mode == "human":
             self.render()
         return self.sim.obs[0].copy(), self._info()
 
     def step(self, action):
-        if isinstance(action, np.ndarray) and action.shape == (1,):
+        if isinstance(action, np.ndarray) and action.shape == (1,) and action.dtype.kind == "f":
             a = float(action[0])
         else:
-            a = np.asarray(action, dtype=np.float64)
-            if a.size != 1:
-                raise ValueError(f"action must hold one valve opening in mm^2, got shape {a.shape}")
-            a = float(a.reshape(()))
+            try:
+                arr = np.asarray(action)
+            except ValueError:  # ragged nesting
+                raise _action_error(action, self._limit) from None
+            if arr.dtype.kind not in "fiu":  # bool, complex, str, None (object) are no valve opening
+                raise _action_error(action, self._limit)
+            if arr.size != 1:
+                raise ValueError(f"action must hold one valve opening in mm^2, got shape {arr.shape}")
+            a = float(arr.reshape(()))
         if not math.isfinite(a):
             raise ValueError(f"action = {a!r} mm^2 is not finite; the valve opening must be a number in "
                              f"[{-self._limit:g}, {self._limit:g}] mm^2 (values outside are saturated)")
@@ -239,6 +272,11 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
             self._renderer.close()
             self._renderer = None
 
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_renderer"] = None  # a pygame surface or window belongs to one env: a copy draws its own
+        return state
+
 
 class PAMPositionVectorEnv(VectorEnv):
     __doc__ = ("N muscles in one batched simulation (the native vector version of ``PAMPosition-v0``).\n\n"
@@ -248,7 +286,9 @@ class PAMPositionVectorEnv(VectorEnv):
                "    action. ``params`` may also be a list of N parameter sets (a scenario grid).\n"
                "    ``info`` holds arrays of shape (N,) with the keys of the scalar env. Reset options\n"
                "    apply to every sub-environment; ``options={\"per_env\": [dict, ...]}`` gives each its\n"
-               "    own, and ``\"reset_mask\"`` resets only some.\n" + _COMMON_DOC)
+               "    own, and ``\"reset_mask\"`` resets only some. A reset is all or nothing: a bad option\n"
+               "    or seed for any sub-environment raises before any is reset. With a list of\n"
+               "    ``params`` the observation space is the union of their bounds.\n" + _COMMON_DOC)
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
@@ -257,8 +297,10 @@ class PAMPositionVectorEnv(VectorEnv):
                  render_mode: str | None = None, mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None, physics_dt: float | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None) -> None:
-        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
-            raise ValueError(f"num_envs = {num_envs!r} must be a positive integer")
+        if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer)):
+            raise TypeError(f"num_envs = {num_envs!r} must be a positive integer, got {type(num_envs).__name__}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs = {num_envs!r} is outside the allowed range [1, inf)")
         self.num_envs = int(num_envs)
         params = PAMParams() if params is None else params
         self.sim = Simulation(params, self.num_envs, dt=dt, physics_dt=physics_dt, reference=reference,
@@ -270,7 +312,7 @@ class PAMPositionVectorEnv(VectorEnv):
         self.episode_seconds = self.episode_steps * self.dt
         self.render_mode = _render_mode(render_mode, self.metadata["render_modes"])
         self.single_action_space = action_space(min(p.max_valve_area for p in self.sim.nominal))
-        self.single_observation_space = observation_space(self.params)
+        self.single_observation_space = observation_space(list(set(self.sim.nominal)))
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.observation_names = OBSERVATION.names
@@ -309,28 +351,53 @@ class PAMPositionVectorEnv(VectorEnv):
         return info
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        # All or nothing: everything is checked (and new generators made) before any member changes.
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"options = {options!r} must be a dict or None")
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         mask = self._all_true if mask is None else np.asarray(mask, dtype=bool)
         if mask.shape != (self.num_envs,):
             raise ValueError(f"options['reset_mask'] has shape {mask.shape}, expected ({self.num_envs},)")
+        members = np.flatnonzero(mask).tolist()
+        rngs = [self._rngs[i] for i in members]
         if seed is not None:
-            seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
+            if isinstance(seed, (int, np.integer)):
+                seeds = [int(seed) + i for i in range(self.num_envs)]
+            elif isinstance(seed, (list, tuple, np.ndarray)):
+                seeds = [int(s) if isinstance(s, np.integer) else s for s in seed]  # Gymnasium takes Python ints
+            else:
+                raise TypeError(f"seed = {seed!r} must be an int, a list of {self.num_envs} ints (or None) or None")
             if len(seeds) != self.num_envs:
                 raise ValueError(f"{len(seeds)} seeds given for {self.num_envs} sub-environments")
-            for i in np.flatnonzero(mask):
-                self._rngs[i] = seeding.np_random(seeds[i])[0]
+            rngs = [seeding.np_random(seeds[i])[0] for i in members]
         per_env = options.pop("per_env", None)
-        if per_env is not None and len(per_env) != self.num_envs:
-            raise ValueError(f"options['per_env'] has {len(per_env)} entries for {self.num_envs} sub-environments")
-        for i in np.flatnonzero(mask):
-            member_options = options if per_env is None else {**options, **(per_env[i] or {})}
-            self.sim.reset_member(int(i), self._rngs[i], member_options)
+        if per_env is not None:
+            if not isinstance(per_env, (list, tuple)):
+                raise TypeError(f"options['per_env'] = {short_repr(per_env)} must be a list of {self.num_envs} "
+                                "dicts (or None), one per sub-environment")
+            if len(per_env) != self.num_envs:
+                raise ValueError(f"options['per_env'] has {len(per_env)} entries for {self.num_envs} "
+                                 "sub-environments")
+            for i, entry in enumerate(per_env):
+                if entry is not None and not isinstance(entry, dict):
+                    raise TypeError(f"options['per_env'][{i}] = {entry!r} must be a dict or None")
+        member_options = [options if per_env is None else {**options, **(per_env[i] or {})} for i in members]
+        self.sim.reset_members(members, rngs, member_options)
+        for i, rng in zip(members, rngs):
+            self._rngs[i] = rng
         self._needs_reset[mask] = False
         return self.sim.obs.copy(), self._info()
 
     def step(self, actions):
-        actions = np.asarray(actions, dtype=np.float64)
+        given = actions
+        try:
+            actions = np.asarray(actions)
+        except ValueError:  # ragged nesting
+            raise _action_error(given, self._limit, actions=True) from None
+        if actions.dtype.kind not in "fiu":  # bool, complex, str, None (object) are no valve openings
+            raise _action_error(given, self._limit, actions=True)
+        actions = actions.astype(np.float64, copy=False)
         if actions.shape not in ((self.num_envs, 1), (self.num_envs,)):
             raise ValueError(f"actions have shape {actions.shape}, expected ({self.num_envs}, 1) in mm^2")
         actions = actions.reshape(self.num_envs)
@@ -368,3 +435,12 @@ class PAMPositionVectorEnv(VectorEnv):
         for r in self._renderers:
             r.close()
         self._renderers = []
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_renderers"] = []  # pygame surfaces belong to one env: a copy draws its own
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._all_true.flags.writeable = False  # shared by every info dict; copies come back writeable

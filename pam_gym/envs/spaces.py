@@ -35,7 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["ObservationLayout", "OBSERVATION", "action_space", "observation_space", "M2_PER_MM2"]
+__all__ = ["ObservationLayout", "OBSERVATION", "action_space", "observation_bounds", "observation_space",
+           "M2_PER_MM2"]
 
 M2_PER_MM2 = 1e-6
 
@@ -73,22 +74,54 @@ OBSERVATION = ObservationLayout(
 )
 
 
+# Bounds of the observation in SI, per channel, for a plant (see observation_space)
+VELOCITY_LIMIT = 10.0  # [m/s]: velocity estimate and reference velocity
+ACCELERATION_LIMIT = 1000.0  # [m/s^2]: reference acceleration
+INV_SCALES = 1.0 / np.array(OBSERVATION.scales)  # the simulation encodes with these very numbers
+
+
+def observation_bounds(params) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) [SI] of every observation channel for ``params`` (float64, shape (8,)).
+
+    The simulation saturates each channel at these values (as a sensor or a DAQ
+    channel saturates at the end of its range) and :func:`observation_space`
+    encodes the same numbers, so every observation lies in the space.
+    """
+    s = params.stroke
+    a = params.max_valve_area
+    low = np.array([-s, -VELOCITY_LIMIT, -params.atmospheric_pressure, -s, -VELOCITY_LIMIT,
+                    -ACCELERATION_LIMIT, -2.0 * s, -a])
+    high = np.array([2.0 * s, VELOCITY_LIMIT, 2.0 * params.supply_pressure, 2.0 * s, VELOCITY_LIMIT,
+                     ACCELERATION_LIMIT, 2.0 * s, a])
+    return low, high
+
+
 def observation_space(params) -> spaces.Box:
     """Generous physical bounds (in the scaled units above), not a normalisation.
 
     Positions and the reference within one stroke beyond either stop, speeds
     within 10 m/s (free fall over the stroke reaches 1.4 m/s), gauge pressure
-    from vacuum to twice the supply, reference accelerations within 1000 m/s^2,
-    the error within two strokes, the previous action within the valve limit.
+    from vacuum to twice the supply, reference accelerations within 1000 m/s^2
+    (the built-in references stay below 0.1 m/s^2), the error within two
+    strokes, the previous action within the valve limit.
+
+    The bounds are a promise, not a likelihood: every channel saturates at
+    them, as a sensor or a DAQ channel does at the end of its range. With the
+    largest sensor noise ``PAMParams`` allows (1 mm, 10 kPa) the measured
+    position and pressure stay far inside; the velocity estimate, a difference
+    of noisy positions over one control period (noise std
+    sqrt(2) position_noise / dt, 1.4 m/s at 1 mm and 1 kHz), saturates at
+    +-10 m/s when the noise is large against dt (for example 1 mm at 10 kHz),
+    and so do the derivatives of a user's reference faster than the bounds.
+
+    ``params``: one ``PAMParams``, or a sequence of them for the union of their
+    bounds (a vector env over a scenario grid).
     """
-    s = params.stroke
-    gauge_low = -params.atmospheric_pressure
-    gauge_high = 2.0 * params.supply_pressure
-    a = params.max_valve_area
-    low_si = np.array([-s, -10.0, gauge_low, -s, -10.0, -1000.0, -2.0 * s, -a])
-    high_si = np.array([2.0 * s, 10.0, gauge_high, 2.0 * s, 10.0, 1000.0, 2.0 * s, a])
-    scales = np.array(OBSERVATION.scales)
-    return spaces.Box((low_si / scales).astype(np.float32), (high_si / scales).astype(np.float32),
+    plist = [params] if not isinstance(params, (list, tuple)) else list(params)
+    bounds = [observation_bounds(p) for p in plist]
+    low_si = np.min([b[0] for b in bounds], axis=0)
+    high_si = np.max([b[1] for b in bounds], axis=0)
+    return spaces.Box((low_si * INV_SCALES).astype(np.float32), (high_si * INV_SCALES).astype(np.float32),
                       dtype=np.float32)
 
 

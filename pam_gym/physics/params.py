@@ -19,6 +19,9 @@ from pam_gym.physics import formulas
 __all__ = ["PAMParams"]
 
 _INF = math.inf
+MAX_COMMAND_DELAY = 1.0  # [s]
+MAX_POSITION_NOISE = 1.0e-3  # [m], 1 % of the default stroke
+MAX_PRESSURE_NOISE = 1.0e4  # [Pa], 0.1 bar
 
 
 def _fmt(value: float) -> str:
@@ -75,13 +78,19 @@ class PAMParams:
     valve_time_constant     s        first-order spool lag (0: none)
     valve_deadband          -        dead band as a fraction of max_valve_area
     command_delay           s        transport delay of the command (a whole
-                                     number of control periods)
-    position_noise          m        std of the position sensor noise
-    pressure_noise          Pa       std of the pressure sensor noise
+                                     number of control periods), at most 1 s
+    position_noise          m        std of the position sensor noise, at most 1 mm
+    pressure_noise          Pa       std of the pressure sensor noise, at most 10 kPa
     inflow_exponent         -        a_in of the pressure equation (None: gamma)
     outflow_exponent        -        a_out (None: gamma)
     volume_exponent         -        a_V (None: gamma)
     ======================  =======  ==========================================
+
+    The upper limits of ``command_delay``, ``position_noise`` and
+    ``pressure_noise`` lie far beyond this bench (1 ms, 0.01 mm, 0.5 kPa; see
+    :meth:`bench`): a larger value is almost surely a unit slip (mm for m, ms
+    for s); they also keep the delay line of the environments short and the noisy
+    measurements well inside the observation bounds.
     """
 
     mass: float = 5.0
@@ -207,12 +216,12 @@ class PAMParams:
             "coulomb_friction": (*non_negative, "N"),
             "coulomb_velocity": (*positive, "m/s"),
             "valve_time_constant": (*non_negative, "s"),
-            "command_delay": (*non_negative, "s"),
-            "position_noise": (*non_negative, "m"),
-            "pressure_noise": (*non_negative, "Pa"),
         }
         for name, (lo, hi, closed_lo, unit) in checks.items():
             self._check(name, lo, hi, unit, closed_lo=closed_lo, closed_hi=(name == "discharge_coefficient"))
+        for name, hi, unit in (("command_delay", MAX_COMMAND_DELAY, "s"), ("position_noise", MAX_POSITION_NOISE, "m"),
+                               ("pressure_noise", MAX_PRESSURE_NOISE, "Pa")):
+            self._check(name, 0.0, hi, unit, closed_lo=True, closed_hi=True)
         self._check("valve_deadband", 0.0, 1.0, "- (fraction of max_valve_area)", closed_lo=True)
         self._check("supply_pressure", self.atmospheric_pressure, _INF, "Pa (above atmospheric_pressure)")
         # b must exceed L0 (positive volume) and stay below sqrt(3) L0 (positive
