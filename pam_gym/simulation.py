@@ -272,10 +272,14 @@ class Simulation:
             what="the stroke")
         self.velocity_filter = velocity_filter
         self.tracking_reward = reward or TrackingReward()
-        self.default_reference = resolve_reference(reference, nominal[0])
-        if isinstance(self.default_reference, Reference):
+        self._named: dict[tuple[str, float], Reference | RandomReference] = {}
+        if isinstance(reference, str):  # a name is scaled to each member's own plant
+            self.default_references = [self._named_reference(reference, p) for p in nominal]
+        else:
+            resolved = resolve_reference(reference, nominal[0])
             for p in nominal[1:]:
-                resolve_reference(self.default_reference, p)
+                resolve_reference(resolved, p)
+            self.default_references = [resolved] * self.num_members
 
         self.delay_steps = np.array([self._delay_steps(p) for p in nominal], dtype=np.int64)
         self.plants = PlantBatch(nominal, physics_dt=self.physics_dt)
@@ -294,7 +298,6 @@ class Simulation:
         self.references: list[Reference | None] = [None] * self.num_members  # None: never reset
         self._plan: list[tuple[np.ndarray, Reference, bool]] | None = None
         self._synchronous: bool | None = None
-        self._named: dict[tuple[str, float], Reference | RandomReference] = {}
         self.obs = np.zeros((self.num_members, OBSERVATION.size), dtype=np.float32)
         self.step_values = np.zeros((self.num_members, 4))
         self._bind_views()
@@ -360,6 +363,14 @@ class Simulation:
         return int(k)
 
     # ------------------------------------------------------------------ reset
+    def _named_reference(self, name: str, params: PAMParams) -> Reference | RandomReference:
+        """The built-in reference ``name`` scaled to ``params``; one object per name and
+        stroke, so members that share it share one evaluation per step."""
+        key = (name, params.stroke)
+        if key not in self._named:
+            self._named[key] = resolve_reference(name, params)
+        return self._named[key]
+
     def check_reset_options(self, i: int, options: dict | None) -> MemberStart:
         """Member ``i``'s reset options, checked (errors name the option, value and range); changes nothing.
 
@@ -379,11 +390,8 @@ class Simulation:
         reference = None
         if "reference" in options:
             spec = options["reference"]
-            if isinstance(spec, str):  # one object per name and stroke: members share it (one evaluation)
-                key = (spec, nominal.stroke)
-                if key not in self._named:
-                    self._named[key] = resolve_reference(spec, nominal)
-                reference = self._named[key]
+            if isinstance(spec, str):
+                reference = self._named_reference(spec, nominal)
             else:
                 reference = resolve_reference(spec, nominal)
         return MemberStart(params, state, reference)
@@ -429,7 +437,7 @@ class Simulation:
             v, p = 0.0, float(params.holding_pressure(x))
         else:
             x, v, p = 0.0, 0.0, params.atmospheric_pressure
-        reference = self.default_reference if start.reference is None else start.reference
+        reference = self.default_references[i] if start.reference is None else start.reference
         if isinstance(reference, RandomReference):
             reference = reference.sample(rng)
         noise_seed = int(rng.integers(0, 2**63 - 1))

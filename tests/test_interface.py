@@ -287,8 +287,10 @@ def test_the_harness_reads_no_simulator_internals():
 
 
 def test_stroke_and_valve_limit_follow_the_plant():
-    env = PAMPositionVectorEnv(num_envs=2, params=[PAMParams(), PAMParams(max_valve_area=4e-6, stroke=0.08)],
-                               reference="constant")
+    short = PAMParams(max_valve_area=4e-6, stroke=0.08)
+    env = PAMPositionVectorEnv(num_envs=2, params=[PAMParams(), short])  # "sine" scaled to each stroke
+    env.reset(seed=0)
+    assert [r.bounds()[1] for r in env.current_references()] == pytest.approx([0.08, 0.064])
     np.testing.assert_array_equal(env.valve_limit, [6.28, 4.0])
     np.testing.assert_array_equal(env.stroke, [0.1, 0.08])
     scalar = PAMPositionEnv(params=PAMParams(max_valve_area=5e-6))

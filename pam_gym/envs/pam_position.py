@@ -22,8 +22,8 @@ _COMMON_DOC = """
     ## Description
 
     A Festo DMSP-40-400 pneumatic muscle hangs vertically and lifts a mass
-    through a Festo MPYE proportional valve (the plant of the seed paper,
-    ``shared/PHYSICS.md``). The agent commands the signed valve opening and
+    through a Festo MPYE proportional valve (the plant of the seed paper; the
+    model is written out in ``docs/model.md``). The agent commands the signed valve opening and
     must make the contraction ``x`` follow a reference over the whole stroke
     (0 to 100 mm). Filling from a 6 bar supply is fast; venting into the
     atmosphere is about 11 times slower, so the mass descends at most at
@@ -138,7 +138,7 @@ def _describe(sim: Simulation, env_id: str, episode_seconds: float) -> dict[str,
             "dt": sim.dt, "physics_dt": sim.physics_dt, "episode_seconds": episode_seconds,
             "mass_range": sim.mass_range, "start_position_range": sim.start_position_range,
             "velocity_filter": sim.velocity_filter, "reward": repr(sim.tracking_reward),
-            "default_reference": repr(sim.default_reference)}
+            "default_references": sorted({repr(r) for r in sim.default_references})}
 
 
 def _action_error(given, limit: float, actions: bool = False) -> TypeError:
