@@ -8,5 +8,6 @@ vector and the hardware environments, through ``pam_gym.evaluation``.
 from controllers.base import Policy
 from controllers.pid import HAND_TUNED_GAINS, PID, TABLE2_GAINS
 from controllers.smc import SMC
+from controllers.pid_dnn import PIDDNN
 
-__all__ = ["Policy", "PID", "SMC", "TABLE2_GAINS", "HAND_TUNED_GAINS"]
+__all__ = ["Policy", "PID", "PIDDNN", "SMC", "TABLE2_GAINS", "HAND_TUNED_GAINS"]

@@ -42,7 +42,7 @@ def installed(module: str) -> bool:
 
 
 #: The scripts the tests below run: a new script needs its quick test here.
-TESTED = {"env_throughput.py", "plant_accuracy.py", "pso_vs_libraries.py", "tuning_speed.py"}
+TESTED = {"env_throughput.py", "plant_accuracy.py", "pso_vs_libraries.py", "tuning_speed.py", "pid_dnn_speed.py"}
 
 
 def test_every_script_is_covered():
@@ -92,3 +92,10 @@ def test_tuning_speed_skips_the_naive_time_without_pyswarms(tmp_path):
         assert report["time_to_target_s"]["naive"] is None
         assert "skipping the naive time to ITAE" in done.stderr and "pip install pyswarms" in done.stderr
     assert "same costs to 1e-9" in done.stdout
+
+
+def test_pid_dnn_speed(tmp_path):
+    done = run_quick(tmp_path, "pid_dnn_speed.py")
+    assert "forward, one control step" in done.stdout and "batch of 1,024" in done.stdout
+    assert "offline training, 1000 epochs" in done.stdout
+    assert (tmp_path / "results/pid_dnn/quick_data/aprbs_1.npz").exists()

@@ -1,0 +1,73 @@
+"""PSO tuning of the PID-DNN's PID gains (and eta), on the same footing as the PSO-PID.
+
+:func:`piddnn_problem` is :func:`controllers.tuning.pid_problem`'s twin: the
+same parameter names, bounds and log scale for kp, ki, kd, the same
+scenarios, objective and penalty weights; only the factory differs (it builds
+one batched :class:`PIDDNN` around a fixed trained network). Tune both with
+:func:`controllers.tuning.tune` and the same swarm size, iterations and seed
+and the comparison is fair. :func:`bench_scenarios` and :data:`COST_WEIGHTS`
+are the shipped network's tuning set-up.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from controllers.pid_dnn.controller import PIDDNN
+from controllers.pid_dnn.model import DNN
+from controllers.tuning import TuningProblem, pid_problem
+from pam_gym.evaluation import Scenario
+from pam_gym.physics.params import PAMParams
+
+__all__ = ["bench_scenarios", "piddnn_problem", "fair_pid_problem", "COST_WEIGHTS", "PID_BOUNDS"]
+
+#: ITAE [mm s^2] + 10 x saturation fraction + 0.01 x action variation [mm^2/s] (cost units).
+COST_WEIGHTS = {"saturation_weight": 10.0, "chattering_weight": 0.01}
+#: kp [mm^2/mm], ki [mm^2/(mm s)], kd [mm^2 s/mm]: pid_problem's default bounds, log scale.
+PID_BOUNDS = {"lower": (0.1, 0.1, 0.001), "upper": (30.0, 300.0, 3.0)}
+
+
+def bench_scenarios(duration: float = 20.0, masses: Sequence[float] = (3.0, 5.0, 7.0),
+                    reference: str = "sine") -> list[Scenario]:
+    """The built-in ``sine`` (0-80 mm at 0.05 Hz) on ``PAMParams.bench(mass=m)`` for each mass [kg]."""
+    return [Scenario(f"{reference} {m:g} kg", reference, PAMParams.bench(mass=float(m)), duration=duration)
+            for m in masses]
+
+
+class _Factory:
+    """(K, D) -> a PIDDNN holding K gain sets (D = 3: kp, ki, kd; D = 4: and eta)."""
+
+    def __init__(self, network: DNN, fixed: dict[str, Any]) -> None:
+        self.network = network
+        self.fixed = dict(fixed)
+
+    def __call__(self, x: np.ndarray) -> PIDDNN:
+        x = np.atleast_2d(x)
+        kwargs = dict(self.fixed)
+        if x.shape[1] == 4:
+            kwargs["eta"] = x[:, 3]
+        return PIDDNN(self.network, kp=x[:, 0], ki=x[:, 1], kd=x[:, 2], **kwargs)
+
+
+def piddnn_problem(network: DNN, scenarios: Sequence[Scenario] | None = None, *, tune_eta: bool = False,
+                   eta_bounds: tuple[float, float] = (1e-6, 1e-2), fixed: dict[str, Any] | None = None,
+                   lower=PID_BOUNDS["lower"], upper=PID_BOUNDS["upper"], **kwargs) -> TuningProblem:
+    """kp, ki, kd (and eta with ``tune_eta``) of a PID-DNN around ``network``.
+
+    ``fixed``: further PIDDNN keywords held constant (``u_history``, ``dnn_gain`` ...).
+    Other keywords (objective, penalty weights, scale) as :class:`TuningProblem`.
+    """
+    names = ("kp", "ki", "kd") + (("eta",) if tune_eta else ())
+    lo = tuple(lower) + ((eta_bounds[0],) if tune_eta else ())
+    hi = tuple(upper) + ((eta_bounds[1],) if tune_eta else ())
+    kwargs.setdefault("scale", "log")
+    return TuningProblem("PID-DNN", _Factory(network, fixed or {}), names, np.array(lo), np.array(hi),
+                         scenarios=list(scenarios) if scenarios is not None else bench_scenarios(), **kwargs)
+
+
+def fair_pid_problem(scenarios: Sequence[Scenario] | None = None, **kwargs) -> TuningProblem:
+    """The PSO-PID on the same scenarios, bounds and cost as :func:`piddnn_problem`'s defaults."""
+    return pid_problem(list(scenarios) if scenarios is not None else bench_scenarios(), **PID_BOUNDS,
+                       **{**COST_WEIGHTS, **kwargs})

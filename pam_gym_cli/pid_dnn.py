@@ -1,0 +1,396 @@
+"""Jobs of the PID-DNN pipeline (issue 8): record, train, tune, compare, the interval study, all of it.
+
+Each job is a thin Python function that prints its progress; the ``pam-gym``
+subcommands call them. The pipeline with its defaults regenerates the shipped
+files in ``controllers/pid_dnn/pretrained/`` (``ship=True``):
+
+1. :func:`record`: open-loop APRBS recordings (seeds 1, 2, 3; 120 s each) and one
+   eq. 21 recording on ``PAMParams.bench()`` at the controllers' nominal 5 kg;
+2. :func:`train`: the 5-7-1 inverse model from the APRBS recordings
+   (10,000 epochs, seed 0) at the chosen interval;
+3. :func:`tune`: its PID gains by PSO (30 particles x 50 iterations, seed 0) on the
+   bench sine at 3, 5, 7 kg with ITAE + 10 x saturation + 0.01 x action variation;
+   the PSO-PID is tuned by the same call with ``controller="PID"``;
+4. :func:`compare`: the controllers on the evaluation references (below) at 3, 5, 7 kg.
+
+Evaluation references (:func:`evaluation_scenarios`), never used in tuning:
+a sine from 5 to 95 mm at 0.04 Hz (at most 79 % of the speed limit at 3 kg) and
+a trapezoid from 5 to 95 mm (90 % of the stroke: rise 4 s, dwell 3 s, fall 12 s,
+dwell 5 s; at most 84 % of the speed limit at 3 kg), 48 s each, metrics after a
+2 s warm-up.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+__all__ = ["record", "train", "tune", "compare", "interval_study", "pipeline", "evaluation_scenarios",
+           "DEFAULT_INTERVAL", "ramp_settling_times"]
+
+#: The network interval picked by :func:`interval_study` (README / the issue's report).
+DEFAULT_INTERVAL = 0.1
+RESULTS = Path("results/pid_dnn")
+
+
+def _say(text: str) -> None:
+    print(text, flush=True)
+
+
+# ---------------------------------------------------------------------- 1. data
+def record(output_dir: str | Path = RESULTS / "data", *, preset: str = "bench", mass: float = 5.0,
+           seeds: Sequence[int] = (1, 2, 3), duration: float = 120.0, eq21: bool = True,
+           dt: float = 1e-3) -> list[Path]:
+    """Open-loop excitation recordings: one APRBS per seed (and eq. 21 with ``eq21``).
+
+    Returns the recording files ``aprbs_<seed>.npz`` (and ``eq21.npz``) in ``output_dir``.
+    ``preset``: "bench", "default" or "paper"; ``mass`` [kg]; ``duration`` [s]; ``dt`` [s].
+    """
+    from controllers.pid_dnn.data import record_excitation
+    from pam_gym import PAMParams, PAMPositionEnv
+    from pam_gym.signals.excitations import APRBS, Eq21Excitation
+
+    presets = {"bench": lambda: PAMParams.bench(control_period=dt, mass=mass),
+               "default": lambda: PAMParams(mass=mass), "paper": lambda: PAMParams.paper().replace(mass=mass)}
+    if preset not in presets:
+        raise ValueError(f"preset = {preset!r}; allowed: {list(presets)}")
+    params = presets[preset]()
+    output_dir = Path(output_dir)
+    jobs = [(f"aprbs_{s}", APRBS(duration, seed=int(s)), int(s)) for s in seeds]
+    if eq21:
+        jobs.append(("eq21", Eq21Excitation(), 0))
+    paths = []
+    for name, excitation, seed in jobs:
+        start = time.perf_counter()
+        env = PAMPositionEnv(params=params, dt=dt, reference="constant", episode_seconds=duration)
+        path = output_dir / f"{name}.npz"
+        record_excitation(excitation, env, seed=seed, path=path,
+                          metadata={"name": name, "preset": preset, "mass_kg": mass, "seed": seed})
+        _say(f"  recorded {path} ({duration:g} s, {time.perf_counter() - start:.1f} s)")
+        paths.append(path)
+    return paths
+
+
+# ---------------------------------------------------------------------- 2. training
+def train(recordings: Sequence[str | Path], output: str | Path = RESULTS / "network.json", *,
+          interval: float = DEFAULT_INTERVAL, epochs: int = 10_000, seed: int = 0, hidden: int = 7,
+          cutoff: float | None = None, learning_rate: float = 0.01, figure: str | Path | None = None,
+          progress: bool | int = True):
+    """Train the 5-``hidden``-1 inverse model from recording files and save it (JSON).
+
+    ``interval`` [s] (a multiple of the recordings' dt), ``cutoff`` [Hz] (default
+    :func:`controllers.pid_dnn.data.default_cutoff`). ``figure``: the Fig. 8 plot (PNG).
+    Returns the :class:`controllers.pid_dnn.training.TrainingResult`.
+    """
+    from controllers.pid_dnn.data import training_arrays
+    from controllers.pid_dnn.training import plot_weights, train_dnn
+
+    files = [str(p) for p in recordings]
+    data = training_arrays(files, interval, cutoff=cutoff)
+    _say(f"  training 5-{hidden}-1 at {interval * 1e3:g} ms on {data.info['train_samples']} samples "
+         f"({data.info['validation_samples']} for validation), {epochs} epochs, seed {seed}")
+    result = train_dnn(data, epochs=epochs, hidden=hidden, learning_rate=learning_rate, seed=seed,
+                       progress=progress, metadata={"data_files": [Path(f).name for f in files]})
+    result.network.save(output)
+    r = result.report
+    _say(f"  saved {output}: validation max error {r['validation']['max_error_mm2']:.3f} mm^2, variance "
+         f"{r['validation']['error_variance_mm4']:.4f} mm^4 (scaled {r['validation']['max_error_scaled']:.3e}, "
+         f"{r['validation']['error_variance_scaled']:.3e}); {r['seconds']:.1f} s")
+    if figure is not None:
+        Path(figure).parent.mkdir(parents=True, exist_ok=True)
+        plot_weights(result, figure)
+    return result
+
+
+# ---------------------------------------------------------------------- 3. tuning
+def _gains_document(result, controller: str, network: str | None, fixed: dict[str, Any]) -> dict[str, Any]:
+    return {"format": "pam-gym PID-DNN gains" if controller == "PID-DNN" else "pam-gym PID gains", "version": 1,
+            "controller": controller, "network_file": network, "parameters": result.parameters, "fixed": fixed,
+            "tuning": result.__dict__}
+
+
+def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json", *, controller: str = "PID-DNN",
+         swarm_size: int = 30, iterations: int = 50, seed: int = 0, duration: float = 20.0,
+         masses: Sequence[float] = (3.0, 5.0, 7.0), tune_eta: bool = False, fixed: dict[str, Any] | None = None,
+         checkpoint: str | Path | None = None, resume: bool = False, progress: int = 5):
+    """PSO on the bench sine at ``masses`` [kg] (``duration`` [s] each), cost of
+    :data:`controllers.pid_dnn.tuning.COST_WEIGHTS`; ``controller`` "PID-DNN" (around the
+    network file ``network``) or "PID" (``network`` ignored). Writes the gains JSON
+    (``parameters``, ``fixed`` keywords, the whole tuning record). ``checkpoint`` +
+    ``resume=True``: continue an interrupted run. Returns the TuningResult.
+    """
+    from controllers.pid_dnn.model import DNN
+    from controllers.pid_dnn.tuning import COST_WEIGHTS, bench_scenarios, fair_pid_problem, piddnn_problem
+    from controllers.tuning import tune as pso_tune
+
+    scenarios = bench_scenarios(duration, masses)
+    fixed = dict(fixed or {})
+    if controller == "PID-DNN":
+        if network is None:
+            raise ValueError("tune(controller='PID-DNN') needs the network file")
+        problem = piddnn_problem(DNN.load(network), scenarios, tune_eta=tune_eta, fixed=fixed, **COST_WEIGHTS)
+    elif controller == "PID":
+        problem = fair_pid_problem(scenarios)
+    else:
+        raise ValueError(f"controller = {controller!r}; allowed: 'PID-DNN', 'PID'")
+    _say(f"  tuning {controller} ({', '.join(problem.names)}): {swarm_size} particles x {iterations} iterations, "
+         f"{len(scenarios)} scenarios of {duration:g} s, seed {seed}")
+    # controllers.tuning.tune's first argument is named ``problem``, so pso.minimize's ``problem``
+    # (the description a checkpoint is checked against) cannot be passed through it: a checkpoint
+    # here is tied to its options only; keep one checkpoint file per controller.
+    result = pso_tune(problem, swarm_size=swarm_size, iterations=iterations, seed=seed, progress=progress,
+                      checkpoint=checkpoint, resume=resume)
+    doc = _gains_document(result, controller, None if network is None else Path(network).name, fixed)
+    Path(output).parent.mkdir(parents=True, exist_ok=True)
+    Path(output).write_text(json.dumps(doc, indent=1) + "\n")
+    _say(f"  {controller}: {result.parameters}  cost {result.cost:.3f}  ({result.seconds:.1f} s)  -> {output}")
+    return result
+
+
+# ---------------------------------------------------------------------- 4. evaluation
+def evaluation_scenarios(masses: Sequence[float] = (3.0, 5.0, 7.0), duration: float = 48.0,
+                         warmup: float = 2.0) -> list:
+    """The sine (5-95 mm, 0.04 Hz) and the 90 % trapezoid on ``PAMParams.bench(mass=m)``."""
+    from pam_gym import PAMParams
+    from pam_gym.evaluation import Scenario
+    from pam_gym.signals.references import Sine, Trapezoid
+
+    sine = Sine(amplitude=0.045, frequency=0.04, offset=0.05)
+    trapezoid = Trapezoid(low=0.005, high=0.095, rise_time=4.0, high_dwell=3.0, fall_time=12.0, low_dwell=5.0)
+    return [Scenario(f"{name} {m:g} kg", ref, PAMParams.bench(mass=float(m)), duration=duration, warmup=warmup)
+            for name, ref in (("sine", sine), ("trapezoid", trapezoid)) for m in masses]
+
+
+def ramp_settling_times(recording, trapezoid, band: float = 1e-3) -> list[float]:
+    """For each ramp end of a trapezoid inside the record: time [s] after it until |e| stays
+    within ``band`` [m] to the end of the following dwell (NaN: never within it)."""
+    t, e = recording.t, np.abs(recording.tracking_error())
+    out = []
+    period = trapezoid.period
+    k = 0
+    while True:
+        base = k * period
+        ends = [(base + trapezoid._t2, base + trapezoid._t3), (base + period, base + period + trapezoid.low_dwell)]
+        done = False
+        for t_end, t_next in ends:
+            if t_next > t[-1] + 1e-9:
+                done = True
+                break
+            keep = (t >= t_end - 1e-9) & (t < t_next - 1e-9)
+            outside = np.flatnonzero(e[keep] > band)
+            tau = t[keep] - t_end
+            if outside.size == 0:
+                out.append(0.0)
+            elif outside[-1] == keep.sum() - 1:
+                out.append(float("nan"))
+            else:
+                out.append(float(tau[outside[-1] + 1]))
+        if done:
+            break
+        k += 1
+    return out
+
+
+def compare(policies: dict[str, Any] | None = None, output: str | Path | None = RESULTS / "comparison", *,
+            masses: Sequence[float] = (3.0, 5.0, 7.0), duration: float = 48.0, warmup: float = 2.0,
+            pso_pid_gains: str | Path | None = None):
+    """The controllers on :func:`evaluation_scenarios`; prints and saves (CSV/JSON) the table.
+
+    Default policies: hand-tuned PID, the PSO-PID of ``pso_pid_gains`` (a gains JSON from
+    :func:`tune`), the shipped PID-DNN. Returns ``(rows, table)``: one row per controller and
+    reference with the means over the masses.
+    """
+    from controllers import HAND_TUNED_GAINS, PID
+    from controllers.pid_dnn.controller import PIDDNN, PRETRAINED_DIR
+    from pam_gym.evaluation import run_scenarios
+
+    if policies is None:
+        gains_file = Path(pso_pid_gains) if pso_pid_gains is not None else PRETRAINED_DIR / "pso_pid_gains.json"
+        pso_gains = json.loads(gains_file.read_text())["parameters"]
+        policies = {"PID hand-tuned": PID(**HAND_TUNED_GAINS), "PID PSO": PID(**pso_gains),
+                    "PID-DNN": PIDDNN.pretrained()}
+    scenarios = evaluation_scenarios(masses, duration, warmup)
+    rows, tables = [], []
+    for label, policy in policies.items():
+        table, results = run_scenarios(policy, scenarios, name=label)
+        tables.append(table)
+        for ref in ("sine", "trapezoid"):
+            names = [s.name for s in scenarios if s.name.startswith(ref)]
+            ms = [results[n].metrics for n in names]
+            row = {"controller": label, "reference": ref,
+                   "itae_mm_s2": [float(m["itae"]) for m in ms],
+                   "max_error_percent": [float(m["max_error_percent_stroke"]) for m in ms],
+                   "rms_error_mm": [float(m["rms_error_mm"]) for m in ms],
+                   "action_variation_mm2_s": [float(m["action_variation_per_second"]) for m in ms],
+                   "saturation_percent": [100.0 * float(m["saturation_fraction"]) for m in ms]}
+            if ref == "trapezoid":
+                trap = scenarios[[s.name for s in scenarios].index(names[0])].reference
+                # NaN (never settles) propagates: max() of a list with NaN is reported as NaN
+                row["settling_s_max"] = [float(np.max(ramp_settling_times(results[n].recording, trap)))
+                                         for n in names]
+            rows.append(row)
+    _say(format_rows(rows, masses))
+    if output is not None:
+        output = Path(output)
+        output.mkdir(parents=True, exist_ok=True)
+        (output / "summary.json").write_text(json.dumps({"masses_kg": list(masses), "rows": rows}, indent=1) + "\n")
+        for label, table in zip(policies, tables):
+            table.to_csv(output / f"{label.replace(' ', '_')}.csv")
+    return rows, tables
+
+
+def format_rows(rows: list[dict[str, Any]], masses: Sequence[float]) -> str:
+    head = (f"{'controller':<16} {'ref':<10} {'ITAE [mm s^2] (per mass)':<30} {'mean':>7} {'max err %':>9} "
+            f"{'RMS mm':>7} {'dA/dt mm^2/s':>12} {'sat %':>6} {'settle s':>8}")
+    lines = [f"masses {list(masses)} kg", head]
+    for r in rows:
+        per = " / ".join(f"{v:.2f}" for v in r["itae_mm_s2"])
+        settle = f"{max(r['settling_s_max']):8.2f}" if "settling_s_max" in r else " " * 8
+        lines.append(f"{r['controller']:<16} {r['reference']:<10} {per:<30} {np.mean(r['itae_mm_s2']):7.2f} "
+                     f"{max(r['max_error_percent']):9.2f} {np.mean(r['rms_error_mm']):7.3f} "
+                     f"{np.mean(r['action_variation_mm2_s']):12.0f} {np.mean(r['saturation_percent']):6.2f} {settle}")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------- the interval study
+def interval_study(recordings: Sequence[str | Path], intervals: Sequence[float] = (0.001, 0.005, 0.01, 0.02, 0.05,
+                                                                                   0.1, 0.15, 0.2), *,
+                   epochs: int = 10_000, seed: int = 0, tune_budget: tuple[int, int] = (12, 12),
+                   tune_duration: float = 20.0, output: str | Path | None = RESULTS / "interval_study.json"):
+    """For each network interval [s]: train, report the validation error, and measure the
+    closed-loop ITAE on the bench sine and trapezoid at 3, 5, 7 kg (20 s) with the hand-tuned
+    PID gains and with gains from a short PSO (``tune_budget`` = particles, iterations) on the
+    tuning scenarios. Returns the rows (also written as JSON)."""
+    import tempfile
+
+    from controllers import HAND_TUNED_GAINS
+    from controllers.pid_dnn.controller import PIDDNN
+    from controllers.pid_dnn.data import training_arrays
+    from controllers.pid_dnn.training import train_dnn
+    from controllers.pid_dnn.tuning import COST_WEIGHTS, bench_scenarios, piddnn_problem
+    from controllers.tuning import tune as pso_tune
+    from pam_gym import PAMParams
+    from pam_gym.evaluation import Scenario, run_scenarios
+
+    files = [str(p) for p in recordings]
+    check = [Scenario(f"{ref} {m:g} kg", ref, PAMParams.bench(mass=m), duration=20.0)
+             for ref in ("sine", "trapezoid") for m in (3.0, 5.0, 7.0)]
+    rows = []
+    for interval in intervals:
+        start = time.perf_counter()
+        data = training_arrays(files, interval)
+        res = train_dnn(data, epochs=epochs, seed=seed, progress=False)
+        net = res.network
+        row = {"interval_ms": interval * 1e3, "validation_rms_mm2": res.report["validation"]["rms_error_mm2"],
+               "validation_max_mm2": res.report["validation"]["max_error_mm2"],
+               "validation_variance_mm4": res.report["validation"]["error_variance_mm4"],
+               "train_seconds": res.report["seconds"]}
+        _, r = run_scenarios(PIDDNN(net, **HAND_TUNED_GAINS), check)
+        itae = [r[s.name].metrics["itae"] for s in check]
+        row["hand_gains_itae_sine"], row["hand_gains_itae_trapezoid"] = float(np.mean(itae[:3])), float(np.mean(itae[3:]))
+        problem = piddnn_problem(net, bench_scenarios(tune_duration), **COST_WEIGHTS)
+        tuned = pso_tune(problem, swarm_size=tune_budget[0], iterations=tune_budget[1], seed=seed)
+        _, r = run_scenarios(PIDDNN(net, **tuned.parameters), check)
+        itae = [r[s.name].metrics["itae"] for s in check]
+        row["tuned_gains"] = tuned.parameters
+        row["tuned_cost"] = tuned.cost
+        row["tuned_itae_sine"], row["tuned_itae_trapezoid"] = float(np.mean(itae[:3])), float(np.mean(itae[3:]))
+        row["seconds"] = time.perf_counter() - start
+        rows.append(row)
+        _say(f"  {interval * 1e3:6g} ms: validation RMS {row['validation_rms_mm2']:.3f} mm^2 (max "
+             f"{row['validation_max_mm2']:.2f}); ITAE hand gains sine {row['hand_gains_itae_sine']:.2f} trap "
+             f"{row['hand_gains_itae_trapezoid']:.2f}; short-PSO cost {tuned.cost:.2f}, ITAE sine "
+             f"{row['tuned_itae_sine']:.2f} trap {row['tuned_itae_trapezoid']:.2f}  ({row['seconds']:.0f} s)")
+    if output is not None:
+        Path(output).parent.mkdir(parents=True, exist_ok=True)
+        Path(output).write_text(json.dumps(rows, indent=1) + "\n")
+    return rows
+
+
+# ---------------------------------------------------------------------- everything
+def _same_tuning(path: Path, swarm_size: int, iterations: int, seed: int, duration: float) -> bool:
+    """Whether ``path`` holds a PID tuning with this budget, seed and the bench scenarios."""
+    from controllers.pid_dnn.tuning import bench_scenarios
+
+    if not path.exists():
+        return False
+    record = json.loads(path.read_text()).get("tuning", {})
+    return (record.get("swarm_size") == swarm_size and record.get("iterations") == iterations
+            and record.get("seed") == seed
+            and record.get("scenarios") == json.loads(json.dumps([s.describe() for s in bench_scenarios(duration)])))
+
+
+def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float = DEFAULT_INTERVAL,
+             epochs: int = 10_000, swarm_size: int = 30, iterations: int = 50, duration: float = 20.0,
+             record_seconds: float = 120.0, ship: bool = False, resume: bool = True,
+             evaluate: bool = True) -> dict[str, Any]:
+    """Record, train, tune the PID-DNN and (for the comparison) the PSO-PID with the same budget,
+    compare; with ``ship=True`` copy the network and both gain files into
+    ``controllers/pid_dnn/pretrained/``. Existing recordings are reused; the PSO stages resume
+    from their checkpoints (``output_dir/*.ckpt``) when ``resume``. Returns the paths and timings.
+    """
+    import shutil
+
+    from controllers.pid_dnn.controller import PRETRAINED_DIR
+
+    out = Path(output_dir)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    _say("[1/4] recording open-loop excitations")
+    data_dir = out / "data"
+    names = [data_dir / f"aprbs_{s}.npz" for s in (1, 2, 3)] + [data_dir / "eq21.npz"]
+    if all(p.exists() for p in names):
+        _say(f"  reusing {[str(p) for p in names]}")
+    else:
+        record(data_dir, duration=record_seconds)
+    timings["record_s"] = time.perf_counter() - t0
+    _say("[2/4] training the network")
+    t1 = time.perf_counter()
+    network = out / "default.json"
+    result = train(names[:3], network, interval=interval, epochs=epochs, seed=seed, figure=out / "fig8_weights.png")
+    timings["train_s"] = time.perf_counter() - t1
+    _say("[3/4] tuning the PID-DNN's gains, then the PSO-PID with the same budget")
+    t2 = time.perf_counter()
+    # the checkpoint is named after the network's bytes: a checkpoint of another network never resumes here
+    import hashlib
+
+    ckpt = out / f"piddnn-{hashlib.sha256(network.read_bytes()).hexdigest()[:12]}.ckpt"
+    tune(network, out / "default_gains.json", controller="PID-DNN", swarm_size=swarm_size, iterations=iterations,
+         seed=seed, duration=duration, checkpoint=ckpt, resume=resume and ckpt.exists())
+    ckpt.unlink(missing_ok=True)  # finished: nothing to resume
+    timings["tune_piddnn_s"] = time.perf_counter() - t2
+    t3 = time.perf_counter()
+    pid_file = out / "pso_pid_gains.json"
+    if _same_tuning(pid_file, swarm_size, iterations, seed, duration):
+        _say(f"  reusing {pid_file} (same budget, seed and scenarios)")
+    else:
+        tune(None, pid_file, controller="PID", swarm_size=swarm_size, iterations=iterations, seed=seed,
+             duration=duration, checkpoint=out / "pid.ckpt", resume=resume and (out / "pid.ckpt").exists())
+        (out / "pid.ckpt").unlink(missing_ok=True)
+    timings["tune_pid_s"] = time.perf_counter() - t3
+    if ship:
+        for name in ("default.json", "default_gains.json", "pso_pid_gains.json"):
+            shutil.copyfile(out / name, PRETRAINED_DIR / name)
+            _say(f"  shipped {PRETRAINED_DIR / name}")
+    if evaluate:
+        _say("[4/4] comparison on the evaluation references")
+        from controllers import HAND_TUNED_GAINS, PID
+        from controllers.pid_dnn.controller import PIDDNN
+
+        pid_gains = json.loads((out / "pso_pid_gains.json").read_text())["parameters"]
+        gains = json.loads((out / "default_gains.json").read_text())
+        from controllers.pid_dnn.model import DNN
+        piddnn = PIDDNN(DNN.load(network), **gains["parameters"], **gains["fixed"])
+        compare({"PID hand-tuned": PID(**HAND_TUNED_GAINS), "PID PSO": PID(**pid_gains), "PID-DNN": piddnn},
+                out / "comparison")
+    timings["total_s"] = time.perf_counter() - t0
+    (out / "pipeline.json").write_text(json.dumps({"seed": seed, "interval": interval, "epochs": epochs,
+                                                   "swarm_size": swarm_size, "iterations": iterations,
+                                                   "timings": timings,
+                                                   "training": result.report}, indent=1) + "\n")
+    _say(f"done in {timings['total_s']:.0f} s: {timings}")
+    return {"output_dir": str(out), "timings": timings}

@@ -1,0 +1,200 @@
+"""The dynamic neural network and the PID-DNN (issue 8): data, model files, training, controller."""
+
+import json
+
+import numpy as np
+import pytest
+
+from controllers import HAND_TUNED_GAINS, PID, PIDDNN
+from controllers.pid_dnn.data import (ExcitationPolicy, interval_steps, lowpass_zero_phase, split_blocks,
+                                      training_arrays, record_excitation)
+from controllers.pid_dnn.model import DNN, ModelFileError
+from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
+from pam_gym.evaluation import Scenario, evaluate, run_scenarios
+from pam_gym.signals.excitations import APRBS
+
+INTERVAL = 0.02
+
+
+@pytest.fixture(scope="module")
+def recording():
+    env = PAMPositionEnv(params=PAMParams.bench(), reference="constant", episode_seconds=20.0)
+    return record_excitation(APRBS(20.0, seed=4), env, seed=4, metadata={"name": "test"})
+
+
+@pytest.fixture(scope="module")
+def arrays(recording):
+    return training_arrays([recording], INTERVAL, block_seconds=5.0, validation_every=3, validation_offset=1)
+
+
+def test_recording_carries_measurements_actions_and_metadata(recording):
+    assert recording.has_true_state
+    assert recording.metadata["excitation"]["class"] == "APRBS"
+    command = APRBS(20.0, seed=4).command(recording.t[:-1])
+    np.testing.assert_allclose(recording.action[:-1], command, atol=1e-6)  # float32 action space
+    assert np.ptp(recording.position_measured) > 0.05  # it moves over most of the stroke
+
+
+def test_torch_and_numpy_give_the_same_outputs(arrays):
+    from controllers.pid_dnn.training import torch_forward
+
+    net = DNN.random(INTERVAL, seed=3, input_offset=arrays.inputs.mean(0), input_scale=arrays.inputs.std(0),
+                     output_offset=0.3, output_scale=2.0)
+    x = arrays.inputs[:500]
+    np.testing.assert_allclose(net.forward(x), torch_forward(net, x), rtol=1e-12, atol=1e-12)
+    assert net.forward(x[7]) == pytest.approx(net.forward(x)[7], abs=1e-13)
+
+
+def test_save_load_round_trip_and_errors(tmp_path):
+    net = DNN.random(INTERVAL, seed=1, output_offset=0.5, output_scale=3.0)
+    net.training = {"seed": 1, "epochs": 5}
+    path = net.save(tmp_path / "n.json")
+    back = DNN.load(path)
+    for name in ("W1", "b1", "W2", "b2", "input_offset", "input_scale"):
+        assert np.array_equal(getattr(back, name), getattr(net, name))
+    assert back.interval == net.interval and back.training == net.training
+    x = np.random.default_rng(0).normal(size=(10, 5))
+    assert np.array_equal(back.forward(x), net.forward(x))
+
+    data = json.loads(path.read_text())
+    (tmp_path / "v.json").write_text(json.dumps({**data, "version": 99}))
+    with pytest.raises(ModelFileError, match="version 99"):
+        DNN.load(tmp_path / "v.json")
+    (tmp_path / "s.json").write_text(json.dumps({**data, "W1": np.zeros((7, 4)).tolist()}))
+    with pytest.raises(ModelFileError, match=r"W1 has shape \(7, 4\), expected \(7, 5\)"):
+        DNN.load(tmp_path / "s.json")
+    (tmp_path / "b.json").write_text(json.dumps({**data, "b2": [0.0, 1.0]}))
+    with pytest.raises(ModelFileError, match="b2 has shape"):
+        DNN.load(tmp_path / "b.json")
+    (tmp_path / "f.json").write_text(json.dumps({"format": "something else"}))
+    with pytest.raises(ModelFileError, match="not a network file"):
+        DNN.load(tmp_path / "f.json")
+
+
+def test_filter_is_zero_phase():
+    from scipy import signal
+
+    dt, f = 1e-3, 2.0
+    t = np.arange(0, 10, dt)
+    x = np.sin(2 * np.pi * f * t)
+    mid = slice(2000, 8000)  # away from the edges
+
+    def phase(y):  # y = a sin + b cos on the middle part: phase = atan2(b, a)
+        basis = np.stack([np.sin(2 * np.pi * f * t[mid]), np.cos(2 * np.pi * f * t[mid])], axis=1)
+        (a, b), *_ = np.linalg.lstsq(basis, y[mid], rcond=None)
+        return np.arctan2(b, a), np.hypot(a, b)
+
+    shift, gain = phase(lowpass_zero_phase(x, dt, cutoff=10.0))
+    assert abs(shift) < 1e-6 and gain == pytest.approx(1.0, abs=1e-3)
+    causal, _ = phase(signal.sosfilt(signal.butter(4, 10.0, fs=1 / dt, output="sos"), x))
+    assert abs(causal) > 0.3  # a one-way filter of the same order lags by a third of a radian here
+    noisy = x + 0.2 * np.random.default_rng(0).normal(size=t.size)
+    assert np.std(lowpass_zero_phase(noisy, dt, 10.0)[mid] - x[mid]) < 0.05
+    with pytest.raises(ValueError, match="cutoff = 600"):
+        lowpass_zero_phase(x, dt, cutoff=600.0)
+
+
+def test_split_is_by_time_blocks(arrays):
+    info = arrays.info
+    m, dt = info["interval_steps"], info["dt"]
+    guard = info["guard_seconds"]
+    block = info["block_seconds"]
+    valid = arrays.validation & (arrays.block >= 0)
+    train = (~arrays.validation) & (arrays.block >= 0)
+    assert valid.sum() > 0 and train.sum() > 0
+    # the recording span every sample reads: from its u(k-2) interval to the end of its interval, plus the guard
+    first = arrays.time - 2 * m * dt - guard + 1e-9  # (rounding: a window may start exactly on an edge)
+    last = arrays.time + m * dt + guard - 1e-9
+    v_blocks = set(np.unique(arrays.block[valid]))
+    for lo, hi in zip(first[train], last[train]):
+        touched = set(range(int(np.floor(max(lo, 0) / block)), int(np.floor(hi / block)) + 1))
+        assert not touched & v_blocks
+    for lo, hi, b in zip(first[valid], last[valid], arrays.block[valid]):
+        assert np.floor(max(lo, 0) / block) == b == np.floor(hi / block)
+    b, v = split_blocks(np.array([0.0, 4.9, 5.0, 14.9, 15.0]), 5.0, 3, 1)
+    assert b.tolist() == [0, 0, 1, 2, 3] and v.tolist() == [False, False, True, False, False]
+
+
+def test_interval_must_be_a_multiple_of_dt():
+    assert interval_steps(0.02, 1e-3) == 20
+    with pytest.raises(ValueError, match="not a whole multiple"):
+        interval_steps(0.0205, 1e-3)
+    policy = PIDDNN(DNN.zeros(0.0025), **HAND_TUNED_GAINS)
+    with pytest.raises(ValueError, match="2.5 ms is not a whole multiple of .* 1 ms"):
+        policy.attach(PAMPositionEnv())
+
+
+def test_zero_network_equals_the_pid_bit_for_bit():
+    scenarios = [Scenario(f"m{m}", "trapezoid", PAMParams.bench(mass=m), duration=3.0) for m in (3.0, 7.0)]
+    _, a = run_scenarios(PID(kp=[2.0, 9.0], ki=[6.0, 60.0], kd=[0.1, 0.3]), scenarios)
+    _, b = run_scenarios(PIDDNN(DNN.zeros(INTERVAL), kp=[2.0, 9.0], ki=[6.0, 60.0], kd=[0.1, 0.3]), scenarios)
+    for s in scenarios:
+        assert np.array_equal(a[s.name].recording.action, b[s.name].recording.action)
+        assert np.array_equal(a[s.name].recording.position, b[s.name].recording.position)
+
+
+def _obs(n, position_mm, reference_mm):
+    from pam_gym.envs.spaces import OBSERVATION
+
+    obs = np.zeros((n, OBSERVATION.size))
+    obs[:, OBSERVATION.index("position")] = np.asarray(position_mm) * 1e-3 / 0.1
+    obs[:, OBSERVATION.index("reference")] = np.asarray(reference_mm) * 1e-3 / 0.1
+    obs[:, OBSERVATION.index("error")] = (np.asarray(reference_mm) - np.asarray(position_mm)) * 1e-3 / 0.01
+    return obs
+
+
+def test_memory_is_per_member_and_episode_start_resets():
+    net = DNN.random(0.003, seed=2, output_scale=2.0)
+    steps = [(_obs(2, [10.0, 50.0], [12.0, 48.0]), None), (_obs(2, [11.0, 49.0], [12.5, 48.0]), None),
+             (_obs(2, [12.0, 48.5], [13.0, 47.0]), None), (_obs(2, [12.5, 48.0], [13.0, 46.0]), None)]
+    both = PIDDNN(net, **HAND_TUNED_GAINS, dt=1e-3)
+    alone = [PIDDNN(net, **HAND_TUNED_GAINS, dt=1e-3) for _ in range(2)]
+    for obs, _ in steps:
+        u, _ = both.predict(obs)
+        for i in range(2):
+            ui, _ = alone[i].predict(obs[i])
+            assert ui[0] == u[i, 0]
+    # resetting member 1 makes it behave as a fresh controller; member 0 continues
+    fresh = PIDDNN(net, **HAND_TUNED_GAINS, dt=1e-3)
+    u, _ = both.predict(steps[0][0], episode_start=np.array([False, True]))
+    u0, _ = alone[0].predict(steps[0][0][0])
+    uf, _ = fresh.predict(steps[0][0][1])
+    assert u[0, 0] == u0[0] and u[1, 0] == uf[0]
+
+
+def test_online_adaptation_changes_the_weights_per_member_and_resets():
+    net = DNN.random(0.002, seed=5, output_scale=2.0)
+    pol = PIDDNN(net, kp=2.0, ki=0.0, kd=0.0, eta=[0.0, 1e-2], dt=1e-3)
+    for k in range(5):
+        pol.predict(_obs(2, [10.0, 10.0], [15.0, 15.0]))
+    assert np.array_equal(pol.W1[0], net.W1) and not np.array_equal(pol.W1[1], net.W1)
+    # u_PID > 0 pushes the network's output up (feedback-error learning)
+    z = (np.array([0.0, 0.0, 15.0, 10.0, 10.0]) - net.input_offset) / net.input_scale
+    h = 1 / (1 + np.exp(-(pol.W1[1] @ z + pol.b1[1])))
+    assert pol.W2[1] @ h + pol.b2[1] > net.W2[0] @ (1 / (1 + np.exp(-(net.W1 @ z + net.b1)))) + net.b2[0]
+    pol.predict(_obs(2, [10.0, 10.0], [15.0, 15.0]), episode_start=np.array([True, True]))
+    assert not np.array_equal(pol.W1[1], net.W1)  # adapted again on this step, from the trained weights
+    assert np.abs(pol.W1[1] - net.W1).max() < 1e-2
+
+
+def test_short_training_reduces_the_validation_error(arrays):
+    from controllers.pid_dnn.training import train_dnn
+
+    res = train_dnn(arrays, epochs=300, record_every=50, progress=False, seed=0)
+    assert res.report["validation"]["rms_error_mm2"] < 0.8 * res.report["initial_validation"]["rms_error_mm2"]
+    assert res.history_parameters.shape == (len(res.history_epochs), res.network.num_parameters)
+    assert res.history_valid_mse[-1] < res.history_valid_mse[0]
+    again = train_dnn(arrays, epochs=300, record_every=50, progress=False, seed=0)
+    assert np.array_equal(again.network.W1, res.network.W1)  # same seed, same bits
+
+
+def test_pretrained_runs_on_scalar_and_vector_envs():
+    policy = PIDDNN.pretrained()
+    scalar = evaluate(policy, PAMPositionEnv(params=PAMParams.bench(), reference="sine", episode_seconds=4.0), seed=0)
+    vector = evaluate(PIDDNN.pretrained(), PAMPositionVectorEnv(num_envs=3, params=PAMParams.bench(),
+                                                                reference="sine", episode_seconds=4.0), seed=0)
+    assert np.isfinite(scalar.metrics["itae"]) and scalar.metrics["max_error_mm"] < 10.0
+    assert vector.recording.num_members == 3
+    assert np.allclose(vector.recording.position[0], scalar.recording.position, atol=1e-12)
+    with pytest.raises(ValueError, match="no pretrained PID-DNN named 'nope'"):
+        PIDDNN.pretrained("nope")
