@@ -209,6 +209,47 @@ def _tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _record(args: argparse.Namespace) -> int:
+    from pam_gym_cli.pid_dnn import record
+
+    record(args.output_dir, preset=args.preset, mass=args.mass, seeds=args.seeds, duration=args.duration,
+           eq21=not args.no_eq21)
+    return 0
+
+
+def _train_dnn(args: argparse.Namespace) -> int:
+    from pam_gym_cli.pid_dnn import pipeline
+
+    pipeline(args.output_dir, seed=args.seed, interval=args.interval, epochs=args.epochs, swarm_size=args.swarm,
+             iterations=args.iterations, duration=args.duration, record_seconds=args.record_seconds,
+             ship=args.ship, resume=not args.no_resume, evaluate=not args.no_evaluate)
+    return 0
+
+
+def _positive(what: str, unit: str):
+    """An option type: a finite number > 0 (``what`` and ``unit`` name it in the messages)."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number; {what} [{unit}] must be in (0, inf)") from None
+        if not (math.isfinite(value) and value > 0.0):
+            raise argparse.ArgumentTypeError(f"{text} {unit} is outside the allowed range (0, inf) of {what}")
+        return value
+    return parse
+
+
+def _seeds(text: str) -> tuple[int, ...]:
+    """Comma-separated non-negative integers."""
+    try:
+        seeds = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of integers (e.g. 1,2,3)") from None
+    if not seeds or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"{text}: seeds must be integers in the allowed range [0, inf)")
+    return seeds
+
+
 def _interrupted(args: argparse.Namespace) -> str:
     """The one line that reports a Ctrl-C: with a checkpoint on disk, how to resume."""
     checkpoint = getattr(args, "checkpoint", None)
@@ -257,6 +298,36 @@ def build_parser() -> argparse.ArgumentParser:
                          help="plant: PAMParams(), PAMParams.paper() (as printed) or PAMParams.bench() "
                               "(with the real bench's lag, dead band, noise and friction)")
     analyse.set_defaults(func=_analyse)
+    record = sub.add_parser("record", help="open-loop excitation recordings (APRBS per seed, and eq. 21) for "
+                                           "training the PID-DNN's network")
+    record.add_argument("--output-dir", type=_output_folder, default="results/pid_dnn/data",
+                        help="folder for the recording files (aprbs_<seed>.npz, eq21.npz)")
+    record.add_argument("--preset", choices=("bench", "default", "paper"), default="bench",
+                        help="plant preset the excitation drives")
+    record.add_argument("--mass", type=_positive("the mass", "kg"), default=5.0, help="load mass [kg] (> 0)")
+    record.add_argument("--seeds", type=_seeds, default=(1, 2, 3), help="APRBS seeds, comma-separated (e.g. 1,2,3)")
+    record.add_argument("--duration", type=_duration, default=120.0, help="seconds per recording (>= 0.001)")
+    record.add_argument("--no-eq21", action="store_true", help="skip the recording of the paper's eq. 21 signal")
+    record.set_defaults(func=_record)
+    train_dnn = sub.add_parser("train-dnn", help="the PID-DNN pipeline: record, train the network, PSO-tune its "
+                                                 "PID and the PSO-PID with the same budget, compare")
+    train_dnn.add_argument("--output-dir", type=_output_folder, default="results/pid_dnn",
+                           help="folder for recordings, network, gains, checkpoints and figures")
+    train_dnn.add_argument("--seed", type=_integer(0, "the seed"), default=0, help="training and PSO seed (>= 0)")
+    train_dnn.add_argument("--interval", type=_positive("the network's sampling interval", "s"), default=0.1,
+                           help="the network's sampling interval [s], a multiple of the 1 ms control period")
+    train_dnn.add_argument("--epochs", type=_integer(1, "the epochs"), default=10_000, help="training epochs (>= 1)")
+    train_dnn.add_argument("--swarm", type=_integer(2, "the swarm size"), default=30, help="particles (>= 2)")
+    train_dnn.add_argument("--iterations", type=_integer(1, "the iterations"), default=50,
+                           help="PSO iterations after the initial swarm (>= 1)")
+    train_dnn.add_argument("--duration", type=_duration, default=20.0, help="seconds per tuning scenario (>= 0.001)")
+    train_dnn.add_argument("--record-seconds", type=_duration, default=120.0,
+                           help="seconds per excitation recording (>= 0.001)")
+    train_dnn.add_argument("--ship", action="store_true",
+                           help="copy the network and the tuned gains into the package (controllers/pid_dnn/pretrained)")
+    train_dnn.add_argument("--no-resume", action="store_true", help="start the PSO stages afresh, ignoring checkpoints")
+    train_dnn.add_argument("--no-evaluate", action="store_true", help="skip the final comparison")
+    train_dnn.set_defaults(func=_train_dnn)
     return parser
 
 

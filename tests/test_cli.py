@@ -244,3 +244,26 @@ def test_plot_without_matplotlib_is_refused_and_no_plot_needs_none(capsys, monke
     line = usage_error(capsys, ["tune", "--plot", "p.png"])
     assert "argument --plot: drawing p.png needs matplotlib: pip install matplotlib, or pass --no-plot" in line
     assert build_parser().parse_args(["tune", "--no-plot"]).plot is None
+
+
+def test_record_writes_loadable_excitation_recordings(tmp_path, capsys):
+    from pam_gym.recording import Recording
+
+    assert main(["record", "--output-dir", str(tmp_path), "--seeds", "4", "--duration", "0.5", "--no-eq21",
+                 "--preset", "default"]) == 0
+    rec = Recording.load(tmp_path / "aprbs_4.npz")
+    assert rec.num_samples == 501 and rec.metadata["excitation"]
+    assert np.max(np.abs(rec.action_applied)) <= 6.28 and np.ptp(rec.action_applied) > 0.0
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["record", "--mass", "0"], "--mass: 0 kg is outside the allowed range (0, inf)"),
+    (["record", "--seeds", "1,-2"], "--seeds: 1,-2: seeds must be integers"),
+    (["train-dnn", "--interval", "-0.1"], "--interval: -0.1 s is outside the allowed range (0, inf)"),
+    (["train-dnn", "--epochs", "0"], "--epochs: 0 is outside the allowed range [1, inf)"),
+])
+def test_pid_dnn_commands_reject_bad_values(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
