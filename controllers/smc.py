@@ -30,7 +30,8 @@ class SMC(Policy):
 
     * jerk of the model, ``x''' = f + g mdot`` with
       ``f = (A'(x) v (P - Patm) - A(x) a_V P A(x) v / V(x) - c a) / M`` and
-      ``g = A(x) R T a_in / (V(x) M)``;
+      ``g = A(x) R T a / (V(x) M)`` with ``a = a_in`` where air must enter and
+      ``a_out`` where it must leave;
     * reaching law ``s' = -eta s - K sat(s / phi)`` (rate ``eta`` [1/s],
       boundary layer ``phi`` [m/s^2], gain ``K`` [m/s^3]) gives the mass flow needed::
 
@@ -101,7 +102,7 @@ class SMC(Policy):
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
         p = self.params
-        a_in, _, a_v = p.exponents
+        a_in, a_out, a_v = p.exponents
         x = self._si(obs, "position")
         v = self._si(obs, "velocity")
         pressure = self._si(obs, "pressure") + p.atmospheric_pressure
@@ -121,10 +122,11 @@ class SMC(Policy):
         s = dde + k1 * de + k2 * e + k3 * self.sigma
         f = (darea * v * (pressure - p.atmospheric_pressure) - area * a_v * pressure * area * v / volume
              - p.damping * accel) / p.mass
-        g = area * self._rt * a_in / (volume * p.mass)
+        g_per_exponent = area * self._rt / (volume * p.mass)
         jerk = (dddr - k1 * dde - k2 * de - k3 * e - self.reaching_rate * s
                 - self.gain * np.clip(s / self.boundary_layer, -1.0, 1.0))
-        mdot = (jerk - f) / g
+        needed = jerk - f  # = g mdot, g > 0: its sign says whether air must enter or leave
+        mdot = needed / (g_per_exponent * np.where(needed >= 0.0, a_in, a_out))
 
         fill_flux = self._flux(np.full_like(pressure, p.supply_pressure), np.minimum(pressure, p.supply_pressure))
         vent_flux = self._flux(np.maximum(pressure, p.atmospheric_pressure), np.full_like(pressure, p.atmospheric_pressure))

@@ -1,8 +1,31 @@
-"""An independent tight-tolerance solution of the plant of PHYSICS.md with scipy's solve_ivp.
+"""An independent tight-tolerance solution of the plant of ``docs/model.md`` with scipy's solve_ivp.
 
-Written from the equations in ``shared/PHYSICS.md`` alone (it shares no code
-with ``pam_gym.physics.plant``): DOP853 at rtol 1e-12, end-stop contacts and lift-offs
-as terminal events, the command held constant over each control period.
+Written from the equations in ``docs/model.md`` alone: it imports neither
+``pam_gym.physics.plant`` nor ``pam_gym.physics.formulas`` and shares no code
+with them (only the parameter record ``PAMParams`` is read). DOP853 at rtol
+1e-12 integrates the five states (x, v, P, spool, air in); the spool lag is
+integrated as the ODE ``ds/dt = (u - s) / tau`` rather than solved in closed form.
+
+What it models, each from the equations:
+
+* the printed model (geometry, force law, orifice law with reverse flow,
+  adiabatic or polytropic pressure equation with separate exponents a_in,
+  a_out, a_V);
+* viscous damping and smoothed Coulomb friction;
+* the valve's first-order spool lag and its dead band (rescaled outside);
+* the command delay: the valve receives the command of ``command_delay``
+  seconds ago (a whole number of control periods), closed before the first;
+* hard inelastic end stops: contacts and lift-offs are terminal events, after
+  which the integration restarts in the new mode.
+
+Sensor noise is not modelled (it does not act on the plant).
+
+The integration is also restarted where the right-hand side is not smooth,
+so that DOP853 never steps across a kink: where the spool crosses an edge of
+the dead band (or zero without one), where the pressure crosses the supply or
+the atmospheric pressure (the orifice flow goes like sqrt(|dP|) there and,
+with a_in != a_out, dP/dt jumps), and where the pressure ratio crosses the
+critical ratio (choked/subsonic switch).
 """
 
 from __future__ import annotations
@@ -14,8 +37,20 @@ from scipy.integrate import solve_ivp
 
 from pam_gym import PAMParams
 
+#: Absolute tolerances of the states (x [m], v [m/s], P [Pa], spool [m^2], air [kg]).
+ATOL = np.array([1e-13, 1e-12, 1e-6, 1e-18, 1e-16])
+RTOL = 1e-12
+
 
 class ReferencePlant:
+    """The plant of ``params`` solved to about 1e-12 relative accuracy.
+
+    ``simulate`` takes the commands the environment applied (before its delay
+    line); ``params.command_delay`` is applied here. For a comparison with the
+    bare plant core (``PlantBatch``, which has no delay line) use parameters
+    without command delay.
+    """
+
     def __init__(self, params: PAMParams) -> None:
         self.p = params
         g = params.gamma
@@ -24,6 +59,7 @@ class ReferencePlant:
         self.sub = params.discharge_coefficient * math.sqrt(2 * g / (self.rt * (g - 1)))
         self.a_in, self.a_out, self.a_v = params.exponents
         self.k = 4 * math.pi * params.turns**2
+        self.deadband = params.valve_deadband * params.max_valve_area
 
     def area(self, x):
         length = self.p.rest_length - x
@@ -42,7 +78,7 @@ class ReferencePlant:
 
     def opening(self, spool):
         p = self.p
-        d = p.valve_deadband * p.max_valve_area
+        d = self.deadband
         if abs(spool) <= d:
             return 0.0
         return math.copysign((abs(spool) - d) * p.max_valve_area / (p.max_valve_area - d), spool)
@@ -83,8 +119,27 @@ class ReferencePlant:
         p = self.p
         return self.area(x) * (pressure - p.atmospheric_pressure) - p.mass * p.gravity
 
+    def _kink_functions(self):
+        """Functions of the state that cross zero where the right-hand side has a kink."""
+        p = self.p
+        funcs = [lambda y, c=c: y[2] - c for c in (p.supply_pressure, p.atmospheric_pressure,
+                                                  p.critical_ratio * p.supply_pressure,
+                                                  p.atmospheric_pressure / p.critical_ratio)]
+        if p.valve_time_constant > 0:
+            edges = (-self.deadband, self.deadband) if self.deadband > 0 else (0.0,)
+            funcs += [lambda y, e=e: y[3] - e for e in edges]
+        return funcs
+
+    def delayed(self, commands, dt):
+        """The commands the valve receives: those applied ``command_delay`` earlier, 0 before."""
+        delay = round(self.p.command_delay / dt)
+        if abs(delay * dt - self.p.command_delay) > 1e-9:
+            raise ValueError(f"command_delay = {self.p.command_delay:g} s is not a whole number of periods {dt:g} s")
+        commands = np.asarray(commands, dtype=float)
+        return np.concatenate([np.zeros(delay), commands])[: commands.size]
+
     def simulate(self, commands, dt, x0=0.0, v0=0.0, p0=None):
-        """States (x, v, P, spool, air in) after each control period for commands [m^2]."""
+        """States (x, v, P, spool, air in) after each control period for the applied commands [m^2]."""
         p = self.p
         y = np.array([x0, v0, p.atmospheric_pressure if p0 is None else p0, 0.0, 0.0])
         mode = 0
@@ -92,8 +147,12 @@ class ReferencePlant:
             mode, y[0], y[1] = -1, 0.0, 0.0
         elif x0 >= p.stroke and v0 >= 0:
             mode, y[0], y[1] = 1, p.stroke, 0.0
+        commands = self.delayed(commands, dt)
         out = np.empty((len(commands), 5))
-        scale = np.array([1e-13, 1e-12, 1e-6, 1e-18, 1e-16])
+        kinks = self._kink_functions()
+        # thresholds below which a kink function counts as "on its surface" at a segment start
+        on_surface = [1e-9] * 4 + [1e-21] * (len(kinks) - 4)
+        last_kink = None
         t = 0.0
         for k, u in enumerate(commands):
             u = float(u)
@@ -120,14 +179,30 @@ class ReferencePlant:
                         return self.net_force_at_rest(yy[0], yy[2])
                     lift.terminal, lift.direction = True, (1 if stop == -1 else -1)
                     events = [lift]
+                n_mode_events = len(events)
+                kink_ids = []
+                for j, g in enumerate(kinks):
+                    # a kink the state sits on (just located, or held there) would fire at once
+                    if j == last_kink or abs(g(y)) <= on_surface[j]:
+                        continue
+
+                    def kink(_t, yy, g=g):
+                        return g(yy)
+                    kink.terminal, kink.direction = True, 0
+                    events.append(kink)
+                    kink_ids.append(j)
                 sol = solve_ivp(lambda _t, yy: self.rhs(yy, u, free), (t, t_end), y, method="DOP853",
-                                rtol=1e-12, atol=scale, events=events)
+                                rtol=RTOL, atol=ATOL, events=events)
                 y = sol.y[:, -1].copy()
                 t = float(sol.t[-1])
+                last_kink = None
                 if sol.status == 1:  # an event
-                    if free:
-                        hit = 0 if sol.t_events[0].size else 1
-                        mode = -1 if hit == 0 else 1
+                    fired = [i for i, te in enumerate(sol.t_events) if te.size]
+                    i = fired[0]
+                    if i >= n_mode_events:
+                        last_kink = kink_ids[i - n_mode_events]
+                    elif free:
+                        mode = -1 if i == 0 else 1
                         y[0] = 0.0 if mode == -1 else p.stroke
                         y[1] = 0.0
                     else:

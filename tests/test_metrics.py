@@ -141,6 +141,76 @@ def test_settling_time_of_damped_oscillation_within_envelope():
     assert M.settling_time(t, np.full_like(t, 1.01), 1.0, band) == 0.0
 
 
+def ramp(t_rel, y0, y1, t_a, t_b):
+    """y0 until t_a, a straight line to y1 at t_b, y1 after: exactly linear between any two
+    samples that both lie on the ramp, so linear interpolation finds its crossings exactly."""
+    return y0 + (y1 - y0) * np.clip((t_rel - t_a) / (t_b - t_a), 0.0, 1.0)
+
+
+# coarse, irregular samples [s since t[0]]; the ramp runs from 0.3 s to 2.3 s and no sample
+# lies on a crossing of 10, 25, 75 or 90 % (0.5, 0.8, 1.8, 2.1 s)
+RAMP_T = np.array([0.0, 0.3, 0.77, 1.13, 1.61, 2.02, 2.3, 2.9, 3.5])
+
+
+@pytest.mark.parametrize("y0, y1", [(0.0, 1.0), (0.02, 0.07), (0.08, 0.03)])
+def test_rise_time_interpolates_between_coarse_samples_exactly(y0, y1):
+    """The 10 % and 90 % crossings of a coarsely sampled linear ramp lie between samples;
+    interpolated linearly they are exact: rise time 0.8 (t_b - t_a) to rounding."""
+    t = RAMP_T + 4.0  # a record not starting at 0
+    y = ramp(RAMP_T, y0, y1, 0.3, 2.3)
+    assert M.rise_time(t, y, y0, y1) == pytest.approx(1.6, abs=1e-12)
+    assert M.rise_time(t, y, y0, y1, low=0.25, high=0.75) == pytest.approx(1.0, abs=1e-12)
+    # one step per row of a batch, on the shared samples
+    rows = np.stack([ramp(RAMP_T, y0, y1, 0.3, 2.3), ramp(RAMP_T, y1, y0, 0.3, 2.3)])
+    np.testing.assert_allclose(M.rise_time(t, rows, np.array([y0, y1]), np.array([y1, y0])), [1.6, 1.6],
+                               rtol=0, atol=1e-12)
+
+
+def test_rise_time_from_the_first_sample_above_the_low_level():
+    """A record that starts above the 10 % level: the low crossing is the record start."""
+    t = np.array([0.0, 0.5, 1.5, 2.0])
+    y = np.array([0.2, 0.4, 0.8, 1.0])  # 90 % reached between 1.5 s and 2.0 s, at 1.75 s
+    assert M.rise_time(t, y, 0.0, 1.0) == pytest.approx(1.75, abs=1e-12)
+
+
+def test_rise_time_counts_a_level_reached_exactly():
+    """A trace that reaches a level exactly (here the final value, high = 1) has crossed it:
+    a ramp sampled on its corner at 2.3 s reaches y1 there."""
+    t = RAMP_T
+    y = ramp(RAMP_T, 0.02, 0.07, 0.3, 2.3)
+    assert y[6] == 0.07 and np.all(y[:6] < 0.07)
+    assert M.rise_time(t, y, 0.02, 0.07, low=0.1, high=1.0) == pytest.approx(2.3 - 0.5, abs=1e-12)
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_settling_time_interpolates_the_last_exit_exactly(side):
+    """A coarsely sampled straight approach to y_final (from above or below) crosses the band
+    edge between samples; the interpolated last exit is the exact crossing time."""
+    y_final, rate, t_arrive, band = 0.05, 0.01, 3.0, 0.004  # the band edge is crossed at 2.6 s
+    t_rel = np.array([0.0, 0.9, 1.7, 2.45, 2.75, 3.0, 3.6, 4.0])
+    y = y_final + side * rate * np.clip(t_arrive - t_rel, 0.0, None)
+    assert M.settling_time(t_rel + 7.0, y, y_final, band) == pytest.approx(2.6, abs=1e-12)
+
+
+def test_settling_time_takes_the_last_of_several_exits():
+    """A trace that enters the band, leaves it once more and comes back: the settling time is
+    the last exit, between the samples at 4 s and 5 s (here y - y_final keeps its sign)."""
+    t = np.arange(7.0)
+    dev = np.array([-0.02, -0.003, 0.001, 0.003, 0.0075, 0.0025, 0.0])  # edge 0.005 crossed at 4.5 s
+    assert M.settling_time(t, 0.05 + dev, 0.05, 0.005) == pytest.approx(4.5, abs=1e-12)
+    rows = np.stack([0.05 + dev, 0.05 - dev])
+    np.testing.assert_allclose(M.settling_time(t, rows, 0.05, 0.005), [4.5, 4.5], rtol=0, atol=1e-12)
+
+
+def test_settling_time_exact_when_the_next_sample_lies_across_the_final_value():
+    """The last exit of a piecewise-linear trace is where its straight segment crosses the band
+    edge, also when the sample after the exit lies on the other side of y_final."""
+    t = np.arange(7.0)
+    dev = np.array([-0.02, -0.01, 0.001, 0.003, 0.0075, -0.0005, 0.0])  # y - y_final; edge +0.005
+    exact = 4.0 + (0.0075 - 0.005) / (0.0075 - (-0.0005))  # 4.3125 s
+    assert M.settling_time(t, 0.05 + dev, 0.05, 0.005) == pytest.approx(exact, abs=1e-12)
+
+
 @pytest.mark.parametrize("zeta", [0.2, 0.5, 0.7])
 def test_overshoot_of_second_order_step(zeta):
     wn = 10.0
@@ -172,6 +242,8 @@ def test_action_variation_and_rms_of_square_wave():
     assert M.action_variation_per_second(t, a) == pytest.approx(3 * 2 * A / (t[-1] - t[0]), rel=1e-12)
     assert M.rms_action(a) == pytest.approx(A, rel=1e-12)
     assert M.action_variation_per_second(t, np.full_like(t, A)) == 0.0
+    # per second of the record's duration, not of the clock: a record starting at 100 s
+    assert M.action_variation_per_second(t + 100.0, a) == pytest.approx(3 * 2 * A / (t[-1] - t[0]), rel=1e-12)
 
 
 def test_tracking_metrics_window_applies_to_action():

@@ -1,4 +1,4 @@
-"""The plant core against an independent tight solver, PHYSICS.md's reference figures and invariants."""
+"""The plant core against an independent tight solver, docs/model.md's reference figures and invariants."""
 
 import math
 
@@ -10,7 +10,9 @@ from hypothesis import strategies as st
 
 import pam_gym  # noqa: F401
 from pam_gym import PAMParams
+from pam_gym.envs.spaces import OBSERVATION
 from pam_gym.physics.plant import PlantBatch, advance, advance_parallel
+from pam_gym.signals.references import Trapezoid
 from reference_solver import ReferencePlant
 
 A_MAX = 6.28e-6
@@ -38,68 +40,142 @@ def piecewise_commands(seed, seconds=5.0, dt=1e-3, hold=0.1):
     return cmds
 
 
-def assert_matches(ours, truth):
-    dx = np.max(np.abs(ours[:, 0] - truth[:, 0]))
-    dp = np.max(np.abs(ours[:, 2] - truth[:, 2]))
-    assert dx < 1e-5, f"position error {dx:.3e} m"
-    assert dp < 1.0, f"pressure error {dp:.3e} Pa"
+def max_errors(ours, truth):
+    """(max |dx| [m], max |dP| [Pa]) of (T, >=3) state records against the solver's."""
+    return float(np.max(np.abs(ours[:, 0] - truth[:, 0]))), float(np.max(np.abs(ours[:, 2] - truth[:, 2])))
+
+
+def assert_matches(ours, truth, tol_x, tol_p):
+    dx, dp = max_errors(ours, truth)
+    assert dx < tol_x, f"position error {dx:.3e} m (tolerance {tol_x:.1e} m)"
+    assert dp < tol_p, f"pressure error {dp:.3e} Pa (tolerance {tol_p:.1e} Pa)"
     return dx, dp
 
 
 # ------------------------------------------------------------ against the solver
+# Every tolerance below is about 5 times the largest error measured against the solver
+# (tests/reference_solver.py, DOP853 at rtol 1e-12, itself converged to < 1e-10 m and
+# < 1e-4 Pa on these runs) at the 1 ms RK4 step; `python benchmarks/plant_accuracy.py`
+# prints each measured value next to its tolerance. The errors are the core's: they
+# fall 16-fold per halving of the step where the flow law is smooth.
+
+# The free-motion closed loop: a PD on the environment's measured observation
+# follows this trapezoid over 10-80 mm (rise 0.8 s, fall 3.5 s: about the venting
+# limit), so the mass moves through the stroke instead of resting on a stop.
+FREE_MOTION_REFERENCE = Trapezoid(low=0.010, high=0.080, rise_time=0.8, high_dwell=0.5, fall_time=3.5,
+                                  low_dwell=0.2)
+FREE_MOTION_SECONDS = 5.0
+FREE_MARGIN = 1e-3  # [m]: a sample counts as free motion this far from both stops
+
+# name: (params, tol_x [m], tol_p [Pa]) with the measured maxima (1 ms step, 5 s)
+FREE_MOTION_CASES = {
+    # measured 3.9e-10 m, 3.8e-4 Pa
+    "default": (PAMParams(), 2e-9, 2e-3),
+    # measured 3.7e-7 m, 0.18 Pa: the undamped model rings and, venting near Patm,
+    # crosses the singular point of the flow law (sqrt(|P - Patm|)) again and again
+    "paper": (PAMParams.paper(), 2e-6, 1.0),
+    # bench without its sensor noise (the solver has none): spool lag, dead band,
+    # Coulomb friction and one period of command delay. Measured 2.4e-7 m, 0.25 Pa
+    "bench_without_noise": (PAMParams.bench(position_noise=0.0, pressure_noise=0.0), 1.2e-6, 1.2),
+    # unequal exponents: adiabatic filling, isothermal venting, polytropic volume term.
+    # Measured 3.3e-10 m, 2.7e-4 Pa
+    "unequal_exponents": (PAMParams(inflow_exponent=1.4, outflow_exponent=1.0, volume_exponent=1.2), 2e-9, 2e-3),
+}
+
+
+def pd_closed_loop(params, seconds=FREE_MOTION_SECONDS, reference=FREE_MOTION_REFERENCE):
+    """A PD loop on the environment's observation: (applied commands [m^2], true x [m], true P [Pa])."""
+    env = gym.make("PAMPosition-v0", params=params, reference=reference, episode_seconds=seconds)
+    obs, _ = env.reset(seed=0)
+    ie, iv = OBSERVATION.index("error"), OBSERVATION.index("velocity")
+    applied, xs, ps = [], [], []
+    truncated = False
+    while not truncated:
+        e_mm, v_mm = obs[ie] * 10.0, obs[iv] * 100.0
+        obs, _, _, truncated, info = env.step(np.array([3.0 * e_mm - 0.05 * v_mm], dtype=np.float32))
+        applied.append(info["action_applied"])
+        xs.append(info["x"])
+        ps.append(info["p"])
+    return np.array(applied) * 1e-6, np.array(xs), np.array(ps)
+
+
+def free_motion_coverage(x, stroke):
+    """(fraction of samples at least FREE_MARGIN from both stops, range of x as a fraction of the stroke)."""
+    free = np.mean((x > FREE_MARGIN) & (x < stroke - FREE_MARGIN))
+    return float(free), float(np.ptp(x) / stroke)
+
+
+@pytest.mark.parametrize("case", list(FREE_MOTION_CASES))
+def test_free_motion_across_the_stroke_matches_tight_solver(case):
+    """In free motion through the stroke (a PD closed loop on the measured observation,
+    its applied commands replayed into the solver, which applies the command delay
+    itself) position and pressure equal the tight solution within about 5 times the
+    core's measured RK4 error. Replayed without the bench's one period of delay the
+    position differs by 2e-4 m, so the delay line is checked too."""
+    params, tol_x, tol_p = FREE_MOTION_CASES[case]
+    cmds, xs, ps = pd_closed_loop(params)
+    free, span = free_motion_coverage(xs, params.stroke)
+    assert free > 0.7 and span > 0.6, f"only {free:.0%} of samples free, range {span:.0%} of the stroke"
+    truth = ReferencePlant(params).simulate(cmds, 1e-3)
+    assert_matches(np.column_stack([xs, np.zeros_like(xs), ps]), truth, tol_x, tol_p)
+
+
+# Stop contacts: open-loop piecewise commands fill the muscle to the upper stop and
+# rest there; the descent test lands on the lower stop and lifts off again.
+# measured (seeds 0 and 1): default 2.6e-10 m, 3.3e-4 Pa; paper 1.9e-9 m, 9.4e-4 Pa
+STOP_TOLERANCES = {"default": (2e-9, 2e-3), "paper": (1e-8, 5e-3)}
+
+
 @pytest.mark.parametrize("preset", ["default", "paper"])
 @pytest.mark.parametrize("seed", [0, 1])
 def test_open_loop_matches_tight_solver_with_stop_contacts(preset, seed):
+    """Upper-stop contacts and lift-offs located inside the step: the core equals the solver."""
     params = PRESETS[preset]
     cmds = piecewise_commands(seed)
     ours = run_plant(params, cmds)
     truth = ReferencePlant(params).simulate(cmds, 1e-3)
-    assert_matches(ours, truth)
+    assert_matches(ours, truth, *STOP_TOLERANCES[preset])
     assert np.any(ours[:, 0] == params.stroke)  # the run did rest on the upper stop
+
+
+# measured: default 1.3e-10 m, 1.6e-4 Pa; paper 3.8e-9 m, 3.2e-3 Pa
+DESCENT_TOLERANCES = {"default": (7e-10, 8e-4), "paper": (2e-8, 1.6e-2)}
+DESCENT_START = 0.004  # [m], at rest with the holding pressure
+DESCENT_COMMANDS = np.concatenate([np.full(800, -A_MAX), np.full(300, 0.0), np.full(400, 3e-6), np.full(1500, -2e-6)])
 
 
 @pytest.mark.parametrize("preset", ["default", "paper"])
 def test_descent_onto_lower_stop_and_lift_off_match_solver(preset):
+    """Landing on the lower stop, resting while the pressure builds, and lifting off."""
     params = PRESETS[preset]
-    x0 = 0.004
-    cmds = np.concatenate([np.full(800, -A_MAX), np.full(300, 0.0), np.full(400, 3e-6), np.full(1500, -2e-6)])
+    cmds, x0 = DESCENT_COMMANDS, DESCENT_START
     ours = run_plant(params, cmds, x0=x0, p0=params.holding_pressure(x0))
     truth = ReferencePlant(params).simulate(cmds, 1e-3, x0=x0, p0=params.holding_pressure(x0))
-    assert_matches(ours, truth)
+    assert_matches(ours, truth, *DESCENT_TOLERANCES[preset])
     assert np.any(ours[:, 0] == 0.0)
+    assert np.any(ours[1200:, 0] > 0.0)  # and left it again
 
 
-@pytest.mark.parametrize("preset", ["default", "paper"])
-def test_closed_loop_episode_matches_tight_solver(preset):
-    """A PD loop on the environment's measured observation; its applied commands
-    replayed into the solver give the same trajectory."""
-    params = PRESETS[preset]
-    env = gym.make("PAMPosition-v0", params=params, reference="trapezoid", episode_seconds=5.0)
-    obs, info = env.reset(seed=0)
-    names = env.unwrapped.observation_names
-    ie, iv = names.index("error"), names.index("velocity")
-    applied, xs, ps = [], [], []
-    for _ in range(5000):
-        e_mm, v_mm = obs[ie] * 10.0, obs[iv] * 100.0
-        action = np.array([3.0 * e_mm - 0.05 * v_mm], dtype=np.float32)
-        obs, _, _, truncated, info = env.step(action)
-        applied.append(info["action_applied"])
-        xs.append(info["x"])
-        ps.append(info["p"])
-    assert truncated
-    truth = ReferencePlant(params).simulate(np.array(applied) * 1e-6, 1e-3)
-    assert_matches(np.column_stack([xs, np.zeros(5000), ps]), truth)
+# stiffer friction, a slower spool and a smaller dead band than the bench, open loop;
+# measured 1.25e-8 m, 1.6e-2 Pa
+EXTENSIONS_TOLERANCE = (6e-8, 0.08)
+EXTENSIONS = PAMParams(damping=150.0, coulomb_friction=10.0, valve_time_constant=0.003, valve_deadband=0.04)
 
 
 def test_extensions_match_tight_solver():
-    params = PAMParams(damping=150.0, coulomb_friction=10.0, valve_time_constant=0.003, valve_deadband=0.04)
+    """Viscous and Coulomb friction, spool lag and dead band on piecewise commands."""
+    params = EXTENSIONS
     cmds = piecewise_commands(3)
     ours = run_plant(params, cmds)
     truth = ReferencePlant(params).simulate(cmds, 1e-3)
-    assert_matches(ours, truth)
+    assert_matches(ours, truth, *EXTENSIONS_TOLERANCE)
+
+
+SUBSTEP_TOLERANCE = 1e-8  # [m] with 1 ms sub-steps; measured 1.9e-9 m (5 ms steps: 1.2e-6 m)
 
 
 def test_sub_stepping_converges_to_solver():
+    """Five 1 ms sub-steps per 5 ms control period: the error drops to that of the 1 ms step."""
     params = PAMParams.paper()
     cmds = piecewise_commands(4, dt=5e-3)
     truth = ReferencePlant(params).simulate(cmds, 5e-3)
@@ -107,7 +183,7 @@ def test_sub_stepping_converges_to_solver():
     fine = run_plant(params, cmds, dt=5e-3, physics_dt=1e-3)
     err_coarse = np.max(np.abs(coarse[:, 0] - truth[:, 0]))
     err_fine = np.max(np.abs(fine[:, 0] - truth[:, 0]))
-    assert err_fine < 1e-6 and err_fine < err_coarse
+    assert err_fine < SUBSTEP_TOLERANCE and err_coarse > 100 * err_fine
 
 
 # ------------------------------------------------------------ reference figures
@@ -135,7 +211,7 @@ def test_full_opening_from_rest_reference_times():
     dp_dt = rt * g * A_MAX * psi / params.volume(0.0)
     t_release = (params.holding_pressure(0.0) - params.atmospheric_pressure) / dp_dt
     assert released == pytest.approx(t_release, abs=2 * dt)
-    assert lift_off == pytest.approx(0.021, abs=0.0015)  # PHYSICS.md: lift-off after 21 ms
+    assert lift_off == pytest.approx(0.021, abs=0.0015)  # x > 1 um about 2 ms after the release (docs/model.md: 18.9 ms)
     assert x50 == pytest.approx(0.26, abs=0.01)
     assert top == pytest.approx(0.56, abs=0.01)
 
@@ -177,7 +253,7 @@ def test_venting_is_about_eleven_times_slower_than_filling():
     t_up = np.argmax(up[:, 0] >= 0.07) * 1e-3
     t_down = np.argmax(down[:, 0] <= 0.03) * 1e-3
     speed_down = 0.02 / t_down
-    assert 0.012 <= speed_down <= 0.028  # PHYSICS.md: 12-28 mm/s
+    assert 0.012 <= speed_down <= 0.028  # docs/model.md: 11-29 mm/s over the stroke
     assert 5.0 < t_down / t_up < 20.0
 
 
@@ -190,7 +266,8 @@ def energy(params, out):
 
 
 @settings(max_examples=10, deadline=None)
-@given(x0=st.floats(0.02, 0.08), pressure_factor=st.floats(0.8, 1.5))
+# pressure factor 1 is the equilibrium itself, where nothing moves: keep away from it
+@given(x0=st.floats(0.02, 0.08), pressure_factor=st.one_of(st.floats(0.8, 0.95), st.floats(1.05, 1.5)))
 def test_closed_valve_conserves_energy_on_printed_model(x0, pressure_factor):
     params = PAMParams.paper()
     p0 = params.atmospheric_pressure + pressure_factor * (params.holding_pressure(x0) - params.atmospheric_pressure)
@@ -220,12 +297,20 @@ def test_air_mass_balance_isothermal(seed):
     np.testing.assert_allclose(mass - mass0, out[:, 4], rtol=0, atol=1e-8 * np.max(mass))
 
 
-def test_air_in_matches_solver_integral_adiabatic():
+# of the largest value; measured: 1.7e-12 on the piecewise commands (mostly resting on the
+# upper stop), 8.2e-11 in the free-motion closed loop (filling and venting, choked and not)
+AIR_TOLERANCES = {"upper_stop": 1e-11, "free_motion": 4e-10}
+
+
+@pytest.mark.parametrize("commands", list(AIR_TOLERANCES))
+def test_air_in_matches_solver_integral_adiabatic(commands):
+    """The air taken in (the integral of the valve flow) equals the solver's, at a stop and in free motion."""
     params = PAMParams()
-    cmds = piecewise_commands(7)
+    cmds = piecewise_commands(7) if commands == "upper_stop" else pd_closed_loop(params)[0]
     ours = run_plant(params, cmds)
     truth = ReferencePlant(params).simulate(cmds, 1e-3)
-    np.testing.assert_allclose(ours[:, 4], truth[:, 4], rtol=0, atol=1e-9 * np.max(np.abs(truth[:, 4])))
+    tol = AIR_TOLERANCES[commands] * np.max(np.abs(truth[:, 4]))
+    np.testing.assert_allclose(ours[:, 4], truth[:, 4], rtol=0, atol=tol)
 
 
 def test_pressure_stays_physical_without_clipping():

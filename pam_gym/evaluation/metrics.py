@@ -311,8 +311,9 @@ def rise_time(t: np.ndarray, y: np.ndarray, y0, y1, low: float = 0.1, high: floa
 def settling_time(t: np.ndarray, y: np.ndarray, y_final, band: float) -> Metric:
     """Time after which ``|y - y_final|`` stays within ``band`` [s since ``t[0]``].
 
-    The last exit from the band is located by linear interpolation between the
-    last sample outside it and the next one; 0 if ``y`` never leaves the band.
+    The last exit from the band is located by linear interpolation of ``y``
+    between the last sample outside it and the next one; 0 if ``y`` never leaves
+    the band.
 
     Args:
         t: sample times [s], shape (T,).
@@ -327,16 +328,19 @@ def settling_time(t: np.ndarray, y: np.ndarray, y_final, band: float) -> Metric:
     t = _time(t)
     y = _signal(y, t.size, "y", "m")
     band = _scalar(band, "band", "m", positive=True)
-    d = np.abs(y - _level(y_final, y.shape[:-1], "y_final"))
-    outside = d > band
+    e = y - _level(y_final, y.shape[:-1], "y_final")
+    outside = np.abs(e) > band
     n = t.size
     k = n - 1 - np.argmax(outside[..., ::-1], axis=-1)  # last sample outside the band
     nxt = np.minimum(k + 1, n - 1)
-    d_k = np.take_along_axis(d, k[..., None], -1)[..., 0]
-    d_n = np.take_along_axis(d, nxt[..., None], -1)[..., 0]
+    e_k = np.take_along_axis(e, k[..., None], -1)[..., 0]
+    e_n = np.take_along_axis(e, nxt[..., None], -1)[..., 0]
+    edge = np.sign(e_k) * band  # the edge of the band on the side of the last exit
     tau = t - t[0]
+    # interpolate the signed deviation: the next sample may lie across y_final, where
+    # |y - y_final| has a kink that a linear interpolation of it would miss
     with np.errstate(divide="ignore", invalid="ignore"):
-        frac = (d_k - band) / (d_k - d_n)
+        frac = (e_k - edge) / (e_k - e_n)
         time = tau[k] + frac * (tau[nxt] - tau[k])
     time = np.where(k == n - 1, np.nan, time)
     return _out(np.where(outside.any(axis=-1), time, 0.0))
