@@ -139,15 +139,23 @@ def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json"
         raise ValueError(f"controller = {controller!r}; allowed: 'PID-DNN', 'PID'")
     _say(f"  tuning {controller} ({', '.join(problem.names)}): {swarm_size} particles x {iterations} iterations, "
          f"{len(scenarios)} scenarios of {duration:g} s, seed {seed}")
-    # controllers.tuning.tune's first argument is named ``problem``, so pso.minimize's ``problem``
-    # (the description a checkpoint is checked against) cannot be passed through it: a checkpoint
-    # here is tied to its options only; keep one checkpoint file per controller.
+    # the checkpoint is tied to the problem's description (controller, scenarios, cost), not to
+    # the network's weights: the pipeline names its checkpoint after the network file's hash
     result = pso_tune(problem, swarm_size=swarm_size, iterations=iterations, seed=seed, progress=progress,
                       checkpoint=checkpoint, resume=resume)
     doc = _gains_document(result, controller, None if network is None else Path(network).name, fixed)
-    Path(output).parent.mkdir(parents=True, exist_ok=True)
-    Path(output).write_text(json.dumps(doc, indent=1) + "\n")
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    output.write_text(json.dumps(doc, indent=1) + "\n")
     _say(f"  {controller}: {result.parameters}  cost {result.cost:.3f}  ({result.seconds:.1f} s)  -> {output}")
+    try:  # the paper's Fig. 6: the swarm's best and mean cost over the iterations
+        from controllers import pso
+
+        figure = output.with_name(output.stem + "_convergence.png")
+        pso.plot_convergence(result.history(), path=figure)
+        _say(f"  convergence (Fig. 6) -> {figure}")
+    except ImportError:
+        _say("  no convergence plot: matplotlib is not installed")
     return result
 
 

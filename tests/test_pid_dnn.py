@@ -198,3 +198,24 @@ def test_pretrained_runs_on_scalar_and_vector_envs():
     assert np.allclose(vector.recording.position[0], scalar.recording.position, atol=1e-12)
     with pytest.raises(ValueError, match="no pretrained PID-DNN named 'nope'"):
         PIDDNN.pretrained("nope")
+
+
+def test_a_short_regeneration_lands_near_the_shipped_network():
+    """The shipped network's recipe (bench preset, APRBS, 100 ms, seed 0), shortened to one
+    60 s recording of a seed the shipped data did not use and 2,000 epochs, gives a network
+    close to the shipped one: outputs that correlate above 0.85 (measured 0.905) and a
+    validation RMS error within 1.3x of the shipped network's on the same held-out blocks
+    (measured 1.53 against 1.31 mm^2), both far below the target's spread (1.96 mm^2)."""
+    from controllers.pid_dnn.data import record_excitation, training_arrays
+    from controllers.pid_dnn.training import errors, train_dnn
+
+    shipped = PIDDNN.pretrained().network
+    env = PAMPositionEnv(params=PAMParams.bench(), episode_seconds=60.0)
+    data = training_arrays([record_excitation(APRBS(60.0, seed=11), env, seed=11)], 0.1)
+    short = train_dnn(data, epochs=2000, seed=0, progress=False).network
+    inputs = np.concatenate([data.train()[0], data.valid()[0]])
+    targets = np.concatenate([data.train()[1], data.valid()[1]])
+    assert np.corrcoef(short.forward(inputs).ravel(), shipped.forward(inputs).ravel())[0, 1] > 0.85
+    held_out = data.valid()
+    short_rms, shipped_rms = errors(short, *held_out)["rms_error_mm2"], errors(shipped, *held_out)["rms_error_mm2"]
+    assert short_rms < 1.3 * shipped_rms < 0.9 * np.std(targets)
