@@ -19,7 +19,7 @@ bench: setup
 # Tests run the compiled kernels with bounds checking (numba has none by default: an
 # out-of-bounds read returns garbage instead of raising), cached apart from the fast build.
 test: setup
-	NUMBA_BOUNDSCHECK=1 NUMBA_CACHE_DIR=.numba-cache-test $(BIN)/python -m pytest
+	NUMBA_BOUNDSCHECK=1 NUMBA_CACHE_DIR=$(CURDIR)/.numba-cache-test $(BIN)/python -m pytest
 
 # numba's cache only sees the file of each compiled function: after editing pam_gym/plant.py,
 # kernels cached from other files (pam_gym/simulation.py) would keep the old plant code.

@@ -497,6 +497,13 @@ class Simulation:
         if not self.noisy:
             return
         if members is None:
+            cursor = self._noise_cursor
+            c = cursor.item(0)
+            if c < _NOISE_BLOCK and (cursor == c).all():
+                # members that reset together draw together: one slice instead of fancy indexing
+                np.multiply(self._noise_block[:, c], self.noise_std, out=self.noise)
+                cursor += 1
+                return
             members = np.arange(self.num_members)
         for i in members[self._noise_cursor[members] >= _NOISE_BLOCK]:
             self._noise_block[i] = self.noise_rngs[i].standard_normal((_NOISE_BLOCK, 2))
