@@ -179,10 +179,12 @@ def ramp_settling_times(recording, trapezoid, band: float = 1e-3) -> list[float]
     t, e = recording.t, np.abs(recording.tracking_error())
     out = []
     period = trapezoid.period
+    rise_end = trapezoid.low_dwell + trapezoid.rise_time  # the end of the rise, then of the high dwell
+    high_end = rise_end + trapezoid.high_dwell
     k = 0
     while True:
         base = k * period
-        ends = [(base + trapezoid._t2, base + trapezoid._t3), (base + period, base + period + trapezoid.low_dwell)]
+        ends = [(base + rise_end, base + high_end), (base + period, base + period + trapezoid.low_dwell)]
         done = False
         for t_end, t_next in ends:
             if t_next > t[-1] + 1e-9:

@@ -279,6 +279,16 @@ def test_no_module_imports_another_modules_private_names():
                     f"{path} imports the private module {module}"
 
 
+def test_no_module_reads_private_attributes_of_other_objects():
+    """``obj._name`` only on ``self`` or ``cls``: another class's internals are not an interface."""
+    for package in ("pam_gym", "controllers", "pam_gym_cli"):
+        for path in (ROOT / package).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if (isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__")
+                        and not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"))):
+                    raise AssertionError(f"{path}:{node.lineno} reads {ast.unparse(node)}")
+
+
 def test_the_harness_reads_no_simulator_internals():
     text = (ROOT / "pam_gym" / "evaluation" / "harness.py").read_text()
     evaluate_source = text[text.index("def evaluate("):text.index("def _json_seed")]

@@ -282,7 +282,7 @@ class PIDDNN(Policy):
         if self.adaptive:
             ff, h, z = self._adaptive_forward(x)
         else:
-            ff = self.network._forward_batch(x)
+            ff = self.network.forward_batch(x)
         if self._gain is not None:
             ff = ff * self._gain
         elif self.dnn_gain[0] != 1.0:

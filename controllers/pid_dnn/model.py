@@ -170,11 +170,11 @@ class DNN:
         if x.shape[-1] != self.num_inputs or x.ndim not in (1, 2):
             raise ValueError(f"inputs have shape {x.shape}, expected ({self.num_inputs},) or "
                              f"(N, {self.num_inputs}): {list(self.input_names)}")
-        out = self._forward_batch(x)
+        out = self.forward_batch(x)
         return float(out) if x.ndim == 1 else out
 
-    def _forward_batch(self, x: np.ndarray) -> np.ndarray:
-        """:meth:`forward` without the checks: x float64 (N, 5) -> (N,)."""
+    def forward_batch(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`forward` without the checks, for the control loop: x float64 (N, 5) -> (N,) [mm^2]."""
         a = x @ self._W1sT
         a += self._c1
         a *= 0.5
