@@ -114,9 +114,9 @@ class Policy(ABC):
         if obs.shape[1] != self.layout.size:
             raise ValueError(f"observation has {obs.shape[1]} entries, the layout {list(self.layout.names)} has "
                              f"{self.layout.size}")
-        finite = np.isfinite(obs)
-        if not finite.all():
-            i, j = np.argwhere(~finite)[0]
+        # one reduction on the hot path: a sum of finite observations is finite (unless it overflows)
+        if not math.isfinite(obs.sum()) and not np.isfinite(obs).all():
+            i, j = np.argwhere(~np.isfinite(obs))[0]
             raise ValueError(f"observation[{i}] {self.layout.names[j]!r} = {float(obs[i, j])!r} is not finite: "
                              f"{type(self).__name__} refuses it rather than carry it in its memory")
         n = obs.shape[0]
@@ -128,7 +128,7 @@ class Policy(ABC):
             if starts.any():
                 self._reset_members(np.broadcast_to(starts, (n,)).copy())
         action = self._act(obs)
-        if not np.all(np.isfinite(action)):
+        if not math.isfinite(action.sum()) and not np.isfinite(action).all():
             i = int(np.argmin(np.isfinite(action)))
             raise ValueError(f"{type(self).__name__} computed a non-finite action for member {i} from the observation "
                              f"{obs[i].tolist()}")

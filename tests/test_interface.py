@@ -306,3 +306,11 @@ def test_stroke_and_valve_limit_follow_the_plant():
     scalar = PAMPositionEnv(params=PAMParams(max_valve_area=5e-6))
     assert scalar.valve_limit == pytest.approx(5.0) and math.isclose(scalar.stroke, 0.1)
     assert observation_space(PAMParams()).shape == (8,) and action_space(5e-6).high[0] == np.float32(5.0)
+
+
+def test_huge_finite_observations_are_not_mistaken_for_non_finite():
+    """The finite check sums the batch; a sum that overflows must not be read as a NaN."""
+    pid = PID(1.0, dt=1e-3)
+    obs = np.zeros((2, 8))
+    obs[:, OBSERVATION.index("reference")] = 1e308  # the sum overflows to inf, every value is finite
+    assert np.all(np.isfinite(pid.predict(obs)[0]))
