@@ -7,7 +7,7 @@ import numpy as np
 
 from controllers.base import Policy, gains_array
 
-__all__ = ["PID", "TABLE2_GAINS", "HAND_TUNED_GAINS"]
+__all__ = ["PID", "TABLE2_GAINS", "HAND_TUNED_GAINS", "ANTI_WINDUP_MODES", "pid_step"]
 
 #: The paper's Table 2 gains (no units printed; read as error in mm -> opening in mm^2).
 TABLE2_GAINS = {"kp": 6.490, "ki": 5.653, "kd": 0.2146}
@@ -17,13 +17,18 @@ TABLE2_GAINS = {"kp": 6.490, "ki": 5.653, "kd": 0.2146}
 #: (error in mm -> opening in mm^2).
 HAND_TUNED_GAINS = {"kp": 2.0, "ki": 6.0, "kd": 0.1}
 
-_ANTI_WINDUP = {"none": 0, "clamping": 1, "back-calculation": 2}
+#: The anti-windup modes and their codes in :func:`pid_step`.
+ANTI_WINDUP_MODES = {"none": 0, "clamping": 1, "back-calculation": 2}
 
 
 @numba.njit(cache=True, nogil=True)
-def _pid_step(error_mm, kp, ki, kd, dt, tf, limit, mode, tracking_time, integral, derivative, last_error,
-              fresh, out):
-    """One PID sample for every member, in place (compiled: tuning runs it for whole swarms)."""
+def pid_step(error_mm, feedforward, kp, ki, kd, dt, tf, limit, mode, tracking_time, integral, derivative,
+             last_error, fresh, out, pid_out):
+    """One PID sample for every member, in place (compiled: tuning runs it for whole swarms).
+
+    ``out`` = PID output + ``feedforward`` [mm^2] (the PID-DNN's network; zeros for the
+    plain PID), with the anti-windup acting on that total; ``pid_out`` the PID part alone.
+    ``mode``: a value of :data:`ANTI_WINDUP_MODES`."""
     for i in range(error_mm.shape[0]):
         # each gain is one value for all members or one per member
         p_gain = kp[i if kp.shape[0] > 1 else 0]
@@ -33,7 +38,8 @@ def _pid_step(error_mm, kp, ki, kd, dt, tf, limit, mode, tracking_time, integral
         previous = e if fresh[i] else last_error[i]
         fresh[i] = False
         derivative[i] = (tf * derivative[i] + d_gain * (e - previous)) / (tf + dt)
-        u = p_gain * e + integral[i] + derivative[i]
+        u_pid = p_gain * e + integral[i] + derivative[i]
+        u = u_pid + feedforward[i]
         u_sat = min(max(u, -limit), limit)
         step = i_gain * dt * e
         if mode == 1:
@@ -43,6 +49,7 @@ def _pid_step(error_mm, kp, ki, kd, dt, tf, limit, mode, tracking_time, integral
             step += dt / tracking_time * (u_sat - u)
         integral[i] += step
         last_error[i] = e
+        pid_out[i] = u_pid
         out[i] = u
 
 
@@ -114,6 +121,8 @@ class PID(Policy):
         self.derivative = np.zeros(n)  # mm^2
         self.last_error = np.zeros(n)  # mm
         self.fresh = np.ones(n, dtype=bool)
+        self._no_feedforward = np.zeros(n)
+        self._pid_part = np.empty(n)  # equal to the output: there is no feedforward
 
     def _reset_members(self, mask: np.ndarray) -> None:
         self.integral[mask] = 0.0
@@ -124,7 +133,7 @@ class PID(Policy):
         e = self._si(obs, "error") * 1e3  # mm
         out = np.empty(e.shape[0])
         tt = self.tracking_time if self.tracking_time is not None else 10.0 * self.dt
-        _pid_step(e, self.kp, self.ki, self.kd, self.dt, self.derivative_filter, self.output_limit,
-                  _ANTI_WINDUP[self.anti_windup], tt, self.integral, self.derivative, self.last_error,
-                  self.fresh, out)
+        pid_step(e, self._no_feedforward, self.kp, self.ki, self.kd, self.dt, self.derivative_filter,
+                 self.output_limit, ANTI_WINDUP_MODES[self.anti_windup], tt, self.integral, self.derivative,
+                 self.last_error, self.fresh, out, self._pid_part)
         return out

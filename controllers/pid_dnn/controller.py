@@ -52,40 +52,13 @@ import numba
 import numpy as np
 
 from controllers.base import Policy, gains_array
+from controllers.pid import ANTI_WINDUP_MODES, pid_step
 from controllers.pid_dnn.data import interval_steps
 from controllers.pid_dnn.model import DNN
 
 __all__ = ["PIDDNN", "PRETRAINED_DIR"]
 
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
-_ANTI_WINDUP = {"none": 0, "clamping": 1, "back-calculation": 2}
-
-
-@numba.njit(cache=True, nogil=True)
-def _pid_ff_step(error_mm, ff, kp, ki, kd, dt, tf, limit, mode, tracking_time, integral, derivative, last_error,
-                 fresh, out, pid_out):
-    """controllers.PID's law plus a feedforward ff (mm^2) inside the saturation, in place."""
-    for i in range(error_mm.shape[0]):
-        p_gain = kp[i if kp.shape[0] > 1 else 0]
-        i_gain = ki[i if ki.shape[0] > 1 else 0]
-        d_gain = kd[i if kd.shape[0] > 1 else 0]
-        e = error_mm[i]
-        previous = e if fresh[i] else last_error[i]
-        fresh[i] = False
-        derivative[i] = (tf * derivative[i] + d_gain * (e - previous)) / (tf + dt)
-        u_pid = p_gain * e + integral[i] + derivative[i]
-        u = u_pid + ff[i]
-        u_sat = min(max(u, -limit), limit)
-        step = i_gain * dt * e
-        if mode == 1:
-            if u != u_sat and (e > 0.0) == (u > 0.0) and e != 0.0:
-                step = 0.0
-        elif mode == 2:
-            step += dt / tracking_time * (u_sat - u)
-        integral[i] += step
-        last_error[i] = e
-        pid_out[i] = u_pid
-        out[i] = u
 
 
 @numba.njit(cache=True, nogil=True)
@@ -168,8 +141,8 @@ class PIDDNN(Policy):
         self.size = sizes.pop() if sizes else 1
         if not (derivative_filter >= 0 and np.isfinite(derivative_filter)):
             raise ValueError(f"derivative_filter = {derivative_filter!r} s must be >= 0")
-        if anti_windup not in _ANTI_WINDUP:
-            raise ValueError(f"anti_windup = {anti_windup!r}; allowed: {list(_ANTI_WINDUP)}")
+        if anti_windup not in ANTI_WINDUP_MODES:
+            raise ValueError(f"anti_windup = {anti_windup!r}; allowed: {list(ANTI_WINDUP_MODES)}")
         if tracking_time is not None and not (tracking_time > 0 and np.isfinite(tracking_time)):
             raise ValueError(f"tracking_time = {tracking_time!r} s must be positive")
         self.derivative_filter = float(derivative_filter)
@@ -288,9 +261,9 @@ class PIDDNN(Policy):
         elif self.dnn_gain[0] != 1.0:
             ff = ff * self.dnn_gain[0]
         tt = self.tracking_time if self.tracking_time is not None else 10.0 * self.dt
-        _pid_ff_step(e, ff, self.kp, self.ki, self.kd, self.dt, self.derivative_filter, self.output_limit,
-                     _ANTI_WINDUP[self.anti_windup], tt, self.integral, self.derivative, self.last_error, self.fresh,
-                     self._out, self._pid)
+        pid_step(e, ff, self.kp, self.ki, self.kd, self.dt, self.derivative_filter, self.output_limit,
+                 ANTI_WINDUP_MODES[self.anti_windup], tt, self.integral, self.derivative, self.last_error, self.fresh,
+                 self._out, self._pid)
         u = self._out.copy()
         if self.adaptive:
             self._adapt(h, z, self._pid)
