@@ -42,7 +42,8 @@ def installed(module: str) -> bool:
 
 
 #: The scripts the tests below run: a new script needs its quick test here.
-TESTED = {"env_throughput.py", "plant_accuracy.py", "pso_vs_libraries.py", "tuning_speed.py", "pid_dnn_speed.py"}
+TESTED = {"env_throughput.py", "plant_accuracy.py", "pso_vs_libraries.py", "tuning_speed.py", "pid_dnn_speed.py",
+          "identification_speed.py"}
 
 
 def test_every_script_is_covered():
@@ -99,3 +100,13 @@ def test_pid_dnn_speed(tmp_path):
     assert "forward, one control step" in done.stdout and "batch of 1,024" in done.stdout
     assert "offline training, 1000 epochs" in done.stdout
     assert (tmp_path / "results/pid_dnn/quick_data/aprbs_1.npz").exists()
+
+
+def test_identification_speed(tmp_path):
+    done = run_quick(tmp_path, "identification_speed.py", "--output", "ident.json")
+    report = json.loads((tmp_path / "ident.json").read_text())
+    assert report["seconds_of_data"] == 5.0 and report["fit_seconds"] > 0
+    assert set(report["fields"]) == {"discharge_coefficient", "damping", "coulomb_friction", "valve_time_constant",
+                                     "valve_deadband", "mass"}
+    assert report["held_out_nrmse"]["position"] < 0.05
+    assert "fit of 6 fields to 5 s at 1 ms" in done.stdout and "held out" in done.stdout

@@ -267,3 +267,47 @@ def test_pid_dnn_commands_reject_bad_values(argv, message, capsys):
         main(argv)
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- identify
+
+
+@pytest.fixture(scope="module")
+def excitation_files(tmp_path_factory):
+    """Two 4 s APRBS recordings of a plant with a heavier mass and less damping, saved as files."""
+    import gymnasium as gym
+
+    from controllers.pid_dnn.data import record_excitation
+    from pam_gym.signals.excitations import APRBS
+
+    folder = tmp_path_factory.mktemp("identify")
+    truth = PAMParams.bench(mass=5.6, damping=150.0)
+    env = gym.make("PAMPosition-v0", params=truth, episode_seconds=4.0)
+    paths = []
+    for seed in (1, 2):
+        path = folder / f"aprbs_{seed}.npz"
+        record_excitation(APRBS(4.0, seed=seed), env, seed=seed, path=path)
+        paths.append(str(path))
+    return paths
+
+
+def test_identify_prints_the_table_and_writes_the_parameter_file(capsys, excitation_files):
+    fitting, held_out = excitation_files
+    assert main(["identify", fitting, "--fit", "mass,damping", "--output", "fitted.json", "--validate", held_out,
+                 "--plot", "fit.png"]) == 0
+    out = capsys.readouterr().out
+    assert "fitting mass, damping to 1 recording(s)" in out and "iteration 1:" in out
+    assert re.search(r"^mass +5 +5\.\d+ .*\] +kg$", out, re.M) and "95 % interval" in out
+    assert re.search(r"held-out .*aprbs_2\.npz: position NRMSE \d+\.\d+ %", out)
+    fitted = PAMParams.load("fitted.json")
+    assert fitted.mass == pytest.approx(5.6, rel=0.01) and fitted.damping == pytest.approx(150.0, rel=0.03)
+    assert Path("fit.png").stat().st_size > 10_000 and "saved fit.png" in out
+
+
+def test_identify_errors(capsys, excitation_files, tmp_path):
+    assert "cannot fit gravity" in usage_error(capsys, ["identify", excitation_files[0], "--fit", "mass,gravity"])
+    assert "missing.npz is not a file (no such file)" in usage_error(capsys, ["identify", "missing.npz", "--fit", "mass"])
+    assert "required: --fit" in usage_error(capsys, ["identify", excitation_files[0]])
+    Path("bad.json").write_text("{}")
+    assert main(["identify", excitation_files[0], "--fit", "mass", "--initial", "bad.json", "--no-plot"]) == 2
+    assert "bad.json is not a pam-gym parameter file" in capsys.readouterr().err

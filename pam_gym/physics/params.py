@@ -9,8 +9,11 @@ band, command delay, sensor noise).
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -22,6 +25,19 @@ _INF = math.inf
 MAX_COMMAND_DELAY = 1.0  # [s]
 MAX_POSITION_NOISE = 1.0e-3  # [m], 1 % of the default stroke
 MAX_PRESSURE_NOISE = 1.0e4  # [Pa], 0.1 bar
+
+#: ``"format"`` and ``"version"`` of a parameter file written by :meth:`PAMParams.save`.
+PARAMS_FORMAT = "pam-gym plant parameters"
+PARAMS_VERSION = 1
+#: The unit of every field, as a parameter file names it.
+UNITS = {
+    "mass": "kg", "gravity": "m/s^2", "supply_pressure": "Pa abs", "atmospheric_pressure": "Pa abs", "gamma": "-",
+    "gas_constant": "J/(kg K)", "temperature": "K", "discharge_coefficient": "-", "critical_ratio": "-",
+    "rest_length": "m", "thread_length": "m", "turns": "-", "max_valve_area": "m^2", "stroke": "m",
+    "damping": "N s/m", "coulomb_friction": "N", "coulomb_velocity": "m/s", "valve_time_constant": "s",
+    "valve_deadband": "- (fraction of max_valve_area)", "command_delay": "s", "position_noise": "m",
+    "pressure_noise": "Pa", "inflow_exponent": "-", "outflow_exponent": "-", "volume_exponent": "-",
+}
 
 
 def _fmt(value: float) -> str:
@@ -183,6 +199,68 @@ class PAMParams:
         if unknown:
             raise ValueError(f"unknown PAMParams fields {unknown}; the fields are {sorted(known)}")
         return cls(**values)
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the parameters to ``path`` as readable JSON with the unit of every field; returns the Path.
+
+        Layout::
+
+            {"format": "pam-gym plant parameters", "version": 1,
+             "fields": {"mass": {"value": 5.0, "unit": "kg"}, ...}}
+
+        Floats are written by ``repr`` (Python's shortest round-tripping form), so
+        :meth:`load` gives back an equal object exactly. Missing parent folders are created.
+        """
+        path = Path(path)
+        fields = {name: {"value": value, "unit": UNITS[name]} for name, value in self.to_dict().items()}
+        text = json.dumps({"format": PARAMS_FORMAT, "version": PARAMS_VERSION, "fields": fields}, indent=2)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text + "\n", encoding="utf-8")
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> "PAMParams":
+        """Read a file written by :meth:`save`. Fields it does not list take their defaults.
+
+        Raises:
+            FileNotFoundError: no file at ``path``.
+            ValueError: the file is not JSON, not a parameter file, of another version, lists an
+                unknown field, gives a field in another unit or a value out of range; the message
+                names the file.
+        """
+        path = Path(path)
+        text = path.read_text(encoding="utf-8")
+        try:
+            data = json.loads(text)
+        except ValueError as exc:
+            raise ValueError(f"{path} is not a pam-gym parameter file: not JSON ({exc})") from None
+        if not isinstance(data, dict) or data.get("format") != PARAMS_FORMAT:
+            found = data.get("format") if isinstance(data, dict) else type(data).__name__
+            raise ValueError(f"{path} is not a pam-gym parameter file: format {found!r}, "
+                             f"expected {PARAMS_FORMAT!r}")
+        version = data.get("version")
+        if type(version) is not int or version != PARAMS_VERSION:
+            raise ValueError(f"{path} has parameter file version {version!r}; this pam-gym reads version "
+                             f"{PARAMS_VERSION}")
+        fields = data.get("fields")
+        if not isinstance(fields, dict):
+            raise ValueError(f"{path}: 'fields' must be an object of {{field: {{\"value\": ..., \"unit\": ...}}}}, "
+                             f"got {fields!r}")
+        unknown = sorted(set(fields) - set(UNITS))
+        if unknown:
+            raise ValueError(f"{path} lists unknown fields {unknown}; the fields are {sorted(UNITS)}")
+        values = {}
+        for name, entry in fields.items():
+            if not isinstance(entry, dict) or set(entry) != {"value", "unit"}:
+                raise ValueError(f"{path}: field {name!r} must be {{\"value\": ..., \"unit\": {UNITS[name]!r}}}, "
+                                 f"got {entry!r}")
+            if entry["unit"] != UNITS[name]:
+                raise ValueError(f"{path}: field {name!r} is in {entry['unit']!r}, expected {UNITS[name]!r}")
+            values[name] = entry["value"]
+        try:
+            return cls(**values)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{path}: {exc}") from None
 
     def replace(self, **changes: float) -> "PAMParams":
         """A copy with some fields changed (validated again)."""
