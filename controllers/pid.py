@@ -7,7 +7,8 @@ import numpy as np
 
 from controllers.base import Policy, gains_array
 
-__all__ = ["PID", "TABLE2_GAINS", "HAND_TUNED_GAINS", "ANTI_WINDUP_MODES", "pid_step"]
+__all__ = ["PID", "TABLE2_GAINS", "HAND_TUNED_GAINS", "ANTI_WINDUP_MODES", "pid_step", "check_pid_options",
+           "show_gains"]
 
 #: The paper's Table 2 gains (no units printed; read as error in mm -> opening in mm^2).
 TABLE2_GAINS = {"kp": 6.490, "ki": 5.653, "kd": 0.2146}
@@ -53,6 +54,23 @@ def pid_step(error_mm, feedforward, kp, ki, kd, dt, tf, limit, mode, tracking_ti
         out[i] = u
 
 
+def check_pid_options(derivative_filter: float, anti_windup: str,
+                      tracking_time: float | None) -> tuple[float, str, float | None]:
+    """The PID law's options checked (filter tf [s] >= 0, an anti-windup mode, Tt [s] > 0 or None)."""
+    if not (derivative_filter >= 0 and np.isfinite(derivative_filter)):
+        raise ValueError(f"derivative_filter = {derivative_filter!r} s must be >= 0")
+    if anti_windup not in ANTI_WINDUP_MODES:
+        raise ValueError(f"anti_windup = {anti_windup!r}; allowed: 'clamping', 'back-calculation', 'none'")
+    if tracking_time is not None and not (tracking_time > 0 and np.isfinite(tracking_time)):
+        raise ValueError(f"tracking_time = {tracking_time!r} s must be positive")
+    return float(derivative_filter), anti_windup, tracking_time
+
+
+def show_gains(gains: np.ndarray) -> float | str:
+    """A gain array for a repr: its value, or how many per-member values it holds."""
+    return float(gains[0]) if gains.size == 1 else f"<{gains.size} values>"
+
+
 class PID(Policy):
     """PID on the error e = r - x_measured, in the paper's units: e in mm, output in mm^2.
 
@@ -92,15 +110,8 @@ class PID(Policy):
             raise ValueError(f"kp, ki, kd have {self.kp.size}, {self.ki.size}, {self.kd.size} values: "
                              "give one value or the same number per batch member")
         self.size = sizes.pop() if sizes else 1
-        if not (derivative_filter >= 0 and np.isfinite(derivative_filter)):
-            raise ValueError(f"derivative_filter = {derivative_filter!r} s must be >= 0")
-        if anti_windup not in ("clamping", "back-calculation", "none"):
-            raise ValueError(f"anti_windup = {anti_windup!r}; allowed: 'clamping', 'back-calculation', 'none'")
-        if tracking_time is not None and not (tracking_time > 0 and np.isfinite(tracking_time)):
-            raise ValueError(f"tracking_time = {tracking_time!r} s must be positive")
-        self.derivative_filter = float(derivative_filter)
-        self.anti_windup = anti_windup
-        self.tracking_time = tracking_time
+        self.derivative_filter, self.anti_windup, self.tracking_time = check_pid_options(
+            derivative_filter, anti_windup, tracking_time)
 
     @classmethod
     def paper_table2(cls, **kwargs) -> "PID":
@@ -108,8 +119,7 @@ class PID(Policy):
         return cls(**TABLE2_GAINS, **kwargs)
 
     def __repr__(self) -> str:
-        def show(g):
-            return float(g[0]) if g.size == 1 else f"<{g.size} values>"
+        show = show_gains
         return (f"PID(kp={show(self.kp)}, ki={show(self.ki)}, kd={show(self.kd)}, "
                 f"derivative_filter={self.derivative_filter}, anti_windup={self.anti_windup!r})")
 

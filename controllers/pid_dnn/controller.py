@@ -52,7 +52,7 @@ import numba
 import numpy as np
 
 from controllers.base import Policy, gains_array
-from controllers.pid import ANTI_WINDUP_MODES, pid_step
+from controllers.pid import ANTI_WINDUP_MODES, check_pid_options, pid_step, show_gains
 from controllers.pid_dnn.data import interval_steps
 from controllers.pid_dnn.model import DNN
 
@@ -139,15 +139,8 @@ class PIDDNN(Policy):
                              f"{self.eta.size}, {self.dnn_gain.size} values: give one value or the same number "
                              "per batch member")
         self.size = sizes.pop() if sizes else 1
-        if not (derivative_filter >= 0 and np.isfinite(derivative_filter)):
-            raise ValueError(f"derivative_filter = {derivative_filter!r} s must be >= 0")
-        if anti_windup not in ANTI_WINDUP_MODES:
-            raise ValueError(f"anti_windup = {anti_windup!r}; allowed: {list(ANTI_WINDUP_MODES)}")
-        if tracking_time is not None and not (tracking_time > 0 and np.isfinite(tracking_time)):
-            raise ValueError(f"tracking_time = {tracking_time!r} s must be positive")
-        self.derivative_filter = float(derivative_filter)
-        self.anti_windup = anti_windup
-        self.tracking_time = tracking_time
+        self.derivative_filter, self.anti_windup, self.tracking_time = check_pid_options(
+            derivative_filter, anti_windup, tracking_time)
         self.reference_lookahead = bool(reference_lookahead)
         if u_history not in ("command", "network"):
             raise ValueError(f"u_history = {u_history!r}; allowed: 'command' (the saturated total sent, as in "
@@ -194,8 +187,7 @@ class PIDDNN(Policy):
         return self
 
     def __repr__(self) -> str:
-        def show(g):
-            return float(g[0]) if g.size == 1 else f"<{g.size} values>"
+        show = show_gains
         return (f"PIDDNN({self.network!r}, kp={show(self.kp)}, ki={show(self.ki)}, kd={show(self.kd)}, "
                 f"eta={show(self.eta)}, dnn_gain={show(self.dnn_gain)})")
 
