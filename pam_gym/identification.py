@@ -68,6 +68,17 @@ the result lists the messages in ``warnings`` and gives an infinite standard err
 to a direction the data do not determine. Example: with the pressure channel
 dropped, the mass and the muscle's effective area (``turns``) trade off.
 
+Command delay
+-------------
+The delay is a whole number of control periods (the simulation's delay line), so it
+is not a least-squares variable: with ``command_delay`` in ``fit``, the continuous
+fields are fitted at fixed delays, starting at ``initial.command_delay`` and stepping
+one period at a time towards a lower cost until the profile turns up (a descent on
+the profile, within ``delay_periods``). The delay with the lowest cost is the
+estimate; its 95 % interval is the set of delays whose profile likelihood ratio
+``(sum r_k^2 - sum r_best^2) / s^2`` stays below chi-squared(1) at 95 % (3.84), the
+search extended until it does not. Each visited delay costs one full fit.
+
 Fit quality: NRMSE, the root-mean-square error divided by the range (max - min) of
 the measured signal, per channel and recording, on the fitting data (segmented, as
 fitted) and, through :meth:`IdentificationResult.nrmse`, on held-out recordings
@@ -76,6 +87,7 @@ fitted) and, through :meth:`IdentificationResult.nrmse`, on held-out recordings
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
@@ -98,6 +110,10 @@ DEFAULT_POSITION_NOISE = 1.0e-5
 DEFAULT_PRESSURE_NOISE = 500.0
 #: 97.5 % quantile of the standard normal: the 95 % interval is value +- Z95 standard errors.
 Z95 = 1.959963984540054
+#: 95 % quantile of chi-squared with one degree of freedom (Z95 squared): the command delay's profile threshold.
+CHI2_1_95 = Z95 ** 2
+#: Default upper end [control periods] of the command-delay search.
+MAX_FITTED_DELAY_PERIODS = 20
 
 #: Fields that can be fitted -> (lower, upper) bounds [SI], from ``PAMParams``' validation ranges.
 #: Open ends of those ranges are closed a little inside (``_OPEN``), and the dead band stops at 0.95.
@@ -446,8 +462,12 @@ class IdentificationResult:
         start_pressure_offsets: per segment (recordings in order), the fitted correction [Pa] of
             the start pressure read from the noisy sensor (zeros with ``fit_start_pressure=False``).
         sigma: per recording, the (position [m], pressure [Pa]) noise used as weights.
-        cost, nfev, njev, status, message: from ``scipy.optimize.least_squares``.
+        cost, nfev, njev, status, message: from ``scipy.optimize.least_squares`` (of the chosen
+            delay's fit; nfev and njev summed over the delays tried).
         seconds: wall time of the fit [s].
+        delay_profile: when ``command_delay`` is fitted, the least-squares cost at each delay [s]
+            the search fitted (empty otherwise). Its standard error is NaN and its correlations
+            NaN: it is a profile over whole control periods, not a Jacobian estimate.
     """
 
     params: PAMParams
@@ -474,7 +494,8 @@ class IdentificationResult:
     status: int
     message: str
     seconds: float
-    units: dict[str, str] = field(default_factory=lambda: {k: UNITS[k] for k in FIT_BOUNDS})
+    units: dict[str, str] = field(default_factory=lambda: {k: UNITS[k] for k in (*FIT_BOUNDS, "command_delay")})
+    delay_profile: dict[float, float] = field(default_factory=dict)
 
     def predict(self, recording: Recording, *, segment_seconds: float | None = None) -> Prediction:
         """The fitted plant replaying ``recording`` (member 0 of a vector recording): one free run by default."""
@@ -494,13 +515,19 @@ class IdentificationResult:
         rows = [f"{'field':<22} {'initial':>12} {'fitted':>12} {'std error':>11} {'95 % interval':>27}  unit"]
         for name in self.fit:
             lo, hi = self.intervals[name]
+            se = self.standard_errors[name]
+            se_text = "profile" if math.isnan(se) else f"{se:.3g}"  # the command delay's
             rows.append(f"{name:<22} {getattr(self.initial, name):>12.6g} {self.values[name]:>12.6g} "
-                        f"{self.standard_errors[name]:>11.3g} [{lo:>12.6g}, {hi:>12.6g}]  {UNITS[name]}")
-        if len(self.fit) > 1:
-            pairs = [(abs(self.correlation[i, j]), self.fit[i], self.fit[j])
-                     for i in range(len(self.fit)) for j in range(i + 1, len(self.fit))]
+                        f"{se_text:>11} [{lo:>12.6g}, {hi:>12.6g}]  {UNITS[name]}")
+        pairs = [(abs(self.correlation[i, j]), self.fit[i], self.fit[j])
+                 for i in range(len(self.fit)) for j in range(i + 1, len(self.fit))
+                 if np.isfinite(self.correlation[i, j])]
+        if pairs:
             rho, a, b = max(pairs)
             rows.append(f"largest correlation: {a} / {b} {self.correlation[self.fit.index(a), self.fit.index(b)]:+.3f}")
+        if self.delay_profile:
+            profile = ", ".join(f"{1e3 * d:g} ms: {c:.6g}" for d, c in self.delay_profile.items())
+            rows.append(f"command delay profile (least-squares cost): {profile}")
         for i, q in enumerate(self.fit_nrmse):
             rows.append(f"fit NRMSE, recording {i}: position {100 * q['position']:.3f} %, "
                         f"pressure {100 * q['pressure']:.3f} %")
@@ -538,6 +565,21 @@ class IdentificationResult:
 # ---------------------------------------------------------------------------- checks
 
 
+def _check_delay_periods(delay_periods) -> tuple[int, int]:
+    try:
+        lowest, highest = delay_periods
+    except (TypeError, ValueError):
+        raise ValueError(f"delay_periods = {delay_periods!r} must be a pair (lowest, highest) of whole control "
+                         "periods") from None
+    for value in (lowest, highest):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise ValueError(f"delay_periods = {delay_periods!r}: {value!r} is outside the allowed range [0, inf) "
+                             "(whole control periods)")
+    if lowest > highest:
+        raise ValueError(f"delay_periods = {delay_periods!r}: the lowest exceeds the highest")
+    return int(lowest), int(highest)
+
+
 def _check_segment(segment_seconds):
     if segment_seconds is None:
         return None
@@ -570,7 +612,8 @@ def _check_fit(fit, initial: PAMParams) -> tuple[str, ...]:
         raise ValueError(f"fit names no field; fittable fields: {sorted(FIT_BOUNDS)}")
     for name in fit:
         if name not in FIT_BOUNDS:
-            raise ValueError(f"cannot fit {name!r}; fittable fields: {sorted(FIT_BOUNDS)}")
+            raise ValueError(f"cannot fit {name!r}; fittable fields: {sorted(FIT_BOUNDS)}, and command_delay "
+                             "beside them")
     if len(set(fit)) != len(fit):
         raise ValueError(f"fit = {list(fit)} names a field twice")
     for name in fit:
@@ -608,15 +651,19 @@ def identify(recordings: Recording | Sequence[Recording], fit: Sequence[str] | s
              weights: Mapping[str, float] | None = None, start_window: float = 0.01, fd_step: float = 1e-4,
              max_iterations: int = 30, tolerance: float = 1e-8, correlation_limit: float = 0.99,
              rank_tolerance: float = 1e-6, unidentifiable: str = "warn", fit_start_pressure: bool = True,
+             delay_periods: tuple[int, int] = (0, MAX_FITTED_DELAY_PERIODS),
              progress: Callable[[str], None] | None = None) -> IdentificationResult:
     """Fit the fields ``fit`` of the plant to ``recordings`` by output-error least squares (module docstring).
 
     Args:
         recordings: one ``Recording`` or several (vector recordings count member by member).
-        fit: field names (a list, or one comma-separated string), each in :data:`FIT_BOUNDS`.
+        fit: field names (a list, or one comma-separated string), each in :data:`FIT_BOUNDS`, or
+            ``command_delay`` beside at least one of them (a profile over whole control periods:
+            see "Command delay" in the module docstring).
         initial: the start of the fit and the value of every other field; its ``command_delay``
-            shifts the replayed commands. Default: ``PAMParams.bench(control_period=dt)`` of the
-            first recording (the bench preset: lag, dead band, friction, one period of delay).
+            shifts the replayed commands (and starts the delay search when it is fitted). Default:
+            ``PAMParams.bench(control_period=dt)`` of the first recording (the bench preset: lag,
+            dead band, friction, one period of delay).
         segment_seconds: length [s] of the segments each recording is cut into; None (the
             default): one free run per recording (see the module docstring for why).
         warmup_seconds: each segment's replay starts from the measured state this long [s] before
@@ -639,6 +686,8 @@ def identify(recordings: Recording | Sequence[Recording], fit: Sequence[str] | s
             +-START_PRESSURE_RANGE of the measured one). The muscle integrates its air flow, so the
             sensor's noise on the start pressure (0.5 kPa on the bench) would stay in the air mass
             and bias the fit; its uncertainty is profiled out of the fields' intervals.
+        delay_periods: (lowest, highest) command delay the search may reach, in whole control
+            periods (used when ``fit`` names ``command_delay``).
         progress: called with a line of text after every Jacobian evaluation.
 
     Returns:
@@ -650,12 +699,85 @@ def identify(recordings: Recording | Sequence[Recording], fit: Sequence[str] | s
     recordings = list(recordings)
     if not recordings:
         raise ValueError("identify needs at least one recording")
+    first = recordings[0]
+    # the median step, to 12 digits (t = k dt carries rounding: 0.0009999999999998899 for 1 ms)
+    dt = float(f"{first.dt:.12g}") if isinstance(first, Recording) else 1e-3
     if initial is None:
-        first = recordings[0]
-        # the median step, to 12 digits (t = k dt carries rounding: 0.0009999999999998899 for 1 ms)
-        initial = PAMParams.bench(control_period=float(f"{first.dt:.12g}") if isinstance(first, Recording) else 1e-3)
+        initial = PAMParams.bench(control_period=dt)
     if not isinstance(initial, PAMParams):
         raise TypeError(f"initial must be a pam_gym.PAMParams or None, got {type(initial).__name__}")
+    options = dict(segment_seconds=segment_seconds, warmup_seconds=warmup_seconds, weights=weights,
+                   start_window=start_window, fd_step=fd_step, max_iterations=max_iterations, tolerance=tolerance,
+                   correlation_limit=correlation_limit, rank_tolerance=rank_tolerance, unidentifiable=unidentifiable,
+                   fit_start_pressure=fit_start_pressure, progress=progress)
+    names = [f.strip() for f in fit.split(",") if f.strip()] if isinstance(fit, str) else list(fit)
+    if "command_delay" not in names:
+        return _identify_fields(recordings, names, initial, **options)
+    continuous = [name for name in names if name != "command_delay"]
+    if not continuous:
+        raise ValueError("command_delay is fitted as a profile beside the other fields: name at least one of "
+                         f"{sorted(FIT_BOUNDS)} too")
+    lowest, highest = _check_delay_periods(delay_periods)
+    _check_fit(continuous, initial)  # errors about the other fields before any replay
+    result = _profile_delay(recordings, continuous, initial, dt, lowest, highest, options)
+    return dataclasses.replace(result, seconds=time.perf_counter() - started)
+
+
+def _profile_delay(recordings, continuous, initial: PAMParams, dt: float, lowest: int, highest: int,
+                   options: dict) -> IdentificationResult:
+    """The continuous fit at each whole-period delay the search visits; the best one with the delay's interval."""
+    fits: dict[int, IdentificationResult] = {}
+
+    def fit_at(k: int) -> IdentificationResult:
+        if k not in fits:
+            if options["progress"] is not None:
+                options["progress"](f"command delay {k} control periods ({1e3 * k * dt:g} ms)")
+            with warnings.catch_warnings():
+                # each delay's fit warns on its own; only the chosen one's warnings are kept and re-issued
+                warnings.simplefilter("ignore", IdentifiabilityWarning)
+                fits[k] = _identify_fields(recordings, continuous, initial.replace(command_delay=k * dt),
+                                           **{**options, "unidentifiable": "warn"})
+        return fits[k]
+
+    # descend from the initial delay to the neighbouring minimum of the profile
+    best = min(max(round(initial.command_delay / dt), lowest), highest)
+    while True:
+        neighbours = [k for k in (best - 1, best + 1) if lowest <= k <= highest]
+        better = min(neighbours, key=lambda k: fit_at(k).cost, default=best)
+        if fit_at(better).cost >= fit_at(best).cost:
+            break
+        best = better
+    chosen = fit_at(best)
+    s2 = chosen.residual_std ** 2
+    # profile likelihood: a delay is inside the 95 % interval while 2 (cost_k - cost_best) / s^2 < chi2(1, 0.95)
+    inside = [best]
+    for step in (-1, 1):
+        k = best + step
+        while lowest <= k <= highest and 2.0 * (fit_at(k).cost - chosen.cost) / s2 < CHI2_1_95:
+            inside.append(k)
+            k += step
+    for text in chosen.warnings:
+        if options["unidentifiable"] == "raise":
+            raise IdentifiabilityError(text)
+        warnings.warn(text, IdentifiabilityWarning, stacklevel=3)
+    p = len(chosen.fit)
+    correlation = np.full((p + 1, p + 1), np.nan)
+    correlation[:p, :p] = chosen.correlation
+    correlation[p, p] = 1.0
+    delay = best * dt
+    return dataclasses.replace(
+        chosen, initial=initial, fit=chosen.fit + ("command_delay",), values={**chosen.values, "command_delay": delay},
+        standard_errors={**chosen.standard_errors, "command_delay": math.nan},
+        intervals={**chosen.intervals, "command_delay": (min(inside) * dt, max(inside) * dt)},
+        correlation=correlation, delay_profile={k * dt: fits[k].cost for k in sorted(fits)},
+        nfev=sum(f.nfev for f in fits.values()), njev=sum(f.njev for f in fits.values()))
+
+
+def _identify_fields(recordings: list[Recording], fit, initial: PAMParams, *, segment_seconds, warmup_seconds, weights,
+                     start_window, fd_step, max_iterations, tolerance, correlation_limit, rank_tolerance,
+                     unidentifiable, fit_start_pressure, progress) -> IdentificationResult:
+    """:func:`identify` of continuous fields at the fixed ``initial.command_delay``."""
+    started = time.perf_counter()
     fit = _check_fit(fit, initial)
     weights = _check_weights(weights)
     segment_seconds = _check_segment(segment_seconds)

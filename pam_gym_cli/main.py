@@ -265,10 +265,12 @@ def _fit_fields(text: str) -> tuple[str, ...]:
 
     names = tuple(part.strip() for part in text.split(",") if part.strip())
     if not names:
-        raise argparse.ArgumentTypeError(f"{text!r} names no field; fittable: {','.join(sorted(FIT_BOUNDS))}")
-    unknown = [name for name in names if name not in FIT_BOUNDS]
+        raise argparse.ArgumentTypeError(f"{text!r} names no field; fittable: "
+                                         f"{','.join(sorted([*FIT_BOUNDS, 'command_delay']))}")
+    fittable = sorted([*FIT_BOUNDS, "command_delay"])
+    unknown = [name for name in names if name not in fittable]
     if unknown:
-        raise argparse.ArgumentTypeError(f"cannot fit {', '.join(unknown)}; fittable: {','.join(sorted(FIT_BOUNDS))}")
+        raise argparse.ArgumentTypeError(f"cannot fit {', '.join(unknown)}; fittable: {','.join(fittable)}")
     if len(set(names)) != len(names):
         raise argparse.ArgumentTypeError(f"{text} names a field twice")
     return names

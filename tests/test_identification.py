@@ -181,3 +181,30 @@ def test_params_file_errors_name_the_file(tmp_path):
         PAMParams.load(path)
     with pytest.raises(FileNotFoundError):
         PAMParams.load(tmp_path / "missing.json")
+
+
+def test_command_delay_is_found_by_its_profile_with_the_truth_inside_its_interval():
+    # three periods of delay where the fit starts from the bench preset's one
+    truth = PAMParams.bench(discharge_coefficient=0.33, mass=5.6, command_delay=3e-3)
+    result = identify(simulate(truth, 10.0, seed=3), ("discharge_coefficient", "mass", "command_delay"))
+    assert result.initial == PAMParams.bench()
+    assert result.values["command_delay"] == pytest.approx(3e-3)
+    assert result.params.command_delay == pytest.approx(3e-3)
+    assert result.contains(truth)["command_delay"]
+    lo, hi = result.intervals["command_delay"]
+    assert hi - lo <= 2e-3 + 1e-12  # at most one period either side
+    profile = result.delay_profile
+    assert min(profile, key=profile.get) == pytest.approx(3e-3)
+    assert sorted(profile)[0] <= 2e-3 and sorted(profile)[-1] >= 4e-3  # both neighbours were fitted
+    assert result.contains(truth) == {"discharge_coefficient": True, "mass": True, "command_delay": True}
+    assert np.isnan(result.standard_errors["command_delay"]) and "profile" in result.table()
+
+
+def test_command_delay_needs_a_continuous_field_and_a_valid_range():
+    rec = simulate(TRUE_CLEAN, 1.0, seed=1)
+    with pytest.raises(ValueError, match="at least one"):
+        identify(rec, ("command_delay",))
+    with pytest.raises(ValueError, match=r"delay_periods = \(3, 1\)"):
+        identify(rec, ("mass", "command_delay"), delay_periods=(3, 1))
+    with pytest.raises(ValueError, match=r"-1 is outside the allowed range"):
+        identify(rec, ("mass", "command_delay"), delay_periods=(-1, 4))
