@@ -10,7 +10,8 @@ Method
 * **Output error.** Each recording's applied valve commands (``action_applied``
   [mm^2], shifted by ``initial.command_delay`` in whole control periods, as the
   simulation's delay line does) are replayed through the batched plant
-  (:class:`pam_gym.physics.plant.PlantBatch`, at the recording's ``physics_dt``),
+  (:class:`pam_gym.physics.plant.PlantBatch`, at the recording's ``physics_dt``, or
+  at most 1 ms where it states none, as a bench's recordings do),
   and the simulated position and gauge pressure are compared with the measured
   ones at every sample.
 * **Free run or segments.** By default each recording is one free run from its
@@ -139,6 +140,8 @@ FIT_SCALES: dict[str, float] = {
     "critical_ratio": 0.5, "temperature": 295.0,
 }
 _CHANNELS = ("position", "pressure")
+#: Largest RK4 step [s] of a replay when the recording states no ``physics_dt`` (the simulation's default).
+MAX_REPLAY_STEP = 1e-3
 #: Unit [Pa] of the scaled start-pressure corrections, their finite-difference step and their bound.
 START_PRESSURE_SCALE = 1000.0
 START_PRESSURE_STEP = 1.0
@@ -182,12 +185,14 @@ def _environment_params(rec: Recording) -> dict | None:
 
 
 def _physics_dt(rec: Recording, dt: float) -> float:
+    """The recording's stated integration step, else the control period cut to at most
+    :data:`MAX_REPLAY_STEP` (a bench states none; replaying 5 ms periods in one RK4 step
+    biased the fitted valve lag by 3 %)."""
     env = rec.metadata.get("environment")
     value = env.get("physics_dt") if isinstance(env, dict) else None
-    if isinstance(value, (int, float)) and value > 0 and math.isfinite(value):
-        n = max(1, round(dt / value))
-        return dt / n
-    return dt
+    if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+        value = MAX_REPLAY_STEP
+    return dt / max(1, round(dt / value))
 
 
 def _tracks(recordings: Sequence[Recording], delay_s: float) -> list[_Track]:

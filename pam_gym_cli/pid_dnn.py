@@ -35,6 +35,9 @@ __all__ = ["record", "train", "tune", "compare", "interval_study", "pipeline", "
 #: The network interval picked by :func:`interval_study` (README / the issue's report).
 DEFAULT_INTERVAL = 0.1
 RESULTS = Path("results/pid_dnn")
+#: [mm^2] neutral-shift threshold of the safety while an excitation is recorded on a bench (see :func:`record`):
+#: the full opening, so that only a shift beyond any plausible model error trips.
+HARDWARE_NEUTRAL_SHIFT_THRESHOLD = 6.28
 
 
 def _say(text: str) -> None:
@@ -44,27 +47,42 @@ def _say(text: str) -> None:
 # ---------------------------------------------------------------------- 1. data
 def record(output_dir: str | Path = RESULTS / "data", *, preset: str = "bench", mass: float = 5.0,
            seeds: Sequence[int] = (1, 2, 3), duration: float = 120.0, eq21: bool = True,
-           dt: float = 1e-3) -> list[Path]:
+           dt: float | None = None, hardware: str | None = None, calibration: str | Path | None = None,
+           port: int | None = None, config: str | Path | None = None,
+           neutral_shift_threshold: float = HARDWARE_NEUTRAL_SHIFT_THRESHOLD) -> list[Path]:
     """Open-loop excitation recordings: one APRBS per seed (and eq. 21 with ``eq21``).
 
     Returns the recording files ``aprbs_<seed>.npz`` (and ``eq21.npz``) in ``output_dir``.
-    ``preset``: "bench", "default" or "paper"; ``mass`` [kg]; ``duration`` [s]; ``dt`` [s].
-    """
-    from controllers.pid_dnn.data import record_excitation
-    from pam_gym import PAMParams, PAMPositionEnv
-    from pam_gym.signals.excitations import APRBS, Eq21Excitation
+    ``preset``: "bench", "default" or "paper"; ``mass`` [kg]; ``duration`` [s]; ``dt`` [s]
+    (default 1 ms in simulation, the hardware environment's 5 ms on a bench).
 
-    presets = {"bench": lambda: PAMParams.bench(control_period=dt, mass=mass),
-               "default": lambda: PAMParams(mass=mass), "paper": lambda: PAMParams.paper().replace(mass=mass)}
-    if preset not in presets:
-        raise ValueError(f"preset = {preset!r}; allowed: {list(presets)}")
-    params = presets[preset]()
+    ``hardware``: None (the simulation, ``PAMPositionEnv``) or a backend of
+    ``PAMPositionHardware-v0`` (``"emulated"``, ``"remote"`` at ``port``, ``"nidaqmx"`` with the
+    card's ``config`` file): the same excitations drive the bench through its ``calibration``
+    file (required but on the emulated bench, which is calibrated at start), each episode's
+    recording is written to ``output_dir/episodes/`` by the environment and copied to
+    ``aprbs_<seed>.npz`` with the excitation in its metadata. On the emulated bench the preset
+    and mass are its plant; on a real one they only set the nominal model (bounds, safety).
+    ``neutral_shift_threshold`` [mm^2]: the safety's neutral-shift check compares the pressure
+    with the nominal plant, which an unidentified bench is not: on a plant 20-30 % off the
+    nominal one an open-loop excitation reads false shifts of 0.6-3.3 mm^2 (the most near the
+    lower stop, where the pressure hardly depends on the opening), above the default 0.55 mm^2.
+    While an excitation is recorded the threshold is the full opening (6.28 mm^2); the other
+    checks (pressure trip and runaway, position limits, speed, sensor wiring, watchdog) stay.
+    """
+    if hardware is not None:
+        return _record_on_bench(Path(output_dir), hardware, preset=preset, mass=mass, seeds=seeds,
+                                duration=duration, eq21=eq21, dt=5e-3 if dt is None else dt,
+                                calibration=calibration, port=port, config=config,
+                                neutral_shift_threshold=neutral_shift_threshold)
+    dt = 1e-3 if dt is None else dt
+    from controllers.pid_dnn.data import record_excitation
+    from pam_gym import PAMPositionEnv
+
+    params = _preset_params(preset, mass, dt)
     output_dir = Path(output_dir)
-    jobs = [(f"aprbs_{s}", APRBS(duration, seed=int(s)), int(s)) for s in seeds]
-    if eq21:
-        jobs.append(("eq21", Eq21Excitation(), 0))
     paths = []
-    for name, excitation, seed in jobs:
+    for name, excitation, seed in _excitation_jobs(seeds, duration, eq21):
         start = time.perf_counter()
         env = PAMPositionEnv(params=params, dt=dt, reference="constant", episode_seconds=duration)
         path = output_dir / f"{name}.npz"
@@ -72,6 +90,69 @@ def record(output_dir: str | Path = RESULTS / "data", *, preset: str = "bench", 
                           metadata={"name": name, "preset": preset, "mass_kg": mass, "seed": seed})
         _say(f"  recorded {path} ({duration:g} s, {time.perf_counter() - start:.1f} s)")
         paths.append(path)
+    return paths
+
+
+
+def _preset_params(preset: str, mass: float, dt: float):
+    from pam_gym import PAMParams
+
+    presets = {"bench": lambda: PAMParams.bench(control_period=dt, mass=mass),
+               "default": lambda: PAMParams(mass=mass), "paper": lambda: PAMParams.paper().replace(mass=mass)}
+    if preset not in presets:
+        raise ValueError(f"preset = {preset!r}; allowed: {list(presets)}")
+    return presets[preset]()
+
+
+def _excitation_jobs(seeds: Sequence[int], duration: float, eq21: bool) -> list:
+    from pam_gym.signals.excitations import APRBS, Eq21Excitation
+
+    jobs = [(f"aprbs_{s}", APRBS(duration, seed=int(s)), int(s)) for s in seeds]
+    if eq21:
+        jobs.append(("eq21", Eq21Excitation(), 0))
+    return jobs
+
+
+def _record_on_bench(output_dir: Path, hardware: str, *, preset: str, mass: float, seeds: Sequence[int],
+                     duration: float, eq21: bool, dt: float, calibration, port, config,
+                     neutral_shift_threshold: float) -> list[Path]:
+    """:func:`record` through ``PAMPositionHardware-v0`` on the backend ``hardware``."""
+    import gymnasium as gym
+
+    import pam_gym  # noqa: F401  (registers PAMPositionHardware-v0)
+    from controllers.pid_dnn.data import describe_excitation, record_excitation
+    from pam_gym.envs.pam_hardware import BACKENDS
+    from pam_gym.hardware.safety import SafetyConfig
+    from pam_gym.recording import Recording
+
+    if hardware not in BACKENDS:
+        raise ValueError(f"hardware = {hardware!r}; allowed: {list(BACKENDS)}")
+    if hardware != "emulated" and calibration is None:
+        raise ValueError(f"hardware = {hardware!r} needs a calibration file (pam-gym calibrate --backend {hardware} "
+                         "--out FILE, then --calibration FILE)")
+    params = _preset_params(preset, mass, dt)
+    options: dict[str, Any] = {"port": port} if hardware == "remote" else {}
+    if hardware == "nidaqmx":
+        options["config"] = config
+    episodes = output_dir / "episodes"
+    env = gym.make("PAMPositionHardware-v0", backend=hardware, dt=dt, params=params, calibration=calibration,
+                   episode_seconds=duration, reference="constant", recording_dir=episodes,
+                   safety=SafetyConfig(neutral_shift_threshold=neutral_shift_threshold), **options)
+    paths = []
+    try:
+        for name, excitation, seed in _excitation_jobs(seeds, duration, eq21):
+            start = time.perf_counter()
+            data = {"name": name, "preset": preset, "mass_kg": mass, "seed": seed, "hardware": hardware}
+            record_excitation(excitation, env, seed=seed, metadata=data)
+            episode = env.unwrapped.last_recording_path
+            rec = Recording.load(episode)  # the environment's own file: calibrated units, volts, timing
+            rec.metadata = {**rec.metadata, "excitation": describe_excitation(excitation), "data": data}
+            path = rec.save(output_dir / f"{name}.npz")
+            _say(f"  recorded {path} on the {hardware} bench ({duration:g} s at {dt * 1e3:g} ms, from {episode}; "
+                 f"{time.perf_counter() - start:.1f} s)")
+            paths.append(path)
+    finally:
+        env.close()
     return paths
 
 
