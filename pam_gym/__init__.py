@@ -31,3 +31,5 @@ if "PAMPosition-v0" not in registry:
         entry_point="pam_gym.envs.pam_position:PAMPositionEnv",
         vector_entry_point="pam_gym.envs.pam_position:PAMPositionVectorEnv",
     )
+if "PAMPositionHardware-v0" not in registry:  # the same task on a bench, through a DAQ backend
+    register(id="PAMPositionHardware-v0", entry_point="pam_gym.envs.pam_hardware:PAMPositionHardwareEnv")

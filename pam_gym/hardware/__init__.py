@@ -14,7 +14,11 @@ from pam_gym.hardware.backend import (Clock, DaqBackend, DaqDisconnectedError, D
 from pam_gym.hardware.emulated import FAULTS, BenchTruth, EmulatedBench
 from pam_gym.hardware.nidaq import InputChannel, NidaqBackend, NidaqConfig
 from pam_gym.hardware.remote import EmulatorServer, RemoteBackend
+from pam_gym.hardware.calibration import Calibration, calibrate  # the bench's volts <-> units, measured
+from pam_gym.hardware.realtime import Pacer  # absolute-deadline pacing with its overrun policy
+from pam_gym.hardware.safety import FAULT_NAMES, BenchFault, SafetyConfig  # the hardware env's safety layer
 
 __all__ = ["Clock", "DaqBackend", "DaqDisconnectedError", "DaqError", "DaqNotFoundError", "DaqSample",
            "DaqTimeoutError", "MonotonicClock", "VirtualClock", "FAULTS", "BenchTruth", "EmulatedBench",
-           "InputChannel", "NidaqBackend", "NidaqConfig", "EmulatorServer", "RemoteBackend"]
+           "InputChannel", "NidaqBackend", "NidaqConfig", "EmulatorServer", "RemoteBackend",
+           "Calibration", "calibrate", "Pacer", "FAULT_NAMES", "BenchFault", "SafetyConfig"]

@@ -1,0 +1,123 @@
+"""Real-time pacing of the hardware environment over loopback: missed deadlines and period error.
+
+    python benchmarks/hardware_timing.py             # 60 s at 5 ms against a `pam-gym emulator` process
+    python benchmarks/hardware_timing.py --quick     # 3 s (the test suite's smoke run)
+
+A ``pam-gym emulator`` subprocess serves the emulated bench on 127.0.0.1 (real
+clock, device watchdog at 4 periods); ``PAMPositionHardware-v0`` with
+``backend="remote"`` runs the PID on the sine against it, paced on absolute
+deadlines of the monotonic clock. The calibration is measured on the
+emulator's in-process twin (the same truth and plant, virtual clock), which
+the emulator reports when the backend connects.
+
+The overrun policy and the watchdog are relaxed for the measurement (no
+``latency_spike`` or ``watchdog`` fault), so the whole run is measured; the report
+says whether the default overrun policy (10 late ticks in a row, or one tick 4
+periods late) would have ended it.
+Target of issue 9, on an idle machine: no missed deadline, and the 99th
+percentile of the period error under 1 ms. On a shared machine expect misses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import pam_gym  # noqa: F401  (registers the environments)
+from controllers import PID
+from pam_gym.hardware.calibration import calibrate
+from pam_gym.hardware.emulated import EmulatedBench
+from pam_gym.hardware.remote import RemoteBackend
+
+DT = 5e-3
+
+
+def start_emulator() -> tuple[subprocess.Popen, int]:
+    """A ``pam-gym emulator`` on a free port; (process, port)."""
+    proc = subprocess.Popen([sys.executable, "-m", "pam_gym_cli", "emulator", "--port", "0", "--watchdog",
+                             str(4 * DT)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    match = re.search(r"listening on [\d.]+:(\d+)", line)
+    if match is None:
+        proc.kill()
+        raise RuntimeError(f"pam-gym emulator did not start: {line!r} {proc.stderr.read()}")
+    return proc, int(match.group(1))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="3 s instead of 60 s")
+    parser.add_argument("--seconds", type=float, default=None, help="run length [s] (default 60, quick 3)")
+    parser.add_argument("--output", type=Path, default=None, help="JSON file for the report")
+    args = parser.parse_args()
+    seconds = args.seconds or (3.0 if args.quick else 60.0)
+
+    proc, port = start_emulator()
+    try:
+        backend = RemoteBackend(port=port)
+        twin = EmulatedBench(backend.params, backend.truth, seed=1)
+        calibration = calibrate(twin, stroke=backend.params.stroke, params=backend.params)
+        env = gym.make("PAMPositionHardware-v0", backend=backend, calibration=calibration, dt=DT,
+                       episode_seconds=seconds, max_consecutive_late=10**9, max_lateness=1e9,
+                       watchdog_periods=10**4)
+        policy = PID(kp=2.0, ki=6.0, kd=0.1).attach(env)
+        policy.reset()
+        obs, info = env.reset(seed=0)
+        periods, lateness = [], []
+        start = time.perf_counter()
+        for _ in range(env.unwrapped.episode_steps):
+            action, _ = policy.predict(obs)
+            obs, _, terminated, truncated, info = env.step(action)
+            periods.append(info["period"])
+            lateness.append(info["lateness"])
+            if terminated or truncated:
+                break
+        wall = time.perf_counter() - start
+        fault, overruns = info["fault"], info["overruns"]
+        env.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+    periods, lateness = np.array(periods), np.array(lateness)
+    error = np.abs(periods - DT)
+    pacer = env.unwrapped.pacer
+    late = lateness > pacer.tolerance
+    longest = run = 0
+    for is_late in late:  # the longest run of consecutive late ticks
+        run = run + 1 if is_late else 0
+        longest = max(longest, run)
+    report = {
+        "seconds": seconds, "dt": DT, "steps": int(len(periods)), "wall_s": wall, "fault": fault,
+        "missed_deadlines": int(late.sum()), "overruns": int(overruns), "late_tolerance_s": pacer.tolerance,
+        "period_error_s": {"median": float(np.median(error)), "p99": float(np.percentile(error, 99)),
+                           "max": float(error.max())},
+        "lateness_s": {"median": float(np.median(lateness)), "p99": float(np.percentile(lateness, 99)),
+                       "max": float(lateness.max())},
+        "longest_late_run": longest,
+        "default_policy_would_trip": bool(lateness.max() > 4 * DT or longest > 10),
+    }
+    print(f"{len(periods)} ticks of {DT * 1e3:g} ms over loopback in {wall:.1f} s (fault: {fault})")
+    print(f"missed deadlines (late > {pacer.tolerance * 1e3:g} ms): {report['missed_deadlines']}, "
+          f"overruns counted: {overruns}")
+    e = report["period_error_s"]
+    print(f"period error: median {e['median'] * 1e6:.0f} us, p99 {e['p99'] * 1e6:.0f} us, max {e['max'] * 1e6:.0f} us "
+          f"(target p99 < 1000 us)")
+    lt = report["lateness_s"]
+    print(f"lateness:     median {lt['median'] * 1e6:.0f} us, p99 {lt['p99'] * 1e6:.0f} us, max {lt['max'] * 1e6:.0f} us")
+    print(f"the default overrun policy would {'have ended' if report['default_policy_would_trip'] else 'not have ended'}"
+          " the run")
+    if args.output is not None:
+        args.output.write_text(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,647 @@
+"""The PAM position task on a bench: ``PAMPositionHardware-v0``, through a voltage-level DAQ backend."""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import warnings
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from pam_gym.envs.spaces import INV_SCALES, OBSERVATION, action_space, observation_bounds, observation_space
+from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError, DaqSample, DaqTimeoutError,
+                                      MonotonicClock)
+from pam_gym.hardware.calibration import Calibration, calibrate
+from pam_gym.hardware.realtime import Pacer
+from pam_gym.hardware.safety import EXIT_GUARD, BenchFault, SafetyConfig, SafetyMonitor, Watchdog
+from pam_gym.physics.params import PAMParams
+from pam_gym.recording import Recording
+from pam_gym.signals.references import RandomReference, Reference
+from pam_gym.simulation import MAX_VELOCITY_FILTER, TrackingReward, as_real, resolve_reference, short_repr
+
+__all__ = ["PAMPositionHardwareEnv", "BACKENDS", "EXCITATION_FILTER"]
+
+BACKENDS = ("emulated", "remote", "nidaqmx")
+#: [s] time constant of the low-pass on the potentiometer excitation: a supply drifts slowly, and
+#: its raw noise would add to the position's through the ratiometric division.
+EXCITATION_FILTER = 0.2
+_DAQ_FAULTS = ((DaqTimeoutError, "daq_timeout"), (DaqDisconnectedError, "disconnect"))
+# Recorded channels, one row each in the episode buffer
+(_T, _REF, _X, _V, _P, _ACTION, _APPLIED, _WIPER, _EXCITATION, _PRESSURE_V, _VALVE_V, _PERIOD, _LATENESS) = range(13)
+_EXTRAS = {"wiper_v": (_WIPER, "V"), "excitation_v": (_EXCITATION, "V"), "pressure_v": (_PRESSURE_V, "V"),
+           "valve_v": (_VALVE_V, "V"), "period": (_PERIOD, "s"), "lateness": (_LATENESS, "s")}
+
+
+class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
+    """Position control of the pneumatic muscle on a bench (``PAMPositionHardware-v0``).
+
+    The same task as ``PAMPosition-v0`` (the same action and observation spaces,
+    observation names, reward and ``info`` keys, and the PAM environment
+    interface of :mod:`pam_gym.envs.interface` with ``has_true_state = False``),
+    played on a bench through a :class:`~pam_gym.hardware.backend.DaqBackend`, so
+    a policy tuned in simulation runs on the bench by changing one line::
+
+        env = gym.make("PAMPosition-v0", params=PAMParams.bench(control_period=0.005), dt=0.005)
+        env = gym.make("PAMPositionHardware-v0", backend="emulated")           # the emulated bench
+        env = gym.make("PAMPositionHardware-v0", backend="nidaqmx", config="bench.json",
+                       calibration="calibration.json")                          # the real one
+
+    ## Spaces, reward
+
+    As ``PAMPosition-v0`` (``Box(-6.28, 6.28, (1,))`` mm^2; the 8 scaled
+    measurements of ``pam_gym.envs.spaces``; ``-(e / 10 mm)^2 - 0.01 (da / 6.28)^2``).
+    The position is the calibrated potentiometer (ratiometric to its filtered
+    excitation), the pressure the calibrated 4-20 mA transmitter, the velocity a
+    backward difference of the measured position over the measured period through
+    a first-order low-pass of time constant ``velocity_filter`` (0: none, the
+    simulation's default).
+
+    ## Timing
+
+    Each ``step`` writes the command, sleeps to the next absolute deadline of the
+    backend's clock, reads the inputs and checks them (:mod:`pam_gym.hardware.realtime`).
+    ``info`` adds ``period`` and ``lateness`` [s], ``overruns`` (late or skipped ticks
+    this episode), ``fault`` (None or a name), ``valve_volts`` [V] and ``contact``
+    (estimated from the measured position: within 2 mm of a stop).
+
+    ## Safety
+
+    :mod:`pam_gym.hardware.safety`: checked every tick; a fault is latched, puts the valve
+    at the safe voltage, terminates the episode with ``info["fault"]`` naming it, and the
+    next ``step`` raises ``BenchFault`` until ``reset``. The episode's end (truncation)
+    puts the valve safe too: between episodes the mass comes down. ``close()``, any
+    exception in ``step``/``reset``, Ctrl-C, SIGTERM and interpreter exit go safe.
+
+    ## Starting state
+
+    ``reset`` goes safe (venting), waits until the mass has settled on the lower stop
+    (still for ``settle_seconds`` with the muscle vented; ``stuck_mass`` after
+    ``settle_timeout``), checks the zero against the calibration (a warning beyond
+    0.5 mm, ``stuck_mass`` beyond ``zero_tolerance``), then starts the episode. Reset
+    options: ``"reference"``; ``"state"`` and ``"mass"`` cannot be set on a bench.
+
+    ## Arguments
+
+    | keyword              | default            | meaning                                                     |
+    |----------------------|--------------------|-------------------------------------------------------------|
+    | backend              | ``"emulated"``     | ``"emulated"``, ``"remote"``, ``"nidaqmx"`` or a DaqBackend   |
+    | dt                   | 0.005              | control period [s]                                          |
+    | reference            | ``"sine"``         | as ``PAMPosition-v0``                                       |
+    | episode_seconds      | 20.0               | episode length [s]                                          |
+    | calibration          | None               | a ``Calibration`` or a path; None: measured on the emulated |
+    |                      |                    | bench at construction (required for the other backends)    |
+    | params               | ``bench(dt)``      | the nominal plant (stroke, valve limit, bounds; the         |
+    |                      |                    | emulated bench's plant; the valve check's model)            |
+    | velocity_filter      | 0.0                | velocity estimate's time constant [s], in [0, 1]            |
+    | reward               | ``TrackingReward()`` | reward weights                                            |
+    | compensate_deadband  | True               | jump the valve's dead band (the paper's Section 6)          |
+    | clock                | ``"virtual"``      | emulated only: ``"virtual"`` (fast, bit-for-bit per seed),  |
+    |                      |                    | ``"real"`` (a dry run in real time) or a clock object       |
+    | seed                 | 0                  | emulated only: the sensor noise's seed                      |
+    | truth                | None               | emulated only: a ``BenchTruth``                              |
+    | host, port           | 127.0.0.1, None    | remote only: the ``pam-gym emulator`` to reach              |
+    | config               | None               | nidaqmx only: the card's configuration file                 |
+    | recording_dir        | None               | folder for one recording per episode (None: none written)   |
+    | watchdog_periods     | 4                  | ``step`` later than this many periods: fault ``watchdog``   |
+    | late_tolerance       | 0.2 dt             | lateness [s] that counts a tick as late                     |
+    | max_consecutive_late | 10                 | late ticks in a row before fault ``latency_spike``          |
+    | max_lateness         | 4 dt               | one tick later than this [s]: ``latency_spike``             |
+    | settle_timeout       | 30.0               | [s] for the mass to settle in ``reset``                     |
+    | settle_seconds       | 0.5                | [s] it must stay still                                      |
+    | settle_speed         | 5e-4               | [m/s] below which it is still                               |
+    | zero_tolerance       | 0.002              | [m] settled position allowed from the calibrated zero       |
+    | safety               | ``SafetyConfig()`` | thresholds of the per-tick checks                           |
+
+    The default clock of the emulated bench is virtual: tests and the judged
+    comparisons with the simulation are then fast and reproducible bit for bit;
+    ``clock="real"`` rehearses a bench run (pacing, the watchdog thread) in real time.
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": []}
+    has_true_state = False
+
+    def __init__(self, backend: str | DaqBackend = "emulated", *, dt: float = 5e-3,
+                 reference: str | Reference | RandomReference = "sine", episode_seconds: float = 20.0,
+                 calibration: Calibration | str | os.PathLike | None = None, params: PAMParams | None = None,
+                 velocity_filter: float = 0.0, reward: TrackingReward | None = None,
+                 compensate_deadband: bool = True, clock: Any = "virtual", seed: int | None = 0, truth: Any = None,
+                 host: str = "127.0.0.1", port: int | None = None, config: str | os.PathLike | None = None,
+                 recording_dir: str | os.PathLike | None = None, watchdog_periods: float = 4.0,
+                 late_tolerance: float | None = None, max_consecutive_late: int = 10,
+                 max_lateness: float | None = None, settle_timeout: float = 30.0, settle_seconds: float = 0.5,
+                 settle_speed: float = 5e-4, zero_tolerance: float = 2e-3, safety: SafetyConfig | None = None,
+                 render_mode: str | None = None) -> None:
+        if render_mode is not None:
+            raise ValueError(f"render_mode = {render_mode!r}: the hardware environment does not render (None)")
+        dt = as_real("dt", dt, "s")
+        if not (math.isfinite(dt) and 1e-4 <= dt <= 1.0):
+            raise ValueError(f"dt = {dt!r} s is outside the allowed range [0.0001, 1] s")
+        episode_seconds = as_real("episode_seconds", episode_seconds, "s")
+        if not (math.isfinite(episode_seconds) and episode_seconds >= dt):
+            raise ValueError(f"episode_seconds = {episode_seconds!r} s is outside the allowed range [dt, inf) s")
+        self.velocity_filter = as_real("velocity_filter", velocity_filter, "s")
+        if not 0.0 <= self.velocity_filter <= MAX_VELOCITY_FILTER:
+            raise ValueError(f"velocity_filter = {velocity_filter!r} s is outside the allowed range "
+                             f"[0, {MAX_VELOCITY_FILTER:g}] s")
+        if params is not None and not isinstance(params, PAMParams):
+            raise TypeError(f"params = {short_repr(params)} must be a pam_gym.PAMParams or None")
+        if reward is not None and not isinstance(reward, TrackingReward):
+            raise TypeError(f"reward = {short_repr(reward)} must be a pam_gym.simulation.TrackingReward or None")
+        checked = {}
+        for name, value, low in (("watchdog_periods", watchdog_periods, 1.0), ("settle_timeout", settle_timeout, 0.0),
+                                 ("settle_seconds", settle_seconds, 0.0), ("settle_speed", settle_speed, 0.0),
+                                 ("zero_tolerance", zero_tolerance, 0.0)):
+            checked[name] = as_real(name, value, "SI units")
+            if not (math.isfinite(checked[name]) and checked[name] >= low and checked[name] > 0.0):
+                raise ValueError(f"{name} = {value!r} is outside the allowed range "
+                                 + ("(0, inf)" if low == 0.0 else f"[{low:g}, inf)"))
+        self.dt = dt
+        self.params = PAMParams.bench(control_period=dt) if params is None else params
+        self.episode_steps = max(1, round(episode_seconds / dt))
+        self.episode_seconds = self.episode_steps * dt
+        self.tracking_reward = reward or TrackingReward()
+        self.compensate_deadband = bool(compensate_deadband)
+        self.watchdog_timeout = checked["watchdog_periods"] * dt
+        self.settle_timeout, self.settle_seconds = checked["settle_timeout"], checked["settle_seconds"]
+        self.settle_speed, self.zero_tolerance = checked["settle_speed"], checked["zero_tolerance"]
+        self.safety_config = SafetyConfig() if safety is None else safety
+        if not isinstance(self.safety_config, SafetyConfig):
+            raise TypeError(f"safety = {short_repr(safety)} must be a pam_gym.hardware.safety.SafetyConfig or None")
+        self.recording_dir = None if recording_dir is None else Path(recording_dir)
+        self.default_reference = resolve_reference(reference, self.params)
+
+        self.action_space = action_space(self.params.max_valve_area)
+        self.observation_space = observation_space(self.params)
+        self.observation_layout = OBSERVATION
+        self.observation_names = OBSERVATION.names
+        self.num_members = 1
+        self.stroke = self.params.stroke
+        self.valve_limit = self.params.max_valve_area * 1e6  # [mm^2]
+        self._low, self._high = observation_bounds(self.params)
+
+        if calibration is None and backend != "emulated":
+            raise ValueError("calibration = None is only for backend='emulated'; measure the bench with "
+                             "`pam-gym calibrate` and pass calibration=PATH")
+        self._lock = threading.RLock()  # the backend is shared with the watchdog thread and signal handlers
+        self._busy = 0  # backend calls in progress (a signal handler must not interleave with one)
+        self._closed = True  # until the backend exists
+        self.backend = self._make_backend(backend, clock, seed, truth, host, port, config)
+        self._closed = False
+        EXIT_GUARD.register(self)
+        try:
+            self.backend.safe_state()
+            if calibration is None:
+                calibration = calibrate(self.backend, stroke=self.params.stroke, params=self.params)
+            elif not isinstance(calibration, Calibration):
+                calibration = Calibration.load(calibration)
+            self.calibration = calibration
+            self.backend.safe_voltage = calibration.safe_voltage
+            self.backend.safe_state()
+        except BaseException:
+            self.close()
+            raise
+        self.clock = self.backend.clock
+        self.pacer = Pacer(self.clock, dt, late_tolerance, max_consecutive_late, max_lateness)
+        self.monitor = SafetyMonitor(self.calibration, self.params, dt, self.safety_config)
+        self._watchdog = Watchdog(self.watchdog_timeout, self._watchdog_trip) \
+            if isinstance(self.clock, MonotonicClock) else None
+        self._alpha = self.velocity_filter / (self.velocity_filter + dt)
+        self._ref_out = np.zeros((1, 3))
+        self._ref_t = np.zeros(1)
+        self._buffer = np.zeros((13, self.episode_steps + 1))
+        self._samples = 0
+        self._running = False
+        self._saved = True
+        self._fault: str | None = None
+        self._fault_message = ""
+        self._fault_reported = False
+        self._episode = 0
+        self.reference: Reference | None = None
+        self.last_recording_path: Path | None = None
+        self._obs = np.zeros(8, dtype=np.float32)
+        self._info: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ construction
+    def _make_backend(self, backend, clock, seed, truth, host, port, config) -> DaqBackend:
+        if isinstance(backend, DaqBackend):
+            return backend
+        if backend == "emulated":
+            from pam_gym.hardware.emulated import EmulatedBench
+
+            return EmulatedBench(self.params, truth, clock=clock, seed=seed,
+                                 watchdog_timeout=self.watchdog_timeout)
+        if backend == "remote":
+            from pam_gym.hardware.remote import RemoteBackend
+
+            if port is None:
+                raise ValueError("backend='remote' needs port= (the port `pam-gym emulator` listens on)")
+            return RemoteBackend(host=host, port=port)
+        if backend == "nidaqmx":
+            from pam_gym.hardware.nidaq import NidaqBackend
+
+            if config is None:
+                raise ValueError("backend='nidaqmx' needs config=PATH (the card's channel configuration file)")
+            return NidaqBackend.from_config(config)
+        raise ValueError(f"backend = {short_repr(backend)} must be one of {list(BACKENDS)} or a DaqBackend")
+
+    # ------------------------------------------------------------------ the interface
+    def current_references(self) -> tuple[Reference]:
+        """The reference of the current episode, as a tuple of one (the PAM interface)."""
+        if self.reference is None:
+            raise RuntimeError("no episode yet: call reset() first")
+        return (self.reference,)
+
+    def describe(self) -> dict[str, Any]:
+        """The bench, its calibration and the options, JSON-serialisable (copied into every recording)."""
+        return {"source": "hardware", "env": "PAMPositionHardware-v0", "backend": type(self.backend).__name__,
+                "backend_repr": repr(self.backend), "params": self.params.to_dict(),
+                "calibration": self.calibration.to_json(), "dt": self.dt, "episode_seconds": self.episode_seconds,
+                "velocity_filter": self.velocity_filter, "excitation_filter": EXCITATION_FILTER,
+                "reward": repr(self.tracking_reward), "compensate_deadband": self.compensate_deadband,
+                "default_reference": repr(self.default_reference),
+                "timing": {"late_tolerance": self.pacer.tolerance, "max_lateness": self.pacer.max_lateness,
+                           "max_consecutive_late": self.pacer.max_consecutive_late,
+                           "watchdog_timeout": self.watchdog_timeout, "clock": type(self.clock).__name__},
+                "reset": {"settle_timeout": self.settle_timeout, "settle_seconds": self.settle_seconds,
+                          "settle_speed": self.settle_speed, "zero_tolerance": self.zero_tolerance},
+                "safety": {k: getattr(self.safety_config, k) for k in self.safety_config.__dataclass_fields__}}
+
+    @property
+    def fault(self) -> str | None:
+        """The latched fault's name, or None."""
+        return self._fault
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        reference = self._check_options(options)
+        super().reset(seed=seed)
+        if self._closed:
+            raise RuntimeError("the environment is closed")
+        self._end_episode("reset")
+        self._fault, self._fault_message, self._fault_reported = None, "", False
+        if isinstance(reference, RandomReference):
+            reference = reference.sample(self.np_random)
+        try:
+            sample = self._settle()
+            with self._device():
+                self.backend.kick_watchdog()
+            self.reference = reference
+            self.monitor.reset(self.backend.safe_voltage)
+            self._t_start = sample.t
+            self.pacer.start(self.clock.now(), sample.t)
+            self._samples = 0
+            self._v = 0.0
+            self._x_prev = None
+            self._last_applied = 0.0
+            self._valve_volts = self.backend.safe_voltage
+            self._saved = False
+            self._running = True
+            self._episode += 1
+            fault = self._measure(sample, 0.0, 0.0)
+            if fault is not None:
+                self._latch(fault, self.monitor.message)
+                self._fault_reported = True
+                raise BenchFault(fault, self._fault_message)
+        except BenchFault:
+            raise
+        except BaseException as exc:
+            self._fail_unexpected(exc)
+            raise
+        self._last_return = self.clock.now()
+        if self._watchdog is not None:
+            self._watchdog.arm()
+        return self._obs.copy(), dict(self._info)
+
+    def step(self, action):
+        if self._fault is not None:
+            if not self._fault_reported:  # latched between steps (watchdog thread, emergency stop, signal)
+                return self._fault_step(self._fault, self._fault_message)
+            raise BenchFault(self._fault, f"{self._fault_message}; call reset() before step()")
+        if not self._running:
+            if self.reference is None:
+                raise RuntimeError("step() called before reset(): call reset() first")
+            raise RuntimeError("the episode is over (truncated); call reset() before step()")
+        try:
+            a = self._check_action(action)
+            now = self.clock.now()
+            gap = now - self._last_return
+            if gap > self.watchdog_timeout:  # (the watchdog thread's trip latches a fault, seen above)
+                return self._fault_step("watchdog", f"step came {gap * 1e3:.1f} ms after the previous one "
+                                                    f"(watchdog {self.watchdog_timeout * 1e3:g} ms)")
+            limit = self.valve_limit
+            applied = min(max(a, -limit), limit)
+            volts = self.calibration.opening_to_volts(applied, self.compensate_deadband, self.backend.output_range)
+            k = self._samples - 1
+            buf = self._buffer
+            buf[_ACTION, k], buf[_APPLIED, k], buf[_VALVE_V, k] = a, applied, volts
+            try:
+                with self._device():
+                    if self._fault is not None:  # the watchdog thread or a signal got there first
+                        return self._fault_step(self._fault, self._fault_message)
+                    self.backend.write_valve(volts)
+                    self.backend.kick_watchdog()
+                if self._watchdog is not None:
+                    self._watchdog.kick()
+                self.monitor.valve.written(volts)
+                self._valve_volts = volts
+                deadline = self.pacer.wait()
+                with self._device():
+                    sample = self.backend.read()
+            except DaqError as exc:
+                return self._fault_step(self._daq_fault(exc), str(exc))
+            if self._fault is not None:  # the watchdog thread tripped while this step was held up
+                return self._fault_step(self._fault, self._fault_message)
+            tick = self.pacer.complete(deadline, sample.t)
+            fault = self._measure(sample, tick.period, tick.lateness, applied)
+            if fault is None and tick.spike:
+                fault = "latency_spike"
+                self.monitor.message = (f"tick {tick.lateness * 1e3:.2f} ms late after {self.pacer.consecutive_late} "
+                                        f"late ticks in a row (tolerance {self.pacer.tolerance * 1e3:.2f} ms, limits "
+                                        f"{self.pacer.max_consecutive_late} in a row or "
+                                        f"{self.pacer.max_lateness * 1e3:.2f} ms)")
+            if fault is not None:
+                return self._fault_step(fault, self.monitor.message)
+            error = self._info["reference"] - self._info["x"]
+            change = (applied - self._last_applied) / 6.28
+            self._last_applied = applied
+            w = self.tracking_reward
+            reward = -(error / w.error_scale) ** 2 - w.action_change_weight * change * change
+            truncated = self._samples - 1 >= self.episode_steps
+            if truncated:
+                self._end_episode("truncated")
+            self._last_return = self.clock.now()
+            return self._obs.copy(), float(reward), False, truncated, dict(self._info)
+        except BaseException as exc:
+            self._fail_unexpected(exc)
+            raise
+
+    def emergency_stop(self) -> None:
+        """Go to the safe state now and latch the fault ``emergency_stop`` (callable from any thread)."""
+        self._latch("emergency_stop", "env.emergency_stop() was called")
+
+    def close(self) -> None:
+        """Go safe, write the unfinished episode's recording, release the backend; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        if getattr(self, "_watchdog", None) is not None:
+            self._watchdog.stop()
+        if self._running:
+            self._end_episode("closed")
+        with self._device():
+            try:
+                self.backend.close()
+            except DaqError:
+                pass
+        EXIT_GUARD.unregister(self)
+
+    @contextmanager
+    def _device(self):
+        """Exclusive use of the backend (the watchdog thread and the exit guard use it too)."""
+        with self._lock:
+            self._busy += 1
+            try:
+                yield self.backend
+            finally:
+                self._busy -= 1
+
+    # ------------------------------------------------------------------ the tick's parts
+    def _check_options(self, options):
+        if options is None:
+            return self.default_reference
+        if not isinstance(options, dict):
+            raise TypeError(f"reset options = {short_repr(options)} must be a dict or None")
+        unknown = set(options) - {"reference", "state", "mass"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: 'reference'")
+        for name in ("state", "mass"):
+            if name in options:
+                raise ValueError(f"reset option {name!r} cannot be set on a bench: the mass starts at rest on "
+                                 "the lower stop with the muscle vented, and its mass is what hangs there")
+        return resolve_reference(options.get("reference", self.default_reference), self.params)
+
+    def _check_action(self, action) -> float:
+        limit = self.valve_limit
+        if isinstance(action, np.ndarray) and action.shape == (1,) and action.dtype.kind == "f":
+            a = float(action[0])
+        else:
+            try:
+                arr = np.asarray(action)
+            except ValueError:
+                arr = np.asarray([None], dtype=object)
+            if arr.dtype.kind not in "fiu":
+                raise TypeError(f"action must be a real number in mm^2 within [{-limit:g}, {limit:g}] mm^2, got "
+                                f"{short_repr(action)} ({type(action).__name__})")
+            if arr.size != 1:
+                raise ValueError(f"action must hold one valve opening in mm^2, got shape {arr.shape}")
+            a = float(arr.reshape(()))
+        if not math.isfinite(a):
+            raise ValueError(f"action = {a!r} mm^2 is not finite; the valve opening must be a number in "
+                             f"[{-limit:g}, {limit:g}] mm^2 (values outside are saturated)")
+        return a
+
+    def _measure(self, sample: DaqSample, period: float, lateness: float, applied: float = 0.0) -> str | None:
+        """Convert, check and record one sample; sets the observation and info. The fault or None."""
+        cal = self.calibration
+        fault = self.monitor.check_raw(sample.position, sample.excitation, sample.pressure)
+        if self._samples == 0:
+            self._excitation = sample.excitation
+        else:
+            self._excitation += min(1.0, period / EXCITATION_FILTER) * (sample.excitation - self._excitation)
+        t = sample.t - self._t_start
+        x = cal.position(sample.position, self._excitation)
+        p = cal.pressure(sample.pressure)
+        if self._x_prev is not None and period > 0.0:
+            self._v = self._alpha * self._v + (1.0 - self._alpha) * (x - self._x_prev) / period
+        self._x_prev = x
+        if fault is None:
+            fault = self.monitor.check(t, x, self._v, p, period)
+        self._ref_t[0] = t
+        self.reference.evaluate_into(self._ref_t, self._ref_out)
+        r, dr, ddr = self._ref_out[0]
+        values = np.array([x, self._v, p, r, dr, ddr, r - x, applied * 1e-6])
+        self._obs = (np.clip(values, self._low, self._high) * INV_SCALES).astype(np.float32)
+        k = self._samples
+        if k < self._buffer.shape[1]:
+            buf = self._buffer
+            buf[_T, k], buf[_REF, k], buf[_X, k], buf[_V, k], buf[_P, k] = t, r, x, self._v, p
+            buf[_WIPER, k], buf[_EXCITATION, k] = sample.position, sample.excitation
+            buf[_PRESSURE_V, k] = sample.pressure
+            buf[_PERIOD, k], buf[_LATENESS, k] = period, lateness
+            self._samples = k + 1
+        band = self.safety_config.stop_band
+        self._info = {"x": x, "v": self._v, "p": p + self.params.atmospheric_pressure, "reference": r,
+                      "action_applied": applied, "t": t,
+                      "contact": -1 if x < band else (1 if x > self.stroke - band else 0),
+                      "period": period, "lateness": lateness, "overruns": self.pacer.overruns, "fault": None,
+                      "valve_volts": self._valve_volts}
+        return fault
+
+    # ------------------------------------------------------------------ reset's settling
+    def _settle(self) -> DaqSample:
+        """Safe state, then wait for the mass to settle on the lower stop; the last sample."""
+        cal, dt = self.calibration, self.dt
+        window = max(3, round(self.settle_seconds / dt))
+        xs: list[float] = []
+        ts: list[float] = []
+        try:
+            with self._device():
+                self.backend.safe_state()
+            start = deadline = self.clock.now()
+            while True:
+                deadline += dt
+                self.clock.sleep_until(deadline)
+                with self._device():
+                    self.backend.kick_watchdog()
+                    sample = self.backend.read()
+                raw = self.monitor.check_raw(sample.position, sample.excitation, sample.pressure)
+                if raw is not None:
+                    raise BenchFault(raw, f"during reset: {self.monitor.message}")
+                xs.append(cal.position(sample.position, sample.excitation))
+                ts.append(sample.t)
+                vented = abs(cal.pressure(sample.pressure)) < 0.02 * cal.pressure_span_pa
+                if len(xs) >= window and vented:
+                    x = np.array(xs[-window:])
+                    slope = np.polyfit(np.array(ts[-window:]) - ts[-window], x, 1)[0]
+                    if abs(slope) < self.settle_speed:
+                        zero = float(x.mean())
+                        if abs(zero) > self.zero_tolerance:
+                            raise BenchFault("stuck_mass", f"the mass is still at {zero * 1e3:.3g} mm with the "
+                                             f"muscle vented, more than {self.zero_tolerance * 1e3:g} mm from the "
+                                             "calibrated zero: jammed, or the zero moved (recalibrate)")
+                        if abs(zero) > 5e-4:
+                            warnings.warn(f"the settled zero is {zero * 1e3:.3g} mm from the calibration's; "
+                                          "recalibrate (pam-gym calibrate)", RuntimeWarning, stacklevel=3)
+                        return sample
+                if sample.t - start > self.settle_timeout:
+                    raise BenchFault("stuck_mass", f"the mass did not settle on the lower stop within "
+                                     f"{self.settle_timeout:g} s of venting (at {xs[-1] * 1e3:.3g} mm)")
+        except BenchFault as exc:
+            self._go_safe()
+            self._fault, self._fault_message, self._fault_reported = exc.fault, str(exc), True
+            raise
+        except DaqError as exc:
+            self._go_safe()
+            name = self._daq_fault(exc)
+            self._fault, self._fault_message, self._fault_reported = name, str(exc), True
+            raise BenchFault(name, f"during reset: {exc}") from exc
+
+    # ------------------------------------------------------------------ faults
+    @staticmethod
+    def _daq_fault(exc: DaqError) -> str:
+        for kind, name in _DAQ_FAULTS:
+            if isinstance(exc, kind):
+                return name
+        return "exception"
+
+    def _go_safe(self) -> None:
+        """The safe voltage, as far as the device can be reached (a lost device goes safe by itself)."""
+        with self._device():
+            try:
+                self.backend.safe_state()
+            except DaqError:
+                pass
+
+    def _latch(self, fault: str, message: str) -> None:
+        """Go safe, latch ``fault``, write the episode's recording (idempotent for one episode)."""
+        with self._device():
+            self._go_safe()
+            if self._fault is None:
+                self._fault, self._fault_message = fault, message
+        if self._watchdog is not None:
+            self._watchdog.disarm()
+        self._end_episode("fault")
+
+    def _fault_step(self, fault: str, message: str):
+        self._latch(fault, message)
+        self._fault_reported = True
+        info = dict(self._info)
+        info["fault"] = self._fault
+        info["overruns"] = self.pacer.overruns
+        return self._obs.copy(), 0.0, True, False, info
+
+    def _fail_unexpected(self, exc: BaseException) -> None:
+        if isinstance(exc, (KeyboardInterrupt, SystemExit)):
+            name = "interrupted"
+        elif isinstance(exc, DaqError):
+            name = self._daq_fault(exc)
+        else:
+            name = "exception"
+        self._latch(name, f"{type(exc).__name__}: {exc}")
+        self._fault_reported = True  # the caller sees the exception itself
+
+    def _watchdog_trip(self) -> None:
+        """From the watchdog thread: the agent stalled; go safe now, latch on the next step."""
+        with self._device():
+            self._go_safe()
+            if self._fault is None and self._running:
+                self._fault, self._fault_message = "watchdog", (
+                    f"step not called within {self.watchdog_timeout * 1e3:g} ms (watchdog thread)")
+
+    def _exit_safe(self, fault: str) -> None:
+        """From the exit guard (SIGTERM, interpreter exit): go safe and save what was recorded."""
+        if self._closed:
+            return
+        if self._busy and threading.current_thread() is threading.main_thread():
+            # a signal arrived inside a backend call: the exception it raises unwinds the call,
+            # and step's handler goes safe and saves once the device is free again
+            return
+        if self._running:
+            self._latch(fault, "the process is being terminated")
+        self.close()
+
+    # ------------------------------------------------------------------ recording
+    def _end_episode(self, ended: str) -> None:
+        """Stop the episode: the valve safe, its recording written once (no I/O inside a tick)."""
+        if not self._running:
+            return
+        self._running = False
+        if self._watchdog is not None:
+            self._watchdog.disarm()
+        if ended == "truncated":
+            self._go_safe()
+        if self._saved:
+            return
+        self._saved = True
+        recording = self.episode_recording(ended)
+        if recording is not None and self.recording_dir is not None:
+            self.last_recording_path = recording.save(self._next_path())
+
+    def episode_recording(self, ended: str = "running") -> Recording | None:
+        """The current (or last) episode as a :class:`~pam_gym.recording.Recording` (None before two samples)."""
+        n = self._samples
+        if n < 2:
+            return None
+        buf = self._buffer[:, :n].copy()
+        for row in (_ACTION, _APPLIED, _VALVE_V):  # the last sample's command: held (the harness's convention)
+            buf[row, n - 1] = buf[row, n - 2]
+        return Recording(
+            t=buf[_T], reference=buf[_REF], position_measured=buf[_X], velocity_measured=buf[_V],
+            pressure_measured=buf[_P], action=buf[_ACTION], action_applied=buf[_APPLIED],
+            extras={name: buf[row] for name, (row, _) in _EXTRAS.items()},
+            extra_units={name: unit for name, (_, unit) in _EXTRAS.items()},
+            metadata={"environment": self.describe(), "episode": self._episode, "ended": ended,
+                      "fault": self._fault, "fault_message": self._fault_message or None,
+                      "overruns": self.pacer.overruns, "reference": repr(self.reference),
+                      "samples": n, "episode_steps": self.episode_steps})
+
+    def _next_path(self) -> Path:
+        folder = self.recording_dir
+        existing = [int(p.stem.split("_")[1]) for p in folder.glob("episode_*.npz")
+                    if p.stem.split("_")[1].isdigit()] if folder.exists() else []
+        return folder / f"episode_{max(existing, default=0) + 1:04d}.npz"
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass

@@ -1,0 +1,487 @@
+"""The bench calibration: volts to engineering units, mm^2 of valve opening to volts, and how to measure it.
+
+A :class:`Calibration` holds what the hardware environment needs to turn the
+DAQ's volts into metres and pascals and a policy's valve opening into a
+command voltage. It is a versioned, human-readable JSON file (every value with
+its unit and meaning), measured on the bench by :func:`calibrate`
+(``pam-gym calibrate``) and copied into every recording.
+
+Sensors
+-------
+* Position: a ratiometric potentiometer. The wiper voltage is rescaled to the
+  excitation measured at calibration, so a drifting excitation cancels::
+
+      x = (wiper * excitation_v / excitation_measured - position_zero_v) / position_gain_v_per_m
+
+* Pressure: a 4-20 mA transmitter across a shunt resistor::
+
+      I = V / shunt;   p_gauge = (V - pressure_zero_v) / (shunt * 16 mA) * span
+
+  ``pressure_zero_v`` is measured (the transmitter's zero offset included),
+  the span and the shunt come from the data sheet and the wiring.
+
+Valve (dead-band compensation, the paper's Section 6)
+-----------------------------------------------------
+The MPYE's spool is centred at ``neutral_voltage``; ``fill_polarity`` (+1 or -1)
+says which side of neutral fills the muscle (it depends on the port the muscle
+is plumbed to). No air flows within ``deadband_fill_v`` of neutral on the fill
+side and ``deadband_vent_v`` on the vent side; the opening then grows linearly to
+the full ``valve_max_area_mm2`` at ``full_scale_v`` from neutral. A commanded
+opening ``a`` [mm^2] maps to::
+
+    a > 0:  u = neutral + polarity * (deadband_fill_v + a / A_max * (full_scale_v - deadband_fill_v))
+    a < 0:  u = neutral - polarity * (deadband_vent_v + |a| / A_max * (full_scale_v - deadband_vent_v))
+    a = 0:  u = neutral
+
+so the smallest opening the policy asks for already moves air: the dead band
+is jumped, not left to the controller's integrator. :meth:`Calibration.volts_to_opening`
+is the inverse (0 inside the dead band); ``compensate=False`` maps linearly
+(``u = neutral + polarity * a / A_max * full_scale_v``) and leaves the dead band
+in the loop, as an uncompensated bench has it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pam_gym.hardware.backend import DaqBackend, DaqError, DaqSample
+from pam_gym.physics import formulas
+from pam_gym.physics.params import PAMParams
+
+__all__ = ["Calibration", "CALIBRATION_FORMAT", "CALIBRATION_VERSION", "CALIBRATION_FIELDS", "calibrate",
+           "NAMUR_LOW_A", "NAMUR_HIGH_A", "SAFE_VENT_FRACTION", "LOOP_SPAN_A", "LOOP_ZERO_A"]
+
+CALIBRATION_FORMAT = "pam-gym bench calibration"
+CALIBRATION_VERSION = 1
+LOOP_ZERO_A = 4e-3  # [A] the 4-20 mA loop's zero
+LOOP_SPAN_A = 16e-3  # [A] its span
+NAMUR_LOW_A = 3.6e-3  # [A] NAMUR NE 43: below is a device or loop fault
+NAMUR_HIGH_A = 21e-3  # [A] NAMUR NE 43: above is a device fault
+#: The safe state vents at this fraction of the travel beyond the vent dead band: venting for any
+#: neutral drift up to about half the span, yet a gentle descent (docs/hardware.md).
+SAFE_VENT_FRACTION = 0.5
+
+#: field -> (unit, meaning), in file order.
+CALIBRATION_FIELDS: dict[str, tuple[str, str]] = {
+    "excitation_v": ("V", "potentiometer excitation at calibration"),
+    "position_zero_v": ("V", "wiper voltage at x = 0 (lower stop), at excitation_v"),
+    "position_gain_v_per_m": ("V/m", "wiper voltage per metre of contraction, at excitation_v"),
+    "pressure_zero_v": ("V", "transmitter voltage at 0 Pa gauge (vented)"),
+    "pressure_span_pa": ("Pa", "gauge pressure at 20 mA (transmitter data sheet)"),
+    "pressure_shunt_ohm": ("ohm", "shunt resistor of the 4-20 mA loop"),
+    "neutral_voltage": ("V", "valve command with the spool centred (closed)"),
+    "fill_polarity": ("-", "+1: commands above neutral fill the muscle; -1: below neutral fill"),
+    "deadband_fill_v": ("V", "dead band from neutral towards filling"),
+    "deadband_vent_v": ("V", "dead band from neutral towards venting"),
+    "full_scale_v": ("V", "command from neutral to the full opening (valve data sheet)"),
+    "valve_max_area_mm2": ("mm^2", "valve opening at full scale"),
+    "position_low_m": ("m", "soft lower position limit"),
+    "position_high_m": ("m", "soft upper position limit"),
+    "pressure_limit_pa": ("Pa", "pressure trip (gauge)"),
+    "safe_voltage": ("V", "valve command of the safe state (venting)"),
+}
+
+
+def _finite(name: str, value: Any) -> float:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} = {value!r} must be a real number in {CALIBRATION_FIELDS[name][0]}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} = {value!r} {CALIBRATION_FIELDS[name][0]} must be finite")
+    return value
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A bench calibration (fields, units and meanings in :data:`CALIBRATION_FIELDS`).
+
+    Construction checks every field and raises ``ValueError`` naming the field,
+    the value and the allowed range. ``Calibration.nominal()`` is the data-sheet
+    bench (5 V neutral, 0.4 V dead band, 10 V excitation over 100 mm, 0-10 bar
+    on 250 ohm) for a first dry run; measure the real one with :func:`calibrate`.
+    """
+
+    excitation_v: float
+    position_zero_v: float
+    position_gain_v_per_m: float
+    pressure_zero_v: float
+    pressure_span_pa: float
+    pressure_shunt_ohm: float
+    neutral_voltage: float
+    fill_polarity: int
+    deadband_fill_v: float
+    deadband_vent_v: float
+    full_scale_v: float
+    valve_max_area_mm2: float
+    position_low_m: float
+    position_high_m: float
+    pressure_limit_pa: float
+    safe_voltage: float
+
+    def __post_init__(self) -> None:
+        for name in CALIBRATION_FIELDS:
+            if name != "fill_polarity":
+                object.__setattr__(self, name, _finite(name, getattr(self, name)))
+        if self.fill_polarity not in (1, -1) or isinstance(self.fill_polarity, bool):
+            raise ValueError(f"fill_polarity = {self.fill_polarity!r} must be +1 or -1")
+        object.__setattr__(self, "fill_polarity", int(self.fill_polarity))
+        self._check("excitation_v", 0.5, 30.0)
+        self._check("position_zero_v", -10.0, 10.0)
+        if abs(self.position_gain_v_per_m) < 1.0:
+            raise ValueError(f"position_gain_v_per_m = {self.position_gain_v_per_m!r} V/m is outside the "
+                             "allowed range |gain| >= 1 V/m (a potentiometer over the stroke gives ~100 V/m)")
+        self._check("pressure_zero_v", 0.5, 2.0, why="4 mA across 125-500 ohm, with offset")
+        self._check("pressure_span_pa", 1e4, 1e8)
+        self._check("pressure_shunt_ohm", 10.0, 1000.0)
+        self._check("neutral_voltage", 0.0, 10.0)
+        self._check("full_scale_v", 0.5, 10.0)
+        for side in ("deadband_fill_v", "deadband_vent_v"):
+            self._check(side, 0.0, self.full_scale_v, open_high=True, why="below full_scale_v")
+        self._check("valve_max_area_mm2", 1e-3, 1e3)
+        if not self.position_low_m < self.position_high_m:
+            raise ValueError(f"position_low_m = {self.position_low_m!r} m must be below position_high_m = "
+                             f"{self.position_high_m!r} m")
+        self._check("pressure_limit_pa", 1e3, self.pressure_span_pa * 1.05,
+                    why="positive, within the transmitter's range")
+        self._check("safe_voltage", 0.0, 10.0)
+
+    def _check(self, name: str, low: float, high: float, open_high: bool = False, why: str = "") -> None:
+        value = getattr(self, name)
+        if not (low <= value < high if open_high else low <= value <= high):
+            bracket = ")" if open_high else "]"
+            note = f" ({why})" if why else ""
+            raise ValueError(f"{name} = {value!r} {CALIBRATION_FIELDS[name][0]} is outside the allowed range "
+                             f"[{low:g}, {high:g}{bracket}{note}")
+
+    # ------------------------------------------------------------------ presets
+    @classmethod
+    def nominal(cls, stroke: float = 0.1, fill_polarity: int = 1, **overrides: float) -> "Calibration":
+        """The data-sheet bench: MPYE (5 V neutral, +-0.4 V dead band, +-5 V span), a 10 V
+        potentiometer over ``stroke`` [m], a 0-10 bar WIKA ECO-1 on 250 ohm, venting safe state."""
+        values: dict[str, Any] = dict(
+            excitation_v=10.0, position_zero_v=0.0, position_gain_v_per_m=10.0 / stroke, pressure_zero_v=1.0,
+            pressure_span_pa=1e6, pressure_shunt_ohm=250.0, neutral_voltage=5.0, fill_polarity=fill_polarity,
+            deadband_fill_v=0.4, deadband_vent_v=0.4, full_scale_v=5.0, valve_max_area_mm2=6.28,
+            position_low_m=-0.003, position_high_m=stroke + 0.003, pressure_limit_pa=5.5e5,
+            safe_voltage=5.0 - fill_polarity * (0.4 + SAFE_VENT_FRACTION * 4.6))
+        values.update(overrides)
+        return cls(**values)
+
+    def replace(self, **changes: Any) -> "Calibration":
+        """A copy with ``changes`` (checked again)."""
+        return dataclasses.replace(self, **changes)
+
+    # --------------------------------------------------------------- sensors
+    def position(self, wiper_v: float, excitation_v: float) -> float:
+        """Contraction [m] from the wiper and excitation voltages [V]."""
+        ratio = wiper_v / excitation_v if excitation_v > 0.0 else math.nan
+        return (ratio * self.excitation_v - self.position_zero_v) / self.position_gain_v_per_m
+
+    def position_volts(self, x: float, excitation_v: float | None = None) -> float:
+        """The wiper voltage [V] that reads as contraction ``x`` [m] at ``excitation_v`` (default: the calibration's)."""
+        excitation = self.excitation_v if excitation_v is None else excitation_v
+        return (self.position_zero_v + self.position_gain_v_per_m * x) * excitation / self.excitation_v
+
+    def pressure(self, volts: float) -> float:
+        """Gauge pressure [Pa] from the transmitter voltage [V]."""
+        return (volts - self.pressure_zero_v) / (self.pressure_shunt_ohm * LOOP_SPAN_A) * self.pressure_span_pa
+
+    def pressure_volts(self, p_gauge: float) -> float:
+        """The transmitter voltage [V] of gauge pressure ``p_gauge`` [Pa]."""
+        return self.pressure_zero_v + p_gauge / self.pressure_span_pa * self.pressure_shunt_ohm * LOOP_SPAN_A
+
+    def loop_current(self, volts: float) -> float:
+        """The 4-20 mA loop current [A] from the voltage across the shunt [V]."""
+        return volts / self.pressure_shunt_ohm
+
+    # ----------------------------------------------------------------- valve
+    def opening_to_volts(self, opening_mm2: float, compensate: bool = True,
+                         output_range: tuple[float, float] = (0.0, 10.0)) -> float:
+        """Valve command [V] for a signed opening [mm^2] (> 0 fills), saturated at the full
+        opening and at ``output_range`` [V]; ``compensate`` jumps the dead band (module docstring)."""
+        limit = self.valve_max_area_mm2
+        a = min(max(float(opening_mm2), -limit), limit)
+        fraction = abs(a) / limit
+        if not compensate:
+            offset = math.copysign(fraction * self.full_scale_v, a)
+        elif a > 0.0:
+            offset = self.deadband_fill_v + fraction * (self.full_scale_v - self.deadband_fill_v)
+        elif a < 0.0:
+            offset = -(self.deadband_vent_v + fraction * (self.full_scale_v - self.deadband_vent_v))
+        else:
+            offset = 0.0
+        low, high = output_range
+        return min(max(self.neutral_voltage + self.fill_polarity * offset, low), high)
+
+    def volts_to_opening(self, volts: float) -> float:
+        """The signed opening [mm^2] the calibrated valve model gives for a command [V] (0 in the dead band)."""
+        offset = self.fill_polarity * (float(volts) - self.neutral_voltage)
+        band = self.deadband_fill_v if offset > 0.0 else self.deadband_vent_v
+        beyond = abs(offset) - band
+        if beyond <= 0.0:
+            return 0.0
+        fraction = min(beyond / (self.full_scale_v - band), 1.0)
+        return math.copysign(fraction * self.valve_max_area_mm2, offset)
+
+    @property
+    def fill_edge_v(self) -> float:
+        """Command [V] where filling starts."""
+        return self.neutral_voltage + self.fill_polarity * self.deadband_fill_v
+
+    @property
+    def vent_edge_v(self) -> float:
+        """Command [V] where venting starts."""
+        return self.neutral_voltage - self.fill_polarity * self.deadband_vent_v
+
+    def vent_voltage(self, fraction: float = SAFE_VENT_FRACTION,
+                     output_range: tuple[float, float] = (0.0, 10.0)) -> float:
+        """The command [V] that vents at ``fraction`` (0-1) of the valve's travel beyond the vent dead band."""
+        return self.opening_to_volts(-fraction * self.valve_max_area_mm2, output_range=output_range)
+
+    # ------------------------------------------------------------------ files
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values (JSON-ready), by field name."""
+        return {name: getattr(self, name) for name in CALIBRATION_FIELDS}
+
+    def to_json(self) -> dict[str, Any]:
+        """The file's JSON object: format, version and each field with value, unit and meaning."""
+        fields = {name: {"value": getattr(self, name), "unit": unit, "meaning": meaning}
+                  for name, (unit, meaning) in CALIBRATION_FIELDS.items()}
+        return {"format": CALIBRATION_FORMAT, "version": CALIBRATION_VERSION, "fields": fields}
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the calibration as readable JSON (floats by ``repr``: :meth:`load` gives it back exactly)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_json(), indent=2) + "\n", encoding="utf-8")
+        return path
+
+    @classmethod
+    def from_json(cls, data: Any, source: str = "calibration") -> "Calibration":
+        """The inverse of :meth:`to_json`; ``ValueError`` naming ``source`` and the bad entry."""
+        if not isinstance(data, dict) or data.get("format") != CALIBRATION_FORMAT:
+            found = data.get("format") if isinstance(data, dict) else type(data).__name__
+            raise ValueError(f"{source} is not a pam-gym bench calibration: format {found!r}, "
+                             f"expected {CALIBRATION_FORMAT!r}")
+        version = data.get("version")
+        if type(version) is not int or version != CALIBRATION_VERSION:
+            raise ValueError(f"{source} has calibration version {version!r}; this pam-gym reads version "
+                             f"{CALIBRATION_VERSION}")
+        fields = data.get("fields")
+        if not isinstance(fields, dict):
+            raise ValueError(f"{source}: 'fields' must be an object of {{field: {{\"value\": ..., \"unit\": ...}}}}")
+        unknown = sorted(set(fields) - set(CALIBRATION_FIELDS))
+        missing = [name for name in CALIBRATION_FIELDS if name not in fields]
+        if unknown or missing:
+            raise ValueError(f"{source}: unknown fields {unknown}, missing fields {missing}; the fields are "
+                             f"{list(CALIBRATION_FIELDS)}")
+        values = {}
+        for name, entry in fields.items():
+            unit = CALIBRATION_FIELDS[name][0]
+            if not isinstance(entry, dict) or "value" not in entry or entry.get("unit") != unit:
+                raise ValueError(f"{source}: field {name!r} must be {{\"value\": ..., \"unit\": {unit!r}}}, "
+                                 f"got {entry!r}")
+            values[name] = entry["value"]
+        try:
+            return cls(**values)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{source}: {exc}") from None
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> "Calibration":
+        """Read a file written by :meth:`save` (``ValueError`` naming the file for a bad one)."""
+        path = Path(path)
+        text = path.read_text(encoding="utf-8")
+        try:
+            data = json.loads(text)
+        except ValueError as exc:
+            raise ValueError(f"{path} is not a pam-gym bench calibration: not JSON ({exc})") from None
+        return cls.from_json(data, str(path))
+
+    def table(self) -> str:
+        """The fields as an aligned text table (value, unit, meaning)."""
+        rows = [f"{name:<24} {getattr(self, name):>12.6g} {unit:<5} {meaning}"
+                for name, (unit, meaning) in CALIBRATION_FIELDS.items()]
+        return "\n".join([f"{'field':<24} {'value':>12} {'unit':<5} meaning"] + rows)
+
+
+# ------------------------------------------------------------------------- measuring it on a bench
+
+
+class _Sampler:
+    """Reads the backend every ``period`` seconds on absolute deadlines of its clock."""
+
+    def __init__(self, backend: DaqBackend, period: float) -> None:
+        self.backend, self.period = backend, period
+        self.deadline = backend.clock.now()
+
+    def hold(self, volts: float, seconds: float) -> list[DaqSample]:
+        """Command ``volts`` and read for ``seconds``; the samples."""
+        self.backend.write_valve(volts)
+        samples = []
+        for _ in range(max(1, round(seconds / self.period))):
+            self.deadline += self.period
+            self.backend.clock.sleep_until(self.deadline)
+            self.backend.kick_watchdog()
+            samples.append(self.backend.read())
+        return samples
+
+
+def _ratio(samples: list[DaqSample]) -> np.ndarray:
+    return np.array([s.position / s.excitation for s in samples])
+
+
+def _settle(sampler: _Sampler, volts: float, window: float, rate_limit: float, timeout: float,
+            what: str) -> list[DaqSample]:
+    """Hold ``volts`` until the wiper ratio moves less than ``rate_limit`` [1/s] over a ``window`` [s]
+    (a straight-line fit, robust to noise); the last window's samples. ``DaqError`` after ``timeout``."""
+    n = max(3, round(window / sampler.period))
+    samples = sampler.hold(volts, window)
+    elapsed = window
+    while True:
+        recent = samples[-n:]
+        ratio = _ratio(recent)
+        t = np.array([s.t for s in recent])
+        slope = np.polyfit(t - t[0], ratio, 1)[0]
+        if abs(slope) < rate_limit:
+            return recent
+        if elapsed >= timeout:
+            raise DaqError(f"calibration: the mass did not settle ({what}) within {timeout:g} s at "
+                           f"{volts:g} V (wiper ratio still moving at {slope:.3g} /s)")
+        samples += sampler.hold(volts, window / 4)
+        elapsed += window / 4
+
+
+def _pressure_slope(samples: list[DaqSample], skip: float) -> tuple[float, float]:
+    """(slope [V/s], mean [V]) of the pressure voltage after the first ``skip`` seconds."""
+    t = np.array([s.t for s in samples])
+    v = np.array([s.pressure for s in samples])
+    keep = t >= t[0] + skip
+    return float(np.polyfit(t[keep] - t[keep][0], v[keep], 1)[0]), float(v[keep].mean())
+
+
+def calibrate(backend: DaqBackend, *, stroke: float = 0.1, pressure_span_pa: float = 1e6,
+              pressure_shunt_ohm: float = 250.0, full_scale_v: float = 5.0, valve_max_area_mm2: float = 6.28,
+              params: PAMParams | None = None, sample_period: float = 1e-3, probe_seconds: float = 1.0,
+              probe_pressure_pa: float = 2e5, settle_timeout: float = 60.0,
+              limit_margin_m: float = 0.003) -> Calibration:
+    """Measure a :class:`Calibration` on a bench (or the emulated bench) through ``backend``.
+
+    The steps (the muscle hangs free; the supply must be on):
+
+    1. fill polarity: command 1.5 V below 5 V for 0.5 s, then 1.5 V above; the side on which the
+       pressure rises more fills;
+    2. zero: vent fully and wait until the mass has settled on the lower stop; the wiper,
+       excitation and pressure voltages there are x = 0 and 0 Pa gauge;
+    3. full stroke: fill fully and wait until it has settled on the upper stop (``stroke`` [m]);
+       the gain is the wiper change over the stroke; the pressure limit is the full-fill pressure
+       once settled (rising by less than 1 kPa/s) + 10 % (a trip that normal use never reaches);
+    4. dead band on each side: with the mass held on the upper stop (constant volume) at about
+       ``probe_pressure_pa`` gauge, hold each of four commands 0.9-1.5 V from 5 V (beyond any
+       MPYE dead band) for ``probe_seconds`` and fit the pressure rate. The rate over the orifice
+       flux of :mod:`pam_gym.physics.formulas` at the probe's pressure is proportional to the
+       opening, so a straight line through the four points meets zero at the edge of the dead
+       band. The neutral voltage is the midpoint of the two edges, each dead band half their
+       distance (the edges are what the compensation needs; a dead band's asymmetry is not
+       observable from the edges alone).
+
+    ``pressure_span_pa``, ``pressure_shunt_ohm``, ``full_scale_v`` and ``valve_max_area_mm2``
+    come from the data sheets; ``params`` (default ``PAMParams.bench()``) gives the supply and
+    atmospheric pressures and the gas for the orifice flux. Ends with the valve at the safe
+    (full vent) voltage. Raises ``DaqError`` when the bench does not respond as a muscle would.
+    """
+    params = PAMParams.bench() if params is None else params
+    gain_loop = pressure_shunt_ohm * LOOP_SPAN_A / pressure_span_pa  # [V/Pa]
+    sampler = _Sampler(backend, sample_period)
+    window = 0.5
+    safe = 5.0  # until the polarity is known: inside any MPYE dead band
+    try:
+        # 1. polarity: the fill side raises the pressure (lifting the mass, or towards the supply
+        # on the upper stop); the vent side lowers it or, vented already, leaves it
+        low = sampler.hold(5.0 - 1.5, 0.5)
+        high = sampler.hold(5.0 + 1.5, 0.5)
+        rise_low = np.mean([s.pressure for s in low[-10:]]) - np.mean([s.pressure for s in low[:10]])
+        rise_high = np.mean([s.pressure for s in high[-10:]]) - np.mean([s.pressure for s in high[:10]])
+        if abs(rise_high - rise_low) < 1e3 * gain_loop:
+            raise DaqError("calibration: the pressure hardly changed on either side of 5 V "
+                           f"({rise_low / gain_loop:.3g} Pa, {rise_high / gain_loop:.3g} Pa): is the supply on "
+                           "and the transmitter wired?")
+        polarity = 1 if rise_high > rise_low else -1
+        full_vent, full_fill = 5.0 - 5.0 * polarity, 5.0 + 5.0 * polarity
+        safe = full_vent
+        # 2. zero: vented, on the lower stop
+        rest = _settle(sampler, full_vent, window, 2e-4, settle_timeout, "vented, lower stop")
+        sampler.hold(full_vent, 1.0)  # the last few pascals out
+        rest = sampler.hold(full_vent, window)
+        excitation = float(np.mean([s.excitation for s in rest]))
+        zero_ratio = float(_ratio(rest).mean())
+        pressure_zero = float(np.mean([s.pressure for s in rest]))
+        # 3. full stroke: filled, on the upper stop
+        _settle(sampler, full_fill, window, 2e-4, settle_timeout, "filled, upper stop")
+        top = sampler.hold(full_fill, window)
+        waited = window
+        while abs(_pressure_slope(top, 0.0)[0]) > 1e3 * gain_loop:  # the pressure still rising [1 kPa/s]
+            if waited > settle_timeout:
+                raise DaqError(f"calibration: the pressure did not settle at full fill within {settle_timeout:g} s")
+            top = sampler.hold(full_fill, window)
+            waited += window
+        full_ratio = float(_ratio(top).mean())
+        full_pressure = (float(np.mean([s.pressure for s in top])) - pressure_zero) / gain_loop
+        gain = (full_ratio - zero_ratio) * excitation / stroke
+        # 4. dead band on each side, at the upper stop around probe_pressure_pa
+        target_v = pressure_zero + probe_pressure_pa * gain_loop
+        k_choked, k_sub = params.orifice_constants
+        patm, supply = params.atmospheric_pressure, params.supply_pressure
+
+        def flux(p_abs: float, filling: bool) -> float:
+            pu, pd = (supply, p_abs) if filling else (p_abs, patm)
+            return formulas.orifice_flux(pu, min(pd, pu), k_choked, k_sub, params.critical_ratio,
+                                         1.0 / params.gamma)
+
+        def to_target() -> None:
+            for _ in range(round(5.0 / sample_period)):
+                p = sampler.hold(full_vent, sample_period)[-1].pressure
+                if p <= target_v:
+                    break
+            for _ in range(round(5.0 / sample_period)):
+                p = sampler.hold(full_fill, sample_period)[-1].pressure
+                if p >= target_v:
+                    return
+            raise DaqError(f"calibration: could not bring the pressure to {probe_pressure_pa:g} Pa gauge")
+
+        edges = {}
+        for filling in (True, False):
+            sign = polarity if filling else -polarity
+            offsets = np.array([0.9, 1.1, 1.3, 1.5])
+            normalised = []
+            for offset in offsets:
+                to_target()
+                slope_v, mean_v = _pressure_slope(sampler.hold(5.0 + sign * offset, probe_seconds), 0.05)
+                p_abs = (mean_v - pressure_zero) / gain_loop + patm
+                normalised.append(abs(slope_v / gain_loop) / flux(p_abs, filling))
+            fit_slope, fit_intercept = np.polyfit(offsets, normalised, 1)
+            if fit_slope <= 0.0:
+                raise DaqError(f"calibration: the {'fill' if filling else 'vent'} flow does not grow with the "
+                               "command beyond 0.9 V from 5 V; is the valve connected?")
+            edges[filling] = 5.0 + sign * (-fit_intercept / fit_slope)
+        neutral = 0.5 * (edges[True] + edges[False])
+        band = 0.5 * abs(edges[True] - edges[False])
+    finally:
+        backend.write_valve(safe)
+    x_low = -limit_margin_m
+    calibration = Calibration(
+        excitation_v=excitation, position_zero_v=zero_ratio * excitation, position_gain_v_per_m=gain,
+        pressure_zero_v=pressure_zero, pressure_span_pa=pressure_span_pa, pressure_shunt_ohm=pressure_shunt_ohm,
+        neutral_voltage=neutral, fill_polarity=polarity, deadband_fill_v=band, deadband_vent_v=band,
+        full_scale_v=full_scale_v, valve_max_area_mm2=valve_max_area_mm2, position_low_m=x_low,
+        position_high_m=stroke + limit_margin_m, pressure_limit_pa=min(1.1 * full_pressure, pressure_span_pa),
+        safe_voltage=0.0)
+    return calibration.replace(safe_voltage=calibration.vent_voltage(SAFE_VENT_FRACTION, backend.output_range))

@@ -1,0 +1,119 @@
+"""Pacing a control loop on absolute deadlines, with a stated policy for overruns.
+
+:class:`Pacer` keeps a grid of deadlines ``t0 + k dt`` on the backend's clock
+and never sleeps a relative ``dt`` (which drifts by the loop's own run time:
+6-30 % measured on these machines). Each tick sleeps until its deadline and
+then reports:
+
+* ``period``: time since the previous tick [s] (from the sample timestamps the
+  caller passes in, so it is the period the controller really saw);
+* ``lateness``: how long after its deadline the tick's sample was in hand [s].
+
+Overrun policy (as robot_interfaces' maximum number of repeated actions):
+
+* a tick is *late* when its lateness exceeds ``tolerance`` (default 20 % of dt):
+  it is counted (``overruns``), and the first one in an episode warns once;
+* a tick that misses whole periods skips the missed deadlines (the grid is
+  kept: the next deadline is the first grid instant still ahead), and each
+  skipped deadline counts as an overrun too;
+* more than ``max_consecutive_late`` late ticks in a row, or one tick later than
+  ``max_lateness`` (default 4 dt), is the fault ``latency_spike``: the
+  environment ends the episode safely, since the controller no longer runs at
+  the rate it was designed for.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+from pam_gym.hardware.backend import Clock
+
+__all__ = ["Pacer", "Tick", "LatencyWarning"]
+
+
+class LatencyWarning(RuntimeWarning):
+    """A control tick came later than the tolerance (issued once an episode)."""
+
+
+@dataclass(frozen=True)
+class Tick:
+    """What one paced tick reports (seconds)."""
+
+    deadline: float  # the grid instant this tick was due
+    period: float  # since the previous tick's sample
+    lateness: float  # sample in hand minus deadline
+    late: bool  # lateness > tolerance
+    skipped: int  # whole deadlines missed before the next one
+    spike: bool  # the overrun policy's limit was passed: fault latency_spike
+
+
+class Pacer:
+    """Absolute-deadline pacing of ticks ``dt`` apart on ``clock`` (see the module docstring).
+
+    Args:
+        clock: the backend's clock.
+        dt: the control period [s], > 0.
+        tolerance: lateness [s] above which a tick is late (default 0.2 dt).
+        max_consecutive_late: late ticks in a row allowed before ``latency_spike`` (default 10).
+        max_lateness: a single tick later than this [s] is ``latency_spike`` at once (default 4 dt).
+    """
+
+    def __init__(self, clock: Clock, dt: float, tolerance: float | None = None, max_consecutive_late: int = 10,
+                 max_lateness: float | None = None) -> None:
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt = {dt!r} s must be positive and finite")
+        tolerance = 0.2 * dt if tolerance is None else float(tolerance)
+        max_lateness = 4.0 * dt if max_lateness is None else float(max_lateness)
+        if not (math.isfinite(tolerance) and 0.0 < tolerance):
+            raise ValueError(f"late_tolerance = {tolerance!r} s is outside the allowed range (0, inf) s")
+        if not (math.isfinite(max_lateness) and max_lateness >= tolerance):
+            raise ValueError(f"max_lateness = {max_lateness!r} s is outside the allowed range "
+                             f"[late_tolerance = {tolerance:g}, inf) s")
+        if isinstance(max_consecutive_late, bool) or not isinstance(max_consecutive_late, int) \
+                or max_consecutive_late < 0:
+            raise ValueError(f"max_consecutive_late = {max_consecutive_late!r} must be an integer >= 0")
+        self.clock, self.dt = clock, float(dt)
+        self.tolerance, self.max_lateness = tolerance, max_lateness
+        self.max_consecutive_late = max_consecutive_late
+        self.start(clock.now(), clock.now())
+
+    def start(self, t0: float, sample_time: float) -> None:
+        """Begin an episode: the grid starts at ``t0`` (the reset's deadline), counts are cleared."""
+        self.t0 = float(t0)
+        self.index = 0  # grid index of the last tick
+        self.last_sample = float(sample_time)
+        self.overruns = 0
+        self.consecutive_late = 0
+        self.warned = False
+
+    @property
+    def next_deadline(self) -> float:
+        return self.t0 + (self.index + 1) * self.dt
+
+    def wait(self) -> float:
+        """Sleep until the next deadline; returns it."""
+        deadline = self.next_deadline
+        self.clock.sleep_until(deadline)
+        return deadline
+
+    def complete(self, deadline: float, sample_time: float) -> Tick:
+        """Account for the tick due at ``deadline`` whose sample (stamped ``sample_time``) is in hand now."""
+        now = self.clock.now()
+        lateness = now - deadline
+        period = sample_time - self.last_sample
+        self.last_sample = float(sample_time)
+        self.index += 1
+        skipped = max(0, math.floor((now - self.t0) / self.dt + 1e-9) - self.index)
+        self.index += skipped  # keep the grid: the next deadline is the first one still ahead
+        late = lateness > self.tolerance
+        self.overruns += int(late) + skipped
+        self.consecutive_late = self.consecutive_late + 1 if late else 0
+        if late and not self.warned:
+            self.warned = True
+            warnings.warn(f"control tick {lateness * 1e3:.2f} ms late (tolerance {self.tolerance * 1e3:.2f} ms, "
+                          f"period {self.dt * 1e3:g} ms); further late ticks are counted in info['overruns'] "
+                          f"without a warning", LatencyWarning, stacklevel=3)
+        spike = lateness > self.max_lateness or self.consecutive_late > self.max_consecutive_late
+        return Tick(deadline=deadline, period=period, lateness=lateness, late=late, skipped=skipped, spike=spike)

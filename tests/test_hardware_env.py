@@ -1,0 +1,410 @@
+"""``PAMPositionHardware-v0`` on the emulated bench: policies run unchanged, and every fault is handled.
+
+Independent truth: the simulated ``PAMPosition-v0`` on the same preset (its metrics
+are a peer the bench must match within what noise and quantisation explain); the
+emulated bench's own ``command_history`` (what the device last received) and
+``true_state``; recordings read back from disk.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import pam_gym  # noqa: F401  (registers the environments)
+from controllers import PID, SMC
+from controllers.pid_dnn import PIDDNN
+from pam_gym import PAMParams
+from pam_gym.envs.interface import INFO_KEYS, pam_interface
+from pam_gym.evaluation import evaluate
+from pam_gym.hardware import EmulatedBench
+from pam_gym.hardware.calibration import calibrate
+from pam_gym.hardware.realtime import LatencyWarning
+from pam_gym.hardware.safety import BenchFault
+from pam_gym.recording import Recording
+
+DT = 5e-3
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def calibration():
+    """One calibration of the default emulated bench, shared (the env would measure the same)."""
+    return calibrate(EmulatedBench(PAMParams.bench(control_period=DT), seed=0))
+
+
+def make_env(calibration, **kwargs):
+    return gym.make("PAMPositionHardware-v0", backend="emulated", calibration=calibration, **kwargs)
+
+
+def pid():
+    return PID(kp=2.0, ki=6.0, kd=0.1)
+
+
+def run(env, policy, steps, inject=None, at=0, **options):
+    """Run ``policy`` for up to ``steps`` steps, injecting ``inject`` before step ``at``;
+    returns (steps done, last info, terminated)."""
+    policy.attach(env)
+    policy.reset()
+    obs, info = env.reset(seed=0)
+    bench = env.unwrapped.backend
+    for k in range(steps):
+        if inject is not None and k == at:
+            bench.inject(inject, **options)
+        action, _ = policy.predict(obs)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            return k + 1, info, terminated
+    return steps, info, False
+
+
+# ---------------------------------------------------------------------------------------- tracking
+
+
+@pytest.mark.parametrize("name", ["pid", "smc", "pid_dnn"])
+def test_policies_track_as_in_simulation(calibration, name):
+    """Each policy runs through evaluate unchanged and tracks as on the simulated bench.
+
+    The peer is PAMPosition-v0 with PAMParams.bench(control_period=dt) and the dead band
+    removed, since the hardware env compensates it (the paper's Section 6): the same plant,
+    latency and noise; without the compensation, the peer with its dead band. Measured over
+    three noise seeds (10 s of the sine): the bench's RMS error and IAE within 2 % of the
+    peer's for the PID, 8-12 % above for the SMC, -3 to +14 % for the PID-DNN, whose peer
+    alone spreads by 8 % over the seeds (other noise draws, the 16-bit quantisation and the
+    ratiometric excitation): 20 % allowed."""
+    make = {"pid": pid, "smc": lambda: SMC(PAMParams()), "pid_dnn": PIDDNN.pretrained}[name]
+    seconds = 10.0
+    for compensate, deadband in ((True, 0.0), (False, 0.08)):
+        env = make_env(calibration, episode_seconds=seconds, compensate_deadband=compensate)
+        bench = evaluate(make(), env, seed=0)
+        env.close()
+        sim = gym.make("PAMPosition-v0", params=PAMParams.bench(control_period=DT, valve_deadband=deadband),
+                       dt=DT, episode_seconds=seconds)
+        peer = evaluate(make(), sim, seed=0)
+        for metric in ("rms_error_mm", "iae"):
+            assert bench.metrics[metric] == pytest.approx(peer.metrics[metric], rel=0.2), (compensate, metric)
+        assert bench.metrics["max_error_mm"] < 2.0 * peer.metrics["max_error_mm"] + 0.2
+        assert not bench.recording.has_true_state
+
+
+def test_interface_spaces_and_info(calibration):
+    env = make_env(calibration, episode_seconds=0.5)
+    sim = gym.make("PAMPosition-v0", params=PAMParams.bench(control_period=DT), dt=DT)
+    iface = pam_interface(env)
+    assert iface.has_true_state is False and iface.dt == DT and iface.episode_steps == 100
+    assert env.action_space == sim.action_space and env.observation_space == sim.observation_space
+    assert iface.observation_names == sim.unwrapped.observation_names
+    obs, info = env.reset(seed=0)
+    assert set(sim.reset(seed=0)[1]) <= set(info) and set(INFO_KEYS) <= set(info)
+    assert env.observation_space.contains(obs)
+    bench = env.unwrapped.backend
+    for _ in range(20):
+        obs, reward, terminated, truncated, info = env.step(np.array([2.0], dtype=np.float32))
+        assert env.observation_space.contains(obs) and not terminated
+    true = bench.true_state()
+    # the measured position is the true one within the potentiometer's noise and a calibration error
+    assert info["x"] == pytest.approx(true["x"], abs=5e-5)
+    assert info["p"] == pytest.approx(true["p"], abs=3e3)
+    assert info["period"] == pytest.approx(DT, abs=1e-9) and info["lateness"] == pytest.approx(0.0, abs=1e-9)
+    assert info["fault"] is None and info["overruns"] == 0
+    assert info["t"] == pytest.approx(20 * DT)
+    assert info["valve_volts"] == pytest.approx(env.unwrapped.calibration.opening_to_volts(2.0))
+    assert bench.command_history[-1][1] == pytest.approx(info["valve_volts"], abs=1e-9)
+    assert isinstance(env.unwrapped.describe()["calibration"], dict)
+    env.close()
+
+
+def test_same_seed_same_bits(calibration):
+    runs = [evaluate(pid(), make_env(calibration, episode_seconds=1.0), seed=0).recording for _ in range(2)]
+    assert runs[0] == runs[1]
+
+
+def test_reset_options_and_bad_input(calibration):
+    # unwrapped: Gymnasium's passive checker fails on a step after a first step that raised
+    env = make_env(calibration, episode_seconds=0.5).unwrapped
+    with pytest.raises(ValueError, match="cannot be set on a bench"):
+        env.reset(options={"state": (0.01, 0.0, 2e5)})
+    with pytest.raises(RuntimeError, match="before reset"):
+        env.step(np.array([0.0]))
+    env.reset(options={"reference": "step"})
+    assert "Step" in repr(env.current_references()[0])
+    with pytest.raises(ValueError, match="not finite"):
+        env.step(np.array([np.nan]))
+    # a bad action inside step is an exception: the valve goes safe and the fault is latched
+    assert env.backend.command_history[-1][1] == env.backend.safe_voltage
+    with pytest.raises(BenchFault, match="exception"):
+        env.step(np.array([0.0]))
+    with pytest.raises(ValueError, match="backend"):
+        gym.make("PAMPositionHardware-v0", backend="serial", calibration=calibration)
+    with pytest.raises(ValueError, match="calibration"):
+        gym.make("PAMPositionHardware-v0", backend="remote", port=1)
+    env.close()
+
+
+# ---------------------------------------------------------------------------------------- faults
+
+
+def assert_fault_handled(env, name, info, terminated, steps):
+    bench = env.unwrapped.backend
+    assert terminated and info["fault"] == name, (info["fault"], env.unwrapped.fault)
+    assert bench.command_history[-1][1] == pytest.approx(bench.safe_voltage, abs=1e-12)
+    with pytest.raises(BenchFault) as raised:
+        env.step(np.array([1.0], dtype=np.float32))
+    assert raised.value.fault == name
+    recording = Recording.load(env.unwrapped.last_recording_path)
+    assert recording.metadata["fault"] == name and recording.metadata["ended"] == "fault"
+    assert recording.num_samples in (steps, steps + 1)  # the faulted step's sample, when it was read
+    assert recording.metadata["environment"]["calibration"]["fields"]["neutral_voltage"]["value"] \
+        == env.unwrapped.calibration.neutral_voltage
+
+
+#: injected fault -> (options, inject at step, steps allowed for the response)
+FAULT_CASES = {
+    "wire_break": ({}, 200, 1),
+    "pressure_loop_open": ({}, 200, 1),
+    "over_pressure": ({}, 200, 200),
+    "daq_timeout": ({}, 200, 1),
+    "disconnect": ({}, 200, 1),
+    "latency_spike": ({}, 200, 12),
+    "neutral_shift": ({}, 500, 400),
+    "stuck_mass": ({}, 500, 400),
+}
+
+
+@pytest.mark.parametrize("name", list(FAULT_CASES))
+def test_each_injected_fault_ends_the_episode_safely(calibration, tmp_path, name):
+    options, at, allowed = FAULT_CASES[name]
+    env = make_env(calibration, episode_seconds=10.0, recording_dir=tmp_path)
+    steps, info, terminated = run(env, pid(), 2000, inject=name, at=at, **options)
+    assert at < steps <= at + allowed, steps
+    assert_fault_handled(env, name, info, terminated, steps)
+    env.close()
+
+
+def test_wire_break_pinned_high(calibration, tmp_path):
+    env = make_env(calibration, episode_seconds=5.0, recording_dir=tmp_path)
+    steps, info, terminated = run(env, pid(), 1000, inject="wire_break", at=100, pinned="high")
+    assert_fault_handled(env, "wire_break", info, terminated, steps)
+
+
+def test_no_false_alarm_on_healthy_runs(calibration):
+    """The plausibility checks stay quiet on references other than the sine too."""
+    for reference in ("trapezoid", "step", "random"):
+        env = make_env(calibration, episode_seconds=10.0, reference=reference)
+        steps, info, terminated = run(env, PIDDNN.pretrained(), 2000)
+        assert steps == 2000 and not terminated, (reference, info["fault"], env.unwrapped.fault)
+        assert abs(env.unwrapped.monitor.valve.error_mm2) < 0.35
+        env.close()
+
+
+def test_stalled_agent_trips_the_watchdog(calibration, tmp_path):
+    env = make_env(calibration, episode_seconds=5.0, recording_dir=tmp_path)
+    run(env, pid(), 50)
+    bench = env.unwrapped.backend
+    bench.clock.advance(0.1)  # the agent stalls for 20 periods
+    # the device's own watchdog went safe at its expiry (4 periods after the last write) ...
+    assert bench.valve_voltage == pytest.approx(bench.safe_voltage, abs=1e-3)
+    obs, reward, terminated, truncated, info = env.step(np.array([1.0], dtype=np.float32))
+    # ... and the env detects the gap on the next step, without writing the stale command
+    assert_fault_handled(env, "watchdog", info, terminated, 51)
+
+
+def test_emergency_stop(calibration, tmp_path):
+    env = make_env(calibration, episode_seconds=5.0, recording_dir=tmp_path)
+    run(env, pid(), 100)
+    env.unwrapped.emergency_stop()
+    obs, reward, terminated, truncated, info = env.step(np.array([1.0], dtype=np.float32))
+    assert_fault_handled(env, "emergency_stop", info, terminated, 101)
+
+
+def test_keyboard_interrupt_mid_episode(calibration, tmp_path):
+    env = make_env(calibration, episode_seconds=5.0, recording_dir=tmp_path).unwrapped  # see above
+    run(env, pid(), 100)
+    bench = env.unwrapped.backend
+    read = bench.read
+
+    def interrupted_read():
+        raise KeyboardInterrupt
+
+    bench.read = interrupted_read
+    with pytest.raises(KeyboardInterrupt):
+        env.step(np.array([3.0], dtype=np.float32))
+    bench.read = read
+    assert bench.command_history[-1][1] == bench.safe_voltage
+    assert env.unwrapped.fault == "interrupted"
+    recording = Recording.load(env.unwrapped.last_recording_path)
+    assert recording.metadata["fault"] == "interrupted" and recording.num_samples == 101
+    with pytest.raises(BenchFault, match="interrupted"):
+        env.step(np.array([0.0]))
+    env.reset(seed=0)  # reset clears the fault
+    env.step(np.array([0.0], dtype=np.float32))
+    env.close()
+
+
+def test_reset_that_never_settles(calibration, tmp_path):
+    env = make_env(calibration, episode_seconds=5.0, recording_dir=tmp_path, settle_timeout=3.0)
+    run(env, pid(), 600)  # the mass is up
+    bench = env.unwrapped.backend
+    bench.inject("stuck_mass")
+    with pytest.raises(BenchFault) as raised:
+        env.reset(seed=0)
+    assert raised.value.fault == "stuck_mass"
+    assert bench.command_history[-1][1] == bench.safe_voltage
+    assert bench.true_state()["x"] > 0.005  # jammed up there
+    with pytest.raises(BenchFault, match="stuck_mass"):
+        env.step(np.array([0.0]))
+    bench.clear("stuck_mass")
+    env.reset(seed=0)  # comes down once freed
+    assert abs(bench.true_state()["x"]) < 1e-3
+    env.close()
+
+
+def test_overruns_are_counted_and_warned_once(calibration):
+    env = make_env(calibration, episode_seconds=2.0, max_consecutive_late=1000)
+    with pytest.warns(LatencyWarning) as warned:
+        steps, info, terminated = run(env, pid(), 400, inject="latency_spike", at=100, delay=2e-3)
+    assert steps == 400 and not terminated
+    assert len([w for w in warned if issubclass(w.category, LatencyWarning)]) == 1
+    assert info["overruns"] == 300 and info["lateness"] == pytest.approx(2e-3, abs=1e-9)
+    env.close()
+
+
+def test_every_episode_is_recorded(calibration, tmp_path):
+    env = make_env(calibration, episode_seconds=1.0, recording_dir=tmp_path)
+    result = evaluate(pid(), env, seed=0)
+    run(env, pid(), 50)
+    env.close()  # the unfinished second episode is written on close
+    files = sorted(tmp_path.glob("episode_*.npz"))
+    assert [f.name for f in files] == ["episode_0001.npz", "episode_0002.npz"]
+    first, second = Recording.load(files[0]), Recording.load(files[1])
+    assert first.metadata["ended"] == "truncated" and second.metadata["ended"] == "closed"
+    assert first.num_samples == 201 and second.num_samples == 51
+    # the engineering units are the calibrated volts, and what the controller saw
+    cal = env.unwrapped.calibration
+    assert np.allclose([cal.pressure(v) for v in first.extras["pressure_v"]], first.pressure_measured)
+    assert np.allclose(first.position_measured, result.recording.position_measured, atol=1e-7)
+    assert np.allclose([cal.opening_to_volts(a) for a in first.action_applied[:-1]], first.extras["valve_v"][:-1])
+    assert first.extra_units["valve_v"] == "V" and first.extra_units["lateness"] == "s"
+
+
+# ---------------------------------------------------------------------------------------- over the socket
+
+#: A shared test machine misses 5 ms deadlines: relaxed timing limits where the clock is real
+#: (these tests are about the path and the faults, the timing has its benchmark).
+RELAXED = {"watchdog_periods": 100, "max_lateness": 1.0, "max_consecutive_late": 10**6}
+
+
+@pytest.fixture
+def server():
+    from pam_gym.hardware.remote import EmulatorServer
+
+    bench = EmulatedBench(PAMParams.bench(control_period=DT), clock="real", seed=0, watchdog_timeout=0.5)
+    with EmulatorServer(bench).start() as served:
+        yield served
+
+
+@pytest.mark.parametrize("name", ["wire_break", "disconnect", "over_pressure"])
+def test_over_the_socket(calibration, server, tmp_path, name):
+    """The PID through RemoteBackend to an emulator server; an injected fault gets its response."""
+    env = gym.make("PAMPositionHardware-v0", backend="remote", port=server.port, calibration=calibration,
+                   episode_seconds=10.0, recording_dir=tmp_path, **RELAXED)
+    bench = env.unwrapped.backend
+    steps, info, terminated = run(env, pid(), 200)
+    assert steps == 200 and not terminated and abs(info["x"] - bench.true_state()["x"]) < 1e-3
+    steps, info, terminated = run(env, pid(), 600, inject=name, at=100)
+    assert 100 < steps <= 300
+    assert_fault_handled(env, name, info, terminated, steps)
+    env.close()
+
+
+SIGTERM_SCRIPT = textwrap.dedent("""
+    import sys
+    import gymnasium as gym, numpy as np
+    import pam_gym
+    from pam_gym.hardware.calibration import Calibration
+    out, port = sys.argv[1], int(sys.argv[2])
+    env = gym.make("PAMPositionHardware-v0", backend="remote", port=port, episode_seconds=60.0,
+                   calibration=Calibration.load(out + "/calibration.json"), recording_dir=out,
+                   watchdog_periods=100, max_lateness=1.0, max_consecutive_late=10**6)
+    obs, info = env.reset(seed=0)
+    print("running", flush=True)
+    while True:
+        obs, *_ = env.step(np.array([1.0], dtype=np.float32))
+""")
+
+
+def test_sigterm_mid_episode_goes_safe_and_saves(calibration, tmp_path):
+    """A process running an episode against a `pam-gym emulator` process is sent SIGTERM: it
+    commands the safe voltage itself, then closes the backend (the server goes safe on close):
+    two safe commands in a row end the history, where a process killed outright leaves one (the
+    server's, as the link drops). It exits with 143 and leaves the episode's recording on disk."""
+    from pam_gym.hardware.remote import RemoteBackend
+
+    calibration.save(tmp_path / "calibration.json")
+    script = tmp_path / "episode.py"
+    script.write_text(SIGTERM_SCRIPT)
+    environment = {**os.environ, "PYTHONPATH": str(ROOT)}
+    emulator = subprocess.Popen([sys.executable, "-m", "pam_gym_cli", "emulator", "--port", "0"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=environment)
+    try:
+        port = int(emulator.stdout.readline().split("listening on 127.0.0.1:")[1].split()[0])
+        episode = subprocess.Popen([sys.executable, str(script), str(tmp_path), str(port)], stdout=subprocess.PIPE,
+                                   text=True, env=environment)
+        assert episode.stdout.readline().strip() == "running"
+        time.sleep(0.5)
+        episode.send_signal(signal.SIGTERM)
+        assert episode.wait(timeout=30) == 128 + signal.SIGTERM
+        with RemoteBackend(port=port) as probe:
+            history = probe.command_history
+            safe = calibration.safe_voltage
+        assert any(volts != safe for _, volts in history)  # the episode did command the valve
+        assert [volts for _, volts in history[-2:]] == [safe] * 2
+    finally:
+        emulator.terminate()
+        emulator.wait(timeout=10)
+    recording = Recording.load(tmp_path / "episode_0001.npz")
+    assert recording.metadata["fault"] == "interrupted" and recording.num_samples > 20
+
+
+EXIT_SCRIPT = textwrap.dedent("""
+    import atexit, json, sys
+    import gymnasium as gym, numpy as np
+    import pam_gym
+    from pam_gym.hardware.calibration import Calibration
+    out = sys.argv[1]
+    benches = []
+    # registered before the environment exists: atexit runs it after the environment's exit guard
+    atexit.register(lambda: json.dump({"last": benches[0].command_history[-1][1],
+                                       "safe": benches[0].safe_voltage}, open(out + "/last.json", "w")))
+    env = gym.make("PAMPositionHardware-v0", backend="emulated", recording_dir=out,
+                   calibration=Calibration.load(out + "/calibration.json"))
+    benches.append(env.unwrapped.backend)
+    env.reset(seed=0)
+    for _ in range(100):
+        env.step(np.array([2.0], dtype=np.float32))
+    sys.exit(0)  # mid-episode, without close()
+""")
+
+
+def test_interpreter_exit_mid_episode_goes_safe_and_saves(calibration, tmp_path):
+    import json
+
+    calibration.save(tmp_path / "calibration.json")
+    script = tmp_path / "exit.py"
+    script.write_text(EXIT_SCRIPT)
+    done = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert done.returncode == 0, done.stderr
+    last = json.loads((tmp_path / "last.json").read_text())
+    assert last["last"] == last["safe"]
+    recording = Recording.load(tmp_path / "episode_0001.npz")
+    assert recording.num_samples == 101 and recording.metadata["fault"] == "interrupted"
