@@ -268,6 +268,18 @@ def test_reset_that_never_settles(calibration, tmp_path):
     env.close()
 
 
+@pytest.mark.parametrize("mass", [3.0, 4.1])
+def test_a_light_mass_on_the_upper_stop_is_waited_for_not_called_stuck(mass):
+    """At 20 kPa a mass under about 5 kg still hangs on the upper stop, still: reset waits for the
+    pressure to stop falling rather than calling it jammed."""
+    bench = EmulatedBench(PAMParams.bench(control_period=DT, mass=mass), seed=0)
+    env = gym.make("PAMPositionHardware-v0", backend=bench, calibration=calibrate(bench), episode_seconds=2.0)
+    assert bench.true_state()["x"] > 0.09  # the calibration's full-stroke step leaves it on the upper stop
+    env.reset(seed=0)
+    assert abs(bench.true_state()["x"]) < 1e-3
+    env.close()
+
+
 def test_overruns_are_counted_and_warned_once(calibration):
     env = make_env(calibration, episode_seconds=2.0, max_consecutive_late=1000)
     with pytest.warns(LatencyWarning) as warned:

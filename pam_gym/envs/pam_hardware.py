@@ -30,6 +30,10 @@ BACKENDS = ("emulated", "remote", "nidaqmx")
 #: [s] time constant of the low-pass on the potentiometer excitation: a supply drifts slowly, and
 #: its raw noise would add to the position's through the ratiometric division.
 EXCITATION_FILTER = 0.2
+#: A reset's settle test, as fractions of the transmitter's span: every gauge pressure of the window
+#: below SETTLED_PRESSURE of it, and its trend below SETTLED_PRESSURE_RATE of it per second.
+SETTLED_PRESSURE = 0.02
+SETTLED_PRESSURE_RATE = 0.005
 _DAQ_FAULTS = ((DaqTimeoutError, "daq_timeout"), (DaqDisconnectedError, "disconnect"))
 # Recorded channels, one row each in the episode buffer
 (_T, _REF, _X, _V, _P, _ACTION, _APPLIED, _WIPER, _EXCITATION, _PRESSURE_V, _VALVE_V, _PERIOD, _LATENESS) = range(13)
@@ -492,6 +496,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         cal, dt = self.calibration, self.dt
         window = max(3, round(self.settle_seconds / dt))
         xs: list[float] = []
+        ps: list[float] = []
         ts: list[float] = []
         try:
             with self._device():
@@ -507,12 +512,18 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                 if raw is not None:
                     raise BenchFault(raw, f"during reset: {self.monitor.message}")
                 xs.append(cal.position(sample.position, sample.excitation))
+                ps.append(cal.pressure(sample.pressure))
                 ts.append(sample.t)
-                vented = abs(cal.pressure(sample.pressure)) < 0.02 * cal.pressure_span_pa
-                if len(xs) >= window and vented:
-                    x = np.array(xs[-window:])
-                    slope = np.polyfit(np.array(ts[-window:]) - ts[-window], x, 1)[0]
-                    if abs(slope) < self.settle_speed:
+                if len(xs) >= window:
+                    x, p = np.array(xs[-window:]), np.array(ps[-window:])
+                    t = np.array(ts[-window:]) - ts[-window]
+                    # vented over the whole window and no longer venting: a light mass still hangs on
+                    # the upper stop at a few tens of kPa, still but not settled
+                    vented = np.all(np.abs(p) < SETTLED_PRESSURE * cal.pressure_span_pa)
+                    pressure_rate = np.polyfit(t, p, 1)[0]
+                    slope = np.polyfit(t, x, 1)[0]
+                    if vented and abs(pressure_rate) < SETTLED_PRESSURE_RATE * cal.pressure_span_pa \
+                            and abs(slope) < self.settle_speed:
                         zero = float(x.mean())
                         if abs(zero) > self.zero_tolerance:
                             raise BenchFault("stuck_mass", f"the mass is still at {zero * 1e3:.3g} mm with the "
