@@ -1,7 +1,7 @@
 """Throughput of the environments against Gymnasium peers, measured side by side.
 
 Timings are only meaningful as ratios against a peer run in the same process
-on the same machine (``benchmarks/env_throughput.py``, ``pam-gym bench throughput``).
+on the same machine (``benchmarks/env_throughput.py``, ``pam-gym throughput``).
 """
 
 from __future__ import annotations

@@ -229,8 +229,9 @@ def test_invalid_value_is_a_usage_error(capsys, argv, message):
     (["tune", "--output", "folder"], "argument --output: folder is a folder; expected a file path"),
     (["tune", "--plot", "p.txt"], "argument --plot: p.txt has no image suffix matplotlib writes; allowed: "),
     (["compare", "--output", "afile/cmp"], "argument --output: cannot write afile/cmp: {tmp}/afile is a file"),
-    (["bench", "--output", "afile"], "argument --output: cannot write in the folder afile: {tmp}/afile is a file, "
-                                     "not a folder"),
+    (["bench", "--out", "afile"], "argument --out: cannot write in the folder afile: {tmp}/afile is a file, "
+                                  "not a folder"),
+    (["throughput", "--output", "folder"], "argument --output: folder is a folder; expected a file path"),
 ], ids=lambda v: " ".join(v) if isinstance(v, list) else None)
 def test_unwritable_output_is_refused_before_any_work(capsys, tmp_path, argv, message):
     (tmp_path / "afile").write_text("")
