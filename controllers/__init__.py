@@ -9,5 +9,6 @@ from controllers.base import Policy
 from controllers.pid import HAND_TUNED_GAINS, PID, TABLE2_GAINS
 from controllers.smc import SMC
 from controllers.pid_dnn import PIDDNN
+from controllers.rl import RLAgent  # stable-baselines3 and torch load only with a model
 
-__all__ = ["Policy", "PID", "PIDDNN", "SMC", "TABLE2_GAINS", "HAND_TUNED_GAINS"]
+__all__ = ["Policy", "PID", "PIDDNN", "RLAgent", "SMC", "TABLE2_GAINS", "HAND_TUNED_GAINS"]

@@ -1,0 +1,76 @@
+"""``pam-gym train-rl``: train a stable-baselines3 agent (plain or residual) and optionally ship it.
+
+Thin layer over :func:`controllers.rl.training.train`: parses the options,
+reads a hyper-parameter override file, trains, prints the best agent's
+validation figures and, with ``--ship``, copies it into the package
+(``controllers/rl/pretrained``, what ``controllers.rl.pretrained()`` loads).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_arguments", "run"]
+
+
+def _overrides(path: Path | None) -> dict[str, Any] | None:
+    if path is None:
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise SystemExit(f"pam-gym train-rl: --hyperparameters {path}: {error}") from None
+    if not isinstance(data, dict):
+        raise SystemExit(f"pam-gym train-rl: --hyperparameters {path} must hold a JSON object of "
+                         f"name: value pairs, got {type(data).__name__}")
+    return data.get("hyperparameters", data)  # a run's hyperparameters.json works too
+
+
+def add_arguments(parser: argparse.ArgumentParser, *, integer, output_folder) -> None:
+    """The options of ``train-rl`` (``integer(minimum, what)`` and ``output_folder`` are main's checked types)."""
+    from controllers.rl.config import ALGORITHMS
+
+    parser.add_argument("--algorithm", choices=ALGORITHMS, default="sac",
+                        help="SB3 algorithm (default sac: best of a short sac/td3/ppo comparison, docs/rl.md)")
+    parser.add_argument("--residual", action="store_true",
+                        help="learn a correction on top of the fixed hand-tuned PID (default: the plain agent)")
+    parser.add_argument("--steps", type=integer(1, "the steps"), default=300_000,
+                        help="environment steps over all training envs (>= 1; docs/rl.md gives the time here)")
+    parser.add_argument("--seed", type=integer(0, "the seed"), default=0, help="training seed (>= 0)")
+    parser.add_argument("--out", type=output_folder, default="results/rl/train",
+                        help="run folder: best/ (the best agent), checkpoint/, learning_curve.csv")
+    parser.add_argument("--eval-every", type=integer(1, "the evaluation interval"), default=50_000,
+                        help="steps between validations through the harness and checkpoints (>= 1)")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    parser.add_argument("--tensorboard", default=None, metavar="DIR",
+                        help="write TensorBoard logs to DIR (needs the tensorboard package)")
+    parser.add_argument("--hyperparameters", type=Path, default=None, metavar="FILE",
+                        help="JSON object of hyper-parameters replacing the defaults (controllers/rl/config.py)")
+    parser.add_argument("--ship", action="store_true",
+                        help="copy the best agent into the package (controllers/rl/pretrained)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train as ``args`` say; print the best agent's validation figures."""
+    from controllers.rl.agent import ship
+    from controllers.rl.training import train
+
+    try:
+        summary = train(args.out, algorithm=args.algorithm, residual=args.residual, steps=args.steps,
+                        seed=args.seed, eval_every=args.eval_every, resume=args.resume,
+                        tensorboard=args.tensorboard, overrides=_overrides(args.hyperparameters))
+    except (FileExistsError, FileNotFoundError, ModuleNotFoundError) as error:  # the run could not start
+        raise SystemExit(f"pam-gym train-rl: {error}") from None
+    validation = summary["validation"]
+    print(f"{summary['name']}: best at {summary['training_steps']} of {summary['total_steps']} steps, "
+          f"{summary['total_wall_seconds'] / 60:.1f} min; validation RMS error {summary['validation_score_mm']:.3f} mm")
+    for name, rms in validation["rms_error_mm"].items():
+        print(f"  {name:28s} RMS {rms:7.3f} mm   action variation "
+              f"{validation['action_variation_per_second'][name]:8.1f} mm^2/s   saturation "
+              f"{100 * validation['saturation_fraction'][name]:5.1f} %")
+    if args.ship:
+        print(f"shipped to {ship(Path(args.out) / 'best')}")
+    return 0

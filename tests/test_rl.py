@@ -1,0 +1,209 @@
+"""The stable-baselines3 agents (issue 10): training, agent files, the residual, the shipped agent."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from controllers import PID
+from controllers.rl import ObservationNormaliser, RLAgent, load_agent, pretrained, save_agent
+from controllers.rl.config import (CONTROL_PERIOD, ENVIRONMENT, RESIDUAL_LIMIT, RESIDUAL_PID_GAINS,
+                                   validation_scenarios)
+from controllers.rl.residual import ResidualPIDWrapper
+from controllers.rl.training import make_training_env, train
+from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
+from pam_gym.evaluation import Scenario, evaluate, run_scenarios
+from pam_gym.signals.references import Sine
+
+torch.set_num_threads(1)
+
+# a training run small enough for a test: two short episodes' worth of steps
+TINY_ENV = {**ENVIRONMENT, "episode_seconds": 0.2, "n_envs": 2}
+TINY_SAC = {"learning_starts": 100, "batch_size": 32, "buffer_size": 2_000, "net_arch": [16, 16]}
+TINY_VALIDATION = [Scenario("sine", "sine", duration=0.4, dt=CONTROL_PERIOD),
+                   Scenario("bench", "sine", params=PAMParams.bench(), duration=0.4, dt=CONTROL_PERIOD)]
+
+
+def _train_tiny(out, steps=300, **kwargs):
+    return train(out, algorithm="sac", residual=True, steps=steps, seed=3, eval_every=150, overrides=TINY_SAC,
+                 environment=TINY_ENV, validation=TINY_VALIDATION, log=lambda text: None, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rl") / "run"
+    return out, _train_tiny(out)
+
+
+def test_training_smoke_run_saves_reloads_and_evaluates(tiny_run):
+    out, summary = tiny_run
+    assert summary["algorithm"] == "SAC" and summary["residual"] and summary["seed"] == 3
+    assert summary["training_steps"] in (150, 300) and summary["total_steps"] == 300
+    curve = (out / "learning_curve.csv").read_text().splitlines()
+    assert curve[0].startswith("timesteps,wall_seconds,score_mm") and len(curve) == 3  # header + 2 validations
+    agent = load_agent(out / "best")
+    assert agent.name == "RL (SAC, residual)" and agent.dt == CONTROL_PERIOD and agent.algorithm == "SAC"
+    table, results = run_scenarios(agent, TINY_VALIDATION)
+    rms = [r.metrics["rms_error_mm"] for r in results.values()]
+    assert np.all(np.isfinite(rms))
+    # the validation the run recorded is the harness's own figure for that agent
+    assert np.mean(rms) == pytest.approx(summary["validation_score_mm"], rel=1e-12)
+
+
+def test_same_seed_same_agent_bit_for_bit(tiny_run, tmp_path):
+    out, _ = tiny_run
+    _train_tiny(tmp_path / "again")
+    a, b = load_agent(out / "best"), load_agent(tmp_path / "again" / "best")
+    for (name, p), (_, q) in zip(a.model.policy.state_dict().items(), b.model.policy.state_dict().items()):
+        assert torch.equal(p, q), name
+    assert np.array_equal(a.normaliser.mean, b.normaliser.mean) and np.array_equal(a.normaliser.var, b.normaliser.var)
+
+
+def test_resume_continues_and_refuses_mismatch(tiny_run, tmp_path):
+    out, _ = tiny_run
+    with pytest.raises(FileExistsError, match="--resume"):
+        _train_tiny(out)
+    resumed = _train_tiny(out, steps=450, resume=True)
+    assert resumed["total_steps"] == 450
+    assert len((out / "learning_curve.csv").read_text().splitlines()) == 4
+    with pytest.raises(ValueError, match="residual"):
+        train(out, algorithm="sac", residual=False, steps=600, seed=3, eval_every=150, overrides=TINY_SAC,
+              environment=TINY_ENV, validation=TINY_VALIDATION, resume=True, log=lambda text: None)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        _train_tiny(tmp_path / "empty", resume=True)
+
+
+def test_tensorboard_without_the_package_is_a_clear_error(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    try:
+        import tensorboard  # noqa: F401
+        pytest.skip("tensorboard is installed here")
+    except ImportError:
+        pass
+    with pytest.raises(ModuleNotFoundError, match="tensorboard package"):
+        _train_tiny(tmp_path / "tb", tensorboard=str(tmp_path / "logs"))
+
+
+def _fresh_agent(residual):
+    """An untrained SAC agent with a non-trivial normaliser (the statistics of a few steps)."""
+    from stable_baselines3 import SAC
+
+    venv = make_training_env(residual=residual, seed=1, gamma=0.99, environment=TINY_ENV)
+    venv.reset()
+    for _ in range(30):
+        venv.step(np.random.default_rng(0).uniform(-1, 1, (2, 1)).astype(np.float32))
+    model = SAC("MlpPolicy", venv, seed=1, device="cpu", policy_kwargs={"net_arch": [16, 16]}, learning_starts=10)
+    meta = {"algorithm": "SAC", "dt": CONTROL_PERIOD, "action_limit": RESIDUAL_LIMIT if residual else 6.28,
+            "residual_gains": RESIDUAL_PID_GAINS if residual else None, "valve_limit": 6.28}
+    normaliser = ObservationNormaliser.from_vec_normalize(venv)
+    agent = RLAgent(model, dt=CONTROL_PERIOD, algorithm="SAC", normaliser=normaliser,
+                    action_limit=meta["action_limit"], residual_gains=meta["residual_gains"])
+    return agent, venv, meta
+
+
+@pytest.mark.parametrize("residual", [False, True])
+def test_save_load_gives_the_same_actions_bit_for_bit(tmp_path, residual):
+    agent, _, meta = _fresh_agent(residual)
+    save_agent(tmp_path / "a", agent.model, agent.normaliser, meta)
+    back = load_agent(tmp_path / "a")
+    assert back.residual == residual and back.name == ("RL (SAC, residual)" if residual else "RL (SAC)")
+    env = PAMPositionVectorEnv(num_envs=3, reference="random", params=PAMParams.bench(), episode_seconds=1.0)
+    first = evaluate(agent, env, seed=5).recording
+    second = evaluate(back, env, seed=5).recording
+    assert np.array_equal(first.action, second.action) and np.array_equal(first.position, second.position)
+
+
+def test_normaliser_matches_vec_normalize_and_round_trips():
+    _, venv, _ = _fresh_agent(False)
+    normaliser = ObservationNormaliser.from_vec_normalize(venv)
+    obs = np.random.default_rng(2).normal(size=(20, 8)).astype(np.float32)  # as the env gives them
+    # SB3's own formula as the peer (it returns float32, the dtype the policy network takes)
+    assert np.array_equal(normaliser(obs.astype(np.float64)).astype(np.float32), venv.normalize_obs(obs))
+    back = ObservationNormaliser.from_dict(json.loads(json.dumps(normaliser.to_dict())))
+    assert np.array_equal(back(obs), normaliser(obs))
+    with pytest.raises(ValueError, match="var >= 0"):
+        ObservationNormaliser(np.zeros(8), -np.ones(8))
+
+
+def test_residual_wrapper_applies_pid_plus_scaled_correction():
+    env = ResidualPIDWrapper(PAMPositionEnv(params=PAMParams(), reference="sine"), RESIDUAL_PID_GAINS, 2.0)
+    peer = PID(**RESIDUAL_PID_GAINS, dt=1e-3)  # an independent PID fed the same observations
+    obs, _ = env.reset(seed=0)
+    rng = np.random.default_rng(1)
+    for k in range(300):
+        a = rng.uniform(-1, 1, 1).astype(np.float32)
+        expected = float(np.clip(peer.predict(obs, episode_start=np.array([k == 0]))[0][0] + 2.0 * float(a[0]),
+                                 -6.28, 6.28))
+        obs, _, _, _, info = env.step(a)
+        assert info["action_applied"] == pytest.approx(expected, abs=1e-6)  # float32 action
+    with pytest.raises(ValueError, match="residual_limit"):
+        ResidualPIDWrapper(PAMPositionEnv(), RESIDUAL_PID_GAINS, 0.0)
+
+
+def test_attach_refuses_another_control_period():
+    agent, _, _ = _fresh_agent(True)
+    with pytest.raises(ValueError, match=r"dt = 0\.001 s.*dt = 0\.002 s"):
+        agent.attach(PAMPositionEnv(dt=2e-3))
+    agent.attach(PAMPositionEnv(dt=1e-3))  # its own period is accepted
+
+
+# ----------------------------------------------------------------- shipped agent
+@pytest.fixture(scope="module")
+def shipped():
+    return pretrained()
+
+
+def test_shipped_agent_metadata(shipped):
+    meta = shipped.metadata
+    for key in ("algorithm", "hyperparameters", "seed", "training_steps", "wall_seconds", "validation_score_mm",
+                "package_version", "residual", "dt"):
+        assert key in meta, key
+    assert shipped.dt == CONTROL_PERIOD == meta["dt"] and shipped.algorithm == meta["algorithm"]
+    assert shipped.name.startswith("RL (")
+
+
+def test_shipped_agent_beats_zero_action_and_proportional_only(shipped):
+    scenarios = validation_scenarios(duration=5.0)
+    zero = PID(0.0)  # a policy whose opening is always 0
+    proportional = PID(kp=2.0)  # the hand-tuned PID's proportional part alone
+    agent_rms = np.mean([r.metrics["rms_error_mm"] for r in run_scenarios(shipped, scenarios)[1].values()])
+    for peer in (zero, proportional):
+        peer_rms = np.mean([r.metrics["rms_error_mm"] for r in run_scenarios(peer, scenarios)[1].values()])
+        # over 5 s the start from the lower stop weighs in (measured: the agent scores about 0.6 of P-only)
+        assert agent_rms < 0.75 * peer_rms, (peer, agent_rms, peer_rms)
+
+
+def test_shipped_agent_scalar_and_vector_env_agree_per_member(shipped):
+    obs_single = PAMPositionEnv().reset(seed=0)[0]
+    action, _ = shipped.predict(obs_single)
+    assert action.shape == (1,) and action.dtype == np.float32 and abs(action[0]) <= 6.28
+    references = [Sine(0.02, 0.1, 0.04), Sine(0.03, 0.05, 0.05)]
+    params = [PAMParams(mass=3.0), PAMParams.bench()]
+    scalar = [evaluate(shipped, PAMPositionEnv(params=p, reference=r, episode_seconds=1.0), seed=i).recording
+              for i, (p, r) in enumerate(zip(params, references))]
+    vec = PAMPositionVectorEnv(num_envs=2, params=params, episode_seconds=1.0, reference="constant")
+    batch = evaluate(shipped, vec, seed=[0, 1], options={"per_env": [{"reference": r} for r in references]}).recording
+    for i in range(2):
+        # a batched matrix product may round differently from a single row: agree to float32 rounding
+        np.testing.assert_allclose(batch.action[i], scalar[i].action, atol=1e-4)
+        np.testing.assert_allclose(batch.position[i], scalar[i].position, atol=1e-6)
+
+
+def test_shipped_agent_behind_rescale_action_records_mm2(shipped):
+    env = gym.wrappers.RescaleAction(PAMPositionEnv(episode_seconds=1.0), -1.0, 1.0)
+    wrapped = evaluate(shipped, env, seed=0).recording
+    plain = evaluate(shipped, PAMPositionEnv(episode_seconds=1.0), seed=0).recording
+    # the [-1, 1] float32 action rounds the opening to ~1e-6 mm^2, which the loop carries on
+    np.testing.assert_allclose(wrapped.action, plain.action, atol=1e-4)
+
+
+def test_cli_refuses_a_run_that_cannot_start(tmp_path, capsys):
+    from pam_gym_cli.main import main
+
+    with pytest.raises(SystemExit, match="no checkpoint"):
+        main(["train-rl", "--out", str(tmp_path / "none"), "--resume", "--steps", "10"])
+    with pytest.raises(SystemExit) as bad:
+        main(["train-rl", "--steps", "0"])
+    assert bad.value.code == 2 and "[1, inf)" in capsys.readouterr().err
