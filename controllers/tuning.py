@@ -14,6 +14,13 @@ with the objective ITAE [mm s^2] by default, as in the paper. Any controller
 whose parameters are a vector fits: give a ``factory`` that maps an array of
 shape (K, D) to a policy holding K parameter sets (the PID does this with its
 per-member gains).
+
+The swarm's particles can be split over an executor
+(:mod:`pam_gym.evaluation.executors`: local processes, Ray): ``tune(...,
+executor=ProcessExecutor(4))``. Each worker rolls out its share of the swarm in
+one vector environment; the costs are the same, bit for bit, as in one
+process (each particle's plants, seeds and arithmetic do not depend on the
+others in its batch).
 """
 
 from __future__ import annotations
@@ -32,7 +39,7 @@ from pam_gym.evaluation import Scenario, evaluate
 from pam_gym.physics.params import PAMParams
 
 __all__ = ["TuningProblem", "TuningResult", "default_scenarios", "pid_problem", "tune", "tune_pid",
-           "save_tuned", "load_tuned"]
+           "save_tuned", "load_tuned", "particle_metrics"]
 
 
 def default_scenarios(duration: float = 20.0) -> list[Scenario]:
@@ -80,8 +87,10 @@ class TuningProblem:
             if not (math.isfinite(w) and w >= 0):
                 raise ValueError(f"{name} = {w!r} must be >= 0")
 
-    def cost_function(self) -> "SwarmCost":
-        return SwarmCost(self)
+    def cost_function(self, executor: Any = None) -> "SwarmCost":
+        """The batched cost; ``executor`` (a :class:`pam_gym.evaluation.executors.Executor`)
+        splits each swarm over its workers."""
+        return SwarmCost(self, executor)
 
     def describe(self) -> dict[str, Any]:
         """What defines the cost besides the bounds and scale, as JSON data: a tuning checkpoint
@@ -95,13 +104,18 @@ class TuningProblem:
 class SwarmCost:
     """The batched cost of a problem: (K, D) parameters -> (K,) costs, one rollout per call.
 
+    With an ``executor`` of more than one worker, the particles are split into one
+    consecutive share per worker (at least two members each: a one-member rollout
+    sums its metrics in another order) and rolled out there.
+
     Attributes: ``evaluations`` (particles evaluated), ``plant_steps`` (member-steps simulated).
     """
 
-    def __init__(self, problem: TuningProblem) -> None:
+    def __init__(self, problem: TuningProblem, executor: Any = None) -> None:
         from pam_gym.envs import PAMPositionVectorEnv
 
         self.problem = problem
+        self.executor = executor
         self._env_cls = PAMPositionVectorEnv
         self._env = None
         self._size = 0
@@ -121,6 +135,12 @@ class SwarmCost:
         """Metrics of every (particle, scenario): arrays of shape (K, S)."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
         k, scen = x.shape[0], self.problem.scenarios
+        shares = 1 if self.executor is None else min(int(self.executor.workers), k if len(scen) > 1 else k // 2)
+        if shares > 1:
+            parts = self.executor.map(particle_metrics, [(self.problem, part) for part in np.array_split(x, shares)])
+            self.evaluations += k
+            self.plant_steps += sum(steps for _, steps in parts)
+            return {key: np.concatenate([m[key] for m, _ in parts]) for key in parts[0][0]}
         env = self._env_for(k)
         policy = self.problem.factory(np.repeat(x, len(scen), axis=0))
         options = {"per_env": [sc.reset_options() for _ in range(k) for sc in scen]}
@@ -143,6 +163,14 @@ class SwarmCost:
         if p.chattering_weight > 0:
             per_scenario = per_scenario + p.chattering_weight * m["action_variation_per_second"]
         return np.mean(per_scenario, axis=1)
+
+
+def particle_metrics(job: tuple[TuningProblem, np.ndarray]) -> tuple[dict[str, np.ndarray], int]:
+    """The metrics of a share ``x`` of a swarm, ``job = (problem, x)``, in one process, and the
+    member-steps it simulated: what an executor's worker runs."""
+    problem, x = job
+    cost = SwarmCost(problem)
+    return cost.metrics(x), cost.plant_steps
 
 
 def _pid_factory(x: np.ndarray) -> PID:
@@ -192,15 +220,17 @@ class TuningResult:
 
 
 def tune(problem: TuningProblem, *, swarm_size: int = 30, iterations: int = 50, seed: int | None = 0,
-         progress: bool | int = False, checkpoint: str | Path | None = None, **pso_options) -> TuningResult:
+         progress: bool | int = False, checkpoint: str | Path | None = None, executor: Any = None,
+         **pso_options) -> TuningResult:
     """Minimise the problem's cost with :func:`controllers.pso.minimize`.
 
     ``progress``: print a line every that many iterations (True: 5). Other keywords go
     to :func:`controllers.pso.minimize` (``resume``, ``stall_iterations``, ``callback`` ...).
     A checkpoint carries :meth:`TuningProblem.describe`: resuming it under other
     scenarios, objective or penalty weights raises :class:`controllers.pso.CheckpointError`.
+    ``executor``: split each swarm's rollout over its workers (same result, bit for bit).
     """
-    cost = problem.cost_function()
+    cost = problem.cost_function(executor)
     callback = pso_options.pop("callback", None)
     if progress and callback is None:
         callback = pso.ProgressPrinter(every=5 if progress is True else int(progress))

@@ -114,12 +114,23 @@ class _Version(argparse.Action):
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from pam_gym_cli.throughput import run
-    from pam_gym_cli.comparison import run_comparison
+    from pam_gym_cli.benchmark import run_benchmark
 
-    run(args.output / "throughput.json", quick=args.quick)
-    print()
-    run_comparison(duration=5.0 if args.quick else 20.0, output=args.output / "comparison")
+    if args.ship and not args.retune:
+        print("pam-gym bench: error: --ship copies what --retune made: pass --retune too", file=sys.stderr)
+        return 2
+    if args.retune and args.tuned is not None:
+        print("pam-gym bench: error: --retune makes its own tuned parameters; drop --tuned", file=sys.stderr)
+        return 2
+    run_benchmark(args.out, quick=args.quick, seed=args.seed, retune_now=args.retune, ship_tuned=args.ship,
+                  tuned_folder=args.tuned, include_rl=not args.no_rl, figures=not args.no_figures)
+    return 0
+
+
+def _throughput(args: argparse.Namespace) -> int:
+    from pam_gym_cli.throughput import run
+
+    run(args.output, quick=args.quick)
     return 0
 
 
@@ -212,8 +223,16 @@ def _tune(args: argparse.Namespace) -> int:
 def _record(args: argparse.Namespace) -> int:
     from pam_gym_cli.pid_dnn import record
 
+    if args.hardware == "nidaqmx" and args.config is None:
+        print("pam-gym record: error: --hardware nidaqmx needs --config FILE (the card's channels)", file=sys.stderr)
+        return 2
+    if args.hardware in ("remote", "nidaqmx") and args.calibration is None:
+        print(f"pam-gym record: error: --hardware {args.hardware} needs --calibration FILE (measure it with "
+              f"pam-gym calibrate --backend {args.hardware} --out FILE)", file=sys.stderr)
+        return 2
     record(args.output_dir, preset=args.preset, mass=args.mass, seeds=args.seeds, duration=args.duration,
-           eq21=not args.no_eq21)
+           eq21=not args.no_eq21, dt=args.dt, hardware=args.hardware, calibration=args.calibration,
+           port=args.port, config=args.config)
     return 0
 
 
@@ -224,6 +243,12 @@ def _train_dnn(args: argparse.Namespace) -> int:
              iterations=args.iterations, duration=args.duration, record_seconds=args.record_seconds,
              ship=args.ship, resume=not args.no_resume, evaluate=not args.no_evaluate)
     return 0
+
+
+def _train_rl(args: argparse.Namespace) -> int:
+    from pam_gym_cli.rl import run
+
+    return run(args)
 
 
 def _positive(what: str, unit: str):
@@ -323,6 +348,38 @@ def _identify(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    import importlib.util
+
+    from pam_gym_cli.sweep import sweep
+
+    if args.address is not None and args.executor != "ray":
+        print(f"pam-gym sweep: error: --address {args.address} needs --executor ray", file=sys.stderr)
+        return 2
+    if args.executor == "ray" and importlib.util.find_spec("ray") is None:
+        print('pam-gym sweep: error: --executor ray needs ray: pip install "pam-gym[ray]"', file=sys.stderr)
+        return 2
+    sweep(variations=args.variations, duration=args.duration, reference=args.reference, seed=args.seed,
+          executor=args.executor, address=args.address, workers=args.workers, batch_size=args.batch_size,
+          out=args.out, rl=not args.no_rl, plot=not args.no_plot)
+    return 0
+
+
+def _emulator(args: argparse.Namespace) -> int:
+    from pam_gym_cli.emulator import run
+
+    return run(port=args.port, seed=args.seed, params_file=args.params, watchdog=args.watchdog)
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from pam_gym_cli.hardware import run_calibrate
+
+    if args.backend == "nidaqmx" and args.config is None:
+        print("pam-gym calibrate: error: --backend nidaqmx needs --config FILE (the card's channels)", file=sys.stderr)
+        return 2
+    return run_calibrate(args.backend, args.out, port=args.port, config=args.config)
+
+
 def _interrupted(args: argparse.Namespace) -> str:
     """The one line that reports a Ctrl-C: with a checkpoint on disk, how to resume."""
     checkpoint = getattr(args, "checkpoint", None)
@@ -341,11 +398,30 @@ def build_parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action=_Version, help="print the version of pam-gym and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", help="the job to run")
-    bench = sub.add_parser("bench", help="the main benchmark: environment throughput against peers, "
-                                         "then the classical controller comparison")
-    bench.add_argument("--output", type=_output_folder, default="results", help="folder for the tables")
-    bench.add_argument("--quick", action="store_true", help="short runs (smoke test)")
+    bench = sub.add_parser("bench", help="the main benchmark: PID, PSO-PID, SMC, PID-DNN and the RL agent on one "
+                                         "suite (Table 4, Figs. 6-12, robustness, stress); docs/benchmark.md")
+    bench.add_argument("--out", type=_output_folder, default="results/bench",
+                       help="folder for table.txt, bench.csv, bench.json, report.md and figures/")
+    bench.add_argument("--quick", action="store_true", help="14 s scenarios and 2 robustness seeds (smoke run); "
+                                                             "with --retune also a tiny PSO budget")
+    bench.add_argument("--seed", type=_integer(0, "the seed"), default=0,
+                       help="base seed of the scenarios (robustness: seed to seed + 4) and of --retune (>= 0)")
+    bench.add_argument("--retune", action="store_true",
+                       help="train the PID-DNN's network and PSO-tune every controller afresh (20 particles x 30 "
+                            "iterations each, per plant; about 30 min on 2 busy cores) into OUT/tuned")
+    bench.add_argument("--ship", action="store_true", help="with --retune: copy the new parameter files into the "
+                                                           "package (pam_gym_cli/benchmark/tuned)")
+    bench.add_argument("--tuned", type=Path, default=None,
+                       help="folder of tuned parameter files to use (default: the shipped ones)")
+    bench.add_argument("--no-rl", action="store_true", help="leave the RL agent out")
+    bench.add_argument("--no-figures", action="store_true", help="tables only (no matplotlib needed)")
     bench.set_defaults(func=_bench)
+    throughput = sub.add_parser("throughput", help="steps per second of the environments against Gymnasium peers "
+                                                   "(Pendulum-v1, CartPoleVectorEnv), side by side")
+    throughput.add_argument("--output", type=_output_file, default="results/throughput.json",
+                            help="JSON file for the table")
+    throughput.add_argument("--quick", action="store_true", help="short runs (smoke test)")
+    throughput.set_defaults(func=_throughput)
     compare = sub.add_parser("compare", help="PID (hand-tuned, Table 2) and SMC on the paper-style scenarios")
     compare.add_argument("--duration", type=_duration, default=20.0, help="seconds per scenario (>= 0.001)")
     compare.add_argument("--output", type=_output_file, default="results/comparison",
@@ -381,6 +457,18 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--seeds", type=_seeds, default=(1, 2, 3), help="APRBS seeds, comma-separated (e.g. 1,2,3)")
     record.add_argument("--duration", type=_duration, default=120.0, help="seconds per recording (>= 0.001)")
     record.add_argument("--no-eq21", action="store_true", help="skip the recording of the paper's eq. 21 signal")
+    record.add_argument("--hardware", choices=("emulated", "remote", "nidaqmx"), default=None,
+                        help="record on a bench through PAMPositionHardware-v0 instead of the simulation: the "
+                             "emulated bench (calibrated at start), a `pam-gym emulator` at --port, or a National "
+                             "Instruments card (--config); each episode's file also goes to OUTPUT_DIR/episodes/")
+    record.add_argument("--calibration", type=_existing_file, default=None,
+                        help="bench calibration file from pam-gym calibrate (required for remote and nidaqmx)")
+    record.add_argument("--port", type=_integer(1, "the port"), default=5555,
+                        help="port of the pam-gym emulator on 127.0.0.1 (--hardware remote)")
+    record.add_argument("--config", type=_existing_file, default=None,
+                        help="the card's channel configuration file (--hardware nidaqmx)")
+    record.add_argument("--dt", type=_positive("the control period", "s"), default=None,
+                        help="control period [s] (default 0.001 in simulation, 0.005 on a bench)")
     record.set_defaults(func=_record)
     train_dnn = sub.add_parser("train-dnn", help="the PID-DNN pipeline: record, train the network, PSO-tune its "
                                                  "PID and the PSO-PID with the same budget, compare")
@@ -401,6 +489,11 @@ def build_parser() -> argparse.ArgumentParser:
     train_dnn.add_argument("--no-resume", action="store_true", help="start the PSO stages afresh, ignoring checkpoints")
     train_dnn.add_argument("--no-evaluate", action="store_true", help="skip the final comparison")
     train_dnn.set_defaults(func=_train_dnn)
+    from pam_gym_cli.rl import add_arguments as rl_arguments
+    train_rl = sub.add_parser("train-rl", help="train a stable-baselines3 agent (plain or residual on a PID) with "
+                                               "validation through the harness, checkpoints and resume")
+    rl_arguments(train_rl, integer=_integer, output_folder=_output_folder)
+    train_rl.set_defaults(func=_train_rl)
     ident = sub.add_parser("identify", help="fit plant parameters to recordings (system identification) and "
                                             "write a parameter file")
     ident.add_argument("recordings", nargs="+", type=_existing_file, metavar="RECORDING",
@@ -427,6 +520,50 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--iterations", type=_integer(1, "the iterations"), default=30,
                        help="most Jacobian evaluations of the least-squares fit (>= 1)")
     ident.set_defaults(func=_identify)
+    emulator = sub.add_parser("emulator", help="serve the emulated bench (the plant behind a DAQ's voltages) on "
+                                               "127.0.0.1 for the hardware environment, until Ctrl-C or SIGTERM")
+    emulator.add_argument("--port", type=_integer(0, "the port"), default=5555,
+                          help="TCP port on 127.0.0.1 (0: any free port; the chosen one is printed)")
+    emulator.add_argument("--seed", type=_integer(0, "the seed"), default=0, help="seed of the sensor noise (>= 0)")
+    emulator.add_argument("--params", type=_existing_file, default=None,
+                          help="parameter file (JSON, PAMParams.save) of the plant (default: the bench preset)")
+    emulator.add_argument("--watchdog", type=_positive("the watchdog timeout", "s"), default=None,
+                          help="device watchdog [s]: go to the safe voltage when no command or kick comes for "
+                               "this long (default: off)")
+    emulator.set_defaults(func=_emulator)
+    calibrate = sub.add_parser("calibrate", help="measure a bench's calibration (sensor zeros and gains, valve "
+                                                 "neutral, polarity and dead band) and write it to a file")
+    calibrate.add_argument("--backend", choices=("emulated", "remote", "nidaqmx"), default="emulated",
+                           help="the DAQ: the emulated bench in process, `pam-gym emulator` over loopback, or an "
+                                "NI card")
+    calibrate.add_argument("--port", type=_integer(1, "the port"), default=5555,
+                           help="port of `pam-gym emulator` on 127.0.0.1 (--backend remote)")
+    calibrate.add_argument("--config", type=_existing_file, default=None,
+                           help="the card's configuration file (--backend nidaqmx)")
+    calibrate.add_argument("--out", type=_output_file, required=True, help="calibration file (JSON) to write")
+    calibrate.set_defaults(func=_calibrate)
+    sweep = sub.add_parser("sweep", help="Monte-Carlo robustness sweep: the shipped controllers on many plant "
+                                         "variations, in process, on local processes or on a Ray cluster")
+    sweep.add_argument("--variations", type=_integer(1, "the plant variations"), default=1000,
+                       help="plant variations around PAMParams.bench() (>= 1)")
+    sweep.add_argument("--duration", type=_duration, default=20.0, help="seconds per run (>= 0.001)")
+    sweep.add_argument("--reference", choices=("sine", "trapezoid"), default="sine", help="the reference signal")
+    sweep.add_argument("--seed", type=_integer(0, "the seed"), default=0,
+                       help="seed of the variations and of their sensor noise (>= 0)")
+    sweep.add_argument("--executor", choices=("inprocess", "processes", "ray"), default="processes",
+                       help="where the batches run: this process, local worker processes, or Ray")
+    sweep.add_argument("--address", default=None,
+                       help="Ray cluster address (e.g. ray://head:10001; default: a local Ray instance)")
+    sweep.add_argument("--workers", type=_integer(1, "the workers"), default=None,
+                       help="worker processes, or CPUs of a local Ray instance (default: all CPUs)")
+    sweep.add_argument("--batch-size", type=_integer(1, "the batch size"), default=None,
+                       help="variations per batched vector environment (>= 1; default: the variations over "
+                            "the workers, at most 500; memory ~0.2 MB per member-second)")
+    sweep.add_argument("--out", type=_output_folder, default="results/sweep",
+                       help="folder for sweep.csv, sweep.json and sweep_boxplot.png")
+    sweep.add_argument("--no-rl", action="store_true", help="leave the shipped RL agent out")
+    sweep.add_argument("--no-plot", action="store_true", help="draw no box plot")
+    sweep.set_defaults(func=_sweep)
     return parser
 
 

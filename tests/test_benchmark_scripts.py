@@ -43,7 +43,7 @@ def installed(module: str) -> bool:
 
 #: The scripts the tests below run: a new script needs its quick test here.
 TESTED = {"env_throughput.py", "plant_accuracy.py", "pso_vs_libraries.py", "tuning_speed.py", "pid_dnn_speed.py",
-          "identification_speed.py"}
+          "identification_speed.py", "sweep_speed.py", "hardware_timing.py"}
 
 
 def test_every_script_is_covered():
@@ -110,3 +110,26 @@ def test_identification_speed(tmp_path):
                                      "valve_deadband", "mass"}
     assert report["held_out_nrmse"]["position"] < 0.05
     assert "fit of 6 fields to 5 s at 1 ms" in done.stdout and "held out" in done.stdout
+
+
+def test_sweep_speed(tmp_path):
+    done = run_quick(tmp_path, "sweep_speed.py", "--output", "sweep.json")
+    report = json.loads((tmp_path / "sweep.json").read_text())
+    assert report["variations"] == 4 and report["duration_s"] == 0.5
+    assert set(report["executors"]) == {"inprocess", "processes"}
+    for executor in report["executors"].values():
+        assert executor["identical_to_first"] is True
+        assert {"PID", "PSO-PID", "SMC", "PID-DNN"} <= set(executor["seconds"])
+        assert executor["total_s"] == sum(executor["seconds"].values()) > 0
+    assert "results identical to inprocess's" in done.stdout and "fastest:" in done.stdout
+
+
+def test_hardware_timing(tmp_path):
+    """The loop runs against a `pam-gym emulator` process and reports its timing (the figures
+    themselves depend on the machine's load: the target is checked on an idle machine)."""
+    done = run_quick(tmp_path, "hardware_timing.py", "--output", "timing.json")
+    report = json.loads((tmp_path / "timing.json").read_text())
+    assert report["steps"] == 600 and report["dt"] == 0.005 and report["fault"] is None
+    assert 0 <= report["period_error_s"]["median"] <= report["period_error_s"]["p99"] <= report["period_error_s"]["max"]
+    assert report["missed_deadlines"] <= report["overruns"]
+    assert "period error: median" in done.stdout and "over loopback" in done.stdout
