@@ -43,7 +43,7 @@ def installed(module: str) -> bool:
 
 #: The scripts the tests below run: a new script needs its quick test here.
 TESTED = {"env_throughput.py", "plant_accuracy.py", "pso_vs_libraries.py", "tuning_speed.py", "pid_dnn_speed.py",
-          "identification_speed.py", "sweep_speed.py", "hardware_timing.py"}
+          "identification_speed.py", "sweep_speed.py", "hardware_timing.py", "rl_training.py"}
 
 
 def test_every_script_is_covered():
@@ -133,3 +133,8 @@ def test_hardware_timing(tmp_path):
     assert 0 <= report["period_error_s"]["median"] <= report["period_error_s"]["p99"] <= report["period_error_s"]["max"]
     assert report["missed_deadlines"] <= report["overruns"]
     assert "period error: median" in done.stdout and "over loopback" in done.stdout
+
+
+def test_rl_training(tmp_path):
+    done = run_quick(tmp_path, "rl_training.py", "--out", "rl")
+    assert "RMS mm" in done.stdout and "PSO-PID" in done.stdout
