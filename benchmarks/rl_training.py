@@ -32,22 +32,12 @@ from pathlib import Path
 from controllers import HAND_TUNED_GAINS, PID
 from controllers.pid_dnn import PRETRAINED_DIR as PID_DNN_DIR
 from controllers.rl import PRETRAINED_DIR, load_agent
-from controllers.rl.config import CONTROL_PERIOD, unseen_scenarios
+from controllers.rl.config import CONTROL_PERIOD, judged_scenarios, unseen_scenarios
 from pam_gym import PAMParams
 from pam_gym.evaluation import Scenario, run_scenarios
 
 METRICS = (("rms_error_mm", "RMS mm", 1.0, "{:.3f}"), ("action_variation_per_second", "chatter mm^2/s", 1.0,
            "{:.0f}"), ("saturation_fraction", "sat %", 100.0, "{:.1f}"))
-
-
-def judged(duration: float) -> list[Scenario]:
-    out = []
-    for ref in ("sine", "trapezoid"):
-        out.append(Scenario(f"{ref} nominal", ref, duration=duration, dt=CONTROL_PERIOD))
-        for mass in (3.0, 5.0, 7.0):
-            out.append(Scenario(f"{ref} bench {mass:g} kg", ref, params=PAMParams.bench().replace(mass=mass),
-                                duration=duration, dt=CONTROL_PERIOD))
-    return out
 
 
 def degraded_plant() -> PAMParams:
@@ -122,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.curves_only:
         return 0 if plot_curves(args.agents, args.out / "learning_curve.png") else 1
     short = 1.0 if args.quick else None
-    groups = {"judged": judged(short or 20.0), "unseen signals": unseen_scenarios(short or 30.0),
+    groups = {"judged": judged_scenarios(short or 20.0), "unseen signals": unseen_scenarios(short or 30.0),
               "degradation (no retraining)": degradation(short or 20.0)}
     runs = policies(args.agents)
     report, data = ["# RL agents against the PSO-PID (control period 1 ms)", ""], {"agents": {}, "groups": {}}

@@ -36,7 +36,7 @@ from pam_gym.signals.named import random_reference
 from pam_gym.signals.references import MultiSine, Reference, Sine, Trapezoid
 
 __all__ = ["ALGORITHMS", "CONTROL_PERIOD", "DEFAULT_HYPERPARAMETERS", "ENVIRONMENT", "RESIDUAL_PID_GAINS",
-           "RESIDUAL_LIMIT", "training_plants", "validation_scenarios", "unseen_scenarios", "hyperparameters",
+           "RESIDUAL_LIMIT", "training_plants", "judged_scenarios", "validation_scenarios", "unseen_scenarios", "hyperparameters",
            "write_json", "read_json"]
 
 #: The algorithms ``train`` offers (stable-baselines3 classes of the same names).
@@ -105,17 +105,23 @@ def _at_rest_on(reference: Reference, params: PAMParams) -> tuple[float, float, 
     return (x0, 0.0, float(params.holding_pressure(x0)))
 
 
-def validation_scenarios(duration: float = 20.0) -> list[Scenario]:
-    """The fixed validation set: the judged sine and trapezoid (80 % of the stroke) on the
-    nominal plant and on the bench preset at 3, 5 and 7 kg, and two random multisines
-    (seeds 101, 102; never drawn in training, whose references come from the env's own seeds),
-    starting at rest on their first value."""
+def judged_scenarios(duration: float = 20.0) -> list[Scenario]:
+    """The issue's judged cases: the sine and trapezoid (80 % of the stroke) on the nominal plant
+    and on the bench preset at 3, 5 and 7 kg."""
     scenarios = []
     for ref in ("sine", "trapezoid"):
         scenarios.append(Scenario(f"{ref} nominal", ref, duration=duration, dt=CONTROL_PERIOD))
         for mass in (3.0, 5.0, 7.0):
             scenarios.append(Scenario(f"{ref} bench {mass:g} kg", ref, params=PAMParams.bench().replace(mass=mass),
                                       duration=duration, dt=CONTROL_PERIOD))
+    return scenarios
+
+
+def validation_scenarios(duration: float = 20.0) -> list[Scenario]:
+    """The fixed validation set: the judged cases (:func:`judged_scenarios`) and two random
+    multisines (seeds 101, 102; never drawn in training, whose references come from the env's
+    own seeds), starting at rest on their first value."""
+    scenarios = judged_scenarios(duration)
     for seed, params, label in ((101, PAMParams(), "nominal"), (102, PAMParams.bench(), "bench 5 kg")):
         signal = _random_signal(params, seed)
         scenarios.append(Scenario(f"random {seed} {label}", signal, params=params, duration=duration,

@@ -13,6 +13,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from pam_gym.envs.pam_position import valve_opening
 from pam_gym.envs.spaces import INV_SCALES, OBSERVATION, action_space, observation_bounds, observation_space
 from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError, DaqSample, DaqTimeoutError,
                                       MonotonicClock)
@@ -335,7 +336,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise RuntimeError("step() called before reset(): call reset() first")
             raise RuntimeError("the episode is over (truncated); call reset() before step()")
         try:
-            a = self._check_action(action)
+            a = valve_opening(action, self.valve_limit)
             now = self.clock.now()
             gap = now - self._last_return
             if gap > self.watchdog_timeout:  # (the watchdog thread's trip latches a fault, seen above)
@@ -432,26 +433,6 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise ValueError(f"reset option {name!r} cannot be set on a bench: the mass starts at rest on "
                                  "the lower stop with the muscle vented, and its mass is what hangs there")
         return resolve_reference(options.get("reference", self.default_reference), self.params)
-
-    def _check_action(self, action) -> float:
-        limit = self.valve_limit
-        if isinstance(action, np.ndarray) and action.shape == (1,) and action.dtype.kind == "f":
-            a = float(action[0])
-        else:
-            try:
-                arr = np.asarray(action)
-            except ValueError:
-                arr = np.asarray([None], dtype=object)
-            if arr.dtype.kind not in "fiu":
-                raise TypeError(f"action must be a real number in mm^2 within [{-limit:g}, {limit:g}] mm^2, got "
-                                f"{short_repr(action)} ({type(action).__name__})")
-            if arr.size != 1:
-                raise ValueError(f"action must hold one valve opening in mm^2, got shape {arr.shape}")
-            a = float(arr.reshape(()))
-        if not math.isfinite(a):
-            raise ValueError(f"action = {a!r} mm^2 is not finite; the valve opening must be a number in "
-                             f"[{-limit:g}, {limit:g}] mm^2 (values outside are saturated)")
-        return a
 
     def _measure(self, sample: DaqSample, period: float, lateness: float, applied: float = 0.0) -> str | None:
         """Convert, check and record one sample; sets the observation and info. The fault or None."""

@@ -16,7 +16,7 @@ from pam_gym.signals.references import RandomReference, Reference
 from pam_gym.simulation import Simulation, TrackingReward, as_real, short_repr
 from pam_gym.envs.spaces import OBSERVATION, action_space, observation_space
 
-__all__ = ["PAMPositionEnv", "PAMPositionVectorEnv"]
+__all__ = ["PAMPositionEnv", "PAMPositionVectorEnv", "valve_opening"]
 
 _COMMON_DOC = """
     ## Description
@@ -148,6 +148,28 @@ def _action_error(given, limit: float, actions: bool = False) -> TypeError:
                      f"got {short_repr(given)} ({kind})")
 
 
+def valve_opening(action, limit: float) -> float:
+    """One scalar env's action as a float [mm^2], or the error naming it and ``[-limit, limit]``.
+
+    Shared by the simulated and the hardware env, so both refuse the same inputs alike."""
+    if isinstance(action, np.ndarray) and action.shape == (1,) and action.dtype.kind == "f":
+        a = float(action[0])  # the common case, first
+    else:
+        try:
+            arr = np.asarray(action)
+        except ValueError:  # ragged nesting
+            raise _action_error(action, limit) from None
+        if arr.dtype.kind not in "fiu":  # bool, complex, str, None (object) are no valve opening
+            raise _action_error(action, limit)
+        if arr.size != 1:
+            raise ValueError(f"action must hold one valve opening in mm^2, got shape {arr.shape}")
+        a = float(arr.reshape(()))
+    if not math.isfinite(a):
+        raise ValueError(f"action = {a!r} mm^2 is not finite; the valve opening must be a number in "
+                         f"[{-limit:g}, {limit:g}] mm^2 (values outside are saturated)")
+    return a
+
+
 def _render_mode(render_mode: str | None, modes: list[str]) -> str | None:
     if render_mode is not None and render_mode not in modes:
         raise ValueError(f"render_mode = {render_mode!r} is not one of {modes} or None")
@@ -225,21 +247,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         return self.sim.obs[0].copy(), self._info()
 
     def step(self, action):
-        if isinstance(action, np.ndarray) and action.shape == (1,) and action.dtype.kind == "f":
-            a = float(action[0])
-        else:
-            try:
-                arr = np.asarray(action)
-            except ValueError:  # ragged nesting
-                raise _action_error(action, self._limit) from None
-            if arr.dtype.kind not in "fiu":  # bool, complex, str, None (object) are no valve opening
-                raise _action_error(action, self._limit)
-            if arr.size != 1:
-                raise ValueError(f"action must hold one valve opening in mm^2, got shape {arr.shape}")
-            a = float(arr.reshape(()))
-        if not math.isfinite(a):
-            raise ValueError(f"action = {a!r} mm^2 is not finite; the valve opening must be a number in "
-                             f"[{-self._limit:g}, {self._limit:g}] mm^2 (values outside are saturated)")
+        a = valve_opening(action, self._limit)
         if self.sim.steps.item(0) >= self.episode_steps:
             raise RuntimeError("the episode is over (truncated); call reset() before step()")
         self._action[0] = a
