@@ -16,6 +16,12 @@ says whether the default overrun policy (10 late ticks in a row, or one tick 4
 periods late) would have ended it.
 Target of issue 9, on an idle machine: no missed deadline, and the 99th
 percentile of the period error under 1 ms. On a shared machine expect misses.
+
+A missed deadline (``info["missed_deadlines"]``) is a tick whose work (read,
+checks, policy, command) ended after the next deadline, or a deadline skipped;
+a late tick (``overruns``) had its sample in hand more than 0.2 dt after its
+deadline, which is jitter the overrun policy counts. Both are reported, and the
+slack: what each tick's work left of its period.
 """
 
 from __future__ import annotations
@@ -71,24 +77,27 @@ def main() -> None:
         policy = PID(kp=2.0, ki=6.0, kd=0.1).attach(env)
         policy.reset()
         obs, info = env.reset(seed=0)
-        periods, lateness = [], []
+        periods, lateness, slack = [], [], []
         start = time.perf_counter()
         for _ in range(env.unwrapped.episode_steps):
             action, _ = policy.predict(obs)
             obs, _, terminated, truncated, info = env.step(action)
             periods.append(info["period"])
             lateness.append(info["lateness"])
+            slack.append(info["slack"])
             if terminated or truncated:
                 break
         wall = time.perf_counter() - start
-        fault, overruns = info["fault"], info["overruns"]
+        fault, overruns, missed = info["fault"], info["overruns"], info["missed_deadlines"]
         env.close()
     finally:
         proc.terminate()
         proc.wait(timeout=10)
 
-    periods, lateness = np.array(periods), np.array(lateness)
-    error = np.abs(periods - DT)
+    periods, lateness, slack = np.array(periods), np.array(lateness), np.array(slack)
+    # the first period runs from the reset's sample and holds the policy's first call: the grid
+    # starts at the first command, so it is reported on its own, not as a period error
+    error = np.abs(periods[1:] - DT)
     pacer = env.unwrapped.pacer
     late = lateness > pacer.tolerance
     longest = run = 0
@@ -97,22 +106,29 @@ def main() -> None:
         longest = max(longest, run)
     report = {
         "seconds": seconds, "dt": DT, "steps": int(len(periods)), "wall_s": wall, "fault": fault,
-        "missed_deadlines": int(late.sum()), "overruns": int(overruns), "late_tolerance_s": pacer.tolerance,
+        "missed_deadlines": int(missed), "late_ticks": int(late.sum()), "overruns": int(overruns),
+        "late_tolerance_s": pacer.tolerance,
+        "first_period_s": float(periods[0]),
         "period_error_s": {"median": float(np.median(error)), "p99": float(np.percentile(error, 99)),
                            "max": float(error.max())},
         "lateness_s": {"median": float(np.median(lateness)), "p99": float(np.percentile(lateness, 99)),
                        "max": float(lateness.max())},
+        "slack_s": {"min": float(slack.min()), "p1": float(np.percentile(slack, 1)), "median": float(np.median(slack))},
         "longest_late_run": longest,
         "default_policy_would_trip": bool(lateness.max() > 4 * DT or longest > 10),
     }
     print(f"{len(periods)} ticks of {DT * 1e3:g} ms over loopback in {wall:.1f} s (fault: {fault})")
-    print(f"missed deadlines (late > {pacer.tolerance * 1e3:g} ms): {report['missed_deadlines']}, "
+    print(f"missed deadlines (a tick's work past the next deadline, or skipped): {missed}")
+    print(f"late ticks (sample in hand > {pacer.tolerance * 1e3:g} ms after its deadline): {report['late_ticks']}, "
           f"overruns counted: {overruns}")
     e = report["period_error_s"]
     print(f"period error: median {e['median'] * 1e6:.0f} us, p99 {e['p99'] * 1e6:.0f} us, max {e['max'] * 1e6:.0f} us "
-          f"(target p99 < 1000 us)")
+          f"(target p99 < 1000 us; from the second tick on, the first period {periods[0] * 1e3:.2f} ms)")
     lt = report["lateness_s"]
     print(f"lateness:     median {lt['median'] * 1e6:.0f} us, p99 {lt['p99'] * 1e6:.0f} us, max {lt['max'] * 1e6:.0f} us")
+    sl = report["slack_s"]
+    print(f"slack:        min {sl['min'] * 1e6:.0f} us, p1 {sl['p1'] * 1e6:.0f} us, median {sl['median'] * 1e6:.0f} us "
+          "(what each tick's work left of its period)")
     print(f"the default overrun policy would {'have ended' if report['default_policy_would_trip'] else 'not have ended'}"
           " the run")
     if args.output is not None:

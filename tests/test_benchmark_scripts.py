@@ -131,7 +131,8 @@ def test_hardware_timing(tmp_path):
     report = json.loads((tmp_path / "timing.json").read_text())
     assert report["steps"] == 600 and report["dt"] == 0.005 and report["fault"] is None
     assert 0 <= report["period_error_s"]["median"] <= report["period_error_s"]["p99"] <= report["period_error_s"]["max"]
-    assert report["missed_deadlines"] <= report["overruns"]
+    assert report["late_ticks"] <= report["overruns"] and report["missed_deadlines"] >= 0
+    assert report["slack_s"]["min"] <= report["slack_s"]["median"] < report["dt"]
     assert "period error: median" in done.stdout and "over loopback" in done.stdout
 
 

@@ -28,7 +28,8 @@ from pam_gym.envs.interface import INFO_KEYS, pam_interface
 from pam_gym.evaluation import evaluate
 from pam_gym.hardware import EmulatedBench
 from pam_gym.hardware.calibration import calibrate
-from pam_gym.hardware.realtime import LatencyWarning
+from pam_gym.hardware.backend import VirtualClock
+from pam_gym.hardware.realtime import LatencyWarning, Pacer
 from pam_gym.hardware.safety import BenchFault
 from pam_gym.recording import Recording
 
@@ -288,6 +289,30 @@ def test_overruns_are_counted_and_warned_once(calibration):
     assert len([w for w in warned if issubclass(w.category, LatencyWarning)]) == 1
     assert info["overruns"] == 300 and info["lateness"] == pytest.approx(2e-3, abs=1e-9)
     env.close()
+
+
+def test_pacer_counts_a_deadline_missed_only_when_the_work_overran_the_period():
+    clock = VirtualClock()
+    pacer = Pacer(clock, dt=0.005)
+    pacer.start(clock.now(), clock.now())
+    clock.advance(0.02)  # a slow first policy call: the grid starts at the first command
+    deadline = pacer.wait()
+    assert deadline == pytest.approx(0.025, abs=1e-12) and pacer.missed == 0
+    tick = pacer.complete(deadline, clock.now())
+    assert tick.slack == pytest.approx(0.005) and not tick.late and tick.period == pytest.approx(0.025)
+    clock.advance(0.004)  # work inside the period: 1 ms of slack
+    deadline = pacer.wait()
+    assert pacer.complete(deadline, clock.now()).slack == pytest.approx(0.001) and pacer.missed == 0
+    clock.advance(0.0065)  # work past the next deadline by 1.5 ms: missed (and late), not skipped
+    deadline = pacer.wait()
+    with pytest.warns(LatencyWarning):
+        tick = pacer.complete(deadline, clock.now())
+    assert tick.slack == pytest.approx(-0.0015) and tick.late and tick.skipped == 0 and pacer.missed == 1
+    clock.advance(0.012)  # past two more deadlines: the one it waits for and one skipped
+    deadline = pacer.wait()
+    tick = pacer.complete(deadline, clock.now())
+    assert tick.slack == pytest.approx(-0.0085) and tick.skipped == 1
+    assert pacer.missed == 3 and pacer.overruns == 3
 
 
 def test_every_episode_is_recorded(calibration, tmp_path):

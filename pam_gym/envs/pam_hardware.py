@@ -37,9 +37,11 @@ SETTLED_PRESSURE = 0.02
 SETTLED_PRESSURE_RATE = 0.005
 _DAQ_FAULTS = ((DaqTimeoutError, "daq_timeout"), (DaqDisconnectedError, "disconnect"))
 # Recorded channels, one row each in the episode buffer
-(_T, _REF, _X, _V, _P, _ACTION, _APPLIED, _WIPER, _EXCITATION, _PRESSURE_V, _VALVE_V, _PERIOD, _LATENESS) = range(13)
+(_T, _REF, _X, _V, _P, _ACTION, _APPLIED, _WIPER, _EXCITATION, _PRESSURE_V, _VALVE_V, _PERIOD, _LATENESS,
+ _SLACK, _ROWS) = range(15)
 _EXTRAS = {"wiper_v": (_WIPER, "V"), "excitation_v": (_EXCITATION, "V"), "pressure_v": (_PRESSURE_V, "V"),
-           "valve_v": (_VALVE_V, "V"), "period": (_PERIOD, "s"), "lateness": (_LATENESS, "s")}
+           "valve_v": (_VALVE_V, "V"), "period": (_PERIOD, "s"), "lateness": (_LATENESS, "s"),
+           "slack": (_SLACK, "s")}
 
 
 class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -70,8 +72,9 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
 
     Each ``step`` writes the command, sleeps to the next absolute deadline of the
     backend's clock, reads the inputs and checks them (:mod:`pam_gym.hardware.realtime`).
-    ``info`` adds ``period`` and ``lateness`` [s], ``overruns`` (late or skipped ticks
-    this episode), ``fault`` (None or a name), ``valve_volts`` [V] and ``contact``
+    ``info`` adds ``period``, ``lateness`` and ``slack`` [s], ``overruns`` (late or skipped
+    ticks this episode), ``missed_deadlines`` (ticks whose work overran the next deadline,
+    or skipped: see :mod:`pam_gym.hardware.realtime`), ``fault`` (None or a name), ``valve_volts`` [V] and ``contact``
     (estimated from the measured position: within 2 mm of a stop).
 
     ## Safety
@@ -222,7 +225,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self._alpha = self.velocity_filter / (self.velocity_filter + dt)
         self._ref_out = np.zeros((1, 3))
         self._ref_t = np.zeros(1)
-        self._buffer = np.zeros((13, self.episode_steps + 1))
+        self._buffer = np.zeros((_ROWS, self.episode_steps + 1))
         self._samples = 0
         self._running = False
         self._saved = True
@@ -366,7 +369,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
             if self._fault is not None:  # the watchdog thread tripped while this step was held up
                 return self._fault_step(self._fault, self._fault_message)
             tick = self.pacer.complete(deadline, sample.t)
-            fault = self._measure(sample, tick.period, tick.lateness, applied)
+            fault = self._measure(sample, tick.period, tick.lateness, applied, tick.slack)
             if fault is None and tick.spike:
                 fault = "latency_spike"
                 self.monitor.message = (f"tick {tick.lateness * 1e3:.2f} ms late after {self.pacer.consecutive_late} "
@@ -434,7 +437,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                                  "the lower stop with the muscle vented, and its mass is what hangs there")
         return resolve_reference(options.get("reference", self.default_reference), self.params)
 
-    def _measure(self, sample: DaqSample, period: float, lateness: float, applied: float = 0.0) -> str | None:
+    def _measure(self, sample: DaqSample, period: float, lateness: float, applied: float = 0.0,
+                 slack: float = 0.0) -> str | None:
         """Convert, check and record one sample; sets the observation and info. The fault or None."""
         cal = self.calibration
         fault = self.monitor.check_raw(sample.position, sample.excitation, sample.pressure)
@@ -461,13 +465,14 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
             buf[_T, k], buf[_REF, k], buf[_X, k], buf[_V, k], buf[_P, k] = t, r, x, self._v, p
             buf[_WIPER, k], buf[_EXCITATION, k] = sample.position, sample.excitation
             buf[_PRESSURE_V, k] = sample.pressure
-            buf[_PERIOD, k], buf[_LATENESS, k] = period, lateness
+            buf[_PERIOD, k], buf[_LATENESS, k], buf[_SLACK, k] = period, lateness, slack
             self._samples = k + 1
         band = self.safety_config.stop_band
         self._info = {"x": x, "v": self._v, "p": p + self.params.atmospheric_pressure, "reference": r,
                       "action_applied": applied, "t": t,
                       "contact": -1 if x < band else (1 if x > self.stroke - band else 0),
-                      "period": period, "lateness": lateness, "overruns": self.pacer.overruns, "fault": None,
+                      "period": period, "lateness": lateness, "slack": slack, "overruns": self.pacer.overruns,
+                      "missed_deadlines": self.pacer.missed, "fault": None,
                       "valve_volts": self._valve_volts}
         return fault
 
@@ -559,6 +564,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         info = dict(self._info)
         info["fault"] = self._fault
         info["overruns"] = self.pacer.overruns
+        info["missed_deadlines"] = self.pacer.missed
         return self._obs.copy(), 0.0, True, False, info
 
     def _fail_unexpected(self, exc: BaseException) -> None:
@@ -623,7 +629,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
             extra_units={name: unit for name, (_, unit) in _EXTRAS.items()},
             metadata={"environment": self.describe(), "episode": self._episode, "ended": ended,
                       "fault": self._fault, "fault_message": self._fault_message or None,
-                      "overruns": self.pacer.overruns, "reference": repr(self.reference),
+                      "overruns": self.pacer.overruns, "missed_deadlines": self.pacer.missed,
+                      "reference": repr(self.reference),
                       "samples": n, "episode_steps": self.episode_steps})
 
     def _next_path(self) -> Path:

@@ -7,7 +7,18 @@ then reports:
 
 * ``period``: time since the previous tick [s] (from the sample timestamps the
   caller passes in, so it is the period the controller really saw);
-* ``lateness``: how long after its deadline the tick's sample was in hand [s].
+* ``lateness``: how long after its deadline the tick's sample was in hand [s];
+* ``slack``: how long before its deadline the tick began to wait [s]: what the
+  previous tick's work (read, checks, policy, command) left of its period.
+
+A *missed deadline* is the real-time sense of the word: a tick's work did not
+end before the next deadline (negative slack), or whole deadlines passed with
+no tick at all (skipped). A *late* tick only started its period behind its
+deadline by more than the tolerance (jitter); both are counted.
+
+The grid starts at the first command of an episode (the first ``wait`` after
+``start``), not at the reset: the time a policy takes over its first call
+(imports, JIT caches) is not an overrun.
 
 Overrun policy (as robot_interfaces' maximum number of repeated actions):
 
@@ -46,6 +57,7 @@ class Tick:
     lateness: float  # sample in hand minus deadline
     late: bool  # lateness > tolerance
     skipped: int  # whole deadlines missed before the next one
+    slack: float  # deadline minus the time the tick began waiting (< 0: the deadline was missed)
     spike: bool  # the overrun policy's limit was passed: fault latency_spike
 
 
@@ -85,8 +97,11 @@ class Pacer:
         self.index = 0  # grid index of the last tick
         self.last_sample = float(sample_time)
         self.overruns = 0
+        self.missed = 0  # deadlines missed: negative slack or skipped
         self.consecutive_late = 0
         self.warned = False
+        self._anchored = False
+        self._slack = 0.0
 
     @property
     def next_deadline(self) -> float:
@@ -94,7 +109,13 @@ class Pacer:
 
     def wait(self) -> float:
         """Sleep until the next deadline; returns it."""
+        now = self.clock.now()
+        if not self._anchored:  # the episode's first command: the grid starts now
+            self._anchored = True
+            self.t0 = max(self.t0, now)
         deadline = self.next_deadline
+        self._slack = deadline - now
+        self.missed += int(self._slack < 0.0)
         self.clock.sleep_until(deadline)
         return deadline
 
@@ -109,6 +130,7 @@ class Pacer:
         self.index += skipped  # keep the grid: the next deadline is the first one still ahead
         late = lateness > self.tolerance
         self.overruns += int(late) + skipped
+        self.missed += skipped
         self.consecutive_late = self.consecutive_late + 1 if late else 0
         if late and not self.warned:
             self.warned = True
@@ -116,4 +138,5 @@ class Pacer:
                           f"period {self.dt * 1e3:g} ms); further late ticks are counted in info['overruns'] "
                           f"without a warning", LatencyWarning, stacklevel=3)
         spike = lateness > self.max_lateness or self.consecutive_late > self.max_consecutive_late
-        return Tick(deadline=deadline, period=period, lateness=lateness, late=late, skipped=skipped, spike=spike)
+        return Tick(deadline=deadline, period=period, lateness=lateness, late=late, skipped=skipped,
+                    slack=self._slack, spike=spike)
