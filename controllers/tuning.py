@@ -165,12 +165,23 @@ class SwarmCost:
         return np.mean(per_scenario, axis=1)
 
 
+#: A worker's cost of the problem it was last given, so that its vector environment (0.3 s to
+#: build for 45 bench plants) is built once per tuning, not once per swarm.
+_WORKER_COST: dict[str, SwarmCost] = {}
+
+
 def particle_metrics(job: tuple[TuningProblem, np.ndarray]) -> tuple[dict[str, np.ndarray], int]:
     """The metrics of a share ``x`` of a swarm, ``job = (problem, x)``, in one process, and the
     member-steps it simulated: what an executor's worker runs."""
     problem, x = job
-    cost = SwarmCost(problem)
-    return cost.metrics(x), cost.plant_steps
+    key = json.dumps(problem.describe(), sort_keys=True)
+    cost = _WORKER_COST.get(key)
+    if cost is None:
+        _WORKER_COST.clear()
+        cost = _WORKER_COST[key] = SwarmCost(problem)
+    cost.problem = problem  # the same description; the factory came with this job
+    before = cost.plant_steps
+    return cost.metrics(x), cost.plant_steps - before
 
 
 def _pid_factory(x: np.ndarray) -> PID:

@@ -293,6 +293,7 @@ class Simulation:
         self.sensing = np.zeros((self.num_members, 8))
         self._noise_block = np.zeros((self.num_members, _NOISE_BLOCK, 2))
         self._noise_cursor = np.full(self.num_members, _NOISE_BLOCK, dtype=np.int64)
+        self._noise_aligned: bool | None = None  # all cursors equal (None: not known since they moved apart)
         self.noise_rngs: list[np.random.Generator | None] = [None] * self.num_members
         self.steps = np.zeros(self.num_members, dtype=np.int64)
         self.references: list[Reference | None] = [None] * self.num_members  # None: never reset
@@ -448,6 +449,7 @@ class Simulation:
         self.fifo[i] = 0.0
         self.noise_rngs[i] = np.random.default_rng(noise_seed)
         self._noise_cursor[i] = _NOISE_BLOCK
+        self._noise_aligned = None
         self.steps[i] = 0
         self._synchronous = None
         if self.references[i] is not reference:
@@ -499,7 +501,9 @@ class Simulation:
         if members is None:
             cursor = self._noise_cursor
             c = cursor.item(0)
-            if c < _NOISE_BLOCK and (cursor == c).all():
+            if self._noise_aligned is None:
+                self._noise_aligned = bool((cursor == c).all())
+            if c < _NOISE_BLOCK and self._noise_aligned:
                 # members that reset together draw together: one slice instead of fancy indexing
                 np.multiply(self._noise_block[:, c], self.noise_std, out=self.noise)
                 cursor += 1
@@ -510,6 +514,7 @@ class Simulation:
             self._noise_cursor[i] = 0
         self.noise[members] = self._noise_block[members, self._noise_cursor[members]] * self.noise_std[members]
         self._noise_cursor[members] += 1
+        self._noise_aligned = None
 
     def _evaluation_plan(self) -> list[tuple[np.ndarray, Reference, bool]]:
         """Group members by shared reference; stack the unshared MultiSines into one.

@@ -333,6 +333,9 @@ class PAMPositionVectorEnv(VectorEnv):
         self._needs_reset = np.zeros(self.num_envs, dtype=bool)
         self._all_true = np.ones(self.num_envs, dtype=bool)
         self._all_true.flags.writeable = False
+        # Gymnasium's vector-env convention: "_key" marks the members each info entry is valid for
+        self._info_masks = {"_" + key: self._all_true
+                            for key in ("x", "v", "p", "reference", "action_applied", "t", "contact")}
         self._renderers: list = []
 
     @property
@@ -354,8 +357,7 @@ class PAMPositionVectorEnv(VectorEnv):
         x, v, p = sim.state[:, :3].T.copy()  # one copy, three contiguous rows
         info = {"x": x, "v": v, "p": p, "reference": sim.ref[:, 0].copy(), "action_applied": sim.applied.copy(),
                 "t": sim.steps * self.dt, "contact": sim.contact.astype(np.int64)}
-        for key in list(info):
-            info["_" + key] = self._all_true
+        info.update(self._info_masks)
         return info
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
@@ -409,9 +411,8 @@ class PAMPositionVectorEnv(VectorEnv):
         if actions.shape not in ((self.num_envs, 1), (self.num_envs,)):
             raise ValueError(f"actions have shape {actions.shape}, expected ({self.num_envs}, 1) in mm^2")
         actions = actions.reshape(self.num_envs)
-        finite = np.isfinite(actions)
-        if not finite.all():
-            i = int(np.argmin(finite))
+        if not math.isfinite(actions.sum()) and not np.isfinite(actions).all():  # one reduction when all is well
+            i = int(np.argmin(np.isfinite(actions)))
             raise ValueError(f"actions[{i}] = {float(actions[i])!r} mm^2 is not finite; valve openings must be numbers in "
                              f"[{-self._limit:g}, {self._limit:g}] mm^2 (values outside are saturated)")
         sim = self.sim

@@ -179,6 +179,8 @@ def recording_metrics(recording: Recording, names: Sequence[str] | None = None) 
 
 # ------------------------------------------------------------------- evaluate
 def _check_action(action: Any, n: int, policy: Any) -> np.ndarray:
+    if isinstance(action, np.ndarray) and action.size == n and action.ndim <= 2 and action.dtype.kind == "f":
+        return action.reshape(n)  # the usual case, without a conversion
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError):
@@ -188,6 +190,11 @@ def _check_action(action: Any, n: int, policy: Any) -> np.ndarray:
         raise ValueError(f"policy {policy!r} returned an action of shape {a.shape}; the environment has {n} "
                          f"member(s) and needs shape {expected}: the policy is at fault")
     return a.reshape(n)
+
+
+def _ended(flags) -> bool:
+    """Whether an env's ``terminated`` or ``truncated`` (a bool, or an array of them) says ended."""
+    return flags.any() if isinstance(flags, np.ndarray) else bool(flags)
 
 
 def evaluate(policy, env, *, seed: int | list[int] | None = None, options: dict | None = None,
@@ -227,7 +234,7 @@ def evaluate(policy, env, *, seed: int | list[int] | None = None, options: dict 
     commanded = np.empty((steps + 1, n))
 
     def record(k: int, obs, info) -> None:
-        observations[k] = np.reshape(obs, (n, -1))
+        observations[k] = obs  # (N, obs_dim), or (obs_dim,) into the one member's row
         for key in info_keys:
             logged[key][k] = info[key]
 
@@ -241,7 +248,7 @@ def evaluate(policy, env, *, seed: int | list[int] | None = None, options: dict 
         commanded[k] = _check_action(action, n, policy)
         obs, _, terminated, truncated, info = env.step(action)
         record(k + 1, obs, info)
-        if k + 1 < steps and (np.any(terminated) or np.any(truncated)):
+        if k + 1 < steps and (_ended(terminated) or _ended(truncated)):
             raise RuntimeError(f"the episode ended early at step {k + 1} of {steps}; "
                                "evaluate expects episodes that run until truncation")
     commanded[steps] = commanded[steps - 1]
