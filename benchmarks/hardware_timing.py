@@ -114,11 +114,13 @@ def main() -> None:
         "lateness_s": {"median": float(np.median(lateness)), "p99": float(np.percentile(lateness, 99)),
                        "max": float(lateness.max())},
         "slack_s": {"min": float(slack.min()), "p1": float(np.percentile(slack, 1)), "median": float(np.median(slack))},
+        "missed_at_s": [round(float(i) * DT, 3) for i in np.flatnonzero(slack < 0.0)],  # tick times [s]
         "longest_late_run": longest,
         "default_policy_would_trip": bool(lateness.max() > 4 * DT or longest > 10),
     }
     print(f"{len(periods)} ticks of {DT * 1e3:g} ms over loopback in {wall:.1f} s (fault: {fault})")
-    print(f"missed deadlines (a tick's work past the next deadline, or skipped): {missed}")
+    print(f"missed deadlines (a tick's work past the next deadline, or skipped): {missed}"
+          + (f" (negative slack at t = {report['missed_at_s']} s)" if report["missed_at_s"] else ""))
     print(f"late ticks (sample in hand > {pacer.tolerance * 1e3:g} ms after its deadline): {report['late_ticks']}, "
           f"overruns counted: {overruns}")
     e = report["period_error_s"]

@@ -1,10 +1,14 @@
-"""Speed of the dynamic neural network: one forward pass (numpy) for one control step and for a
-batch of 1,024 members, and the full offline training (10,000 epochs, torch, one thread).
+"""Speed of the PID-DNN: one forward pass of its network (numpy) for one control step and for a
+batch of 1,024 members, the full offline training (10,000 epochs, torch, one thread), and the PSO
+tuning of its gains (30 particles x 50 iterations on the 3 bench sines of 20 s, one process).
 
-    python benchmarks/pid_dnn_speed.py            # forward passes and the full training
-    python benchmarks/pid_dnn_speed.py --quick    # forward passes and 1,000 epochs on short recordings
+    python benchmarks/pid_dnn_speed.py                   # all three, full size
+    python benchmarks/pid_dnn_speed.py --parts tuning    # only the tuning
+    python benchmarks/pid_dnn_speed.py --parts tuning --workers 2   # the swarm split over 2 processes
+    python benchmarks/pid_dnn_speed.py --quick           # 1,000 epochs on a short recording; 4 x 2 on 1 s
 
-Targets of issue 8: single step under 20 us, batch of 1,024 under 100 us, training under 2 minutes.
+Targets of issue 8: single step under 20 us, batch of 1,024 under 100 us, training under 2 minutes,
+tuning under 2 minutes. The full tuning also checks that it reproduces the shipped gains.
 The training data are the pipeline's recordings (``results/pid_dnn/data``), recorded first if missing.
 Each forward figure is the median of 7 repeats of a timed loop.
 """
@@ -17,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from controllers.pid_dnn import PIDDNN
 
@@ -35,9 +40,27 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true",
                         help="1,000 training epochs on one 60 s recording instead of 10,000 on the pipeline's three of 120 s")
+    parser.add_argument("--parts", default="forward,training,tuning",
+                        help="comma-separated parts to run: forward, training, tuning (default: all)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes the tuning splits each swarm over (default 1: this process)")
     args = parser.parse_args()
+    parts = set(args.parts.split(","))
+    if not parts <= {"forward", "training", "tuning"}:
+        parser.error(f"--parts {args.parts!r}: allowed parts are forward, training, tuning")
+    torch.set_num_threads(1)
 
-    net = PIDDNN.pretrained().network
+    shipped = PIDDNN.pretrained()
+    net = shipped.network
+    if "forward" in parts:
+        forward(net)
+    if "training" in parts:
+        training(args.quick)
+    if "tuning" in parts:
+        tuning(shipped, args.quick, args.workers)
+
+
+def forward(net) -> None:
     rng = np.random.default_rng(0)
     one = rng.normal(size=(1, 5)) * net.input_scale + net.input_offset
     batch = rng.normal(size=(1024, 5)) * net.input_scale + net.input_offset
@@ -46,20 +69,43 @@ def main() -> None:
     print(f"forward, one control step (1 x 5):  {single * 1e6:7.2f} us   (target < 20 us)")
     print(f"forward, batch of 1,024 (1024 x 5): {vector * 1e6:7.2f} us   (target < 100 us)")
 
+
+def training(quick: bool) -> None:
     from pam_gym_cli.pid_dnn import DEFAULT_INTERVAL, record, train
 
-    data = Path("results/pid_dnn/quick_data" if args.quick else "results/pid_dnn/data")
-    seeds = (1,) if args.quick else (1, 2, 3)
+    data = Path("results/pid_dnn/quick_data" if quick else "results/pid_dnn/data")
+    seeds = (1,) if quick else (1, 2, 3)
     files = [data / f"aprbs_{s}.npz" for s in seeds]
     if not all(f.exists() for f in files):
-        record(data, eq21=False, seeds=seeds, duration=60.0 if args.quick else 120.0)
-    epochs = 1_000 if args.quick else 10_000
+        record(data, eq21=False, seeds=seeds, duration=60.0 if quick else 120.0)
+    epochs = 1_000 if quick else 10_000
     start = time.perf_counter()
     result = train(files, Path("results/pid_dnn/benchmark_network.json"), interval=DEFAULT_INTERVAL, epochs=epochs,
                    progress=False)
     total = time.perf_counter() - start
     print(f"offline training, {epochs} epochs on {result.report['data']['train_samples']} samples: "
           f"{result.report['seconds']:.1f} s of epochs, {total:.1f} s with data preparation   (target < 120 s)")
+
+
+def tuning(shipped: PIDDNN, quick: bool, workers: int) -> None:
+    from controllers.pid_dnn.tuning import COST_WEIGHTS, bench_scenarios, piddnn_problem
+    from controllers.tuning import tune
+    from pam_gym.evaluation.executors import InProcessExecutor, ProcessExecutor
+
+    swarm, iterations, duration = (4, 2, 1.0) if quick else (30, 50, 20.0)
+    problem = piddnn_problem(shipped.network, bench_scenarios(duration), **COST_WEIGHTS)
+    start = time.perf_counter()  # the workers' start-up included
+    with (ProcessExecutor(workers) if workers > 1 else InProcessExecutor()) as executor:
+        result = tune(problem, swarm_size=swarm, iterations=iterations, seed=0,
+                      executor=executor if workers > 1 else None)
+    seconds = time.perf_counter() - start
+    steps = result.nfev * len(problem.scenarios) * round(duration / problem.scenarios[0].dt)
+    print(f"PSO tuning, {swarm} particles x {iterations} iterations on 3 scenarios of {duration:g} s, {workers} "
+          f"process(es): {seconds:.1f} s, "
+          f"{seconds / steps * 1e6:.2f} us a member-step   (target < 120 s)")
+    if not quick:
+        same = all(result.parameters[k] == getattr(shipped, k)[0] for k in ("kp", "ki", "kd"))
+        print(f"  gains {result.parameters}: {'the shipped ones, bit for bit' if same else 'NOT the shipped ones'}")
 
 
 if __name__ == "__main__":

@@ -241,7 +241,7 @@ def _train_dnn(args: argparse.Namespace) -> int:
 
     pipeline(args.output_dir, seed=args.seed, interval=args.interval, epochs=args.epochs, swarm_size=args.swarm,
              iterations=args.iterations, duration=args.duration, record_seconds=args.record_seconds,
-             ship=args.ship, resume=not args.no_resume, evaluate=not args.no_evaluate)
+             ship=args.ship, resume=not args.no_resume, evaluate=not args.no_evaluate, workers=args.workers)
     return 0
 
 
@@ -488,6 +488,8 @@ def build_parser() -> argparse.ArgumentParser:
                            help="copy the network and the tuned gains into the package (controllers/pid_dnn/pretrained)")
     train_dnn.add_argument("--no-resume", action="store_true", help="start the PSO stages afresh, ignoring checkpoints")
     train_dnn.add_argument("--no-evaluate", action="store_true", help="skip the final comparison")
+    train_dnn.add_argument("--workers", type=_integer(1, "the workers"), default=1,
+                           help="processes each PSO swarm is split over (>= 1; the same gains, bit for bit)")
     train_dnn.set_defaults(func=_train_dnn)
     from pam_gym_cli.rl import add_arguments as rl_arguments
     train_rl = sub.add_parser("train-rl", help="train a stable-baselines3 agent (plain or residual on a PID) with "

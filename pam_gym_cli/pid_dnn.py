@@ -29,7 +29,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["record", "train", "tune", "compare", "interval_study", "pipeline", "evaluation_scenarios",
+__all__ = ["record", "train", "tune", "compare", "interval_study", "adaptation_study", "pipeline",
+           "evaluation_scenarios",
            "DEFAULT_INTERVAL", "ramp_settling_times"]
 
 #: The network interval picked by :func:`interval_study` (README / the issue's report).
@@ -197,12 +198,13 @@ def _gains_document(result, controller: str, network: str | None, fixed: dict[st
 def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json", *, controller: str = "PID-DNN",
          swarm_size: int = 30, iterations: int = 50, seed: int = 0, duration: float = 20.0,
          masses: Sequence[float] = (3.0, 5.0, 7.0), tune_eta: bool = False, fixed: dict[str, Any] | None = None,
-         checkpoint: str | Path | None = None, resume: bool = False, progress: int = 5):
+         checkpoint: str | Path | None = None, resume: bool = False, progress: int = 5, workers: int = 1):
     """PSO on the bench sine at ``masses`` [kg] (``duration`` [s] each), cost of
     :data:`controllers.pid_dnn.tuning.COST_WEIGHTS`; ``controller`` "PID-DNN" (around the
     network file ``network``) or "PID" (``network`` ignored). Writes the gains JSON
     (``parameters``, ``fixed`` keywords, the whole tuning record). ``checkpoint`` +
-    ``resume=True``: continue an interrupted run. Returns the TuningResult.
+    ``resume=True``: continue an interrupted run. ``workers`` > 1: split each swarm over that many
+    processes (the same gains, bit for bit). Returns the TuningResult.
     """
     from controllers.pid_dnn.model import DNN
     from controllers.pid_dnn.tuning import COST_WEIGHTS, bench_scenarios, fair_pid_problem, piddnn_problem
@@ -222,8 +224,11 @@ def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json"
          f"{len(scenarios)} scenarios of {duration:g} s, seed {seed}")
     # the checkpoint is tied to the problem's description (controller, scenarios, cost), not to
     # the network's weights: the pipeline names its checkpoint after the network file's hash
-    result = pso_tune(problem, swarm_size=swarm_size, iterations=iterations, seed=seed, progress=progress,
-                      checkpoint=checkpoint, resume=resume)
+    from pam_gym.evaluation.executors import InProcessExecutor, ProcessExecutor
+
+    with (ProcessExecutor(workers) if workers > 1 else InProcessExecutor()) as executor:
+        result = pso_tune(problem, swarm_size=swarm_size, iterations=iterations, seed=seed, progress=progress,
+                          checkpoint=checkpoint, resume=resume, executor=executor if workers > 1 else None)
     doc = _gains_document(result, controller, None if network is None else Path(network).name, fixed)
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
@@ -347,6 +352,28 @@ def format_rows(rows: list[dict[str, Any]], masses: Sequence[float]) -> str:
     return "\n".join(lines)
 
 
+# ---------------------------------------------------------------------- online adaptation
+def adaptation_study(network: str | Path | None = None, output: str | Path = RESULTS / "adaptation", *,
+                     swarm_size: int = 30, iterations: int = 50, seed: int = 0, duration: float = 20.0,
+                     judge_seconds: float = 48.0):
+    """Does online adaptation (eqs. 18-19, feedback-error learning) help? PSO tunes kp, ki, kd
+    and eta together around ``network`` (default: the shipped one) with the budget, scenarios
+    and cost of the shipped gains; :func:`compare` then judges the fixed and the adaptive
+    PID-DNN side by side (``judge_seconds`` per reference). Writes ``output/gains_eta.json`` and ``output/summary.json``;
+    returns ``(result, rows)``.
+    """
+    from controllers.pid_dnn.controller import PIDDNN, PRETRAINED_DIR
+
+    network = Path(network) if network is not None else PRETRAINED_DIR / "default.json"
+    output = Path(output)
+    result = tune(network, output / "gains_eta.json", swarm_size=swarm_size, iterations=iterations, seed=seed,
+                  duration=duration, tune_eta=True)
+    shipped = PIDDNN.pretrained()
+    adaptive = PIDDNN(shipped.network, **result.parameters)
+    rows, _ = compare({"PID-DNN": shipped, "PID-DNN + eta": adaptive}, output, duration=judge_seconds)
+    return result, rows
+
+
 # ---------------------------------------------------------------------- the interval study
 def interval_study(recordings: Sequence[str | Path], intervals: Sequence[float] = (0.001, 0.005, 0.01, 0.02, 0.05,
                                                                                    0.1, 0.15, 0.2), *,
@@ -418,11 +445,12 @@ def _same_tuning(path: Path, swarm_size: int, iterations: int, seed: int, durati
 def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float = DEFAULT_INTERVAL,
              epochs: int = 10_000, swarm_size: int = 30, iterations: int = 50, duration: float = 20.0,
              record_seconds: float = 120.0, ship: bool = False, resume: bool = True,
-             evaluate: bool = True) -> dict[str, Any]:
+             evaluate: bool = True, workers: int = 1) -> dict[str, Any]:
     """Record, train, tune the PID-DNN and (for the comparison) the PSO-PID with the same budget,
     compare; with ``ship=True`` copy the network and both gain files into
     ``controllers/pid_dnn/pretrained/``. Existing recordings are reused; the PSO stages resume
-    from their checkpoints (``output_dir/*.ckpt``) when ``resume``. Returns the paths and timings.
+    from their checkpoints (``output_dir/*.ckpt``) when ``resume``; ``workers`` > 1 splits each swarm over
+    that many processes (the same gains, bit for bit). Returns the paths and timings.
     """
     import shutil
 
@@ -451,7 +479,7 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
 
     ckpt = out / f"piddnn-{hashlib.sha256(network.read_bytes()).hexdigest()[:12]}.ckpt"
     tune(network, out / "default_gains.json", controller="PID-DNN", swarm_size=swarm_size, iterations=iterations,
-         seed=seed, duration=duration, checkpoint=ckpt, resume=resume and ckpt.exists())
+         seed=seed, duration=duration, checkpoint=ckpt, resume=resume and ckpt.exists(), workers=workers)
     ckpt.unlink(missing_ok=True)  # finished: nothing to resume
     timings["tune_piddnn_s"] = time.perf_counter() - t2
     t3 = time.perf_counter()
@@ -460,7 +488,8 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
         _say(f"  reusing {pid_file} (same budget, seed and scenarios)")
     else:
         tune(None, pid_file, controller="PID", swarm_size=swarm_size, iterations=iterations, seed=seed,
-             duration=duration, checkpoint=out / "pid.ckpt", resume=resume and (out / "pid.ckpt").exists())
+             duration=duration, checkpoint=out / "pid.ckpt", resume=resume and (out / "pid.ckpt").exists(),
+             workers=workers)
         (out / "pid.ckpt").unlink(missing_ok=True)
     timings["tune_pid_s"] = time.perf_counter() - t3
     if ship:

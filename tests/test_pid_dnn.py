@@ -219,3 +219,26 @@ def test_a_short_regeneration_lands_near_the_shipped_network():
     held_out = data.valid()
     short_rms, shipped_rms = errors(short, *held_out)["rms_error_mm2"], errors(shipped, *held_out)["rms_error_mm2"]
     assert short_rms < 1.3 * shipped_rms < 0.9 * np.std(targets)
+
+
+def test_tuning_split_over_processes_gives_the_same_gains(tmp_path):
+    """`pam-gym train-dnn --workers 2` tunes through pam_gym_cli.pid_dnn.tune(workers=2): bit for bit
+    the gains of one process."""
+    from controllers.pid_dnn.controller import PRETRAINED_DIR
+    from pam_gym_cli.pid_dnn import tune
+
+    kwargs = dict(swarm_size=4, iterations=2, duration=0.5, progress=0)
+    one = tune(PRETRAINED_DIR / "default.json", tmp_path / "one.json", **kwargs)
+    two = tune(PRETRAINED_DIR / "default.json", tmp_path / "two.json", workers=2, **kwargs)
+    assert two.parameters == one.parameters and two.cost == one.cost
+
+
+def test_adaptation_study_tunes_eta_and_judges_both(tmp_path):
+    from pam_gym_cli.pid_dnn import adaptation_study
+
+    result, rows = adaptation_study(output=tmp_path, swarm_size=4, iterations=1, duration=0.5,
+                                    judge_seconds=12.5)
+    assert set(result.parameters) == {"kp", "ki", "kd", "eta"} and result.parameters["eta"] > 0
+    assert [(r["controller"], r["reference"]) for r in rows] == [
+        ("PID-DNN", "sine"), ("PID-DNN", "trapezoid"), ("PID-DNN + eta", "sine"), ("PID-DNN + eta", "trapezoid")]
+    assert (tmp_path / "gains_eta.json").exists() and (tmp_path / "summary.json").exists()
