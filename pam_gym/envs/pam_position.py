@@ -400,17 +400,21 @@ class PAMPositionVectorEnv(VectorEnv):
         return self.sim.obs.copy(), self._info()
 
     def step(self, actions):
-        given = actions
-        try:
-            actions = np.asarray(actions)
-        except ValueError:  # ragged nesting
-            raise _action_error(given, self._limit, actions=True) from None
-        if actions.dtype.kind not in "fiu":  # bool, complex, str, None (object) are no valve openings
-            raise _action_error(given, self._limit, actions=True)
-        actions = actions.astype(np.float64, copy=False)
-        if actions.shape not in ((self.num_envs, 1), (self.num_envs,)):
-            raise ValueError(f"actions have shape {actions.shape}, expected ({self.num_envs}, 1) in mm^2")
-        actions = actions.reshape(self.num_envs)
+        shapes = ((self.num_envs, 1), (self.num_envs,))
+        if type(actions) is np.ndarray and actions.dtype.kind == "f" and actions.shape in shapes:
+            actions = actions.reshape(self.num_envs)  # a policy's float array: the plant's buffer converts it
+        else:
+            given = actions
+            try:
+                actions = np.asarray(actions)
+            except ValueError:  # ragged nesting
+                raise _action_error(given, self._limit, actions=True) from None
+            if actions.dtype.kind not in "fiu":  # bool, complex, str, None (object) are no valve openings
+                raise _action_error(given, self._limit, actions=True)
+            actions = actions.astype(np.float64, copy=False)
+            if actions.shape not in shapes:
+                raise ValueError(f"actions have shape {actions.shape}, expected ({self.num_envs}, 1) in mm^2")
+            actions = actions.reshape(self.num_envs)
         if not math.isfinite(actions.sum()) and not np.isfinite(actions).all():  # one reduction when all is well
             i = int(np.argmin(np.isfinite(actions)))
             raise ValueError(f"actions[{i}] = {float(actions[i])!r} mm^2 is not finite; valve openings must be numbers in "
@@ -419,7 +423,7 @@ class PAMPositionVectorEnv(VectorEnv):
         sim.step(actions)
         rewards = sim.rewards.copy()
         truncated = sim.steps >= self.episode_steps
-        if self._needs_reset.any():
+        if np.count_nonzero(self._needs_reset):  # (cheaper than .any() on small arrays)
             for i in np.flatnonzero(self._needs_reset):
                 sim.reset_member(int(i), self._rngs[i])
             rewards[self._needs_reset] = 0.0

@@ -194,7 +194,7 @@ def _check_action(action: Any, n: int, policy: Any) -> np.ndarray:
 
 def _ended(flags) -> bool:
     """Whether an env's ``terminated`` or ``truncated`` (a bool, or an array of them) says ended."""
-    return flags.any() if isinstance(flags, np.ndarray) else bool(flags)
+    return np.count_nonzero(flags) > 0 if isinstance(flags, np.ndarray) else bool(flags)
 
 
 def evaluate(policy, env, *, seed: int | list[int] | None = None, options: dict | None = None,
