@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from controllers.pid_dnn.data import INPUT_NAMES
+from pam_gym.jsonfile import check_header, read_json
 
 __all__ = ["DNN", "ModelFileError", "FORMAT", "VERSION", "sigmoid"]
 
@@ -207,13 +208,7 @@ class DNN:
 
     @classmethod
     def from_dict(cls, data: Any, source: str = "<dict>") -> "DNN":
-        if not isinstance(data, dict) or data.get("format") != FORMAT:
-            found = data.get("format") if isinstance(data, dict) else type(data).__name__
-            raise ModelFileError(f"{source} is not a network file: format {found!r}, expected {FORMAT!r}")
-        version = data.get("version")
-        if type(version) is not int or version != VERSION:
-            raise ModelFileError(f"{source} has network file version {version!r}; this pam-gym reads version "
-                                 f"{VERSION} only")
+        check_header(data, source, "network file", FORMAT, VERSION, "network file", error=ModelFileError)
         keys = ("hidden", "activation", "output", "interval_s", "input_names", "input_offset", "input_scale",
                 "output_offset_mm2", "output_scale_mm2", "W1", "b1", "W2", "b2")
         missing = [k for k in keys if k not in data]
@@ -250,12 +245,7 @@ class DNN:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "DNN":
         """Read a file written by :meth:`save`; ModelFileError naming the file and the fault."""
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except ValueError as exc:
-            raise ModelFileError(f"{path} is not JSON: {exc}") from exc
-        return cls.from_dict(data, str(path))
+        return cls.from_dict(read_json(path, "network file", error=ModelFileError), str(path))
 
     def copy(self) -> "DNN":
         return DNN.from_dict(json.loads(json.dumps(self.to_dict())))

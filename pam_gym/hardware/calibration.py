@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 
 from pam_gym.hardware.backend import DaqBackend, DaqError, DaqSample
+from pam_gym.jsonfile import check_header, read_json
 from pam_gym.physics import formulas
 from pam_gym.physics.params import PAMParams
 
@@ -267,14 +268,8 @@ class Calibration:
     @classmethod
     def from_json(cls, data: Any, source: str = "calibration") -> "Calibration":
         """The inverse of :meth:`to_json`; ``ValueError`` naming ``source`` and the bad entry."""
-        if not isinstance(data, dict) or data.get("format") != CALIBRATION_FORMAT:
-            found = data.get("format") if isinstance(data, dict) else type(data).__name__
-            raise ValueError(f"{source} is not a pam-gym bench calibration: format {found!r}, "
-                             f"expected {CALIBRATION_FORMAT!r}")
-        version = data.get("version")
-        if type(version) is not int or version != CALIBRATION_VERSION:
-            raise ValueError(f"{source} has calibration version {version!r}; this pam-gym reads version "
-                             f"{CALIBRATION_VERSION}")
+        check_header(data, source, "pam-gym bench calibration", CALIBRATION_FORMAT, CALIBRATION_VERSION,
+                     "calibration")
         fields = data.get("fields")
         if not isinstance(fields, dict):
             raise ValueError(f"{source}: 'fields' must be an object of {{field: {{\"value\": ..., \"unit\": ...}}}}")
@@ -298,13 +293,7 @@ class Calibration:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "Calibration":
         """Read a file written by :meth:`save` (``ValueError`` naming the file for a bad one)."""
-        path = Path(path)
-        text = path.read_text(encoding="utf-8")
-        try:
-            data = json.loads(text)
-        except ValueError as exc:
-            raise ValueError(f"{path} is not a pam-gym bench calibration: not JSON ({exc})") from None
-        return cls.from_json(data, str(path))
+        return cls.from_json(read_json(path, "pam-gym bench calibration"), str(path))
 
     def table(self) -> str:
         """The fields as an aligned text table (value, unit, meaning)."""

@@ -41,6 +41,7 @@ from pathlib import Path
 
 from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError, DaqNotFoundError, DaqSample,
                                       DaqTimeoutError, MonotonicClock)
+from pam_gym.jsonfile import check_header, read_json
 
 __all__ = ["NidaqConfig", "InputChannel", "NidaqBackend", "CONFIG_FORMAT", "CONFIG_VERSION", "TERMINALS"]
 
@@ -163,13 +164,7 @@ class NidaqConfig:
     @classmethod
     def from_dict(cls, data: dict, source: str = "configuration") -> "NidaqConfig":
         """The inverse of :meth:`to_dict`; errors name ``source`` and the bad entry."""
-        if not isinstance(data, dict) or data.get("format") != CONFIG_FORMAT:
-            found = data.get("format") if isinstance(data, dict) else type(data).__name__
-            raise ValueError(f"{source} is not a pam-gym nidaq configuration: format {found!r}, "
-                             f"expected {CONFIG_FORMAT!r}")
-        if data.get("version") != CONFIG_VERSION or isinstance(data.get("version"), bool):
-            raise ValueError(f"{source} has configuration version {data.get('version')!r}; this pam-gym reads "
-                             f"version {CONFIG_VERSION}")
+        check_header(data, source, "pam-gym nidaq configuration", CONFIG_FORMAT, CONFIG_VERSION, "configuration")
         keys = {"format", "version", "device", "channels", "safe_voltage_V", "shunt_resistance_ohm",
                 "watchdog_timeout_s", "watchdog_device", "power_up_safe"}
         unknown, missing = sorted(set(data) - keys), sorted(keys - set(data))
@@ -221,12 +216,7 @@ class NidaqConfig:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "NidaqConfig":
         """Read a file written by :meth:`save` (``ValueError`` naming the file and the bad entry)."""
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except ValueError as exc:
-            raise ValueError(f"{path} is not a pam-gym nidaq configuration: not JSON ({exc})") from None
-        return cls.from_dict(data, source=str(path))
+        return cls.from_dict(read_json(path, "pam-gym nidaq configuration"), source=str(path))
 
     def replace(self, **changes) -> "NidaqConfig":
         """A copy with some fields changed (validated again)."""

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pam_gym.jsonfile import check_header, read_json
 from pam_gym.physics import formulas
 
 __all__ = ["PAMParams"]
@@ -229,19 +230,8 @@ class PAMParams:
                 names the file.
         """
         path = Path(path)
-        text = path.read_text(encoding="utf-8")
-        try:
-            data = json.loads(text)
-        except ValueError as exc:
-            raise ValueError(f"{path} is not a pam-gym parameter file: not JSON ({exc})") from None
-        if not isinstance(data, dict) or data.get("format") != PARAMS_FORMAT:
-            found = data.get("format") if isinstance(data, dict) else type(data).__name__
-            raise ValueError(f"{path} is not a pam-gym parameter file: format {found!r}, "
-                             f"expected {PARAMS_FORMAT!r}")
-        version = data.get("version")
-        if type(version) is not int or version != PARAMS_VERSION:
-            raise ValueError(f"{path} has parameter file version {version!r}; this pam-gym reads version "
-                             f"{PARAMS_VERSION}")
+        data = read_json(path, "pam-gym parameter file")
+        check_header(data, str(path), "pam-gym parameter file", PARAMS_FORMAT, PARAMS_VERSION, "parameter file")
         fields = data.get("fields")
         if not isinstance(fields, dict):
             raise ValueError(f"{path}: 'fields' must be an object of {{field: {{\"value\": ..., \"unit\": ...}}}}, "
