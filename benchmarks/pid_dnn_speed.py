@@ -16,6 +16,7 @@ Each forward figure is the median of 7 repeats of a timed loop.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import time
 from pathlib import Path
@@ -90,14 +91,13 @@ def training(quick: bool) -> None:
 def tuning(shipped: PIDDNN, quick: bool, workers: int) -> None:
     from controllers.pid_dnn.tuning import COST_WEIGHTS, bench_scenarios, piddnn_problem
     from controllers.tuning import tune
-    from pam_gym.evaluation.executors import InProcessExecutor, ProcessExecutor
+    from pam_gym.evaluation.executors import ProcessExecutor
 
     swarm, iterations, duration = (4, 2, 1.0) if quick else (30, 50, 20.0)
     problem = piddnn_problem(shipped.network, bench_scenarios(duration), **COST_WEIGHTS)
     start = time.perf_counter()  # the workers' start-up included
-    with (ProcessExecutor(workers) if workers > 1 else InProcessExecutor()) as executor:
-        result = tune(problem, swarm_size=swarm, iterations=iterations, seed=0,
-                      executor=executor if workers > 1 else None)
+    with ProcessExecutor(workers) if workers > 1 else contextlib.nullcontext() as executor:
+        result = tune(problem, swarm_size=swarm, iterations=iterations, seed=0, executor=executor)
     seconds = time.perf_counter() - start
     steps = result.nfev * len(problem.scenarios) * round(duration / problem.scenarios[0].dt)
     print(f"PSO tuning, {swarm} particles x {iterations} iterations on 3 scenarios of {duration:g} s, {workers} "

@@ -22,6 +22,7 @@ dwell 5 s; at most 84 % of the speed limit at 3 kg), 48 s each, metrics after a
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -224,11 +225,11 @@ def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json"
          f"{len(scenarios)} scenarios of {duration:g} s, seed {seed}")
     # the checkpoint is tied to the problem's description (controller, scenarios, cost), not to
     # the network's weights: the pipeline names its checkpoint after the network file's hash
-    from pam_gym.evaluation.executors import InProcessExecutor, ProcessExecutor
+    from pam_gym.evaluation.executors import ProcessExecutor
 
-    with (ProcessExecutor(workers) if workers > 1 else InProcessExecutor()) as executor:
+    with ProcessExecutor(workers) if workers > 1 else contextlib.nullcontext() as executor:
         result = pso_tune(problem, swarm_size=swarm_size, iterations=iterations, seed=seed, progress=progress,
-                          checkpoint=checkpoint, resume=resume, executor=executor if workers > 1 else None)
+                          checkpoint=checkpoint, resume=resume, executor=executor)
     doc = _gains_document(result, controller, None if network is None else Path(network).name, fixed)
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)

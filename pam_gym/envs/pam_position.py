@@ -333,6 +333,7 @@ class PAMPositionVectorEnv(VectorEnv):
         self._needs_reset = np.zeros(self.num_envs, dtype=bool)
         self._all_true = np.ones(self.num_envs, dtype=bool)
         self._all_true.flags.writeable = False
+        self._action_shapes = ((self.num_envs, 1), (self.num_envs,))
         # Gymnasium's vector-env convention: "_key" marks the members each info entry is valid for
         self._info_masks = {"_" + key: self._all_true
                             for key in ("x", "v", "p", "reference", "action_applied", "t", "contact")}
@@ -400,7 +401,7 @@ class PAMPositionVectorEnv(VectorEnv):
         return self.sim.obs.copy(), self._info()
 
     def step(self, actions):
-        shapes = ((self.num_envs, 1), (self.num_envs,))
+        shapes = self._action_shapes
         if type(actions) is np.ndarray and actions.dtype.kind == "f" and actions.shape in shapes:
             actions = actions.reshape(self.num_envs)  # a policy's float array: the plant's buffer converts it
         else:
