@@ -8,6 +8,7 @@ SIGTERM, and then commands the safe voltage before it exits.
 
 from __future__ import annotations
 
+import gc
 import signal
 import sys
 from pathlib import Path
@@ -16,16 +17,20 @@ USAGE_ERROR = 2  # the exit status of a bad option, as argparse's
 
 
 def run(port: int = 5555, seed: int | None = 0, params_file: Path | None = None,
-        watchdog: float | None = None, host: str = "127.0.0.1") -> int:
-    """Serve an ``EmulatedBench`` (the bench preset, or the plant of ``params_file``) until interrupted."""
+        watchdog: float | None = None, host: str = "127.0.0.1", busy_poll: float | None = None) -> int:
+    """Serve an ``EmulatedBench`` (the bench preset, or the plant of ``params_file``) until interrupted.
+
+    ``busy_poll`` [s]: how long a connection polls for its next request before blocking
+    (None: :data:`pam_gym.hardware.remote.SERVER_BUSY_POLL`; 0: never)."""
     from pam_gym.hardware.emulated import EmulatedBench
-    from pam_gym.hardware.remote import EmulatorServer
+    from pam_gym.hardware.remote import SERVER_BUSY_POLL, EmulatorServer
     from pam_gym.physics.params import PAMParams
 
     try:
         params = PAMParams.bench() if params_file is None else PAMParams.load(params_file)
         bench = EmulatedBench(params, clock="real", seed=seed, watchdog_timeout=watchdog)
-        server = EmulatorServer(bench, host=host, port=port)
+        server = EmulatorServer(bench, host=host, port=port,
+                                busy_poll=SERVER_BUSY_POLL if busy_poll is None else busy_poll)
     except (ValueError, OSError) as exc:  # a bad file or option, or the port is taken
         print(f"pam-gym emulator: {exc}", file=sys.stderr)
         return USAGE_ERROR
@@ -34,6 +39,13 @@ def run(port: int = 5555, seed: int | None = 0, params_file: Path | None = None,
         raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGTERM, terminate)
+    # this process only serves: what its imports made stays alive, and a full collection of it
+    # (tens of ms) would land inside some client's tick
+    gc.collect()
+    gc.freeze()
+    # its other threads (the tick, the accept loop) take the interpreter lock from a busy-polling
+    # connection only at a forced switch: after 0.5 ms, not the default 5 ms
+    sys.setswitchinterval(5e-4)
     print(f"pam-gym emulator: listening on {server.host}:{server.port} (safe voltage {bench.safe_voltage:g} V, "
           f"watchdog {'off' if watchdog is None else f'{watchdog:g} s'}); Ctrl-C to stop", flush=True)
     try:

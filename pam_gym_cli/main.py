@@ -264,6 +264,21 @@ def _positive(what: str, unit: str):
     return parse
 
 
+def _between(what: str, unit: str, low: float, high: float):
+    """An option type: a number in [low, high]."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number; {what} [{unit}] must be in "
+                                             f"[{low:g}, {high:g}]") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{text} {unit} is outside the allowed range [{low:g}, {high:g}] "
+                                             f"of {what}")
+        return value
+    return parse
+
+
 def _seeds(text: str) -> tuple[int, ...]:
     """Comma-separated non-negative integers."""
     try:
@@ -368,7 +383,8 @@ def _sweep(args: argparse.Namespace) -> int:
 def _emulator(args: argparse.Namespace) -> int:
     from pam_gym_cli.emulator import run
 
-    return run(port=args.port, seed=args.seed, params_file=args.params, watchdog=args.watchdog)
+    return run(port=args.port, seed=args.seed, params_file=args.params, watchdog=args.watchdog,
+               busy_poll=args.busy_poll)
 
 
 def _calibrate(args: argparse.Namespace) -> int:
@@ -532,6 +548,10 @@ def build_parser() -> argparse.ArgumentParser:
     emulator.add_argument("--watchdog", type=_positive("the watchdog timeout", "s"), default=None,
                           help="device watchdog [s]: go to the safe voltage when no command or kick comes for "
                                "this long (default: off)")
+    emulator.add_argument("--busy-poll", type=_between("the busy poll", "s", 0.0, 1.0), default=None,
+                          help="[s] how long a connection polls for its next request before it blocks: keeps a "
+                               "core busy while a controller is connected, for timing like a card's (default "
+                               "0.02; 0: never poll)")
     emulator.set_defaults(func=_emulator)
     calibrate = sub.add_parser("calibrate", help="measure a bench's calibration (sensor zeros and gains, valve "
                                                  "neutral, polarity and dead band) and write it to a file")

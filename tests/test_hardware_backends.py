@@ -19,6 +19,7 @@ import pytest
 from pam_gym.hardware import (FAULTS, BenchTruth, DaqDisconnectedError, DaqNotFoundError, DaqTimeoutError,
                               EmulatedBench, EmulatorServer, InputChannel, MonotonicClock, NidaqBackend, NidaqConfig,
                               RemoteBackend)
+from pam_gym.hardware.remote import CLIENT_BUSY_POLL
 from pam_gym.physics.params import PAMParams
 from pam_gym.simulation import Simulation
 from pam_gym_cli.main import main as cli_main
@@ -395,6 +396,29 @@ def test_each_fault_over_the_socket(served, fault):
     assert backend.active_faults == {}
 
 
+def test_a_command_writes_and_kicks_in_one_exchange(served):
+    server, backend = served
+    ops, kicks = [], []
+    dispatch, kick = server.dispatch, server.bench.kick_watchdog
+    server.dispatch = lambda op, request: (ops.append(op), dispatch(op, request))[1]
+    server.bench.kick_watchdog = lambda: (kicks.append(1), kick())[1]
+    backend.command(8.0)
+    assert ops == ["command"] and kicks == [1]  # one request, the valve written and the watchdog kicked
+    assert server.bench.command_history[-1][1] == 8.0
+    with pytest.raises(ValueError, match=r"outside the output range \[0.0, 10.0\] V"):
+        backend.command(-1.0)
+    assert ops == ["command"]  # refused before it was sent
+
+
+def test_busy_polling_is_for_another_process_only(served):
+    _, backend = served  # the server runs in this process: polling would hold the lock the server needs
+    assert backend.busy_poll == 0.0
+    with pytest.raises(ValueError, match=r"busy_poll = -0.1 s is outside the allowed range \[0, 1\] s"):
+        RemoteBackend(port=served[0].port, busy_poll=-0.1)
+    with pytest.raises(ValueError, match=r"busy_poll = 2 s is outside the allowed range \[0, 1\] s"):
+        EmulatorServer(EmulatedBench(clock="real"), busy_poll=2)
+
+
 def test_only_loopback_addresses_are_served_or_reached():
     bench = EmulatedBench(clock="real")
     for host in ("0.0.0.0", "192.168.1.10", "example.org", "::"):
@@ -437,6 +461,7 @@ def test_the_emulator_process_goes_safe_when_its_client_is_killed():
         port = int(match.group(1))
         client = subprocess.Popen([sys.executable, "-c", CLIENT, str(port)], env=env)
         monitor = RemoteBackend(port=port)
+        assert monitor.busy_poll == CLIENT_BUSY_POLL  # another process: the reply is polled for
         assert wait_for(lambda: len(monitor.command_history) > 20, seconds=60.0)
         assert monitor.command_history[-1][1] == 8.0
         client.send_signal(signal.SIGKILL)
@@ -521,6 +546,10 @@ def test_with_nidaqmx_but_without_the_driver_the_backend_names_the_device():
 def test_the_emulator_command_refuses_a_bad_port_or_a_taken_one(capsys):
     assert cli_main(["emulator", "--port", "70000"]) == 2
     assert "port = 70000 is outside the allowed range [0, 65535]" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exited:
+        cli_main(["emulator", "--busy-poll", "1.5"])
+    assert exited.value.code == 2
+    assert "1.5 s is outside the allowed range [0, 1] of the busy poll" in capsys.readouterr().err
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()

@@ -8,6 +8,7 @@ emulated bench's own ``command_history`` (what the device last received) and
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import subprocess
@@ -29,8 +30,8 @@ from pam_gym.evaluation import evaluate
 from pam_gym.hardware import EmulatedBench
 from pam_gym.hardware.calibration import calibrate
 from pam_gym.hardware.backend import VirtualClock
-from pam_gym.hardware.realtime import LatencyWarning, Pacer
-from pam_gym.hardware.safety import BenchFault
+from pam_gym.hardware.realtime import LatencyWarning, Pacer, freeze_heap, thaw_heap
+from pam_gym.hardware.safety import BenchFault, Watchdog
 from pam_gym.recording import Recording
 
 DT = 5e-3
@@ -315,6 +316,40 @@ def test_pacer_counts_a_deadline_missed_only_when_the_work_overran_the_period():
     assert pacer.missed == 3 and pacer.overruns == 3
 
 
+def test_the_watchdog_thread_trips_only_when_the_kicks_stop():
+    trips = []
+    watchdog = Watchdog(0.05, lambda: trips.append(time.monotonic()))
+    try:
+        watchdog.arm()
+        for _ in range(30):  # 0.3 s of kicks every 10 ms, six timeouts' worth
+            time.sleep(0.01)
+            watchdog.kick()
+        assert trips == [] and not watchdog.tripped
+        stalled = time.monotonic()
+        deadline = stalled + 5.0
+        while not trips and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert watchdog.tripped and len(trips) == 1 and trips[0] - stalled >= 0.05
+        watchdog.arm()  # re-armed for the next episode, then disarmed: no trip however long it waits
+        watchdog.disarm()
+        time.sleep(0.15)
+        assert len(trips) == 1
+    finally:
+        watchdog.stop()
+
+
+def test_the_heap_is_frozen_only_for_the_episodes_on_the_real_clock():
+    assert gc.get_freeze_count() == 0
+    freeze_heap()
+    frozen = gc.get_freeze_count()
+    freeze_heap()  # a second environment's episode
+    thaw_heap()
+    assert frozen > 0 and gc.get_freeze_count() == frozen  # still held by the first
+    thaw_heap()
+    thaw_heap()  # an extra thaw is harmless
+    assert gc.get_freeze_count() == 0
+
+
 def test_every_episode_is_recorded(calibration, tmp_path):
     env = make_env(calibration, episode_seconds=1.0, recording_dir=tmp_path)
     result = evaluate(pid(), env, seed=0)
@@ -357,9 +392,11 @@ def test_over_the_socket(calibration, server, tmp_path, name):
     bench = env.unwrapped.backend
     steps, info, terminated = run(env, pid(), 200)
     assert steps == 200 and not terminated and abs(info["x"] - bench.true_state()["x"]) < 1e-3
+    assert gc.get_freeze_count() > 0  # a real-clock episode: no full collection inside a tick
     steps, info, terminated = run(env, pid(), 600, inject=name, at=100)
     assert 100 < steps <= 300
     assert_fault_handled(env, name, info, terminated, steps)
+    assert gc.get_freeze_count() == 0  # the episode ended: the collector has everything back
     env.close()
 
 

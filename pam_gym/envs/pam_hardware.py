@@ -18,7 +18,7 @@ from pam_gym.envs.spaces import INV_SCALES, OBSERVATION, action_space, observati
 from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError, DaqSample, DaqTimeoutError,
                                       MonotonicClock)
 from pam_gym.hardware.calibration import Calibration, calibrate
-from pam_gym.hardware.realtime import Pacer
+from pam_gym.hardware.realtime import Pacer, freeze_heap, thaw_heap
 from pam_gym.hardware.safety import EXIT_GUARD, BenchFault, SafetyConfig, SafetyMonitor, Watchdog
 from pam_gym.physics.params import PAMParams
 from pam_gym.recording import Recording
@@ -202,6 +202,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self._lock = threading.RLock()  # the backend is shared with the watchdog thread and signal handlers
         self._busy = 0  # backend calls in progress (a signal handler must not interleave with one)
         self._closed = True  # until the backend exists
+        self._running = self._heap_frozen = False
         self.backend = self._make_backend(backend, clock, seed, truth, host, port, config)
         self._closed = False
         EXIT_GUARD.register(self)
@@ -299,6 +300,9 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         if isinstance(reference, RandomReference):
             reference = reference.sample(self.np_random)
         try:
+            if self._watchdog is not None and not self._heap_frozen:  # the real clock: no full collection in a tick
+                freeze_heap()
+                self._heap_frozen = True
             sample = self._settle()
             with self._device():
                 self.backend.kick_watchdog()
@@ -355,8 +359,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                 with self._device():
                     if self._fault is not None:  # the watchdog thread or a signal got there first
                         return self._fault_step(self._fault, self._fault_message)
-                    self.backend.write_valve(volts)
-                    self.backend.kick_watchdog()
+                    self.backend.command(volts)
                 if self._watchdog is not None:
                     self._watchdog.kick()
                 self.monitor.valve.written(volts)
@@ -403,8 +406,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self._closed = True
         if getattr(self, "_watchdog", None) is not None:
             self._watchdog.stop()
-        if self._running:
-            self._end_episode("closed")
+        self._end_episode("closed")
         with self._device():
             try:
                 self.backend.close()
@@ -600,6 +602,9 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     # ------------------------------------------------------------------ recording
     def _end_episode(self, ended: str) -> None:
         """Stop the episode: the valve safe, its recording written once (no I/O inside a tick)."""
+        if self._heap_frozen:  # (also after a reset that failed before its episode began)
+            self._heap_frozen = False
+            thaw_heap()
         if not self._running:
             return
         self._running = False

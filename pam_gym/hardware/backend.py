@@ -11,6 +11,8 @@ A backend offers:
 ``write_valve(volts)``     the valve command [V] on the analog output
 ``safe_state()``           write :attr:`safe_voltage` (also done by ``close``)
 ``kick_watchdog()``        tell a hardware watchdog the loop is alive (no-op where none)
+``command(volts)``         a tick's output: ``write_valve`` then ``kick_watchdog`` (one exchange
+                           where the transport allows it: the remote backend's)
 ``close()``                go to the safe state and release the device; idempotent
 ``clock``                  the :class:`Clock` the control loop paces on
 ``safe_voltage``           the valve voltage of the safe state [V]
@@ -148,6 +150,11 @@ class DaqBackend(ABC):
 
     def kick_watchdog(self) -> None:
         """Reset a hardware watchdog timer, where the device has one."""
+
+    def command(self, volts: float) -> None:
+        """A control tick's output: command the valve, then kick the watchdog."""
+        self.write_valve(volts)
+        self.kick_watchdog()
 
     @abstractmethod
     def close(self) -> None:

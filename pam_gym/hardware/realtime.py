@@ -31,17 +31,51 @@ Overrun policy (as robot_interfaces' maximum number of repeated actions):
   ``max_lateness`` (default 4 dt), is the fault ``latency_spike``: the
   environment ends the episode safely, since the controller no longer runs at
   the rate it was designed for.
+
+The garbage collector: a full collection walks every object of the process
+(numpy, scipy, numba, torch: 55-70 ms measured here) and came in the middle of
+a 5 ms tick about every 4 s. :func:`freeze_heap` collects once before an
+episode on the real clock and freezes what is alive (``gc.freeze``), so the
+collections during the episode walk only the objects made since;
+:func:`thaw_heap` hands them back to the collector when the episode ends.
 """
 
 from __future__ import annotations
 
+import gc
 import math
+import threading
 import warnings
 from dataclasses import dataclass
 
 from pam_gym.hardware.backend import Clock
 
-__all__ = ["Pacer", "Tick", "LatencyWarning"]
+__all__ = ["Pacer", "Tick", "LatencyWarning", "freeze_heap", "thaw_heap"]
+
+_frozen = 0  # episodes holding the heap frozen (gc.freeze is process-wide)
+_frozen_lock = threading.Lock()
+
+
+def freeze_heap() -> None:
+    """Collect now, then keep today's objects out of later collections until :func:`thaw_heap`
+    (module docstring); nested calls from several environments are counted."""
+    global _frozen
+    with _frozen_lock:
+        if _frozen == 0:
+            gc.collect()
+            gc.freeze()
+        _frozen += 1
+
+
+def thaw_heap() -> None:
+    """Undo one :func:`freeze_heap`; the last one returns the frozen objects to the collector."""
+    global _frozen
+    with _frozen_lock:
+        if _frozen == 0:
+            return
+        _frozen -= 1
+        if _frozen == 0:
+            gc.unfreeze()
 
 
 class LatencyWarning(RuntimeWarning):

@@ -9,7 +9,7 @@ on a card. ``pam-gym emulator`` runs a server from the command line.
 Only loopback addresses are served (127.0.0.0/8, ::1, "localhost"): the
 emulator is a test fixture, never a network service.
 
-Protocol (version 1): each message is a 4-byte big-endian length followed by
+Protocol (version 2): each message is a 4-byte big-endian length followed by
 that many bytes of UTF-8 JSON. A request is ``{"op": NAME, ...arguments}``; the
 reply is ``{"ok": true, "result": ...}`` or ``{"ok": false, "error": CLASS,
 "message": TEXT}`` with CLASS one of ``DaqError``, ``DaqNotFoundError``,
@@ -20,9 +20,10 @@ reply is ``{"ok": true, "result": ...}`` or ``{"ok": false, "error": CLASS,
 =====================  ==========================  ========================================
 op                     arguments                   result
 =====================  ==========================  ========================================
-``hello``              ``protocol``                ``{"protocol", "safe_voltage", "faults", "truth", "params"}``
+``hello``              ``protocol``, ``pid``       ``{"protocol", "pid", "safe_voltage", "faults", "truth", "params"}``
 ``read``                                           ``[t, position, excitation, pressure]``
 ``write``              ``volts``                   null
+``command``            ``volts``                   null; ``write`` and ``kick`` in one exchange (a tick's output)
 ``safe_state``                                     null
 ``set_safe_voltage``   ``volts``                   null
 ``kick``                                           null
@@ -40,6 +41,17 @@ the server commands the safe voltage itself, which ``command_history`` records.
 The bench's own watchdog (``EmulatedBench(watchdog_timeout=...)``) covers a
 controller that stays connected but stops commanding. A background tick keeps
 the plant current between requests.
+
+Timing: both ends *busy-poll* for the next message for a short while
+(``busy_poll``: 20 ms on the server after each reply, 2 ms on the client after
+each request) before they block in the kernel. On the 2-core VMs measured here
+a process that blocks in ``recv`` is woken 0.1-0.3 ms later in the median and
+1-4 ms later a few hundred times a minute, and those wake-ups, not the
+emulator's work, were what made a 5 ms loop miss deadlines. Polling costs CPU:
+the server keeps one core busy while a controller talks to it, and goes back
+to blocking 20 ms after the last request. Neither end polls when both are in
+one process (``hello`` exchanges process ids), where a polling thread would
+hold the interpreter lock the other end needs.
 """
 
 from __future__ import annotations
@@ -47,10 +59,14 @@ from __future__ import annotations
 import dataclasses
 import ipaddress
 import json
+import math
+import os
+import select
 import socket
 import socketserver
 import struct
 import threading
+import time
 
 from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError, DaqNotFoundError, DaqSample,
                                       DaqTimeoutError, MonotonicClock, VirtualClock)
@@ -59,12 +75,21 @@ from pam_gym.physics.params import PAMParams
 
 __all__ = ["EmulatorServer", "RemoteBackend", "PROTOCOL_VERSION", "check_loopback"]
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 _HEADER = struct.Struct(">I")
 _MAX_MESSAGE = 64 * 1024 * 1024  # [bytes]; a command history of a long run fits many times over
 _TICK = 0.05  # [s] between background advances of the plant
+SERVER_BUSY_POLL = 0.02  # [s] the server polls for a connection's next request before blocking
+CLIENT_BUSY_POLL = 0.002  # [s] the client polls for a reply before blocking
+_ADVANCING = frozenset({"read", "write", "command", "kick", "true_state"})  # ops that bring the plant to now
 _ERRORS: dict[str, type[Exception]] = {cls.__name__: cls for cls in (
     DaqError, DaqNotFoundError, DaqTimeoutError, DaqDisconnectedError, ValueError, TypeError)}
+
+
+def _check_busy_poll(seconds: float) -> float:
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not 0.0 <= seconds <= 1.0:
+        raise ValueError(f"busy_poll = {seconds!r} s is outside the allowed range [0, 1] s")
+    return float(seconds)
 
 
 def check_loopback(host: str) -> str:
@@ -86,6 +111,14 @@ def _send(sock: socket.socket, message: dict) -> None:
     sock.sendall(_HEADER.pack(len(payload)) + payload)
 
 
+def _poll_readable(sock: socket.socket, seconds: float) -> None:
+    """Busy-wait up to ``seconds`` for ``sock`` to have data (a zero-timeout select, which lets go
+    of the interpreter lock at every call); the caller's ``recv`` then finds it without sleeping."""
+    end = time.monotonic() + seconds
+    while not select.select((sock,), (), (), 0.0)[0] and time.monotonic() < end:
+        pass
+
+
 def _receive_exactly(sock: socket.socket, size: int) -> bytes | None:
     chunks, left = [], size
     while left:
@@ -97,8 +130,10 @@ def _receive_exactly(sock: socket.socket, size: int) -> bytes | None:
     return b"".join(chunks)
 
 
-def _receive(sock: socket.socket) -> dict | None:
-    """The next message, or None when the peer closed the connection."""
+def _receive(sock: socket.socket, busy_poll: float = 0.0) -> dict | None:
+    """The next message, or None when the peer closed the connection; polls ``busy_poll`` s first."""
+    if busy_poll > 0.0:
+        _poll_readable(sock, busy_poll)
     header = _receive_exactly(sock, _HEADER.size)
     if header is None:
         return None
@@ -121,16 +156,19 @@ class _Handler(socketserver.BaseRequestHandler):
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         owner: EmulatorServer = self.server.owner
         controlling = False
+        busy_poll = 0.0  # until hello says the client is another process
         try:
             while True:
                 try:
-                    request = _receive(sock)
+                    request = _receive(sock, busy_poll)
                 except (OSError, ValueError, DaqError):
                     break
                 if request is None:
                     break
                 op = request.get("op") if isinstance(request, dict) else None
-                controlling = controlling or op == "write"
+                controlling = controlling or op in ("write", "command")
+                if op == "hello":
+                    busy_poll = 0.0 if request.get("pid") == os.getpid() else owner.busy_poll
                 try:
                     reply = {"ok": True, "result": owner.dispatch(op, request)}
                 except tuple(_ERRORS.values()) as exc:
@@ -164,9 +202,12 @@ class EmulatorServer:
 
     ``start()`` serves from a background thread, ``serve_forever()`` from the caller's;
     ``stop()`` stops serving and closes the bench (safe voltage); usable as a context manager.
+    ``busy_poll`` [s]: how long a connection polls for its next request before it blocks
+    (module docstring; 0: never).
     """
 
-    def __init__(self, bench: EmulatedBench, host: str = "127.0.0.1", port: int = 0) -> None:
+    def __init__(self, bench: EmulatedBench, host: str = "127.0.0.1", port: int = 0,
+                 busy_poll: float = SERVER_BUSY_POLL) -> None:
         if not isinstance(bench, EmulatedBench):
             raise TypeError(f"bench = {bench!r} must be a pam_gym.hardware.EmulatedBench")
         if isinstance(bench.clock, VirtualClock):
@@ -176,12 +217,14 @@ class EmulatorServer:
             raise ValueError(f"port = {port!r} is outside the allowed range [0, 65535] (0: any free port)")
         address = check_loopback(host)
         family = socket.AF_INET6 if ":" in address else socket.AF_INET
+        self.busy_poll = _check_busy_poll(busy_poll)
         self.bench = bench
         self.lock = threading.Lock()  # one request at a time reaches the bench
         self._server = _TCPServer((address, port), self, family)
         self.host = address
         self.port: int = self._server.server_address[1]
         self._stopped = threading.Event()
+        self._last_advance = -math.inf
         self._serving: threading.Thread | None = None
         self._ticker = threading.Thread(target=self._tick, name="emulator-tick", daemon=True)
         self._ticker.start()
@@ -190,11 +233,13 @@ class EmulatorServer:
         """Run one request on the bench (under the lock); the result as JSON-ready data."""
         bench = self.bench
         with self.lock:
+            if op in _ADVANCING:
+                self._last_advance = time.monotonic()
             if op == "hello":
                 if request.get("protocol") != PROTOCOL_VERSION:
                     raise ValueError(f"emulator protocol version {request.get('protocol')!r} requested; this "
                                      f"server speaks version {PROTOCOL_VERSION}")
-                return {"protocol": PROTOCOL_VERSION, "safe_voltage": bench.safe_voltage,
+                return {"protocol": PROTOCOL_VERSION, "pid": os.getpid(), "safe_voltage": bench.safe_voltage,
                         "faults": list(bench.active_faults), "truth": dataclasses.asdict(bench.truth),
                         "params": bench.params.to_dict()}
             if op == "read":
@@ -202,6 +247,9 @@ class EmulatorServer:
                 return [sample.t, sample.position, sample.excitation, sample.pressure]
             if op == "write":
                 bench.write_valve(request["volts"])
+            elif op == "command":
+                bench.write_valve(request["volts"])
+                bench.kick_watchdog()
             elif op == "safe_state" or op == "close":
                 bench.safe_state()
             elif op == "set_safe_voltage":
@@ -238,8 +286,9 @@ class EmulatorServer:
         return self
 
     def serve_forever(self) -> None:
-        """Serve from this thread until :meth:`stop` (from another thread) or an exception (Ctrl-C)."""
-        self._server.serve_forever(poll_interval=0.05)
+        """Serve from this thread until :meth:`stop` (from another thread) or an exception (Ctrl-C:
+        signals interrupt the wait at once; :meth:`stop` takes up to half a second)."""
+        self._server.serve_forever(poll_interval=0.5)
 
     def stop(self) -> None:
         """Stop serving, go safe and close the bench; idempotent."""
@@ -255,8 +304,12 @@ class EmulatorServer:
 
     def _tick(self) -> None:
         while not self._stopped.wait(_TICK):
-            with self.lock:
-                self.bench.true_state()
+            # only when no request advanced the plant in a while: while a controller talks, its
+            # requests keep the plant current, and this thread would have to take the interpreter
+            # lock from the one serving it (up to the 5 ms switch interval: 6 ms replies measured)
+            if time.monotonic() - self._last_advance >= _TICK:
+                with self.lock:
+                    self.bench.true_state()
 
     def __enter__(self) -> "EmulatorServer":
         return self
@@ -273,6 +326,7 @@ class RemoteBackend(DaqBackend):
         port: the server's port.
         timeout: [s] a request not answered in this time raises ``DaqTimeoutError`` and drops
             the connection (the server then goes safe, as for a killed client).
+        busy_poll: [s] how long to poll for a reply before blocking (module docstring; 0: never).
 
     Raises:
         DaqNotFoundError: nothing listens at host:port.
@@ -284,12 +338,15 @@ class RemoteBackend(DaqBackend):
     same system clock the server stamps its samples with.
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 5555, timeout: float = 1.0) -> None:
+    def __init__(self, host: str = "127.0.0.1", port: int = 5555, timeout: float = 1.0,
+                 busy_poll: float = CLIENT_BUSY_POLL) -> None:
         if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
             raise ValueError(f"port = {port!r} is outside the allowed range [1, 65535]")
         if not (isinstance(timeout, (int, float)) and 0.0 < timeout <= 60.0):
             raise ValueError(f"timeout = {timeout!r} s is outside the allowed range (0, 60] s")
         self.host, self.port, self.timeout = check_loopback(host), port, float(timeout)
+        busy_poll = _check_busy_poll(busy_poll)
+        self.busy_poll = 0.0  # until hello says the server is another process
         try:
             sock = socket.create_connection((self.host, port), timeout=self.timeout)
         except OSError as exc:
@@ -299,7 +356,8 @@ class RemoteBackend(DaqBackend):
         self._sock: socket.socket | None = sock
         self._closed = False
         self._history: list[tuple[float, float]] = []
-        hello = self._request("hello", protocol=PROTOCOL_VERSION)
+        hello = self._request("hello", protocol=PROTOCOL_VERSION, pid=os.getpid())
+        self.busy_poll = 0.0 if hello.get("pid") == os.getpid() else busy_poll
         self.truth = BenchTruth(**hello["truth"])
         self.params = PAMParams.from_dict(hello["params"])
         super().__init__(hello["safe_voltage"], MonotonicClock())
@@ -316,6 +374,10 @@ class RemoteBackend(DaqBackend):
 
     def write_valve(self, volts: float) -> None:
         self._request("write", volts=self.check_output(volts))
+
+    def command(self, volts: float) -> None:
+        """Write the valve and kick the watchdog in one exchange."""
+        self._request("command", volts=self.check_output(volts))
 
     def safe_state(self) -> None:
         self._request("safe_state")
@@ -374,7 +436,7 @@ class RemoteBackend(DaqBackend):
             raise DaqDisconnectedError(f"emulator at {self.host}:{self.port}: the connection is closed")
         try:
             _send(self._sock, {"op": op, **arguments})
-            reply = _receive(self._sock)
+            reply = _receive(self._sock, self.busy_poll)
         except TimeoutError:
             self._drop()  # a late reply would desynchronise the stream
             raise DaqTimeoutError(f"emulator at {self.host}:{self.port}: no reply to {op!r} within "
@@ -391,4 +453,5 @@ class RemoteBackend(DaqBackend):
         return reply.get("result")
 
     def __repr__(self) -> str:
-        return f"RemoteBackend(host={self.host!r}, port={self.port!r}, timeout={self.timeout!r})"
+        return (f"RemoteBackend(host={self.host!r}, port={self.port!r}, timeout={self.timeout!r}, "
+                f"busy_poll={self.busy_poll!r})")

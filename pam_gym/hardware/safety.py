@@ -41,6 +41,7 @@ import atexit
 import math
 import signal
 import threading
+import time
 import weakref
 from dataclasses import dataclass
 from typing import Callable
@@ -341,12 +342,15 @@ class Watchdog:
 
     Armed only between :meth:`arm` and :meth:`disarm` (an episode); used with the real clock,
     where a stalled agent must not leave the valve where it was. With a virtual clock the
-    environment detects the gap on the next ``step`` instead (time does not pass by itself)."""
+    environment detects the gap on the next ``step`` instead (time does not pass by itself).
+    A kick only stamps the time: the thread wakes when the last kick would expire, not at
+    every tick (each wake-up takes the interpreter lock from the control loop)."""
 
     def __init__(self, timeout: float, trip: Callable[[], None]) -> None:
         self.timeout, self._trip = float(timeout), trip
-        self._kicked = threading.Event()
+        self._last_kick = time.monotonic()
         self._armed = threading.Event()
+        self._wake = threading.Event()  # set by disarm and stop: sleep no longer
         self._stop = False
         self.tripped = False
         self._thread = threading.Thread(target=self._run, name="pam-gym watchdog", daemon=True)
@@ -354,28 +358,33 @@ class Watchdog:
 
     def arm(self) -> None:
         self.tripped = False
-        self._kicked.set()
+        self._last_kick = time.monotonic()
         self._armed.set()
 
     def disarm(self) -> None:
         self._armed.clear()
+        self._wake.set()
 
     def kick(self) -> None:
-        self._kicked.set()
+        self._last_kick = time.monotonic()
 
     def stop(self) -> None:
         self._stop = True
         self._armed.set()
-        self._kicked.set()
+        self._wake.set()
         self._thread.join(timeout=1.0)
 
     def _run(self) -> None:
         while not self._stop:
             self._armed.wait()
-            if self._stop:
-                return
-            self._kicked.clear()
-            if not self._kicked.wait(self.timeout) and self._armed.is_set() and not self._stop:
+            while True:
+                self._wake.clear()  # before the checks: a disarm from now on ends the sleep below
+                if self._stop or not self._armed.is_set():
+                    break
+                left = self._last_kick + self.timeout - time.monotonic()
+                if left > 0.0:
+                    self._wake.wait(left)
+                    continue
                 self.tripped = True
                 self._armed.clear()
                 self._trip()
