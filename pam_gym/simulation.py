@@ -115,7 +115,7 @@ PHYSICS_DT, VELOCITY_ALPHA, INV_DT, ERROR_SCALE, CHANGE_WEIGHT, SHARED_REF, V_LI
 # costs about 80 ns an argument, which counts at the scalar env's 10 us a step)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _actuate(i, step_values, rows, fifo, delay_steps, head):
     """Saturate member i's action [mm^2] and pass it through the delay line (command in m^2)."""
     limit = rows[i, plant.MAX_OPENING] * 1e6
@@ -125,12 +125,12 @@ def _actuate(i, step_values, rows, fifo, delay_steps, head):
     step_values[i, COMMAND] = fifo[i, (head - delay_steps[i]) % fifo.shape[1]]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _clip(value, low, high):
     return min(max(value, low), high)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _sense(i, step_values, sensing, constants, rows, state, obs):
     """Member i's sensors, velocity estimate, observation and reward after its plant step.
 
@@ -167,7 +167,7 @@ def _sense(i, step_values, sensing, constants, rows, state, obs):
     sensing[i, LAST_ACTION] = applied
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
     """A whole control period of member i: valve command path, plant, sensors."""
     _actuate(i, step_values, rows, fifo, delay_steps, head)
