@@ -98,7 +98,8 @@ class Policy(ABC):
 
     @abstractmethod
     def _act(self, obs: np.ndarray) -> np.ndarray:
-        """Actions (N,) [mm^2] for observations (N, obs_dim), updating the memory."""
+        """Actions (N,) [mm^2] for observations (N, obs_dim), updating the memory (the array
+        may be the policy's own buffer: :meth:`predict` reads it and returns a new one)."""
 
     # ---------------------------------------------------------------- predict
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: np.ndarray | None = None,
@@ -133,6 +134,9 @@ class Policy(ABC):
             raise ValueError(f"{type(self).__name__} computed a non-finite action for member {i} from the observation "
                              f"{obs[i].tolist()}")
         out = np.empty((n, 1), dtype=np.float32)  # saturated, in the action space's dtype
-        saturated = np.minimum(np.maximum(action, -self.output_limit), self.output_limit)
-        out[:, 0] = saturated if self._action_map.identity else self._action_map.to_outer(saturated)
+        saturated = np.maximum(action, -self.output_limit)
+        if self._action_map.identity:  # (min selects: rounding to float32 after it or in it is the same)
+            np.minimum(saturated, self.output_limit, out=out[:, 0])
+        else:
+            out[:, 0] = self._action_map.to_outer(np.minimum(saturated, self.output_limit))
         return (out[0] if single else out), state

@@ -212,6 +212,8 @@ class PIDDNN(Policy):
         self._pointer = 0  # global ring pointer: all members step together
         self._started = np.zeros(n, dtype=bool)
         self._ff = np.zeros(n)
+        self._inputs = np.zeros((n, 5))  # the network's inputs, rewritten every step
+        self._error = np.zeros(n)  # [mm]
         self._out = np.zeros(n)
         self._pid = np.zeros(n)
         self._gain = np.broadcast_to(self.dnn_gain, (n,)).copy() if self.dnn_gain.size > 1 else None
@@ -237,10 +239,9 @@ class PIDDNN(Policy):
 
     # ------------------------------------------------------------------ step
     def _act(self, obs: np.ndarray) -> np.ndarray:
-        m, p, n = self._m, self._pointer, obs.shape[0]
+        m, p = self._m, self._pointer
         idx, sc = self._columns
-        x = np.empty((n, 5))
-        e = np.empty(n)
+        x, e = self._inputs, self._error
         _gather(obs, idx[0], sc[0], idx[1], sc[1], idx[2], sc[2], idx[3], sc[3], idx[4], sc[4],
                 self.reference_lookahead, self.network.interval, m, p, self.u_line, self.y_line, self._u_sum1,
                 self._u_sum2, self._started, x, e)
@@ -256,7 +257,7 @@ class PIDDNN(Policy):
         pid_step(e, ff, self.kp, self.ki, self.kd, self.dt, self.derivative_filter, self.output_limit,
                  ANTI_WINDUP_MODES[self.anti_windup], tt, self.integral, self.derivative, self.last_error, self.fresh,
                  self._out, self._pid)
-        u = self._out.copy()
+        u = self._out  # (predict copies what it returns)
         if self.adaptive:
             self._adapt(h, z, self._pid)
         # the command as the valve gets it (saturated), or the network's own output, into the u line

@@ -119,6 +119,8 @@ class DNN:
         self._W1s = self.W1 / self.input_scale
         self._c1 = self.b1 - self._W1s @ self.input_offset
         self._W1sT = np.ascontiguousarray(self._W1s.T)
+        # the same halved for tanh(a / 2): halving is exact, so the hidden sums keep their bits
+        self._W1hT, self._c1h = 0.5 * self._W1sT, 0.5 * self._c1
         w2 = self.W2[0] * self.output_scale
         # sigmoid(a) = (1 + tanh(a / 2)) / 2: out = (w2 / 2) . tanh(a / 2) + c2 + sum(w2) / 2
         self._w2h = 0.5 * w2
@@ -176,9 +178,8 @@ class DNN:
 
     def forward_batch(self, x: np.ndarray) -> np.ndarray:
         """:meth:`forward` without the checks, for the control loop: x float64 (N, 5) -> (N,) [mm^2]."""
-        a = x @ self._W1sT
-        a += self._c1
-        a *= 0.5
+        a = x @ self._W1hT
+        a += self._c1h
         return np.tanh(a, out=a) @ self._w2h + self._c2h
 
     def hidden_outputs(self, x: np.ndarray) -> np.ndarray:
