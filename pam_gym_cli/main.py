@@ -251,32 +251,25 @@ def _train_rl(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _number(what: str, unit: str, low: float, high: float = math.inf, *, above: bool = False):
+    """An option type: a finite number in [low, high], or in (low, high] with ``above``
+    (``what`` and ``unit`` name it in the messages)."""
+    allowed = f"{'(' if above else '['}{low:g}, {high:g}{']' if math.isfinite(high) else ')'}"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number; {what} [{unit}] must be in {allowed}") from None
+        if not (math.isfinite(value) and (value > low if above else value >= low) and value <= high):
+            raise argparse.ArgumentTypeError(f"{text} {unit} is outside the allowed range {allowed} of {what}")
+        return value
+    return parse
+
+
 def _positive(what: str, unit: str):
-    """An option type: a finite number > 0 (``what`` and ``unit`` name it in the messages)."""
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number; {what} [{unit}] must be in (0, inf)") from None
-        if not (math.isfinite(value) and value > 0.0):
-            raise argparse.ArgumentTypeError(f"{text} {unit} is outside the allowed range (0, inf) of {what}")
-        return value
-    return parse
-
-
-def _between(what: str, unit: str, low: float, high: float):
-    """An option type: a number in [low, high]."""
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number; {what} [{unit}] must be in "
-                                             f"[{low:g}, {high:g}]") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"{text} {unit} is outside the allowed range [{low:g}, {high:g}] "
-                                             f"of {what}")
-        return value
-    return parse
+    """An option type: a finite number > 0."""
+    return _number(what, unit, 0.0, above=True)
 
 
 def _seeds(text: str) -> tuple[int, ...]:
@@ -548,7 +541,7 @@ def build_parser() -> argparse.ArgumentParser:
     emulator.add_argument("--watchdog", type=_positive("the watchdog timeout", "s"), default=None,
                           help="device watchdog [s]: go to the safe voltage when no command or kick comes for "
                                "this long (default: off)")
-    emulator.add_argument("--busy-poll", type=_between("the busy poll", "s", 0.0, 1.0), default=None,
+    emulator.add_argument("--busy-poll", type=_number("the busy poll", "s", 0.0, 1.0), default=None,
                           help="[s] how long a connection polls for its next request before it blocks: keeps a "
                                "core busy while a controller is connected, for timing like a card's (default "
                                "0.02; 0: never poll)")
