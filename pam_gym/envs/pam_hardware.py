@@ -221,8 +221,9 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self.clock = self.backend.clock
         self.pacer = Pacer(self.clock, dt, late_tolerance, max_consecutive_late, max_lateness)
         self.monitor = SafetyMonitor(self.calibration, self.params, dt, self.safety_config)
-        self._watchdog = Watchdog(self.watchdog_timeout, self._watchdog_trip) \
-            if isinstance(self.clock, MonotonicClock) else None
+        # on the real clock: a watchdog thread, and no full garbage collection inside an episode
+        self._real_clock = isinstance(self.clock, MonotonicClock)
+        self._watchdog = Watchdog(self.watchdog_timeout, self._watchdog_trip) if self._real_clock else None
         self._alpha = self.velocity_filter / (self.velocity_filter + dt)
         self._ref_out = np.zeros((1, 3))
         self._ref_t = np.zeros(1)
@@ -300,7 +301,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         if isinstance(reference, RandomReference):
             reference = reference.sample(self.np_random)
         try:
-            if self._watchdog is not None and not self._heap_frozen:  # the real clock: no full collection in a tick
+            if self._real_clock and not self._heap_frozen:
                 freeze_heap()
                 self._heap_frozen = True
             sample = self._settle()
