@@ -248,13 +248,14 @@ def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json"
 
 # ---------------------------------------------------------------------- 4. evaluation
 def evaluation_scenarios(masses: Sequence[float] = (3.0, 5.0, 7.0), duration: float = 48.0,
-                         warmup: float = 2.0) -> list:
-    """The sine (5-95 mm, 0.04 Hz) and the 90 % trapezoid on ``PAMParams.bench(mass=m)``."""
+                         warmup: float = 2.0, sine=None) -> list:
+    """The sine (default 5-95 mm, 0.04 Hz; or ``sine``, a ``Sine``) and the 90 % trapezoid on
+    ``PAMParams.bench(mass=m)``."""
     from pam_gym import PAMParams
     from pam_gym.evaluation import Scenario
     from pam_gym.signals.references import Sine, Trapezoid
 
-    sine = Sine(amplitude=0.045, frequency=0.04, offset=0.05)
+    sine = Sine(amplitude=0.045, frequency=0.04, offset=0.05) if sine is None else sine
     trapezoid = Trapezoid(low=0.005, high=0.095, rise_time=4.0, high_dwell=3.0, fall_time=12.0, low_dwell=5.0)
     return [Scenario(f"{name} {m:g} kg", ref, PAMParams.bench(mass=float(m)), duration=duration, warmup=warmup)
             for name, ref in (("sine", sine), ("trapezoid", trapezoid)) for m in masses]
@@ -294,8 +295,9 @@ def ramp_settling_times(recording, trapezoid, band: float = 1e-3) -> list[float]
 
 def compare(policies: dict[str, Any] | None = None, output: str | Path | None = RESULTS / "comparison", *,
             masses: Sequence[float] = (3.0, 5.0, 7.0), duration: float = 48.0, warmup: float = 2.0,
-            pso_pid_gains: str | Path | None = None):
-    """The controllers on :func:`evaluation_scenarios`; prints and saves (CSV/JSON) the table.
+            pso_pid_gains: str | Path | None = None, sine=None):
+    """The controllers on :func:`evaluation_scenarios` (``sine``: another ``Sine`` than the default);
+    prints and saves (CSV/JSON) the table.
 
     Default policies: hand-tuned PID, the PSO-PID of ``pso_pid_gains`` (a gains JSON from
     :func:`tune`), the shipped PID-DNN. Returns ``(rows, table)``: one row per controller and
@@ -310,7 +312,7 @@ def compare(policies: dict[str, Any] | None = None, output: str | Path | None = 
         pso_gains = json.loads(gains_file.read_text())["parameters"]
         policies = {"PID hand-tuned": PID(**HAND_TUNED_GAINS), "PID PSO": PID(**pso_gains),
                     "PID-DNN": PIDDNN.pretrained()}
-    scenarios = evaluation_scenarios(masses, duration, warmup)
+    scenarios = evaluation_scenarios(masses, duration, warmup, sine)
     rows, tables = [], []
     for label, policy in policies.items():
         table, results = run_scenarios(policy, scenarios, name=label)

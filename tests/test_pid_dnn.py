@@ -242,3 +242,14 @@ def test_adaptation_study_tunes_eta_and_judges_both(tmp_path):
     assert [(r["controller"], r["reference"]) for r in rows] == [
         ("PID-DNN", "sine"), ("PID-DNN", "trapezoid"), ("PID-DNN + eta", "sine"), ("PID-DNN + eta", "trapezoid")]
     assert (tmp_path / "gains_eta.json").exists() and (tmp_path / "summary.json").exists()
+
+
+def test_the_comparison_takes_another_sine_for_its_sine_scenarios():
+    from pam_gym.signals.references import Sine
+    from pam_gym_cli.pid_dnn import evaluation_scenarios
+
+    other = Sine(amplitude=0.035, frequency=0.03, offset=0.045)
+    default, chosen = evaluation_scenarios((3.5,)), evaluation_scenarios((3.5,), sine=other)
+    assert [s.name for s in chosen] == [s.name for s in default] == ["sine 3.5 kg", "trapezoid 3.5 kg"]
+    assert chosen[0].reference is other and default[0].reference.frequency == 0.04
+    assert repr(chosen[1].reference) == repr(default[1].reference)  # the trapezoid is the same
