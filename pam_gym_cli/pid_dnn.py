@@ -30,8 +30,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["record", "train", "tune", "compare", "interval_study", "adaptation_study", "pipeline",
-           "evaluation_scenarios",
+__all__ = ["record", "train", "tune", "compare", "sine_study", "interval_study", "adaptation_study", "pipeline",
+           "evaluation_scenarios", "STUDY_SINES",
            "DEFAULT_INTERVAL", "ramp_settling_times"]
 
 #: The network interval picked by :func:`interval_study` (README / the issue's report).
@@ -293,6 +293,33 @@ def ramp_settling_times(recording, trapezoid, band: float = 1e-3) -> list[float]
     return out
 
 
+def _default_policies(pso_pid_gains: str | Path | None = None) -> dict[str, Any]:
+    """The hand-tuned PID, the PSO-PID of ``pso_pid_gains`` (default: the shipped one) and the shipped PID-DNN."""
+    from controllers import HAND_TUNED_GAINS, PID
+    from controllers.pid_dnn.controller import PIDDNN, PRETRAINED_DIR
+
+    gains_file = Path(pso_pid_gains) if pso_pid_gains is not None else PRETRAINED_DIR / "pso_pid_gains.json"
+    pso_gains = json.loads(gains_file.read_text())["parameters"]
+    return {"PID hand-tuned": PID(**HAND_TUNED_GAINS), "PID PSO": PID(**pso_gains), "PID-DNN": PIDDNN.pretrained()}
+
+
+def _row(label: str, reference: str, scenarios: list, results: dict) -> dict[str, Any]:
+    """One controller on one reference: each metric per mass (the scenarios named ``reference ...``)."""
+    chosen = [s for s in scenarios if s.name.startswith(reference)]
+    ms = [results[s.name].metrics for s in chosen]
+    row = {"controller": label, "reference": reference,
+           "itae_mm_s2": [float(m["itae"]) for m in ms],
+           "max_error_percent": [float(m["max_error_percent_stroke"]) for m in ms],
+           "rms_error_mm": [float(m["rms_error_mm"]) for m in ms],
+           "action_variation_mm2_s": [float(m["action_variation_per_second"]) for m in ms],
+           "saturation_percent": [100.0 * float(m["saturation_fraction"]) for m in ms]}
+    if reference == "trapezoid":
+        # NaN (never settles) propagates: max() of a list with NaN is reported as NaN
+        row["settling_s_max"] = [float(np.max(ramp_settling_times(results[s.name].recording, s.reference)))
+                                 for s in chosen]
+    return row
+
+
 def compare(policies: dict[str, Any] | None = None, output: str | Path | None = RESULTS / "comparison", *,
             masses: Sequence[float] = (3.0, 5.0, 7.0), duration: float = 48.0, warmup: float = 2.0,
             pso_pid_gains: str | Path | None = None, sine=None):
@@ -303,35 +330,20 @@ def compare(policies: dict[str, Any] | None = None, output: str | Path | None = 
     :func:`tune`), the shipped PID-DNN. Returns ``(rows, table)``: one row per controller and
     reference with the means over the masses.
     """
-    from controllers import HAND_TUNED_GAINS, PID
-    from controllers.pid_dnn.controller import PIDDNN, PRETRAINED_DIR
     from pam_gym.evaluation import run_scenarios
 
-    if policies is None:
-        gains_file = Path(pso_pid_gains) if pso_pid_gains is not None else PRETRAINED_DIR / "pso_pid_gains.json"
-        pso_gains = json.loads(gains_file.read_text())["parameters"]
-        policies = {"PID hand-tuned": PID(**HAND_TUNED_GAINS), "PID PSO": PID(**pso_gains),
-                    "PID-DNN": PIDDNN.pretrained()}
+    policies = _default_policies(pso_pid_gains) if policies is None else policies
     scenarios = evaluation_scenarios(masses, duration, warmup, sine)
+    trapezoid = scenarios[-1].reference
+    first_settle = trapezoid.low_dwell + trapezoid.rise_time + trapezoid.high_dwell
+    if duration < first_settle:
+        raise ValueError(f"duration = {duration!r} s: the trapezoid's settling after its first ramp is judged over "
+                         f"the dwell that ends at {first_settle:g} s; give at least {first_settle:g} s")
     rows, tables = [], []
     for label, policy in policies.items():
         table, results = run_scenarios(policy, scenarios, name=label)
         tables.append(table)
-        for ref in ("sine", "trapezoid"):
-            names = [s.name for s in scenarios if s.name.startswith(ref)]
-            ms = [results[n].metrics for n in names]
-            row = {"controller": label, "reference": ref,
-                   "itae_mm_s2": [float(m["itae"]) for m in ms],
-                   "max_error_percent": [float(m["max_error_percent_stroke"]) for m in ms],
-                   "rms_error_mm": [float(m["rms_error_mm"]) for m in ms],
-                   "action_variation_mm2_s": [float(m["action_variation_per_second"]) for m in ms],
-                   "saturation_percent": [100.0 * float(m["saturation_fraction"]) for m in ms]}
-            if ref == "trapezoid":
-                trap = scenarios[[s.name for s in scenarios].index(names[0])].reference
-                # NaN (never settles) propagates: max() of a list with NaN is reported as NaN
-                row["settling_s_max"] = [float(np.max(ramp_settling_times(results[n].recording, trap)))
-                                         for n in names]
-            rows.append(row)
+        rows.extend(_row(label, ref, scenarios, results) for ref in ("sine", "trapezoid"))
     _say(format_rows(rows, masses))
     if output is not None:
         output = Path(output)
@@ -340,6 +352,78 @@ def compare(policies: dict[str, Any] | None = None, output: str | Path | None = 
         for label, table in zip(policies, tables):
             table.to_csv(output / f"{label.replace(' ', '_')}.csv")
     return rows, tables
+
+
+#: (amplitude [m], frequency [Hz], offset [m]) of sines over the bench's 100 mm stroke that no
+#: tuning, judged comparison or test uses: slow to fast, over the full stroke and part of it.
+STUDY_SINES = ((0.045, 0.02, 0.05), (0.035, 0.03, 0.045), (0.045, 0.03, 0.05), (0.03, 0.04, 0.05),
+               (0.04, 0.05, 0.05), (0.04, 0.07, 0.05), (0.03, 0.1, 0.05))
+
+
+def sine_study(sines: Sequence[tuple[float, float, float]] = STUDY_SINES, masses: Sequence[float] = (3.5, 6.0), *,
+               policies: dict[str, Any] | None = None, duration: float = 48.0, warmup: float = 2.0,
+               output: str | Path | None = None) -> list[dict[str, Any]]:
+    """The issue's criteria for the sine, checked on other sines and masses.
+
+    For each ``(amplitude, frequency, offset)`` [m, Hz, m], the controllers of :func:`compare`
+    (``policies`` must have its labels "PID hand-tuned", "PID PSO", "PID-DNN") on the sine at
+    ``masses`` [kg]. A row holds the three mean ITAEs [mm s^2], RMS errors [mm] and action
+    variations [mm^2/s], the PID-DNN's largest error [% of the stroke], and whether each
+    criterion holds: ITAE below the PSO-PID's (``below_pso``), at least 1.5x below the
+    hand-tuned PID's (``hand_ratio``, ``hand_ratio_ok``), RMS error below the hand-tuned PID's,
+    maximum error under 2.3 % of the stroke, action variation at most 1.5x the PSO-PID's.
+    Prints the table; writes it as JSON to ``output``. Returns the rows.
+    """
+    from pam_gym.evaluation import run_scenarios
+    from pam_gym.signals.references import Sine
+
+    policies = _default_policies() if policies is None else policies
+    labels = ("PID hand-tuned", "PID PSO", "PID-DNN")
+    if set(labels) - set(policies):
+        raise ValueError(f"sine_study needs the policies {list(labels)}, got {list(policies)}")
+    rows = []
+    for amplitude, frequency, offset in sines:
+        sine = Sine(amplitude=amplitude, frequency=frequency, offset=offset)
+        scenarios = [s for s in evaluation_scenarios(masses, duration, warmup, sine) if s.name.startswith("sine")]
+        means = {}
+        for label in labels:
+            _, results = run_scenarios(policies[label], scenarios, name=label)
+            r = _row(label, "sine", scenarios, results)
+            means[label] = {key: float(np.mean(r[key])) for key in ("itae_mm_s2", "rms_error_mm",
+                                                                     "action_variation_mm2_s")}
+            means[label]["max_error_percent"] = float(max(r["max_error_percent"]))
+        hand, pso, dnn = (means[k] for k in labels)
+        ratio = hand["itae_mm_s2"] / dnn["itae_mm_s2"]
+        checks = {"below_pso": dnn["itae_mm_s2"] < pso["itae_mm_s2"], "hand_ratio_ok": ratio >= 1.5,
+                  "rms_below_hand": dnn["rms_error_mm"] < hand["rms_error_mm"],
+                  "max_error_ok": dnn["max_error_percent"] < 2.3,
+                  "variation_ok": dnn["action_variation_mm2_s"] <= 1.5 * pso["action_variation_mm2_s"]}
+        rows.append({"amplitude_m": amplitude, "frequency_hz": frequency, "offset_m": offset,
+                     "masses_kg": list(masses), "controllers": means, "hand_ratio": ratio, **checks,
+                     "all_hold": all(checks.values())})
+    _say(format_study(rows))
+    if output is not None:
+        Path(output).parent.mkdir(parents=True, exist_ok=True)
+        Path(output).write_text(json.dumps(rows, indent=1) + "\n")
+    return rows
+
+
+def format_study(rows: list[dict[str, Any]]) -> str:
+    head = (f"{'sine [mm, Hz]':<16} {'ITAE hand / PSO / DNN [mm s^2]':<32} {'ratio':>5} {'RMS hand / PSO / DNN [mm]':<26} "
+            f"{'max %':>5} {'dA/dt PSO / DNN':<16} criteria")
+    lines = [f"masses {rows[0]['masses_kg'] if rows else []} kg", head]
+    for r in rows:
+        c = r["controllers"]
+        lo, hi = 1e3 * (r["offset_m"] - r["amplitude_m"]), 1e3 * (r["offset_m"] + r["amplitude_m"])
+        itae = " / ".join(f"{c[k]['itae_mm_s2']:.1f}" for k in ("PID hand-tuned", "PID PSO", "PID-DNN"))
+        rms = " / ".join(f"{c[k]['rms_error_mm']:.3f}" for k in ("PID hand-tuned", "PID PSO", "PID-DNN"))
+        var = " / ".join(f"{c[k]['action_variation_mm2_s']:.0f}" for k in ("PID PSO", "PID-DNN"))
+        failed = [k for k in ("below_pso", "hand_ratio_ok", "rms_below_hand", "max_error_ok", "variation_ok")
+                  if not r[k]]
+        lines.append(f"{lo:3.0f}-{hi:3.0f} {r['frequency_hz']:<6g}  {itae:<32} {r['hand_ratio']:5.2f} {rms:<26} "
+                     f"{c['PID-DNN']['max_error_percent']:5.2f} {var:<16} "
+                     + ("all hold" if not failed else "fails " + ", ".join(failed)))
+    return "\n".join(lines)
 
 
 def format_rows(rows: list[dict[str, Any]], masses: Sequence[float]) -> str:

@@ -253,3 +253,39 @@ def test_the_comparison_takes_another_sine_for_its_sine_scenarios():
     assert [s.name for s in chosen] == [s.name for s in default] == ["sine 3.5 kg", "trapezoid 3.5 kg"]
     assert chosen[0].reference is other and default[0].reference.frequency == 0.04
     assert repr(chosen[1].reference) == repr(default[1].reference)  # the trapezoid is the same
+
+
+def test_sine_study_reports_what_the_comparison_measures_on_that_sine():
+    from pam_gym.signals.references import Sine
+    from pam_gym_cli.pid_dnn import compare, sine_study
+
+    sine, masses = (0.03, 0.1, 0.05), (4.5,)
+    rows = sine_study([sine], masses, duration=12.0, warmup=1.0)
+    peer, _ = compare(output=None, masses=masses, duration=12.0, warmup=1.0,
+                      sine=Sine(amplitude=sine[0], frequency=sine[1], offset=sine[2]))
+    (row,) = rows
+    for r in (r for r in peer if r["reference"] == "sine"):
+        mine = row["controllers"][r["controller"]]
+        assert mine["itae_mm_s2"] == r["itae_mm_s2"][0] and mine["rms_error_mm"] == r["rms_error_mm"][0]
+        assert mine["action_variation_mm2_s"] == r["action_variation_mm2_s"][0]
+        assert mine["max_error_percent"] == r["max_error_percent"][0]
+    c = row["controllers"]
+    assert row["hand_ratio"] == c["PID hand-tuned"]["itae_mm_s2"] / c["PID-DNN"]["itae_mm_s2"]
+    assert row["below_pso"] == (c["PID-DNN"]["itae_mm_s2"] < c["PID PSO"]["itae_mm_s2"])
+    assert row["all_hold"] == all(row[k] for k in ("below_pso", "hand_ratio_ok", "rms_below_hand", "max_error_ok",
+                                                   "variation_ok"))
+    with pytest.raises(ValueError, match="duration = 6.0 s: .* at least 12 s"):
+        compare(output=None, masses=masses, duration=6.0)
+
+
+def test_sine_study_judges_a_controller_against_itself_as_no_better():
+    from pam_gym_cli.pid_dnn import sine_study
+
+    hand = PID(**HAND_TUNED_GAINS)
+    (row,) = sine_study([(0.04, 0.05, 0.05)], (5.0,), duration=4.0, warmup=1.0,
+                        policies={"PID hand-tuned": hand, "PID PSO": PID(**HAND_TUNED_GAINS), "PID-DNN": hand})
+    assert row["hand_ratio"] == 1.0
+    assert not row["below_pso"] and not row["hand_ratio_ok"] and not row["rms_below_hand"] and not row["all_hold"]
+    assert row["max_error_ok"] and row["variation_ok"]  # the same action variation is within 1.5x of itself
+    with pytest.raises(ValueError, match="needs the policies"):
+        sine_study([(0.04, 0.05, 0.05)], (5.0,), policies={"PID-DNN": hand})
