@@ -355,9 +355,10 @@ def compare(policies: dict[str, Any] | None = None, output: str | Path | None = 
 
 
 #: (amplitude [m], frequency [Hz], offset [m]) of sines over the bench's 100 mm stroke that no
-#: tuning, judged comparison or test uses: slow to fast, over the full stroke and part of it.
+#: tuning, judged comparison or test uses: slow to fast, over the full stroke and part of it, each
+#: feasible at 3 to 7 kg (at most 85 % of the speed limit).
 STUDY_SINES = ((0.045, 0.02, 0.05), (0.035, 0.03, 0.045), (0.045, 0.03, 0.05), (0.03, 0.04, 0.05),
-               (0.04, 0.05, 0.05), (0.04, 0.07, 0.05), (0.03, 0.1, 0.05))
+               (0.04, 0.05, 0.05), (0.03, 0.06, 0.05), (0.015, 0.1, 0.05))
 
 
 def sine_study(sines: Sequence[tuple[float, float, float]] = STUDY_SINES, masses: Sequence[float] = (3.5, 6.0), *,
@@ -372,19 +373,29 @@ def sine_study(sines: Sequence[tuple[float, float, float]] = STUDY_SINES, masses
     criterion holds: ITAE below the PSO-PID's (``below_pso``), at least 1.5x below the
     hand-tuned PID's (``hand_ratio``, ``hand_ratio_ok``), RMS error below the hand-tuned PID's,
     maximum error under 2.3 % of the stroke, action variation at most 1.5x the PSO-PID's.
-    Prints the table; writes it as JSON to ``output``. Returns the rows.
+    Prints the table; writes it as JSON to ``output``. Returns the rows. A sine that the plant
+    cannot follow at one of the masses (:func:`pam_gym.physics.analysis.check_feasible`) is refused.
     """
     from pam_gym.evaluation import run_scenarios
+    from pam_gym.physics.analysis import check_feasible
     from pam_gym.signals.references import Sine
 
     policies = _default_policies() if policies is None else policies
     labels = ("PID hand-tuned", "PID PSO", "PID-DNN")
     if set(labels) - set(policies):
         raise ValueError(f"sine_study needs the policies {list(labels)}, got {list(policies)}")
-    rows = []
-    for amplitude, frequency, offset in sines:
+    studied = []
+    for amplitude, frequency, offset in sines:  # all checked before any runs
         sine = Sine(amplitude=amplitude, frequency=frequency, offset=offset)
         scenarios = [s for s in evaluation_scenarios(masses, duration, warmup, sine) if s.name.startswith("sine")]
+        for scenario in scenarios:
+            verdict = check_feasible(sine, scenario.params, duration)
+            if not verdict.feasible:
+                raise ValueError(f"sine (amplitude {amplitude!r} m, frequency {frequency!r} Hz, offset {offset!r} m) "
+                                 f"is not feasible at {scenario.params.mass:g} kg: {verdict.message}")
+        studied.append(((amplitude, frequency, offset), scenarios))
+    rows = []
+    for (amplitude, frequency, offset), scenarios in studied:
         means = {}
         for label in labels:
             _, results = run_scenarios(policies[label], scenarios, name=label)

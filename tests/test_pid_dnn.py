@@ -289,3 +289,6 @@ def test_sine_study_judges_a_controller_against_itself_as_no_better():
     assert row["max_error_ok"] and row["variation_ok"]  # the same action variation is within 1.5x of itself
     with pytest.raises(ValueError, match="needs the policies"):
         sine_study([(0.04, 0.05, 0.05)], (5.0,), policies={"PID-DNN": hand})
+    # 10-90 mm at 0.07 Hz asks 3.5 kg for more speed than the full opening gives
+    with pytest.raises(ValueError, match=r"frequency 0.07 Hz.* not feasible at 3.5 kg: .* at most 14.0 mm/s"):
+        sine_study([(0.04, 0.05, 0.05), (0.04, 0.07, 0.05)], (6.0, 3.5))
