@@ -208,6 +208,32 @@ def test_no_false_alarm_on_healthy_runs(calibration):
         env.close()
 
 
+def test_valve_plausibility_starts_clean_after_its_warm_up(calibration):
+    """Construction runs observe() to load its compiled code outside any control tick; what that
+    left must be gone: the estimates on a sequence match those after an explicit reset()."""
+    from pam_gym.hardware.safety import ValvePlausibility
+
+    params = PAMParams.bench(control_period=DT)
+    valve = ValvePlausibility(params, calibration, DT, threshold_mm2=0.5, time_constant=0.5)
+    t = np.arange(400) * DT
+    x = 0.03 + 0.01 * np.sin(2 * np.pi * t)
+    openings = 1.5 * np.cos(2 * np.pi * t)
+    pressures = params.holding_gauge_pressure(x) + 2e3 * np.sin(6 * np.pi * t)
+
+    def estimates():
+        out = []
+        for k in range(len(t)):
+            valve.written(calibration.opening_to_volts(float(openings[k])))
+            valve.observe(float(x[k]), 0.01 * np.cos(2 * np.pi * t[k]), float(pressures[k]), held=k % 7 == 0)
+            out.append(valve.error_mm2)
+        return out
+
+    first = estimates()
+    assert np.ptp(first) > 0.01  # the sequence moves the estimate
+    valve.reset()
+    assert estimates() == first
+
+
 def test_stalled_agent_trips_the_watchdog(calibration, tmp_path):
     env = make_env(calibration, episode_seconds=5.0, recording_dir=tmp_path)
     run(env, pid(), 50)

@@ -159,6 +159,12 @@ class ValvePlausibility:
         self.weight = min(1.0, dt / time_constant)
         self.smooth_weight = min(1.0, dt / SENSITIVITY_SMOOTHING)
         self.warmup_ticks = int(math.ceil(2.0 * time_constant / dt))
+        # the first pass through observe() loads the compiled plant functions it calls (5 ms
+        # measured): pay that here, not inside the first control tick, where it made the next
+        # deadline late; reset() then clears all it left
+        self.reset()
+        for held in (True, True, False):
+            self.observe(0.5 * params.stroke, 0.0, float(params.holding_gauge_pressure(0.5 * params.stroke)), held)
         self.reset()
 
     def reset(self, volts: float | None = None) -> None:
