@@ -137,6 +137,16 @@ def test_hardware_timing(tmp_path):
     assert "period error: median" in done.stdout and "over loopback" in done.stdout
 
 
+def test_hardware_timing_peer_loop(tmp_path):
+    """The machine's floor: the same loop without pam_gym, with and without polling."""
+    for extra in ((), ("--no-poll",)):
+        done = run_quick(tmp_path, "hardware_timing.py", "--peer", *extra, "--output", "peer.json")
+        report = json.loads((tmp_path / "peer.json").read_text())
+        assert report["steps"] == 600 and report["poll"] is not bool(extra) and report["missed_deadlines"] >= 0
+        assert report["slack_s"]["min"] <= report["slack_s"]["median"] < report["dt"]
+        assert "without pam_gym" in done.stdout
+
+
 def test_rl_training(tmp_path):
     done = run_quick(tmp_path, "rl_training.py", "--out", "rl")
     assert "RMS mm" in done.stdout and "PSO-PID" in done.stdout
