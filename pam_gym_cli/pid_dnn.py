@@ -11,7 +11,8 @@ files in ``controllers/pid_dnn/pretrained/`` (``ship=True``):
 3. :func:`tune`: its PID gains by PSO (30 particles x 50 iterations, seed 0) on the
    bench sine at 3, 5, 7 kg with ITAE + 10 x saturation + 0.01 x action variation;
    the PSO-PID is tuned by the same call with ``controller="PID"``;
-4. :func:`compare`: the controllers on the evaluation references (below) at 3, 5, 7 kg.
+4. :func:`compare`: the controllers on the evaluation references (below) at 3, 5, 7 kg;
+   :func:`sine_study`: the sine's criteria on other feasible sines and masses.
 
 Evaluation references (:func:`evaluation_scenarios`), never used in tuning:
 a sine from 5 to 95 mm at 0.04 Hz (at most 79 % of the speed limit at 3 kg) and
