@@ -2,7 +2,7 @@
 
     python benchmarks/hardware_timing.py             # 60 s at 5 ms against a `pam-gym emulator` process
     python benchmarks/hardware_timing.py --quick     # 3 s (the test suite's smoke run)
-    python benchmarks/hardware_timing.py --peer      # the same loop without pam_gym: the machine's floor
+    python benchmarks/hardware_timing.py --peer      # the same loop without the env: the machine's floor
 
 A ``pam-gym emulator`` subprocess serves the emulated bench on 127.0.0.1 (real
 clock, device watchdog at 4 periods); ``PAMPositionHardware-v0`` with
@@ -24,11 +24,12 @@ a late tick (``overruns``) had its sample in hand more than 0.2 dt after its
 deadline, which is jitter the overrun policy counts. Both are reported, and the
 slack: what each tick's work left of its period.
 
-``--peer`` measures the machine instead of pam_gym: two processes exchange two messages a tick
-over loopback at the same period, with the same sleep (to 1.5 ms before the deadline, then spin)
-and, unless ``--no-poll``, the same busy polling (2 ms on the client, 20 ms on the server), but
-no work of its own (a tick takes about 0.1 ms). Its missed deadlines (a tick's work past the next deadline) are the stalls
-any Python loop sees here; compare them with the environment's, run alternately.
+``--peer`` measures the machine instead of the environment: two processes exchange two messages a
+tick over loopback at the same period, with the environment's own sleep (``MonotonicClock``: to
+1.5 ms before the deadline, then spin) and, unless ``--no-poll``, the remote backend's own busy
+polling (2 ms on the client, 20 ms on the server), but none of the environment's or the emulator's
+work (a tick takes about 0.1 ms). Its missed deadlines (a tick's work past the next deadline) are
+the stalls any Python loop sees here; compare them with the environment's, run alternately.
 """
 
 from __future__ import annotations
@@ -37,7 +38,6 @@ import argparse
 import json
 import multiprocessing
 import re
-import select
 import socket
 import subprocess
 import sys
@@ -51,7 +51,8 @@ import pam_gym  # noqa: F401  (registers the environments)
 from controllers import PID
 from pam_gym.hardware.calibration import calibrate
 from pam_gym.hardware.emulated import EmulatedBench
-from pam_gym.hardware.remote import RemoteBackend
+from pam_gym.hardware.backend import MonotonicClock
+from pam_gym.hardware.remote import CLIENT_BUSY_POLL, SERVER_BUSY_POLL, RemoteBackend, _poll_readable
 
 DT = 5e-3
 
@@ -72,9 +73,8 @@ PEER_MESSAGE = 32  # bytes each way, about a sample's or a command's JSON
 
 
 def _peer_receive(sock: socket.socket, busy_poll: float) -> bytes:
-    end = time.monotonic() + busy_poll
-    while busy_poll > 0.0 and not select.select((sock,), (), (), 0.0)[0] and time.monotonic() < end:
-        pass
+    if busy_poll > 0.0:
+        _poll_readable(sock, busy_poll)
     return sock.recv(PEER_MESSAGE)
 
 
@@ -91,8 +91,9 @@ def _peer_server(address, busy_poll: float) -> None:
 
 
 def peer_loop(seconds: float, poll: bool = True) -> dict:
-    """The loop of the hardware env without pam_gym (module docstring); its report."""
-    client_poll, server_poll = (2e-3, 20e-3) if poll else (0.0, 0.0)
+    """The hardware env's loop without the env and the emulator (module docstring); its report."""
+    client_poll, server_poll = (CLIENT_BUSY_POLL, SERVER_BUSY_POLL) if poll else (0.0, 0.0)
+    clock = MonotonicClock()
     here, there = multiprocessing.Pipe()
     server = multiprocessing.Process(target=_peer_server, args=(there, server_poll), daemon=True)
     server.start()
@@ -100,19 +101,15 @@ def peer_loop(seconds: float, poll: bool = True) -> dict:
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     ticks = int(round(seconds / DT))
     slack = np.empty(ticks)
-    t0 = time.monotonic() + 0.05
+    t0 = clock.now() + 0.05
     for k in range(ticks):
         deadline = t0 + k * DT
-        remaining = deadline - time.monotonic() - 1.5e-3
-        if remaining > 0.0:
-            time.sleep(remaining)
-        while time.monotonic() < deadline:
-            pass
+        clock.sleep_until(deadline)
         sock.sendall(b"s" * PEER_MESSAGE)  # read a sample
         _peer_receive(sock, client_poll)
         sock.sendall(b"c" * PEER_MESSAGE)  # command the valve
         _peer_receive(sock, client_poll)
-        slack[k] = deadline + DT - time.monotonic()
+        slack[k] = deadline + DT - clock.now()
     sock.close()
     server.join(timeout=10)
     missed = np.flatnonzero(slack < 0.0)
@@ -127,7 +124,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="3 s instead of 60 s")
     parser.add_argument("--seconds", type=float, default=None, help="run length [s] (default 60, quick 3)")
     parser.add_argument("--output", type=Path, default=None, help="JSON file for the report")
-    parser.add_argument("--peer", action="store_true", help="the same loop without pam_gym (module docstring)")
+    parser.add_argument("--peer", action="store_true", help="the same loop without the env and the emulator (module docstring)")
     parser.add_argument("--no-poll", action="store_true", help="with --peer: no busy polling on either end")
     args = parser.parse_args()
     seconds = args.seconds or (3.0 if args.quick else 60.0)
@@ -135,7 +132,7 @@ def main() -> None:
         report = peer_loop(seconds, poll=not args.no_poll)
         sl = report["slack_s"]
         print(f"peer loop ({'polling' if report['poll'] else 'no polling'}): {report['steps']} ticks of "
-              f"{DT * 1e3:g} ms over loopback without pam_gym")
+              f"{DT * 1e3:g} ms over loopback without pam_gym's environment or emulator")
         print(f"missed deadlines (a tick's work past the next deadline): {report['missed_deadlines']}"
               + (f" (at t = {report['missed_at_s'][:20]} s)" if report["missed_at_s"] else ""))
         print(f"slack:        min {sl['min'] * 1e6:.0f} us, p1 {sl['p1'] * 1e6:.0f} us, median {sl['median'] * 1e6:.0f} us")

@@ -360,6 +360,8 @@ def compare(policies: dict[str, Any] | None = None, output: str | Path | None = 
 #: feasible at 3 to 7 kg (at most 85 % of the speed limit).
 STUDY_SINES = ((0.045, 0.02, 0.05), (0.035, 0.03, 0.045), (0.045, 0.03, 0.05), (0.03, 0.04, 0.05),
                (0.04, 0.05, 0.05), (0.03, 0.06, 0.05), (0.015, 0.1, 0.05))
+_STUDIED = ("PID hand-tuned", "PID PSO", "PID-DNN")  # the policies' labels, as compare()'s defaults
+_CRITERIA = ("below_pso", "hand_ratio_ok", "rms_below_hand", "max_error_ok", "variation_ok")
 
 
 def sine_study(sines: Sequence[tuple[float, float, float]] = STUDY_SINES, masses: Sequence[float] = (3.5, 6.0), *,
@@ -382,9 +384,8 @@ def sine_study(sines: Sequence[tuple[float, float, float]] = STUDY_SINES, masses
     from pam_gym.signals.references import Sine
 
     policies = _default_policies() if policies is None else policies
-    labels = ("PID hand-tuned", "PID PSO", "PID-DNN")
-    if set(labels) - set(policies):
-        raise ValueError(f"sine_study needs the policies {list(labels)}, got {list(policies)}")
+    if set(_STUDIED) - set(policies):
+        raise ValueError(f"sine_study needs the policies {list(_STUDIED)}, got {list(policies)}")
     studied = []
     for amplitude, frequency, offset in sines:  # all checked before any runs
         sine = Sine(amplitude=amplitude, frequency=frequency, offset=offset)
@@ -398,13 +399,13 @@ def sine_study(sines: Sequence[tuple[float, float, float]] = STUDY_SINES, masses
     rows = []
     for (amplitude, frequency, offset), scenarios in studied:
         means = {}
-        for label in labels:
+        for label in _STUDIED:
             _, results = run_scenarios(policies[label], scenarios, name=label)
             r = _row(label, "sine", scenarios, results)
             means[label] = {key: float(np.mean(r[key])) for key in ("itae_mm_s2", "rms_error_mm",
                                                                      "action_variation_mm2_s")}
             means[label]["max_error_percent"] = float(max(r["max_error_percent"]))
-        hand, pso, dnn = (means[k] for k in labels)
+        hand, pso, dnn = (means[k] for k in _STUDIED)
         ratio = hand["itae_mm_s2"] / dnn["itae_mm_s2"]
         checks = {"below_pso": dnn["itae_mm_s2"] < pso["itae_mm_s2"], "hand_ratio_ok": ratio >= 1.5,
                   "rms_below_hand": dnn["rms_error_mm"] < hand["rms_error_mm"],
@@ -427,11 +428,10 @@ def format_study(rows: list[dict[str, Any]]) -> str:
     for r in rows:
         c = r["controllers"]
         lo, hi = 1e3 * (r["offset_m"] - r["amplitude_m"]), 1e3 * (r["offset_m"] + r["amplitude_m"])
-        itae = " / ".join(f"{c[k]['itae_mm_s2']:.1f}" for k in ("PID hand-tuned", "PID PSO", "PID-DNN"))
-        rms = " / ".join(f"{c[k]['rms_error_mm']:.3f}" for k in ("PID hand-tuned", "PID PSO", "PID-DNN"))
-        var = " / ".join(f"{c[k]['action_variation_mm2_s']:.0f}" for k in ("PID PSO", "PID-DNN"))
-        failed = [k for k in ("below_pso", "hand_ratio_ok", "rms_below_hand", "max_error_ok", "variation_ok")
-                  if not r[k]]
+        itae = " / ".join(f"{c[k]['itae_mm_s2']:.1f}" for k in _STUDIED)
+        rms = " / ".join(f"{c[k]['rms_error_mm']:.3f}" for k in _STUDIED)
+        var = " / ".join(f"{c[k]['action_variation_mm2_s']:.0f}" for k in _STUDIED[1:])
+        failed = [k for k in _CRITERIA if not r[k]]
         lines.append(f"{lo:3.0f}-{hi:3.0f} {r['frequency_hz']:<6g}  {itae:<32} {r['hand_ratio']:5.2f} {rms:<26} "
                      f"{c['PID-DNN']['max_error_percent']:5.2f} {var:<16} "
                      + ("all hold" if not failed else "fails " + ", ".join(failed)))

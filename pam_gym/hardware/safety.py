@@ -161,10 +161,12 @@ class ValvePlausibility:
         self.warmup_ticks = int(math.ceil(2.0 * time_constant / dt))
         # the first pass through observe() loads the compiled plant functions it calls (5 ms
         # measured): pay that here, not inside the first control tick, where it made the next
-        # deadline late; reset() then clears all it left
+        # deadline late. The first call only stores the sample, the next two predict held and
+        # free; reset() then clears all they left.
         self.reset()
+        x = 0.5 * params.stroke
         for held in (True, True, False):
-            self.observe(0.5 * params.stroke, 0.0, float(params.holding_gauge_pressure(0.5 * params.stroke)), held)
+            self.observe(x, 0.0, float(params.holding_gauge_pressure(x)), held)
         self.reset()
 
     def reset(self, volts: float | None = None) -> None:
