@@ -1,6 +1,7 @@
 """Real-time pacing of the hardware environment over loopback: missed deadlines and period error.
 
     python benchmarks/hardware_timing.py             # 60 s at 5 ms against a `pam-gym emulator` process
+    python benchmarks/hardware_timing.py --realtime-priority 50   # both processes at SCHED_FIFO 50
     python benchmarks/hardware_timing.py --quick     # 3 s (the test suite's smoke run)
     python benchmarks/hardware_timing.py --peer      # the same loop without the env: the machine's floor
 
@@ -30,6 +31,12 @@ tick over loopback at the same period, with the environment's own sleep (``Monot
 polling (2 ms on the client, 20 ms on the server), but none of the environment's or the emulator's
 work (a tick takes about 0.1 ms). Its missed deadlines (a tick's work past the next deadline) are
 the stalls any Python loop sees here; compare them with the environment's, run alternately.
+
+Both loops also read, once a tick after its work, the CPU time the hypervisor gave to other
+guests instead of this virtual machine (``steal`` in Linux's ``/proc/stat``, summed over the CPUs,
+in steps of 10 ms). The report gives the run's total and, for each missed deadline, whether some
+was stolen within 0.1 s of it, beside the share of all ticks with steal that near: a miss with
+steal beside it is a stall of the host, which no program in the guest can prevent.
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
+import os
 import re
 import socket
 import subprocess
@@ -55,12 +63,50 @@ from pam_gym.hardware.backend import MonotonicClock
 from pam_gym.hardware.remote import CLIENT_BUSY_POLL, SERVER_BUSY_POLL, RemoteBackend, _poll_readable
 
 DT = 5e-3
+STEAL_WINDOW = 0.1  # [s] steal this near a missed deadline is counted as its cause
 
 
-def start_emulator() -> tuple[subprocess.Popen, int]:
+class StealMeter:
+    """``/proc/stat``'s steal (all CPUs) read once a tick: 5 us a read here, parsed after the run."""
+
+    def __init__(self) -> None:
+        try:
+            self._fd = os.open("/proc/stat", os.O_RDONLY)
+        except OSError:  # not Linux: no steal figures
+            self._fd = None
+        self.raw: list[bytes] = []
+
+    def read(self) -> None:
+        if self._fd is not None:
+            self.raw.append(os.pread(self._fd, 128, 0))
+
+    def report(self, missed: np.ndarray) -> dict:
+        """The run's steal [s], and which ticks of ``missed`` (indices) had steal within STEAL_WINDOW."""
+        if self._fd is None:
+            return {"steal_s": None}
+        os.close(self._fd)
+        # the first line: "cpu  user nice system idle iowait irq softirq steal ..." in clock ticks
+        steal = np.array([int(line.split(None, 9)[8]) for line in self.raw]) / os.sysconf("SC_CLK_TCK")
+        near = int(round(STEAL_WINDOW / DT))
+        padded = np.concatenate([np.full(near, steal[0]), steal, np.full(near, steal[-1])])
+        stolen_near = padded[2 * near:] > padded[:-2 * near]  # steal rose between ticks k - near and k + near
+        return {"steal_s": float(steal[-1] - steal[0]), "ticks_with_steal_near": float(stolen_near.mean()),
+                "missed_with_steal_near": int(stolen_near[missed].sum())}
+
+
+def print_steal(report: dict) -> None:
+    if report["steal_s"] is None:
+        return
+    print(f"hypervisor steal: {report['steal_s'] * 1e3:.0f} ms in the run; missed deadlines with steal within "
+          f"{STEAL_WINDOW:g} s: {report['missed_with_steal_near']} of {report['missed_deadlines']} "
+          f"(ticks with steal that near: {report['ticks_with_steal_near']:.1%})")
+
+
+def start_emulator(realtime_priority: int | None = None) -> tuple[subprocess.Popen, int]:
     """A ``pam-gym emulator`` on a free port; (process, port)."""
+    priority = [] if realtime_priority is None else ["--realtime-priority", str(realtime_priority)]
     proc = subprocess.Popen([sys.executable, "-m", "pam_gym_cli", "emulator", "--port", "0", "--watchdog",
-                             str(4 * DT)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             str(4 * DT), *priority], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
     match = re.search(r"listening on [\d.]+:(\d+)", line)
     if match is None:
@@ -101,6 +147,7 @@ def peer_loop(seconds: float, poll: bool = True) -> dict:
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     ticks = int(round(seconds / DT))
     slack = np.empty(ticks)
+    steal = StealMeter()
     t0 = clock.now() + 0.05
     for k in range(ticks):
         deadline = t0 + k * DT
@@ -110,13 +157,14 @@ def peer_loop(seconds: float, poll: bool = True) -> dict:
         sock.sendall(b"c" * PEER_MESSAGE)  # command the valve
         _peer_receive(sock, client_poll)
         slack[k] = deadline + DT - clock.now()
+        steal.read()
     sock.close()
     server.join(timeout=10)
     missed = np.flatnonzero(slack < 0.0)
     return {"peer": True, "poll": poll, "seconds": seconds, "dt": DT, "steps": ticks,
             "missed_deadlines": int(missed.size), "missed_at_s": [round(float(i) * DT, 3) for i in missed],
             "slack_s": {"min": float(slack.min()), "p1": float(np.percentile(slack, 1)),
-                        "median": float(np.median(slack))}}
+                        "median": float(np.median(slack))}, **steal.report(missed)}
 
 
 def main() -> None:
@@ -126,6 +174,9 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=None, help="JSON file for the report")
     parser.add_argument("--peer", action="store_true", help="the same loop without the env and the emulator (module docstring)")
     parser.add_argument("--no-poll", action="store_true", help="with --peer: no busy polling on either end")
+    parser.add_argument("--realtime-priority", type=int, default=None,
+                        help="run the environment and the emulator at Linux's SCHED_FIFO of this priority "
+                             "(1-99; needs root or CAP_SYS_NICE; the emulator does not poll then)")
     args = parser.parse_args()
     seconds = args.seconds or (3.0 if args.quick else 60.0)
     if args.peer:
@@ -136,22 +187,24 @@ def main() -> None:
         print(f"missed deadlines (a tick's work past the next deadline): {report['missed_deadlines']}"
               + (f" (at t = {report['missed_at_s'][:20]} s)" if report["missed_at_s"] else ""))
         print(f"slack:        min {sl['min'] * 1e6:.0f} us, p1 {sl['p1'] * 1e6:.0f} us, median {sl['median'] * 1e6:.0f} us")
+        print_steal(report)
         if args.output is not None:
             args.output.write_text(json.dumps(report, indent=2))
         return
 
-    proc, port = start_emulator()
+    proc, port = start_emulator(args.realtime_priority)
     try:
         backend = RemoteBackend(port=port)
         twin = EmulatedBench(backend.params, backend.truth, seed=1)
         calibration = calibrate(twin, stroke=backend.params.stroke, params=backend.params)
         env = gym.make("PAMPositionHardware-v0", backend=backend, calibration=calibration, dt=DT,
                        episode_seconds=seconds, max_consecutive_late=10**9, max_lateness=1e9,
-                       watchdog_periods=10**4)
+                       watchdog_periods=10**4, realtime_priority=args.realtime_priority)
         policy = PID(kp=2.0, ki=6.0, kd=0.1).attach(env)
         policy.reset()
         obs, info = env.reset(seed=0)
-        periods, lateness, slack = [], [], []
+        periods, lateness, slack, missed_so_far = [], [], [], []
+        steal = StealMeter()
         start = time.perf_counter()
         for _ in range(env.unwrapped.episode_steps):
             action, _ = policy.predict(obs)
@@ -159,6 +212,8 @@ def main() -> None:
             periods.append(info["period"])
             lateness.append(info["lateness"])
             slack.append(info["slack"])
+            missed_so_far.append(info["missed_deadlines"])
+            steal.read()
             if terminated or truncated:
                 break
         wall = time.perf_counter() - start
@@ -179,7 +234,8 @@ def main() -> None:
         run = run + 1 if is_late else 0
         longest = max(longest, run)
     report = {
-        "seconds": seconds, "dt": DT, "steps": int(len(periods)), "wall_s": wall, "fault": fault,
+        "seconds": seconds, "dt": DT, "realtime_priority": args.realtime_priority, "steps": int(len(periods)),
+        "wall_s": wall, "fault": fault,
         "missed_deadlines": int(missed), "late_ticks": int(late.sum()), "overruns": int(overruns),
         "late_tolerance_s": pacer.tolerance,
         "first_period_s": float(periods[0]),
@@ -190,9 +246,12 @@ def main() -> None:
         "slack_s": {"min": float(slack.min()), "p1": float(np.percentile(slack, 1)), "median": float(np.median(slack))},
         "missed_at_s": [round(float(i) * DT, 3) for i in np.flatnonzero(slack < 0.0)],  # tick times [s]
         "longest_late_run": longest,
+        **steal.report(np.flatnonzero(np.diff(missed_so_far, prepend=0) > 0)),
         "default_policy_would_trip": bool(lateness.max() > 4 * DT or longest > 10),
     }
-    print(f"{len(periods)} ticks of {DT * 1e3:g} ms over loopback in {wall:.1f} s (fault: {fault})")
+    scheduling = "default scheduling" if args.realtime_priority is None else f"SCHED_FIFO {args.realtime_priority}"
+    print(f"{len(periods)} ticks of {DT * 1e3:g} ms over loopback in {wall:.1f} s at the {scheduling} "
+          f"(fault: {fault})")
     print(f"missed deadlines (a tick's work past the next deadline, or skipped): {missed}"
           + (f" (negative slack at t = {report['missed_at_s']} s)" if report["missed_at_s"] else ""))
     print(f"late ticks (sample in hand > {pacer.tolerance * 1e3:g} ms after its deadline): {report['late_ticks']}, "
@@ -205,6 +264,7 @@ def main() -> None:
     sl = report["slack_s"]
     print(f"slack:        min {sl['min'] * 1e6:.0f} us, p1 {sl['p1'] * 1e6:.0f} us, median {sl['median'] * 1e6:.0f} us "
           "(what each tick's work left of its period)")
+    print_steal(report)
     print(f"the default overrun policy would {'have ended' if report['default_policy_would_trip'] else 'not have ended'}"
           " the run")
     if args.output is not None:

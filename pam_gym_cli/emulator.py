@@ -17,16 +17,29 @@ USAGE_ERROR = 2  # the exit status of a bad option, as argparse's
 
 
 def run(port: int = 5555, seed: int | None = 0, params_file: Path | None = None,
-        watchdog: float | None = None, host: str = "127.0.0.1", busy_poll: float | None = None) -> int:
+        watchdog: float | None = None, host: str = "127.0.0.1", busy_poll: float | None = None,
+        realtime_priority: int | None = None) -> int:
     """Serve an ``EmulatedBench`` (the bench preset, or the plant of ``params_file``) until interrupted.
 
     ``busy_poll`` [s]: how long a connection polls for its next request before blocking
-    (None: :data:`pam_gym.hardware.remote.SERVER_BUSY_POLL`; 0: never)."""
+    (None: :data:`pam_gym.hardware.remote.SERVER_BUSY_POLL`, or 0 with ``realtime_priority``;
+    0: never). ``realtime_priority``: the process's threads at ``SCHED_FIFO`` of that priority
+    (:class:`pam_gym.hardware.realtime.RealtimeThreads`), as a card's driver would serve; it
+    never polls then, since a real-time thread that spins is throttled by the kernel."""
     from pam_gym.hardware.emulated import EmulatedBench
+    from pam_gym.hardware.realtime import RealtimeThreads
     from pam_gym.hardware.remote import SERVER_BUSY_POLL, EmulatorServer
     from pam_gym.physics.params import PAMParams
 
     try:
+        if realtime_priority is not None:
+            if busy_poll:
+                raise ValueError(f"busy_poll = {busy_poll!r} s with realtime_priority = {realtime_priority!r}: a "
+                                 "real-time thread that polls holds a core until the kernel throttles it (50 ms "
+                                 "stalls a second); use 0 or the default scheduling")
+            busy_poll = 0.0
+            # before the bench and the server start their threads, which inherit the policy
+            RealtimeThreads(realtime_priority).raise_process()
         params = PAMParams.bench() if params_file is None else PAMParams.load(params_file)
         bench = EmulatedBench(params, clock="real", seed=seed, watchdog_timeout=watchdog)
         server = EmulatorServer(bench, host=host, port=port,

@@ -377,7 +377,7 @@ def _emulator(args: argparse.Namespace) -> int:
     from pam_gym_cli.emulator import run
 
     return run(port=args.port, seed=args.seed, params_file=args.params, watchdog=args.watchdog,
-               busy_poll=args.busy_poll)
+               busy_poll=args.busy_poll, realtime_priority=args.realtime_priority)
 
 
 def _calibrate(args: argparse.Namespace) -> int:
@@ -544,7 +544,10 @@ def build_parser() -> argparse.ArgumentParser:
     emulator.add_argument("--busy-poll", type=_number("the busy poll", "s", 0.0, 1.0), default=None,
                           help="[s] how long a connection polls for its next request before it blocks: keeps a "
                                "core busy while a controller is connected, for timing like a card's (default "
-                               "0.02; 0: never poll)")
+                               "0.02; 0: never poll; 0 with --realtime-priority)")
+    emulator.add_argument("--realtime-priority", type=_integer(1, "the real-time priority"), default=None,
+                          help="serve at Linux's SCHED_FIFO of this priority (1-99; needs root or CAP_SYS_NICE), "
+                               "without polling (default: the default scheduling)")
     emulator.set_defaults(func=_emulator)
     calibrate = sub.add_parser("calibrate", help="measure a bench's calibration (sensor zeros and gains, valve "
                                                  "neutral, polarity and dead band) and write it to a file")

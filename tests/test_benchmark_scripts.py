@@ -5,11 +5,15 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import resource
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
+import pytest
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 #: The most CPU time a quick run may take [s]; the subprocess is killed after three times that of wall time.
@@ -135,6 +139,7 @@ def test_hardware_timing(tmp_path):
     assert report["late_ticks"] <= report["overruns"] and report["missed_deadlines"] >= 0
     assert report["slack_s"]["min"] <= report["slack_s"]["median"] < report["dt"]
     assert "period error: median" in done.stdout and "over loopback" in done.stdout
+    assert report["steal_s"] is None or 0 <= report["missed_with_steal_near"] <= report["missed_deadlines"]
 
 
 def test_hardware_timing_peer_loop(tmp_path):
@@ -145,6 +150,23 @@ def test_hardware_timing_peer_loop(tmp_path):
         assert report["steps"] == 600 and report["poll"] is not bool(extra) and report["missed_deadlines"] >= 0
         assert report["slack_s"]["min"] <= report["slack_s"]["median"] < report["dt"]
         assert "without pam_gym" in done.stdout
+        assert report["steal_s"] is None or 0 <= report["missed_with_steal_near"] <= report["missed_deadlines"]
+
+
+def test_hardware_timing_steal_near_a_miss():
+    """A miss counts as the host's when /proc/stat's steal rose within 0.1 s (20 ticks) of it."""
+    spec = importlib.util.spec_from_file_location("hardware_timing", BENCHMARKS / "hardware_timing.py")
+    timing = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(timing)
+    if not os.path.exists("/proc/stat"):
+        pytest.skip("no /proc/stat on this system")
+    meter = timing.StealMeter()
+    steal = [500] * 60 + [501] * 40  # one clock tick of steal between ticks 59 and 60
+    meter.raw = [f"cpu  10 0 20 30 0 0 5 {value} 0 0\ncpu0 1 2".encode() for value in steal]
+    report = meter.report(np.array([10, 39, 40, 79, 80]))
+    assert report["steal_s"] == 1 / os.sysconf("SC_CLK_TCK")
+    assert report["ticks_with_steal_near"] == 0.4  # ticks 40-79
+    assert report["missed_with_steal_near"] == 2
 
 
 def test_rl_training(tmp_path):

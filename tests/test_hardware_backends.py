@@ -481,6 +481,40 @@ def test_the_emulator_process_goes_safe_when_its_client_is_killed():
                 process.wait()
 
 
+def test_the_emulator_process_serves_at_the_realtime_priority_without_polling():
+    from pam_gym.hardware.realtime import RealtimeThreads
+
+    try:
+        RealtimeThreads(1)
+    except (OSError, PermissionError):
+        pytest.skip("this process may not use SCHED_FIFO")
+    emulator = subprocess.Popen([sys.executable, "-m", "pam_gym_cli", "emulator", "--port", "0",
+                                 "--realtime-priority", "12"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        line = emulator.stdout.readline()
+        port = int(re.search(r"listening on 127\.0\.0\.1:(\d+)", line).group(1))
+        client = RemoteBackend(port=port)
+        client.read()  # a connection's thread exists now
+        threads = [int(tid) for tid in os.listdir(f"/proc/{emulator.pid}/task")]
+        assert len(threads) >= 3  # the accept loop, the bench's tick, the connection
+        assert {(os.sched_getscheduler(t), os.sched_getparam(t).sched_priority) for t in threads} \
+            == {(os.SCHED_FIFO, 12)}
+        client.close()
+    finally:
+        emulator.terminate()
+        _, stderr = emulator.communicate(timeout=30)
+    assert emulator.returncode == 0, stderr
+
+
+def test_the_emulator_refuses_to_poll_at_a_realtime_priority(capsys):
+    assert cli_main(["emulator", "--realtime-priority", "10", "--busy-poll", "0.01"]) == 2
+    assert "busy_poll = 0.01 s with realtime_priority = 10" in capsys.readouterr().err
+    if hasattr(os, "SCHED_FIFO"):
+        assert cli_main(["emulator", "--realtime-priority", "100"]) == 2
+        assert "realtime_priority = 100 is outside the allowed range [1, 99]" in capsys.readouterr().err
+
+
 # ------------------------------------------------------------------ the NI backend, without its driver
 def test_the_nidaq_configuration_file_round_trips(tmp_path):
     config = NidaqConfig(safe_voltage=2.35, device="cDAQ1Mod1", position=InputChannel("ai3", 0.0, 10.0, "DIFF"),

@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -30,7 +31,7 @@ from pam_gym.evaluation import evaluate
 from pam_gym.hardware import EmulatedBench
 from pam_gym.hardware.calibration import calibrate
 from pam_gym.hardware.backend import VirtualClock
-from pam_gym.hardware.realtime import LatencyWarning, Pacer, freeze_heap, thaw_heap
+from pam_gym.hardware.realtime import LatencyWarning, Pacer, RealtimeThreads, freeze_heap, thaw_heap
 from pam_gym.hardware.safety import BenchFault, Watchdog
 from pam_gym.recording import Recording
 
@@ -374,6 +375,91 @@ def test_the_heap_is_frozen_only_for_the_episodes_on_the_real_clock():
     thaw_heap()
     thaw_heap()  # an extra thaw is harmless
     assert gc.get_freeze_count() == 0
+
+
+def scheduling(native_id: int) -> tuple[int, int]:
+    """A thread's (policy, priority) as the kernel has them."""
+    return os.sched_getscheduler(native_id), os.sched_getparam(native_id).sched_priority
+
+
+@pytest.fixture
+def realtime_allowed():
+    if not hasattr(os, "SCHED_FIFO"):
+        pytest.skip("no SCHED_FIFO on this platform")
+    try:
+        RealtimeThreads(1)
+    except PermissionError:
+        pytest.skip("this process may not use SCHED_FIFO (not root, no CAP_SYS_NICE, RLIMIT_RTPRIO 0)")
+
+
+def test_realtime_threads_are_raised_and_each_put_back(realtime_allowed):
+    here = threading.get_native_id()
+    before = scheduling(here)
+    assert before[0] != os.SCHED_FIFO
+    release = threading.Event()
+    other = threading.Thread(target=release.wait)
+    other.start()
+    try:
+        realtime = RealtimeThreads(20)
+        assert scheduling(here) == before  # the check at construction put it back
+        realtime.raise_thread(here)
+        realtime.raise_thread(other.native_id, 120)  # capped at Linux's highest
+        assert scheduling(here) == (os.SCHED_FIFO, 20)
+        assert scheduling(other.native_id) == (os.SCHED_FIFO, os.sched_get_priority_max(os.SCHED_FIFO))
+        realtime.raise_thread(here, 30)  # raised again: put back to what it had before the first
+        realtime.restore()
+        assert scheduling(here) == before and scheduling(other.native_id) == before
+    finally:
+        release.set()
+        other.join()
+
+
+@pytest.mark.parametrize("priority", [0, 100, 1.5, True, "50"])
+def test_a_realtime_priority_outside_linuxs_range_is_refused(priority):
+    if not hasattr(os, "SCHED_FIFO"):
+        pytest.skip("no SCHED_FIFO on this platform")
+    with pytest.raises(ValueError, match=rf"realtime_priority = {priority!r} is outside the allowed range \[1, 99\]"):
+        RealtimeThreads(priority)
+
+
+def test_a_process_without_the_right_to_realtime_is_told_what_to_change(calibration, monkeypatch):
+    if not hasattr(os, "SCHED_FIFO"):
+        pytest.skip("no SCHED_FIFO on this platform")
+    here = threading.get_native_id()
+    before = scheduling(here)
+
+    def refused(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refused)
+    with pytest.raises(PermissionError, match="may not use SCHED_FIFO .*CAP_SYS_NICE.*rtprio 50"):
+        make_env(calibration, clock="real", realtime_priority=50)
+    assert scheduling(here) == before
+
+
+def test_the_episode_runs_at_the_realtime_priority_on_the_real_clock(calibration, realtime_allowed):
+    here = threading.get_native_id()
+    before = scheduling(here)
+    env = make_env(calibration, clock="real", episode_seconds=0.05, realtime_priority=10, **RELAXED)
+    watchdog = env.unwrapped._watchdog.native_id
+    seen = []
+    try:
+        policy = pid().attach(env)
+        policy.reset()
+        obs, _ = env.reset(seed=0)
+        truncated = False
+        while not truncated:
+            seen.append((scheduling(here), scheduling(watchdog)))
+            obs, _, _, truncated, _ = env.step(policy.predict(obs)[0])
+        assert set(seen) == {((os.SCHED_FIFO, 10), (os.SCHED_FIFO, 11))}  # the watchdog above the loop
+        assert scheduling(here) == before and scheduling(watchdog) == before  # the episode's end
+        assert env.unwrapped.describe()["timing"]["realtime_priority"] == 10
+    finally:
+        env.close()
+    virtual = make_env(calibration, episode_seconds=0.05, realtime_priority=10)  # no real time to keep
+    run(virtual, pid(), 5)
+    assert scheduling(here) == before and virtual.unwrapped.describe()["timing"]["realtime_priority"] is None
+    virtual.close()
 
 
 def test_every_episode_is_recorded(calibration, tmp_path):

@@ -18,7 +18,7 @@ from pam_gym.envs.spaces import INV_SCALES, OBSERVATION, action_space, observati
 from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError, DaqSample, DaqTimeoutError,
                                       MonotonicClock)
 from pam_gym.hardware.calibration import Calibration, calibrate
-from pam_gym.hardware.realtime import Pacer, freeze_heap, thaw_heap
+from pam_gym.hardware.realtime import Pacer, RealtimeThreads, freeze_heap, thaw_heap
 from pam_gym.hardware.safety import EXIT_GUARD, BenchFault, SafetyConfig, SafetyMonitor, Watchdog
 from pam_gym.physics.params import PAMParams
 from pam_gym.recording import Recording
@@ -124,6 +124,13 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     | settle_speed         | 5e-4               | [m/s] below which it is still                               |
     | zero_tolerance       | 0.002              | [m] settled position allowed from the calibrated zero       |
     | safety               | ``SafetyConfig()`` | thresholds of the per-tick checks                           |
+    | realtime_priority    | None               | real clock: ``SCHED_FIFO`` priority (1-99, Linux) of the     |
+    |                      |                    | thread running the episode, the watchdog's one above it     |
+
+    ``realtime_priority`` (see :class:`~pam_gym.hardware.realtime.RealtimeThreads`) is
+    what a bench run should use: at the default scheduling a tick waits for a core whenever
+    something else holds both. It holds from ``reset`` to the episode's end, on the real
+    clock only; a process that may not use it is told at construction.
 
     The default clock of the emulated bench is virtual: tests and the judged
     comparisons with the simulation are then fast and reproducible bit for bit;
@@ -147,7 +154,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                  late_tolerance: float | None = None, max_consecutive_late: int = 10,
                  max_lateness: float | None = None, settle_timeout: float = 30.0, settle_seconds: float = 0.5,
                  settle_speed: float = 5e-4, zero_tolerance: float = 2e-3, safety: SafetyConfig | None = None,
-                 render_mode: str | None = None) -> None:
+                 realtime_priority: int | None = None, render_mode: str | None = None) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode = {render_mode!r}: the hardware environment does not render (None)")
         dt = as_real("dt", dt, "s")
@@ -185,6 +192,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         if not isinstance(self.safety_config, SafetyConfig):
             raise TypeError(f"safety = {short_repr(safety)} must be a pam_gym.hardware.safety.SafetyConfig or None")
         self.recording_dir = None if recording_dir is None else Path(recording_dir)
+        self.realtime_priority = realtime_priority
         self.default_reference = resolve_reference(reference, self.params)
 
         self.action_space = action_space(self.params.max_valve_area)
@@ -202,7 +210,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self._lock = threading.RLock()  # the backend is shared with the watchdog thread and signal handlers
         self._busy = 0  # backend calls in progress (a signal handler must not interleave with one)
         self._closed = True  # until the backend exists
-        self._running = self._heap_frozen = False
+        self._running = self._realtime_held = False
         self.backend = self._make_backend(backend, clock, seed, truth, host, port, config)
         self._closed = False
         EXIT_GUARD.register(self)
@@ -221,9 +229,18 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self.clock = self.backend.clock
         self.pacer = Pacer(self.clock, dt, late_tolerance, max_consecutive_late, max_lateness)
         self.monitor = SafetyMonitor(self.calibration, self.params, dt, self.safety_config)
-        # on the real clock: a watchdog thread, and no full garbage collection inside an episode
+        # on the real clock: a watchdog thread, no full garbage collection inside an episode, and
+        # the real-time scheduling asked for
         self._real_clock = isinstance(self.clock, MonotonicClock)
         self._watchdog = Watchdog(self.watchdog_timeout, self._watchdog_trip) if self._real_clock else None
+        self._realtime = None
+        if realtime_priority is not None:
+            try:
+                realtime = RealtimeThreads(realtime_priority)
+            except BaseException:
+                self.close()
+                raise
+            self._realtime = realtime if self._real_clock else None
         self._alpha = self.velocity_filter / (self.velocity_filter + dt)
         self._ref_out = np.zeros((1, 3))
         self._ref_t = np.zeros(1)
@@ -280,7 +297,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                 "default_reference": repr(self.default_reference),
                 "timing": {"late_tolerance": self.pacer.tolerance, "max_lateness": self.pacer.max_lateness,
                            "max_consecutive_late": self.pacer.max_consecutive_late,
-                           "watchdog_timeout": self.watchdog_timeout, "clock": type(self.clock).__name__},
+                           "watchdog_timeout": self.watchdog_timeout, "clock": type(self.clock).__name__,
+                           "realtime_priority": None if self._realtime is None else self._realtime.priority},
                 "reset": {"settle_timeout": self.settle_timeout, "settle_seconds": self.settle_seconds,
                           "settle_speed": self.settle_speed, "zero_tolerance": self.zero_tolerance},
                 "safety": {k: getattr(self.safety_config, k) for k in self.safety_config.__dataclass_fields__}}
@@ -301,9 +319,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         if isinstance(reference, RandomReference):
             reference = reference.sample(self.np_random)
         try:
-            if self._real_clock and not self._heap_frozen:
-                freeze_heap()
-                self._heap_frozen = True
+            if self._real_clock and not self._realtime_held:
+                self._hold_realtime()
             sample = self._settle()
             with self._device():
                 self.backend.kick_watchdog()
@@ -601,11 +618,22 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self.close()
 
     # ------------------------------------------------------------------ recording
+    def _hold_realtime(self) -> None:
+        """From ``reset`` on the real clock: the heap frozen, the real-time scheduling asked for (the
+        watchdog one above the episode's thread, so that a runaway loop cannot starve it)."""
+        self._realtime_held = True
+        freeze_heap()
+        if self._realtime is not None:
+            self._realtime.raise_thread(threading.get_native_id())
+            self._realtime.raise_thread(self._watchdog.native_id, self._realtime.priority + 1)
+
     def _end_episode(self, ended: str) -> None:
         """Stop the episode: the valve safe, its recording written once (no I/O inside a tick)."""
-        if self._heap_frozen:  # (also after a reset that failed before its episode began)
-            self._heap_frozen = False
+        if self._realtime_held:  # (also after a reset that failed before its episode began)
+            self._realtime_held = False
             thaw_heap()
+            if self._realtime is not None:
+                self._realtime.restore()
         if not self._running:
             return
         self._running = False

@@ -38,19 +38,32 @@ a 5 ms tick about every 4 s. :func:`freeze_heap` collects once before an
 episode on the real clock and freezes what is alive (``gc.freeze``), so the
 collections during the episode walk only the objects made since;
 :func:`thaw_heap` hands them back to the collector when the episode ends.
+
+Real-time scheduling: at the default policy a thread that wakes for its deadline waits
+whenever both of this machine's cores are busy (another process, a kernel worker, a busy-polling
+emulator), for a time slice of a few ms: measured here as the cause of the missed deadlines
+that remained, with the kernel's CPU pressure (``/proc/pressure/cpu``) rising by 6-18 ms around
+each. :class:`RealtimeThreads` raises chosen threads to Linux's ``SCHED_FIFO`` (the real-time
+policy robot back-ends run their control loops at, ros2_control at priority 50 by default), which
+preempts every ordinary thread at once, and puts each back afterwards. A thread at that policy
+must not spin for long: the kernel throttles real-time threads that hold a core for more than
+95 % of each second (a 50 ms stall every second, measured with a busy-polling emulator).
 """
 
 from __future__ import annotations
 
 import gc
 import math
+import os
+import resource
+import sys
 import threading
 import warnings
 from dataclasses import dataclass
 
 from pam_gym.hardware.backend import Clock
 
-__all__ = ["Pacer", "Tick", "LatencyWarning", "freeze_heap", "thaw_heap"]
+__all__ = ["Pacer", "Tick", "LatencyWarning", "RealtimeThreads", "freeze_heap", "thaw_heap"]
 
 _frozen = 0  # episodes holding the heap frozen (gc.freeze is process-wide)
 _frozen_lock = threading.Lock()
@@ -76,6 +89,61 @@ def thaw_heap() -> None:
         _frozen -= 1
         if _frozen == 0:
             gc.unfreeze()
+
+
+class RealtimeThreads:
+    """Threads raised to ``SCHED_FIFO`` at ``priority`` (Linux) until :meth:`restore` (module docstring).
+
+    The policy is tried on the calling thread at construction and put back at once, so a process
+    without the right to it is told so before anything runs: ``ValueError`` for a priority outside
+    Linux's range, ``OSError`` where the platform has no ``SCHED_FIFO``, ``PermissionError`` with
+    what to change where the process may not use it.
+    """
+
+    def __init__(self, priority: int) -> None:
+        fifo = getattr(os, "SCHED_FIFO", None)
+        if fifo is None or not hasattr(os, "sched_setscheduler"):
+            raise OSError(f"realtime_priority = {priority!r}: {sys.platform} has no SCHED_FIFO for Python "
+                          "threads (Linux only); use None")
+        low, high = os.sched_get_priority_min(fifo), os.sched_get_priority_max(fifo)
+        if isinstance(priority, bool) or not isinstance(priority, int) or not low <= priority <= high:
+            raise ValueError(f"realtime_priority = {priority!r} is outside the allowed range [{low}, {high}] "
+                             "(integers; None: the default scheduling)")
+        self.priority, self.max_priority = priority, high
+        self._saved: dict[int, tuple[int, os.sched_param]] = {}  # native thread id -> its own policy
+        self.raise_thread(threading.get_native_id())
+        self.restore()
+
+    def raise_thread(self, native_id: int, priority: int | None = None) -> None:
+        """Put the thread ``native_id`` at ``SCHED_FIFO`` ``priority`` (default: this object's)."""
+        priority = self.priority if priority is None else min(priority, self.max_priority)
+        if native_id not in self._saved:
+            self._saved[native_id] = (os.sched_getscheduler(native_id), os.sched_getparam(native_id))
+        try:
+            os.sched_setscheduler(native_id, os.SCHED_FIFO, os.sched_param(priority))
+        except PermissionError as exc:
+            del self._saved[native_id]
+            soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+            raise PermissionError(
+                f"realtime_priority = {priority}: this process may not use SCHED_FIFO (its RLIMIT_RTPRIO is "
+                f"{soft}); run it as root, give the interpreter CAP_SYS_NICE (sudo setcap cap_sys_nice+ep "
+                f"{os.path.realpath(sys.executable)}) or raise the user's limit (/etc/security/limits.conf: "
+                f"USER - rtprio {priority}), or use realtime_priority=None") from exc
+
+    def raise_process(self) -> None:
+        """Every thread this process has now (numpy's and numba's pools too); threads it makes
+        later inherit the policy of the thread that makes them."""
+        for native_id in sorted(int(name) for name in os.listdir("/proc/self/task")):
+            self.raise_thread(native_id)
+
+    def restore(self) -> None:
+        """Every raised thread back at the policy it had before (threads that ended are skipped)."""
+        for native_id, (policy, param) in self._saved.items():
+            try:
+                os.sched_setscheduler(native_id, policy, param)
+            except ProcessLookupError:
+                pass
+        self._saved.clear()
 
 
 class LatencyWarning(RuntimeWarning):

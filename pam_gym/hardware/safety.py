@@ -364,6 +364,11 @@ class Watchdog:
         self._thread = threading.Thread(target=self._run, name="pam-gym watchdog", daemon=True)
         self._thread.start()
 
+    @property
+    def native_id(self) -> int:
+        """The thread's id in the operating system (to raise its scheduling priority)."""
+        return self._thread.native_id
+
     def arm(self) -> None:
         self.tripped = False
         self._last_kick = time.monotonic()
