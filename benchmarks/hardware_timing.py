@@ -18,6 +18,9 @@ says whether the default overrun policy (10 late ticks in a row, or one tick 4
 periods late) would have ended it.
 Target of issue 9, on an idle machine: no missed deadline, and the 99th
 percentile of the period error under 1 ms. On a shared machine expect misses.
+``--realtime-priority N`` runs the environment's episode and the emulator at Linux's
+``SCHED_FIFO`` of priority N (:class:`pam_gym.hardware.realtime.RealtimeThreads`), the emulator
+without polling, as a bench run would; the default is the default scheduling, both ends polling.
 
 A missed deadline (``info["missed_deadlines"]``) is a tick whose work (read,
 checks, policy, command) ended after the next deadline, or a deadline skipped;

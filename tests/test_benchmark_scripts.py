@@ -164,7 +164,7 @@ def test_hardware_timing_steal_near_a_miss():
     steal = [500] * 60 + [501] * 40  # one clock tick of steal between ticks 59 and 60
     meter.raw = [f"cpu  10 0 20 30 0 0 5 {value} 0 0\ncpu0 1 2".encode() for value in steal]
     report = meter.report(np.array([10, 39, 40, 79, 80]))
-    assert report["steal_s"] == 1 / os.sysconf("SC_CLK_TCK")
+    assert report["steal_s"] == pytest.approx(1 / os.sysconf("SC_CLK_TCK"), rel=1e-12)
     assert report["ticks_with_steal_near"] == 0.4  # ticks 40-79
     assert report["missed_with_steal_near"] == 2
 

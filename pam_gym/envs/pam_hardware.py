@@ -127,10 +127,10 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     | realtime_priority    | None               | real clock: ``SCHED_FIFO`` priority (1-99, Linux) of the     |
     |                      |                    | thread running the episode, the watchdog's one above it     |
 
-    ``realtime_priority`` (see :class:`~pam_gym.hardware.realtime.RealtimeThreads`) is
-    what a bench run should use: at the default scheduling a tick waits for a core whenever
-    something else holds both. It holds from ``reset`` to the episode's end, on the real
-    clock only; a process that may not use it is told at construction.
+    ``realtime_priority`` (see :class:`~pam_gym.hardware.realtime.RealtimeThreads`) runs the
+    loop as real-time back-ends do: at the default scheduling a tick waits for a core whenever
+    other work holds them all. It holds from ``reset`` to the episode's end, on the real clock
+    only; a process that may not use it is told so at construction.
 
     The default clock of the emulated bench is virtual: tests and the judged
     comparisons with the simulation are then fast and reproducible bit for bit;

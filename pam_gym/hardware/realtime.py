@@ -40,11 +40,11 @@ collections during the episode walk only the objects made since;
 :func:`thaw_heap` hands them back to the collector when the episode ends.
 
 Real-time scheduling: at the default policy a thread that wakes for its deadline waits
-whenever both of this machine's cores are busy (another process, a kernel worker, a busy-polling
-emulator), for a time slice of a few ms: measured here as the cause of the missed deadlines
-that remained, with the kernel's CPU pressure (``/proc/pressure/cpu``) rising by 6-18 ms around
-each. :class:`RealtimeThreads` raises chosen threads to Linux's ``SCHED_FIFO`` (the real-time
-policy robot back-ends run their control loops at, ros2_control at priority 50 by default), which
+whenever both of a 2-core machine's cores are busy (another process, a kernel worker, a
+busy-polling emulator) for up to a time slice: in probe runs here the kernel's CPU pressure
+(``/proc/pressure/cpu``) rose by 7-28 ms around 14 of 15 missed deadlines at the default
+policy. :class:`RealtimeThreads` raises chosen threads to Linux's ``SCHED_FIFO`` (the policy
+robot back-ends run their control loops at; ros2_control's default priority is 50), which
 preempts every ordinary thread at once, and puts each back afterwards. A thread at that policy
 must not spin for long: the kernel throttles real-time threads that hold a core for more than
 95 % of each second (a 50 ms stall every second, measured with a busy-polling emulator).

@@ -51,7 +51,9 @@ emulator's work, were what made a 5 ms loop miss deadlines. Polling costs CPU:
 the server keeps one core busy while a controller talks to it, and goes back
 to blocking 20 ms after the last request. Neither end polls when both are in
 one process (``hello`` exchanges process ids), where a polling thread would
-hold the interpreter lock the other end needs.
+hold the interpreter lock the other end needs. ``pam-gym emulator --realtime-priority``
+serves at ``SCHED_FIFO`` and does not poll (``pam_gym.hardware.realtime``): a real-time
+thread that spins is throttled by the kernel.
 """
 
 from __future__ import annotations
