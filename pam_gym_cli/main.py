@@ -50,6 +50,14 @@ def _integer(minimum: int, what: str):
     return parse
 
 
+def _realtime_priority(text: str) -> int:
+    """An option type: a SCHED_FIFO priority, in Linux's range [1, 99]."""
+    value = _integer(1, "the real-time priority")(text)
+    if value > 99:
+        raise argparse.ArgumentTypeError(f"{value} is outside the allowed range [1, 99] of the real-time priority")
+    return value
+
+
 def _unwritable(folder: Path) -> str | None:
     """Why files cannot be written in ``folder`` (created if missing), or None when they can."""
     existing = folder.absolute()
@@ -230,9 +238,21 @@ def _record(args: argparse.Namespace) -> int:
         print(f"pam-gym record: error: --hardware {args.hardware} needs --calibration FILE (measure it with "
               f"pam-gym calibrate --backend {args.hardware} --out FILE)", file=sys.stderr)
         return 2
+    if args.realtime_priority is not None:
+        from pam_gym.hardware.realtime import RealtimeThreads
+
+        if args.hardware is None:
+            print("pam-gym record: error: --realtime-priority is for a bench (--hardware); the simulation does not "
+                  "run in real time", file=sys.stderr)
+            return 2
+        try:
+            RealtimeThreads(args.realtime_priority)  # refused before a bench is touched
+        except OSError as exc:  # PermissionError among them
+            print(f"pam-gym record: error: {exc}", file=sys.stderr)
+            return 2
     record(args.output_dir, preset=args.preset, mass=args.mass, seeds=args.seeds, duration=args.duration,
            eq21=not args.no_eq21, dt=args.dt, hardware=args.hardware, calibration=args.calibration,
-           port=args.port, config=args.config)
+           port=args.port, config=args.config, realtime_priority=args.realtime_priority)
     return 0
 
 
@@ -478,6 +498,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the card's channel configuration file (--hardware nidaqmx)")
     record.add_argument("--dt", type=_positive("the control period", "s"), default=None,
                         help="control period [s] (default 0.001 in simulation, 0.005 on a bench)")
+    record.add_argument("--realtime-priority", type=_realtime_priority, default=None,
+                        help="on a bench: run each episode at Linux's SCHED_FIFO of this priority (1-99; needs "
+                             "root or CAP_SYS_NICE; default: the default scheduling)")
     record.set_defaults(func=_record)
     train_dnn = sub.add_parser("train-dnn", help="the PID-DNN pipeline: record, train the network, PSO-tune its "
                                                  "PID and the PSO-PID with the same budget, compare")
@@ -545,7 +568,7 @@ def build_parser() -> argparse.ArgumentParser:
                           help="[s] how long a connection polls for its next request before it blocks: keeps a "
                                "core busy while a controller is connected, for timing like a card's (default "
                                "0.02; 0: never poll; 0 with --realtime-priority)")
-    emulator.add_argument("--realtime-priority", type=_integer(1, "the real-time priority"), default=None,
+    emulator.add_argument("--realtime-priority", type=_realtime_priority, default=None,
                           help="serve at Linux's SCHED_FIFO of this priority (1-99; needs root or CAP_SYS_NICE), "
                                "without polling (default: the default scheduling)")
     emulator.set_defaults(func=_emulator)

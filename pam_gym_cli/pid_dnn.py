@@ -52,7 +52,8 @@ def record(output_dir: str | Path = RESULTS / "data", *, preset: str = "bench", 
            seeds: Sequence[int] = (1, 2, 3), duration: float = 120.0, eq21: bool = True,
            dt: float | None = None, hardware: str | None = None, calibration: str | Path | None = None,
            port: int | None = None, config: str | Path | None = None,
-           neutral_shift_threshold: float = HARDWARE_NEUTRAL_SHIFT_THRESHOLD) -> list[Path]:
+           neutral_shift_threshold: float = HARDWARE_NEUTRAL_SHIFT_THRESHOLD,
+           realtime_priority: int | None = None) -> list[Path]:
     """Open-loop excitation recordings: one APRBS per seed (and eq. 21 with ``eq21``).
 
     Returns the recording files ``aprbs_<seed>.npz`` (and ``eq21.npz``) in ``output_dir``.
@@ -72,12 +73,18 @@ def record(output_dir: str | Path = RESULTS / "data", *, preset: str = "bench", 
     lower stop, where the pressure hardly depends on the opening), above the default 0.55 mm^2.
     While an excitation is recorded the threshold is the full opening (6.28 mm^2); the other
     checks (pressure trip and runaway, position limits, speed, sensor wiring, watchdog) stay.
+    ``realtime_priority``: on a bench, the environment's ``SCHED_FIFO`` priority (None: the
+    default scheduling; see ``PAMPositionHardware-v0``).
     """
     if hardware is not None:
         return _record_on_bench(Path(output_dir), hardware, preset=preset, mass=mass, seeds=seeds,
                                 duration=duration, eq21=eq21, dt=5e-3 if dt is None else dt,
                                 calibration=calibration, port=port, config=config,
-                                neutral_shift_threshold=neutral_shift_threshold)
+                                neutral_shift_threshold=neutral_shift_threshold,
+                                realtime_priority=realtime_priority)
+    if realtime_priority is not None:
+        raise ValueError(f"realtime_priority = {realtime_priority!r} is for a bench (hardware=...); the "
+                         "simulation does not run in real time: use None")
     dt = 1e-3 if dt is None else dt
     from controllers.pid_dnn.data import record_excitation
     from pam_gym import PAMPositionEnv
@@ -118,7 +125,7 @@ def _excitation_jobs(seeds: Sequence[int], duration: float, eq21: bool) -> list:
 
 def _record_on_bench(output_dir: Path, hardware: str, *, preset: str, mass: float, seeds: Sequence[int],
                      duration: float, eq21: bool, dt: float, calibration, port, config,
-                     neutral_shift_threshold: float) -> list[Path]:
+                     neutral_shift_threshold: float, realtime_priority: int | None) -> list[Path]:
     """:func:`record` through ``PAMPositionHardware-v0`` on the backend ``hardware``."""
     import gymnasium as gym
 
@@ -140,7 +147,8 @@ def _record_on_bench(output_dir: Path, hardware: str, *, preset: str, mass: floa
     episodes = output_dir / "episodes"
     env = gym.make("PAMPositionHardware-v0", backend=hardware, dt=dt, params=params, calibration=calibration,
                    episode_seconds=duration, reference="constant", recording_dir=episodes,
-                   safety=SafetyConfig(neutral_shift_threshold=neutral_shift_threshold), **options)
+                   safety=SafetyConfig(neutral_shift_threshold=neutral_shift_threshold),
+                   realtime_priority=realtime_priority, **options)
     paths = []
     try:
         for name, excitation, seed in _excitation_jobs(seeds, duration, eq21):

@@ -510,9 +510,10 @@ def test_the_emulator_process_serves_at_the_realtime_priority_without_polling():
 def test_the_emulator_refuses_to_poll_at_a_realtime_priority(capsys):
     assert cli_main(["emulator", "--realtime-priority", "10", "--busy-poll", "0.01"]) == 2
     assert "busy_poll = 0.01 s with realtime_priority = 10" in capsys.readouterr().err
-    if hasattr(os, "SCHED_FIFO"):
-        assert cli_main(["emulator", "--realtime-priority", "100"]) == 2
-        assert "realtime_priority = 100 is outside the allowed range [1, 99]" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exited:
+        cli_main(["emulator", "--realtime-priority", "100"])
+    assert exited.value.code == 2
+    assert "100 is outside the allowed range [1, 99] of the real-time priority" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------ the NI backend, without its driver

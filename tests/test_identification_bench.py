@@ -52,6 +52,7 @@ as they are), as ``pam-gym record --hardware`` does.
 
 from __future__ import annotations
 
+import os
 import warnings
 
 import gymnasium as gym
@@ -217,6 +218,40 @@ def test_record_cli_writes_bench_recordings_that_identify_reads(tmp_path, capsys
     expected = np.array([APRBS(2.0, seed=5).command(k * DT) for k in range(400)])
     assert np.allclose(rec.action_applied[:-1], np.clip(expected, -6.28, 6.28))  # the excitation was played
     assert identify(rec, ("discharge_coefficient",)).values["discharge_coefficient"] > 0
+
+
+def test_record_cli_runs_a_bench_at_the_realtime_priority(tmp_path, capsys):
+    """Over loopback (the real clock) each episode runs at SCHED_FIFO and the recording says so."""
+    from pam_gym.hardware import EmulatorServer, RemoteBackend
+    from pam_gym.hardware.realtime import RealtimeThreads
+    from pam_gym_cli.main import main
+
+    try:
+        RealtimeThreads(1)
+    except OSError:
+        pytest.skip("this process may not use SCHED_FIFO")
+    bench = EmulatedBench(PAMParams.bench(control_period=DT), clock="real", seed=0)
+    with EmulatorServer(bench).start() as served:
+        twin = EmulatedBench(PAMParams.bench(control_period=DT), bench.truth, seed=1)
+        calibrate(twin).save(tmp_path / "cal.json")
+        assert main(["record", "--hardware", "remote", "--port", str(served.port), "--calibration",
+                     str(tmp_path / "cal.json"), "--output-dir", str(tmp_path), "--seeds", "5", "--duration", "0.2",
+                     "--no-eq21", "--realtime-priority", "7"]) == 0
+        assert RemoteBackend(port=served.port).command_history  # the bench was driven
+    rec = Recording.load(tmp_path / "aprbs_5.npz")
+    assert rec.metadata["environment"]["timing"]["realtime_priority"] == 7 and rec.num_samples == 41
+    assert os.sched_getscheduler(0) != os.SCHED_FIFO  # put back after the episode
+
+
+def test_record_cli_refuses_a_realtime_priority_off_a_bench(tmp_path, capsys):
+    from pam_gym_cli.main import main
+
+    assert main(["record", "--output-dir", str(tmp_path), "--realtime-priority", "10"]) == 2
+    assert "--realtime-priority is for a bench (--hardware)" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["record", "--hardware", "emulated", "--realtime-priority", "0"])
+    assert "0 is outside the allowed range [1, inf) of the real-time priority" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_record_cli_names_what_a_real_bench_needs(tmp_path, capsys):
