@@ -36,26 +36,24 @@ def _duration(text: str) -> float:
     return value
 
 
-def _integer(minimum: int, what: str):
-    """An option type: an integer >= minimum, ``what`` naming what it counts in the messages."""
+def _integer(minimum: int, what: str, maximum: int | None = None):
+    """An option type: an integer in [minimum, maximum], ``what`` naming what it counts in the messages."""
+    allowed = f"[{minimum}, inf)" if maximum is None else f"[{minimum}, {maximum}]"
+
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r} is not an integer; {what} must be in the allowed "
-                                             f"range [{minimum}, inf)") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"{value} is outside the allowed range [{minimum}, inf) of {what}")
+                                             f"range {allowed}") from None
+        if value < minimum or (maximum is not None and value > maximum):
+            raise argparse.ArgumentTypeError(f"{value} is outside the allowed range {allowed} of {what}")
         return value
     return parse
 
 
-def _realtime_priority(text: str) -> int:
-    """An option type: a SCHED_FIFO priority, in Linux's range [1, 99]."""
-    value = _integer(1, "the real-time priority")(text)
-    if value > 99:
-        raise argparse.ArgumentTypeError(f"{value} is outside the allowed range [1, 99] of the real-time priority")
-    return value
+#: Linux's SCHED_FIFO priorities
+_realtime_priority = _integer(1, "the real-time priority", 99)
 
 
 def _unwritable(folder: Path) -> str | None:

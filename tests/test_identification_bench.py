@@ -250,7 +250,7 @@ def test_record_cli_refuses_a_realtime_priority_off_a_bench(tmp_path, capsys):
     assert "--realtime-priority is for a bench (--hardware)" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["record", "--hardware", "emulated", "--realtime-priority", "0"])
-    assert "0 is outside the allowed range [1, inf) of the real-time priority" in capsys.readouterr().err
+    assert "0 is outside the allowed range [1, 99] of the real-time priority" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
 
 

@@ -192,7 +192,6 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         if not isinstance(self.safety_config, SafetyConfig):
             raise TypeError(f"safety = {short_repr(safety)} must be a pam_gym.hardware.safety.SafetyConfig or None")
         self.recording_dir = None if recording_dir is None else Path(recording_dir)
-        self.realtime_priority = realtime_priority
         self.default_reference = resolve_reference(reference, self.params)
 
         self.action_space = action_space(self.params.max_valve_area)
