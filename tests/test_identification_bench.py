@@ -245,12 +245,15 @@ def test_record_cli_runs_a_bench_at_the_realtime_priority(tmp_path, capsys):
 
 def test_record_cli_refuses_a_realtime_priority_off_a_bench(tmp_path, capsys):
     from pam_gym_cli.main import main
+    from pam_gym_cli.pid_dnn import record
 
     assert main(["record", "--output-dir", str(tmp_path), "--realtime-priority", "10"]) == 2
     assert "--realtime-priority is for a bench (--hardware)" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["record", "--hardware", "emulated", "--realtime-priority", "0"])
     assert "0 is outside the allowed range [1, 99] of the real-time priority" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="realtime_priority = 10 is for a bench"):
+        record(tmp_path, realtime_priority=10)  # the function under the command says the same
     assert list(tmp_path.iterdir()) == []
 
 
