@@ -97,6 +97,18 @@ class StealMeter:
                 "missed_with_steal_near": int(stolen_near[missed].sum())}
 
 
+def slack_summary(slack: np.ndarray) -> dict:
+    """What each tick's work left of its period [s], and the times [s] of the ticks where nothing was left."""
+    return {"slack_s": {"min": float(slack.min()), "p1": float(np.percentile(slack, 1)),
+                        "median": float(np.median(slack))},
+            "missed_at_s": [round(float(i) * DT, 3) for i in np.flatnonzero(slack < 0.0)]}
+
+
+def slack_line(report: dict) -> str:
+    sl = report["slack_s"]
+    return f"slack:        min {sl['min'] * 1e6:.0f} us, p1 {sl['p1'] * 1e6:.0f} us, median {sl['median'] * 1e6:.0f} us"
+
+
 def print_steal(report: dict) -> None:
     if report["steal_s"] is None:
         return
@@ -165,9 +177,7 @@ def peer_loop(seconds: float, poll: bool = True) -> dict:
     server.join(timeout=10)
     missed = np.flatnonzero(slack < 0.0)
     return {"peer": True, "poll": poll, "seconds": seconds, "dt": DT, "steps": ticks,
-            "missed_deadlines": int(missed.size), "missed_at_s": [round(float(i) * DT, 3) for i in missed],
-            "slack_s": {"min": float(slack.min()), "p1": float(np.percentile(slack, 1)),
-                        "median": float(np.median(slack))}, **steal.report(missed)}
+            "missed_deadlines": int(missed.size), **slack_summary(slack), **steal.report(missed)}
 
 
 def main() -> None:
@@ -184,12 +194,11 @@ def main() -> None:
     seconds = args.seconds or (3.0 if args.quick else 60.0)
     if args.peer:
         report = peer_loop(seconds, poll=not args.no_poll)
-        sl = report["slack_s"]
         print(f"peer loop ({'polling' if report['poll'] else 'no polling'}): {report['steps']} ticks of "
               f"{DT * 1e3:g} ms over loopback without pam_gym's environment or emulator")
         print(f"missed deadlines (a tick's work past the next deadline): {report['missed_deadlines']}"
               + (f" (at t = {report['missed_at_s'][:20]} s)" if report["missed_at_s"] else ""))
-        print(f"slack:        min {sl['min'] * 1e6:.0f} us, p1 {sl['p1'] * 1e6:.0f} us, median {sl['median'] * 1e6:.0f} us")
+        print(slack_line(report))
         print_steal(report)
         if args.output is not None:
             args.output.write_text(json.dumps(report, indent=2))
@@ -246,8 +255,7 @@ def main() -> None:
                            "max": float(error.max())},
         "lateness_s": {"median": float(np.median(lateness)), "p99": float(np.percentile(lateness, 99)),
                        "max": float(lateness.max())},
-        "slack_s": {"min": float(slack.min()), "p1": float(np.percentile(slack, 1)), "median": float(np.median(slack))},
-        "missed_at_s": [round(float(i) * DT, 3) for i in np.flatnonzero(slack < 0.0)],  # tick times [s]
+        **slack_summary(slack),
         "longest_late_run": longest,
         **steal.report(np.flatnonzero(np.diff(missed_so_far, prepend=0) > 0)),
         "default_policy_would_trip": bool(lateness.max() > 4 * DT or longest > 10),
@@ -264,9 +272,7 @@ def main() -> None:
           f"(target p99 < 1000 us; from the second tick on, the first period {periods[0] * 1e3:.2f} ms)")
     lt = report["lateness_s"]
     print(f"lateness:     median {lt['median'] * 1e6:.0f} us, p99 {lt['p99'] * 1e6:.0f} us, max {lt['max'] * 1e6:.0f} us")
-    sl = report["slack_s"]
-    print(f"slack:        min {sl['min'] * 1e6:.0f} us, p1 {sl['p1'] * 1e6:.0f} us, median {sl['median'] * 1e6:.0f} us "
-          "(what each tick's work left of its period)")
+    print(slack_line(report) + " (what each tick's work left of its period)")
     print_steal(report)
     print(f"the default overrun policy would {'have ended' if report['default_policy_would_trip'] else 'not have ended'}"
           " the run")

@@ -481,13 +481,7 @@ def test_the_emulator_process_goes_safe_when_its_client_is_killed():
                 process.wait()
 
 
-def test_the_emulator_process_serves_at_the_realtime_priority_without_polling():
-    from pam_gym.hardware.realtime import RealtimeThreads
-
-    try:
-        RealtimeThreads(1)
-    except (OSError, PermissionError):
-        pytest.skip("this process may not use SCHED_FIFO")
+def test_the_emulator_process_serves_at_the_realtime_priority_without_polling(realtime_allowed):
     emulator = subprocess.Popen([sys.executable, "-m", "pam_gym_cli", "emulator", "--port", "0",
                                  "--realtime-priority", "12"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})

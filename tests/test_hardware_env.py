@@ -382,14 +382,7 @@ def scheduling(native_id: int) -> tuple[int, int]:
     return os.sched_getscheduler(native_id), os.sched_getparam(native_id).sched_priority
 
 
-@pytest.fixture
-def realtime_allowed():
-    if not hasattr(os, "SCHED_FIFO"):
-        pytest.skip("no SCHED_FIFO on this platform")
-    try:
-        RealtimeThreads(1)
-    except PermissionError:
-        pytest.skip("this process may not use SCHED_FIFO (not root, no CAP_SYS_NICE, RLIMIT_RTPRIO 0)")
+needs_fifo = pytest.mark.skipif(not hasattr(os, "SCHED_FIFO"), reason="no SCHED_FIFO on this platform")
 
 
 def test_realtime_threads_are_raised_and_each_put_back(realtime_allowed):
@@ -414,17 +407,15 @@ def test_realtime_threads_are_raised_and_each_put_back(realtime_allowed):
         other.join()
 
 
+@needs_fifo
 @pytest.mark.parametrize("priority", [0, 100, 1.5, True, "50"])
 def test_a_realtime_priority_outside_linuxs_range_is_refused(priority):
-    if not hasattr(os, "SCHED_FIFO"):
-        pytest.skip("no SCHED_FIFO on this platform")
     with pytest.raises(ValueError, match=rf"realtime_priority = {priority!r} is outside the allowed range \[1, 99\]"):
         RealtimeThreads(priority)
 
 
+@needs_fifo
 def test_a_process_without_the_right_to_realtime_is_told_what_to_change(calibration, monkeypatch):
-    if not hasattr(os, "SCHED_FIFO"):
-        pytest.skip("no SCHED_FIFO on this platform")
     here = threading.get_native_id()
     before = scheduling(here)
 

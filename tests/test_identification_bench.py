@@ -220,16 +220,10 @@ def test_record_cli_writes_bench_recordings_that_identify_reads(tmp_path, capsys
     assert identify(rec, ("discharge_coefficient",)).values["discharge_coefficient"] > 0
 
 
-def test_record_cli_runs_a_bench_at_the_realtime_priority(tmp_path, capsys):
+def test_record_cli_runs_a_bench_at_the_realtime_priority(tmp_path, capsys, realtime_allowed):
     """Over loopback (the real clock) each episode runs at SCHED_FIFO and the recording says so."""
     from pam_gym.hardware import EmulatorServer, RemoteBackend
-    from pam_gym.hardware.realtime import RealtimeThreads
     from pam_gym_cli.main import main
-
-    try:
-        RealtimeThreads(1)
-    except OSError:
-        pytest.skip("this process may not use SCHED_FIFO")
     bench = EmulatedBench(PAMParams.bench(control_period=DT), clock="real", seed=0)
     with EmulatorServer(bench).start() as served:
         twin = EmulatedBench(PAMParams.bench(control_period=DT), bench.truth, seed=1)
