@@ -16,6 +16,7 @@ import sys
 import textwrap
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -309,14 +310,26 @@ def test_a_light_mass_on_the_upper_stop_is_waited_for_not_called_stuck(mass):
     env.close()
 
 
-def test_overruns_are_counted_and_warned_once(calibration):
+def test_overruns_are_counted_in_the_ticks_and_warned_once_at_the_episode_end(calibration):
+    """No warning inside a tick (it reads source files and writes stderr between sample and command):
+    one for the episode once it is over, with the count and the first late tick."""
     env = make_env(calibration, episode_seconds=2.0, max_consecutive_late=1000)
+    with warnings.catch_warnings(record=True) as during:
+        warnings.simplefilter("always")
+        steps, info, terminated = run(env, pid(), 399, inject="latency_spike", at=100, delay=2e-3)
+    assert steps == 399 and not terminated and info["overruns"] == 299
+    assert not [w for w in during if issubclass(w.category, LatencyWarning)]
     with pytest.warns(LatencyWarning) as warned:
-        steps, info, terminated = run(env, pid(), 400, inject="latency_spike", at=100, delay=2e-3)
-    assert steps == 400 and not terminated
-    assert len([w for w in warned if issubclass(w.category, LatencyWarning)]) == 1
-    assert info["overruns"] == 300 and info["lateness"] == pytest.approx(2e-3, abs=1e-9)
-    env.close()
+        _, _, _, truncated, info = env.step(np.zeros(1, dtype=np.float32))
+    assert truncated and info["overruns"] == 300 and info["lateness"] == pytest.approx(2e-3, abs=1e-9)
+    latency = [w for w in warned if issubclass(w.category, LatencyWarning)]
+    assert len(latency) == 1
+    assert "300 overruns in the episode of 400 ticks" in str(latency[0].message)
+    assert "the first late tick at t = 0.505 s (2.00 ms late)" in str(latency[0].message)  # step 101
+    with warnings.catch_warnings(record=True) as after:
+        warnings.simplefilter("always")
+        env.close()  # the episode already ended and warned
+    assert not [w for w in after if issubclass(w.category, LatencyWarning)]
 
 
 def test_pacer_counts_a_deadline_missed_only_when_the_work_overran_the_period():
@@ -333,14 +346,20 @@ def test_pacer_counts_a_deadline_missed_only_when_the_work_overran_the_period():
     assert pacer.complete(deadline, clock.now()).slack == pytest.approx(0.001) and pacer.missed == 0
     clock.advance(0.0065)  # work past the next deadline by 1.5 ms: missed (and late), not skipped
     deadline = pacer.wait()
-    with pytest.warns(LatencyWarning):
-        tick = pacer.complete(deadline, clock.now())
+    tick = pacer.complete(deadline, clock.now())
     assert tick.slack == pytest.approx(-0.0015) and tick.late and tick.skipped == 0 and pacer.missed == 1
     clock.advance(0.012)  # past two more deadlines: the one it waits for and one skipped
     deadline = pacer.wait()
     tick = pacer.complete(deadline, clock.now())
     assert tick.slack == pytest.approx(-0.0085) and tick.skipped == 1
     assert pacer.missed == 3 and pacer.overruns == 3
+    with pytest.warns(LatencyWarning, match=r"3 overruns in the episode of 5 ticks .* 3 missed deadlines"):
+        pacer.warn_overruns()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        pacer.warn_overruns()  # once an episode
+        pacer.start(clock.now(), clock.now())
+        pacer.warn_overruns()  # a new episode without overruns: nothing to say
 
 
 def test_the_watchdog_thread_trips_only_when_the_kicks_stop():

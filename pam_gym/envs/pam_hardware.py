@@ -640,12 +640,12 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
             self._watchdog.disarm()
         if ended == "truncated":
             self._go_safe()
-        if self._saved:
-            return
-        self._saved = True
-        recording = self.episode_recording(ended)
-        if recording is not None and self.recording_dir is not None:
-            self.last_recording_path = recording.save(self._next_path())
+        if not self._saved:
+            self._saved = True
+            recording = self.episode_recording(ended)
+            if recording is not None and self.recording_dir is not None:
+                self.last_recording_path = recording.save(self._next_path())
+        self.pacer.warn_overruns()  # with the valve safe and the recording on disk
 
     def episode_recording(self, ended: str = "running") -> Recording | None:
         """The current (or last) episode as a :class:`~pam_gym.recording.Recording` (None before two samples)."""

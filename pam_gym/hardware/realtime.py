@@ -23,7 +23,9 @@ The grid starts at the first command of an episode (the first ``wait`` after
 Overrun policy (as robot_interfaces' maximum number of repeated actions):
 
 * a tick is *late* when its lateness exceeds ``tolerance`` (default 20 % of dt):
-  it is counted (``overruns``), and the first one in an episode warns once;
+  it is counted (``overruns``); :meth:`Pacer.warn_overruns` warns once at the
+  episode's end if any tick was (a warning inside a tick would read source files
+  and write to stderr between the sample and the command: 0.2-1.3 ms measured);
 * a tick that misses whole periods skips the missed deadlines (the grid is
   kept: the next deadline is the first grid instant still ahead), and each
   skipped deadline counts as an overrun too;
@@ -147,7 +149,7 @@ class RealtimeThreads:
 
 
 class LatencyWarning(RuntimeWarning):
-    """A control tick came later than the tolerance (issued once an episode)."""
+    """Control ticks came later than the tolerance (issued once, at the episode's end)."""
 
 
 @dataclass(frozen=True)
@@ -201,9 +203,25 @@ class Pacer:
         self.overruns = 0
         self.missed = 0  # deadlines missed: negative slack or skipped
         self.consecutive_late = 0
+        self.first_late: tuple[int, float] | None = None  # (grid index, lateness [s]) of the first late tick
+        self.worst_lateness = 0.0
         self.warned = False
         self._anchored = False
         self._slack = 0.0
+
+    def warn_overruns(self) -> None:
+        """One ``LatencyWarning`` for the episode if any tick was late or skipped (call it once the
+        episode has ended, outside the ticks); later calls in the same episode say nothing."""
+        if self.overruns == 0 or self.warned:
+            return
+        self.warned = True
+        first = "" if self.first_late is None else (
+            f"; the first late tick at t = {self.first_late[0] * self.dt:.3f} s ({self.first_late[1] * 1e3:.2f} ms "
+            f"late), the latest {self.worst_lateness * 1e3:.2f} ms late")
+        warnings.warn(f"{self.overruns} overruns in the episode of {self.index} ticks of {self.dt * 1e3:g} ms "
+                      f"(late by over {self.tolerance * 1e3:.2f} ms, or deadlines skipped){first}; "
+                      f"{self.missed} missed deadlines. Per step: info['overruns'], info['lateness'], "
+                      f"info['missed_deadlines']", LatencyWarning, stacklevel=3)
 
     @property
     def next_deadline(self) -> float:
@@ -234,11 +252,10 @@ class Pacer:
         self.overruns += int(late) + skipped
         self.missed += skipped
         self.consecutive_late = self.consecutive_late + 1 if late else 0
-        if late and not self.warned:
-            self.warned = True
-            warnings.warn(f"control tick {lateness * 1e3:.2f} ms late (tolerance {self.tolerance * 1e3:.2f} ms, "
-                          f"period {self.dt * 1e3:g} ms); further late ticks are counted in info['overruns'] "
-                          f"without a warning", LatencyWarning, stacklevel=3)
+        if late:
+            if self.first_late is None:
+                self.first_late = (self.index - skipped, lateness)
+            self.worst_lateness = max(self.worst_lateness, lateness)
         spike = lateness > self.max_lateness or self.consecutive_late > self.max_consecutive_late
         return Tick(deadline=deadline, period=period, lateness=lateness, late=late, skipped=skipped,
                     slack=self._slack, spike=spike)
