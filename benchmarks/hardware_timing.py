@@ -35,11 +35,15 @@ polling (2 ms on the client, 20 ms on the server), but none of the environment's
 work (a tick takes about 0.1 ms). Its missed deadlines (a tick's work past the next deadline) are
 the stalls any Python loop sees here; compare them with the environment's, run alternately.
 
-Both loops also read, once a tick after its work, the CPU time the hypervisor gave to other
-guests instead of this virtual machine (``steal`` in Linux's ``/proc/stat``, summed over the CPUs,
-in steps of 10 ms). The report gives the run's total and, for each missed deadline, whether some
-was stolen within 0.1 s of it, beside the share of all ticks with steal that near: a miss with
-steal beside it is a stall of the host, which no program in the guest can prevent.
+Both loops also read, once a tick after its work, where a stalled tick's time can have gone
+outside the loop: the CPU time the hypervisor gave to other guests instead of this virtual
+machine (``steal`` in Linux's ``/proc/stat``, summed over the CPUs, in steps of 10 ms), and the
+time some task of this machine was runnable but had no CPU (``/proc/pressure/cpu``, in us). For
+each missed deadline the report says whether steal came within 0.1 s of it (a stall of the host,
+which no program in the guest can prevent) and whether over 1 ms of CPU wait came within 15 ms
+(a wait for a core of this machine), each beside the share of all ticks with one that near. A miss
+with neither was a stall inside the loop's own two processes, or steal that did not yet reach
+the next 10 ms step of ``/proc/stat``.
 """
 
 from __future__ import annotations
@@ -66,35 +70,57 @@ from pam_gym.hardware.backend import MonotonicClock
 from pam_gym.hardware.remote import CLIENT_BUSY_POLL, SERVER_BUSY_POLL, RemoteBackend, _poll_readable
 
 DT = 5e-3
-STEAL_WINDOW = 0.1  # [s] steal this near a missed deadline is counted as its cause
+STEAL_WINDOW = 0.1  # [s] steal this near a missed deadline is counted as its cause (steal comes in 10 ms steps)
+WAIT_WINDOW = 0.015  # [s] and CPU wait this near, of at least WAIT_THRESHOLD [s]
+WAIT_THRESHOLD = 1e-3
 
 
-class StealMeter:
-    """``/proc/stat``'s steal (all CPUs) read once a tick: 5 us a read here, parsed after the run."""
+class StallMeter:
+    """Where a stalled tick's time went, read once a tick after its work and parsed after the run:
+    the hypervisor's steal (``/proc/stat``, all CPUs, 10 ms steps; 5 us a read here) and the
+    time some task of this machine was runnable without a CPU (``/proc/pressure/cpu``'s "some"
+    total, in us; 1.3 us a read)."""
 
     def __init__(self) -> None:
-        try:
-            self._fd = os.open("/proc/stat", os.O_RDONLY)
-        except OSError:  # not Linux: no steal figures
-            self._fd = None
-        self.raw: list[bytes] = []
+        self._fds = {}
+        for name, path in (("steal", "/proc/stat"), ("wait", "/proc/pressure/cpu")):
+            try:
+                self._fds[name] = os.open(path, os.O_RDONLY)
+            except OSError:  # not Linux, or a kernel without pressure stall information
+                pass
+        self.raw: dict[str, list[bytes]] = {name: [] for name in self._fds}
 
     def read(self) -> None:
-        if self._fd is not None:
-            self.raw.append(os.pread(self._fd, 128, 0))
+        for name, fd in self._fds.items():
+            self.raw[name].append(os.pread(fd, 128, 0))
+
+    @staticmethod
+    def _near(values: np.ndarray, window: float, threshold: float) -> np.ndarray:
+        """Per tick: whether ``values`` (cumulative) rose by more than ``threshold`` within ``window`` [s]."""
+        near = int(round(window / DT))
+        padded = np.concatenate([np.full(near, values[0]), values, np.full(near, values[-1])])
+        return padded[2 * near:] - padded[:-2 * near] > threshold
 
     def report(self, missed: np.ndarray) -> dict:
-        """The run's steal [s], and which ticks of ``missed`` (indices) had steal within STEAL_WINDOW."""
-        if self._fd is None:
-            return {"steal_s": None}
-        os.close(self._fd)
-        # the first line: "cpu  user nice system idle iowait irq softirq steal ..." in clock ticks
-        steal = np.array([int(line.split(None, 9)[8]) for line in self.raw]) / os.sysconf("SC_CLK_TCK")
-        near = int(round(STEAL_WINDOW / DT))
-        padded = np.concatenate([np.full(near, steal[0]), steal, np.full(near, steal[-1])])
-        stolen_near = padded[2 * near:] > padded[:-2 * near]  # steal rose between ticks k - near and k + near
-        return {"steal_s": float(steal[-1] - steal[0]), "ticks_with_steal_near": float(stolen_near.mean()),
-                "missed_with_steal_near": int(stolen_near[missed].sum())}
+        """The run's steal and CPU wait [s], and how many ticks of ``missed`` (indices) had each near."""
+        for fd in self._fds.values():
+            os.close(fd)
+        out: dict = {"steal_s": None, "cpu_wait_s": None}
+        if "steal" in self.raw:
+            # the first line: "cpu  user nice system idle iowait irq softirq steal ..." in clock ticks
+            steal = np.array([int(line.split(None, 9)[8]) for line in self.raw["steal"]]) / os.sysconf("SC_CLK_TCK")
+            stolen = self._near(steal, STEAL_WINDOW, 0.0)
+            out.update(steal_s=float(steal[-1] - steal[0]), ticks_with_steal_near=float(stolen.mean()),
+                       missed_with_steal_near=int(stolen[missed].sum()))
+        if "wait" in self.raw:
+            # "some avg10=... avg60=... avg300=... total=<us>"
+            wait = np.array([int(line.split(b"total=", 1)[1].split(None, 1)[0]) for line in self.raw["wait"]]) * 1e-6
+            waited = self._near(wait, WAIT_WINDOW, WAIT_THRESHOLD)
+            out.update(cpu_wait_s=float(wait[-1] - wait[0]), ticks_with_cpu_wait_near=float(waited.mean()),
+                       missed_with_cpu_wait_near=int(waited[missed].sum()))
+            if "steal" in self.raw:
+                out["missed_with_neither"] = int((~stolen[missed] & ~waited[missed]).sum())
+        return out
 
 
 def slack_summary(slack: np.ndarray) -> dict:
@@ -109,12 +135,17 @@ def slack_line(report: dict) -> str:
     return f"slack:        min {sl['min'] * 1e6:.0f} us, p1 {sl['p1'] * 1e6:.0f} us, median {sl['median'] * 1e6:.0f} us"
 
 
-def print_steal(report: dict) -> None:
-    if report["steal_s"] is None:
-        return
-    print(f"hypervisor steal: {report['steal_s'] * 1e3:.0f} ms in the run; missed deadlines with steal within "
-          f"{STEAL_WINDOW:g} s: {report['missed_with_steal_near']} of {report['missed_deadlines']} "
-          f"(ticks with steal that near: {report['ticks_with_steal_near']:.1%})")
+def print_stalls(report: dict) -> None:
+    if report["steal_s"] is not None:
+        print(f"hypervisor steal: {report['steal_s'] * 1e3:.0f} ms in the run; missed deadlines with steal within "
+              f"{STEAL_WINDOW:g} s: {report['missed_with_steal_near']} of {report['missed_deadlines']} "
+              f"(ticks with steal that near: {report['ticks_with_steal_near']:.1%})")
+    if report["cpu_wait_s"] is not None:
+        print(f"CPU wait (a task of this machine runnable without a CPU): {report['cpu_wait_s'] * 1e3:.0f} ms in the "
+              f"run; missed deadlines with {WAIT_THRESHOLD * 1e3:g} ms of it within {WAIT_WINDOW * 1e3:g} ms: "
+              f"{report['missed_with_cpu_wait_near']} of {report['missed_deadlines']} (ticks with that near: "
+              f"{report['ticks_with_cpu_wait_near']:.1%})"
+              + (f"; with neither: {report['missed_with_neither']}" if "missed_with_neither" in report else ""))
 
 
 def start_emulator(realtime_priority: int | None = None) -> tuple[subprocess.Popen, int]:
@@ -162,7 +193,7 @@ def peer_loop(seconds: float, poll: bool = True) -> dict:
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     ticks = int(round(seconds / DT))
     slack = np.empty(ticks)
-    steal = StealMeter()
+    stalls = StallMeter()
     t0 = clock.now() + 0.05
     for k in range(ticks):
         deadline = t0 + k * DT
@@ -172,12 +203,12 @@ def peer_loop(seconds: float, poll: bool = True) -> dict:
         sock.sendall(b"c" * PEER_MESSAGE)  # command the valve
         _peer_receive(sock, client_poll)
         slack[k] = deadline + DT - clock.now()
-        steal.read()
+        stalls.read()
     sock.close()
     server.join(timeout=10)
     missed = np.flatnonzero(slack < 0.0)
     return {"peer": True, "poll": poll, "seconds": seconds, "dt": DT, "steps": ticks,
-            "missed_deadlines": int(missed.size), **slack_summary(slack), **steal.report(missed)}
+            "missed_deadlines": int(missed.size), **slack_summary(slack), **stalls.report(missed)}
 
 
 def main() -> None:
@@ -199,7 +230,7 @@ def main() -> None:
         print(f"missed deadlines (a tick's work past the next deadline): {report['missed_deadlines']}"
               + (f" (at t = {report['missed_at_s'][:20]} s)" if report["missed_at_s"] else ""))
         print(slack_line(report))
-        print_steal(report)
+        print_stalls(report)
         if args.output is not None:
             args.output.write_text(json.dumps(report, indent=2))
         return
@@ -216,7 +247,7 @@ def main() -> None:
         policy.reset()
         obs, info = env.reset(seed=0)
         periods, lateness, slack, missed_so_far = [], [], [], []
-        steal = StealMeter()
+        stalls = StallMeter()
         start = time.perf_counter()
         for _ in range(env.unwrapped.episode_steps):
             action, _ = policy.predict(obs)
@@ -225,7 +256,7 @@ def main() -> None:
             lateness.append(info["lateness"])
             slack.append(info["slack"])
             missed_so_far.append(info["missed_deadlines"])
-            steal.read()
+            stalls.read()
             if terminated or truncated:
                 break
         wall = time.perf_counter() - start
@@ -257,7 +288,7 @@ def main() -> None:
                        "max": float(lateness.max())},
         **slack_summary(slack),
         "longest_late_run": longest,
-        **steal.report(np.flatnonzero(np.diff(missed_so_far, prepend=0) > 0)),
+        **stalls.report(np.flatnonzero(np.diff(missed_so_far, prepend=0) > 0)),
         "default_policy_would_trip": bool(lateness.max() > 4 * DT or longest > 10),
     }
     scheduling = "default scheduling" if args.realtime_priority is None else f"SCHED_FIFO {args.realtime_priority}"
@@ -273,7 +304,7 @@ def main() -> None:
     lt = report["lateness_s"]
     print(f"lateness:     median {lt['median'] * 1e6:.0f} us, p99 {lt['p99'] * 1e6:.0f} us, max {lt['max'] * 1e6:.0f} us")
     print(slack_line(report) + " (what each tick's work left of its period)")
-    print_steal(report)
+    print_stalls(report)
     print(f"the default overrun policy would {'have ended' if report['default_policy_would_trip'] else 'not have ended'}"
           " the run")
     if args.output is not None:

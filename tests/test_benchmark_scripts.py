@@ -140,6 +140,7 @@ def test_hardware_timing(tmp_path):
     assert report["slack_s"]["min"] <= report["slack_s"]["median"] < report["dt"]
     assert "period error: median" in done.stdout and "over loopback" in done.stdout
     assert report["steal_s"] is None or 0 <= report["missed_with_steal_near"] <= report["missed_deadlines"]
+    assert report["cpu_wait_s"] is None or 0 <= report["missed_with_cpu_wait_near"] <= report["missed_deadlines"]
 
 
 def test_hardware_timing_peer_loop(tmp_path):
@@ -153,20 +154,27 @@ def test_hardware_timing_peer_loop(tmp_path):
         assert report["steal_s"] is None or 0 <= report["missed_with_steal_near"] <= report["missed_deadlines"]
 
 
-def test_hardware_timing_steal_near_a_miss():
-    """A miss counts as the host's when /proc/stat's steal rose within 0.1 s (20 ticks) of it."""
+def test_hardware_timing_attributes_a_miss_to_steal_or_cpu_wait_near_it():
+    """A miss counts as the host's when /proc/stat's steal rose within 0.1 s (20 ticks) of it, and
+    as this machine's when its CPU pressure rose by over 1 ms within 15 ms (3 ticks)."""
     spec = importlib.util.spec_from_file_location("hardware_timing", BENCHMARKS / "hardware_timing.py")
     timing = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(timing)
-    if not os.path.exists("/proc/stat"):
-        pytest.skip("no /proc/stat on this system")
-    meter = timing.StealMeter()
+    meter = timing.StallMeter()
     steal = [500] * 60 + [501] * 40  # one clock tick of steal between ticks 59 and 60
-    meter.raw = [f"cpu  10 0 20 30 0 0 5 {value} 0 0\ncpu0 1 2".encode() for value in steal]
-    report = meter.report(np.array([10, 39, 40, 79, 80]))
+    wait_us = [7_000_000] * 30 + [7_002_000] * 70  # 2 ms of CPU wait between ticks 29 and 30
+    wait_us[70:] = [7_002_500] * 30  # 0.5 ms more at tick 70: under the 1 ms that counts
+    meter.raw = {"steal": [f"cpu  10 0 20 30 0 0 5 {value} 0 0\ncpu0 1 2".encode() for value in steal],
+                 "wait": [f"some avg10=0.00 avg60=0.00 avg300=0.00 total={v}\nfull avg10=0.00 total=0".encode()
+                          for v in wait_us]}
+    report = meter.report(np.array([10, 27, 39, 40, 70, 79, 80]))
     assert report["steal_s"] == pytest.approx(1 / os.sysconf("SC_CLK_TCK"), rel=1e-12)
     assert report["ticks_with_steal_near"] == 0.4  # ticks 40-79
-    assert report["missed_with_steal_near"] == 2
+    assert report["missed_with_steal_near"] == 3  # 40, 70, 79
+    assert report["cpu_wait_s"] == pytest.approx(2.5e-3, rel=1e-12)
+    assert report["ticks_with_cpu_wait_near"] == 0.06  # ticks 27-32
+    assert report["missed_with_cpu_wait_near"] == 1  # 27
+    assert report["missed_with_neither"] == 3  # 10, 39, 80
 
 
 def test_rl_training(tmp_path):
