@@ -324,7 +324,7 @@ def test_overruns_are_counted_in_the_ticks_and_warned_once_at_the_episode_end(ca
     assert truncated and info["overruns"] == 300 and info["lateness"] == pytest.approx(2e-3, abs=1e-9)
     latency = [w for w in warned if issubclass(w.category, LatencyWarning)]
     assert len(latency) == 1
-    assert "300 overruns in the episode of 400 ticks" in str(latency[0].message)
+    assert "300 overruns in the episode's 400 deadlines" in str(latency[0].message)
     assert "the first late tick at t = 0.505 s (2.00 ms late)" in str(latency[0].message)  # step 101
     with warnings.catch_warnings(record=True) as after:
         warnings.simplefilter("always")
@@ -353,7 +353,7 @@ def test_pacer_counts_a_deadline_missed_only_when_the_work_overran_the_period():
     tick = pacer.complete(deadline, clock.now())
     assert tick.slack == pytest.approx(-0.0085) and tick.skipped == 1
     assert pacer.missed == 3 and pacer.overruns == 3
-    with pytest.warns(LatencyWarning, match=r"3 overruns in the episode of 5 ticks .* 3 missed deadlines"):
+    with pytest.warns(LatencyWarning, match=r"3 overruns in the episode's 5 deadlines .* 3 missed deadlines"):
         pacer.warn_overruns()
     with warnings.catch_warnings():
         warnings.simplefilter("error")

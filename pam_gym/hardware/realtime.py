@@ -25,7 +25,7 @@ Overrun policy (as robot_interfaces' maximum number of repeated actions):
 * a tick is *late* when its lateness exceeds ``tolerance`` (default 20 % of dt):
   it is counted (``overruns``); :meth:`Pacer.warn_overruns` warns once at the
   episode's end if any tick was (a warning inside a tick would read source files
-  and write to stderr between the sample and the command: 0.2-1.3 ms measured);
+  and write to stderr between the sample and the command: 0.2-0.7 ms measured);
 * a tick that misses whole periods skips the missed deadlines (the grid is
   kept: the next deadline is the first grid instant still ahead), and each
   skipped deadline counts as an overrun too;
@@ -218,7 +218,7 @@ class Pacer:
         first = "" if self.first_late is None else (
             f"; the first late tick at t = {self.first_late[0] * self.dt:.3f} s ({self.first_late[1] * 1e3:.2f} ms "
             f"late), the latest {self.worst_lateness * 1e3:.2f} ms late")
-        warnings.warn(f"{self.overruns} overruns in the episode of {self.index} ticks of {self.dt * 1e3:g} ms "
+        warnings.warn(f"{self.overruns} overruns in the episode's {self.index} deadlines of {self.dt * 1e3:g} ms "
                       f"(late by over {self.tolerance * 1e3:.2f} ms, or deadlines skipped){first}; "
                       f"{self.missed} missed deadlines. Per step: info['overruns'], info['lateness'], "
                       f"info['missed_deadlines']", LatencyWarning, stacklevel=3)
