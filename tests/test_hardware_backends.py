@@ -402,12 +402,29 @@ def test_a_command_writes_and_kicks_in_one_exchange(served):
     dispatch, kick = server.dispatch, server.bench.kick_watchdog
     server.dispatch = lambda op, request: (ops.append(op), dispatch(op, request))[1]
     server.bench.kick_watchdog = lambda: (kicks.append(1), kick())[1]
-    backend.command(8.0)
-    assert ops == ["command"] and kicks == [1]  # one request, the valve written and the watchdog kicked
+    backend.command(8.0)  # no reply: the read after it is the first exchange
+    backend.read()
+    assert ops == ["command", "read"] and kicks == [1]  # one message, the valve written and the watchdog kicked
     assert server.bench.command_history[-1][1] == 8.0
     with pytest.raises(ValueError, match=r"outside the output range \[0.0, 10.0\] V"):
         backend.command(-1.0)
-    assert ops == ["command"]  # refused before it was sent
+    backend.read()
+    assert ops == ["command", "read", "read"]  # refused before it was sent
+
+
+def test_a_commands_error_is_raised_by_the_next_request(served):
+    """A command has no reply; an error it raised on the server answers the next request instead,
+    once, and the connection goes on."""
+    server, backend = served
+    write = server.bench.write_valve
+    server.bench.write_valve = lambda volts: (_ for _ in ()).throw(DaqTimeoutError("the card did not answer"))
+    backend.command(6.0)  # returns at once
+    with pytest.raises(DaqTimeoutError, match="the card did not answer"):
+        backend.read()
+    server.bench.write_valve = write
+    backend.read()  # delivered once: the next request gets its own reply
+    backend.command(7.0)
+    assert backend.command_history[-1][1] == 7.0
 
 
 def test_busy_polling_is_for_another_process_only(served):

@@ -9,13 +9,15 @@ on a card. ``pam-gym emulator`` runs a server from the command line.
 Only loopback addresses are served (127.0.0.0/8, ::1, "localhost"): the
 emulator is a test fixture, never a network service.
 
-Protocol (version 2): each message is a 4-byte big-endian length followed by
+Protocol (version 3): each message is a 4-byte big-endian length followed by
 that many bytes of UTF-8 JSON. A request is ``{"op": NAME, ...arguments}``; the
 reply is ``{"ok": true, "result": ...}`` or ``{"ok": false, "error": CLASS,
 "message": TEXT}`` with CLASS one of ``DaqError``, ``DaqNotFoundError``,
 ``DaqTimeoutError``, ``DaqDisconnectedError``, ``ValueError``, ``TypeError``
 (the client raises the same class). Floats travel as JSON numbers written by
-``repr``, so they arrive bit for bit.
+``repr``, so they arrive bit for bit. ``command``, a tick's output, has no reply: the
+client goes on to wait for its next deadline while the server applies it, and an error
+it raised is the reply to the connection's next request, in place of that request's result.
 
 =====================  ==========================  ========================================
 op                     arguments                   result
@@ -23,7 +25,7 @@ op                     arguments                   result
 ``hello``              ``protocol``, ``pid``       ``{"protocol", "pid", "safe_voltage", "faults", "truth", "params"}``
 ``read``                                           ``[t, position, excitation, pressure]``
 ``write``              ``volts``                   null
-``command``            ``volts``                   null; ``write`` and ``kick`` in one exchange (a tick's output)
+``command``            ``volts``                   no reply; ``write`` and ``kick`` in one message (a tick's output)
 ``safe_state``                                     null
 ``set_safe_voltage``   ``volts``                   null
 ``kick``                                           null
@@ -77,7 +79,7 @@ from pam_gym.physics.params import PAMParams
 
 __all__ = ["EmulatorServer", "RemoteBackend", "PROTOCOL_VERSION", "check_loopback"]
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 _HEADER = struct.Struct(">I")
 _MAX_MESSAGE = 64 * 1024 * 1024  # [bytes]; a command history of a long run fits many times over
 _TICK = 0.05  # [s] between background advances of the plant
@@ -159,6 +161,7 @@ class _Handler(socketserver.BaseRequestHandler):
         owner: EmulatorServer = self.server.owner
         controlling = False
         busy_poll = 0.0  # until hello says the client is another process
+        deferred = None  # the error reply of a command (which has no reply of its own)
         try:
             while True:
                 try:
@@ -177,6 +180,11 @@ class _Handler(socketserver.BaseRequestHandler):
                     reply = {"ok": False, "error": type(exc).__name__, "message": str(exc)}
                 except (KeyError, AttributeError) as exc:  # a malformed request
                     reply = {"ok": False, "error": "ValueError", "message": f"malformed request {request!r}: {exc!r}"}
+                if op == "command":
+                    deferred = deferred or (None if reply["ok"] else reply)
+                    continue
+                if deferred is not None:
+                    reply, deferred = deferred, None
                 try:
                     _send(sock, reply)
                 except OSError:
@@ -378,8 +386,17 @@ class RemoteBackend(DaqBackend):
         self._request("write", volts=self.check_output(volts))
 
     def command(self, volts: float) -> None:
-        """Write the valve and kick the watchdog in one exchange."""
-        self._request("command", volts=self.check_output(volts))
+        """Write the valve and kick the watchdog in one message, without waiting for a reply (the
+        server's error, if any, is raised by the next request: module docstring)."""
+        message = {"op": "command", "volts": self.check_output(volts)}
+        if self._sock is None:
+            raise DaqDisconnectedError(f"emulator at {self.host}:{self.port}: the connection is closed")
+        try:
+            _send(self._sock, message)
+        except OSError as exc:
+            self._drop()
+            raise DaqDisconnectedError(f"emulator at {self.host}:{self.port}: the connection failed during "
+                                       f"'command' ({exc})") from None
 
     def safe_state(self) -> None:
         self._request("safe_state")
