@@ -11,8 +11,8 @@ A backend offers:
 ``write_valve(volts)``     the valve command [V] on the analog output
 ``safe_state()``           write :attr:`safe_voltage` (also done by ``close``)
 ``kick_watchdog()``        tell a hardware watchdog the loop is alive (no-op where none)
-``command(volts)``         a tick's output: ``write_valve`` then ``kick_watchdog`` (one exchange
-                           where the transport allows it: the remote backend's)
+``command(volts)``         a tick's output: ``write_valve`` then ``kick_watchdog`` (one message
+                           where the transport allows it: the remote backend's, with no reply)
 ``close()``                go to the safe state and release the device; idempotent
 ``clock``                  the :class:`Clock` the control loop paces on
 ``safe_voltage``           the valve voltage of the safe state [V]
