@@ -498,6 +498,24 @@ def test_the_emulator_process_goes_safe_when_its_client_is_killed():
                 process.wait()
 
 
+def test_a_fresh_emulator_answers_its_first_client_at_once(tmp_path):
+    """With numba's cache empty (a fresh clone), compiling the plant takes seconds: the emulator
+    does it before it says it listens, so a client's first request meets the 1 s timeout."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "NUMBA_CACHE_DIR": str(tmp_path / "cold-cache")}
+    emulator = subprocess.Popen([sys.executable, "-m", "pam_gym_cli", "emulator", "--port", "0"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        line = emulator.stdout.readline()
+        port = int(re.search(r"listening on 127\.0\.0\.1:(\d+)", line).group(1))
+        client = RemoteBackend(port=port, timeout=1.0)
+        assert client.read().pressure > 0.0
+        client.close()
+    finally:
+        emulator.terminate()
+        _, stderr = emulator.communicate(timeout=60)
+    assert emulator.returncode == 0, stderr
+
+
 def test_the_emulator_process_serves_at_the_realtime_priority_without_polling(realtime_allowed):
     emulator = subprocess.Popen([sys.executable, "-m", "pam_gym_cli", "emulator", "--port", "0",
                                  "--realtime-priority", "12"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,

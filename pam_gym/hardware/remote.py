@@ -236,6 +236,9 @@ class EmulatorServer:
         self._stopped = threading.Event()
         self._last_advance = -math.inf
         self._serving: threading.Thread | None = None
+        # the plant's first advance loads its compiled code (seconds with numba's cache cold, as
+        # in a fresh clone): before serving, not under the lock while a client's hello waits
+        bench.true_state()
         self._ticker = threading.Thread(target=self._tick, name="emulator-tick", daemon=True)
         self._ticker.start()
 
