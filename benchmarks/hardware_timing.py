@@ -1,7 +1,7 @@
 """Real-time pacing of the hardware environment over loopback: missed deadlines and period error.
 
     python benchmarks/hardware_timing.py             # 60 s at 5 ms against a `pam-gym emulator` process
-    python benchmarks/hardware_timing.py --realtime-priority 50   # both processes at SCHED_FIFO 50
+    python benchmarks/hardware_timing.py --default-scheduling     # not at SCHED_FIFO, both ends polling
     python benchmarks/hardware_timing.py --quick     # 3 s (the test suite's smoke run)
     python benchmarks/hardware_timing.py --peer      # the same loop without the env: the machine's floor
 
@@ -18,9 +18,11 @@ says whether the default overrun policy (10 late ticks in a row, or one tick 4
 periods late) would have ended it.
 Target of issue 9, on an idle machine: no missed deadline, and the 99th
 percentile of the period error under 1 ms. On a shared machine expect misses.
-``--realtime-priority N`` runs the environment's episode and the emulator at Linux's
-``SCHED_FIFO`` of priority N (:class:`pam_gym.hardware.realtime.RealtimeThreads`), the emulator
-without polling, as a bench run would; the default is the default scheduling, both ends polling.
+Both processes run at Linux's ``SCHED_FIFO`` (:class:`pam_gym.hardware.realtime.RealtimeThreads`),
+the emulator without polling, as a bench run should: at priority 50 by default where this process
+may use it (root, ``CAP_SYS_NICE`` or an ``rtprio`` limit; otherwise it says why and runs at the
+default scheduling), or ``--realtime-priority N``. ``--default-scheduling`` runs both at the
+default scheduling, both ends polling.
 
 A missed deadline (``info["missed_deadlines"]``) is a tick whose work (read,
 checks, policy, command) ended after the next deadline, or a deadline skipped;
@@ -70,6 +72,7 @@ from pam_gym.hardware.backend import MonotonicClock
 from pam_gym.hardware.remote import CLIENT_BUSY_POLL, SERVER_BUSY_POLL, RemoteBackend, _poll_readable
 
 DT = 5e-3
+DEFAULT_PRIORITY = 50  # SCHED_FIFO, as ros2_control's control loop
 STEAL_WINDOW = 0.1  # [s] steal this near a missed deadline is counted as its cause (steal comes in 10 ms steps)
 WAIT_WINDOW = 0.015  # [s] and CPU wait this near, of at least WAIT_THRESHOLD [s]
 WAIT_THRESHOLD = 1e-3
@@ -148,6 +151,18 @@ def print_stalls(report: dict) -> None:
               + (f"; with neither: {report['missed_with_neither']}" if "missed_with_neither" in report else ""))
 
 
+def permitted_priority(priority: int) -> int | None:
+    """``priority`` if this process may run at ``SCHED_FIFO`` of it, else None (and says why)."""
+    from pam_gym.hardware.realtime import RealtimeThreads
+
+    try:
+        RealtimeThreads(priority)
+    except OSError as exc:  # not Linux, or no right to it (PermissionError)
+        print(f"not at SCHED_FIFO {priority}: {exc}; measuring at the default scheduling")
+        return None
+    return priority
+
+
 def start_emulator(realtime_priority: int | None = None) -> tuple[subprocess.Popen, int]:
     """A ``pam-gym emulator`` on a free port; (process, port)."""
     priority = [] if realtime_priority is None else ["--realtime-priority", str(realtime_priority)]
@@ -220,8 +235,15 @@ def main() -> None:
     parser.add_argument("--no-poll", action="store_true", help="with --peer: no busy polling on either end")
     parser.add_argument("--realtime-priority", type=int, default=None,
                         help="run the environment and the emulator at Linux's SCHED_FIFO of this priority "
-                             "(1-99; needs root or CAP_SYS_NICE; the emulator does not poll then)")
+                             "(1-99; needs root or CAP_SYS_NICE; the emulator does not poll then; default: "
+                             f"{DEFAULT_PRIORITY} where this process may use it)")
+    parser.add_argument("--default-scheduling", action="store_true",
+                        help="run both processes at the default scheduling, both ends polling")
     args = parser.parse_args()
+    if args.default_scheduling and args.realtime_priority is not None:
+        parser.error("--default-scheduling and --realtime-priority exclude each other")
+    if not args.default_scheduling and args.realtime_priority is None and not args.peer:
+        args.realtime_priority = permitted_priority(DEFAULT_PRIORITY)
     seconds = args.seconds or (3.0 if args.quick else 60.0)
     if args.peer:
         report = peer_loop(seconds, poll=not args.no_poll)

@@ -154,6 +154,24 @@ def test_hardware_timing_peer_loop(tmp_path):
         assert report["steal_s"] is None or 0 <= report["missed_with_steal_near"] <= report["missed_deadlines"]
 
 
+def test_hardware_timing_runs_at_sched_fifo_only_where_permitted(monkeypatch, capsys):
+    """By default the benchmark measures at SCHED_FIFO 50 where the process may; where it may
+    not, it says why and measures at the default scheduling."""
+    spec = importlib.util.spec_from_file_location("hardware_timing", BENCHMARKS / "hardware_timing.py")
+    timing = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(timing)
+    import pam_gym.hardware.realtime as realtime
+
+    def refused(priority):
+        raise PermissionError("RLIMIT_RTPRIO is 0")
+
+    monkeypatch.setattr(realtime, "RealtimeThreads", refused)
+    assert timing.permitted_priority(50) is None
+    assert "not at SCHED_FIFO 50: RLIMIT_RTPRIO is 0; measuring at the default scheduling" in capsys.readouterr().out
+    monkeypatch.setattr(realtime, "RealtimeThreads", lambda priority: None)
+    assert timing.permitted_priority(50) == 50
+
+
 def test_hardware_timing_attributes_a_miss_to_steal_or_cpu_wait_near_it():
     """A miss counts as the host's when /proc/stat's steal rose within 0.1 s (20 ticks) of it, and
     as this machine's when its CPU pressure rose by over 1 ms within 15 ms (3 ticks)."""
