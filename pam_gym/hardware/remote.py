@@ -391,15 +391,7 @@ class RemoteBackend(DaqBackend):
     def command(self, volts: float) -> None:
         """Write the valve and kick the watchdog in one message, without waiting for a reply (the
         server's error, if any, is raised by the next request: module docstring)."""
-        message = {"op": "command", "volts": self.check_output(volts)}
-        if self._sock is None:
-            raise DaqDisconnectedError(f"emulator at {self.host}:{self.port}: the connection is closed")
-        try:
-            _send(self._sock, message)
-        except OSError as exc:
-            self._drop()
-            raise DaqDisconnectedError(f"emulator at {self.host}:{self.port}: the connection failed during "
-                                       f"'command' ({exc})") from None
+        self._request("command", volts=self.check_output(volts), one_way=True)
 
     def safe_state(self) -> None:
         self._request("safe_state")
@@ -453,11 +445,14 @@ class RemoteBackend(DaqBackend):
             self._sock.close()
             self._sock = None
 
-    def _request(self, op: str, **arguments):
+    def _request(self, op: str, one_way: bool = False, **arguments):
+        """Send ``op`` and return its result; ``one_way``: send only (``command``, no reply)."""
         if self._sock is None:
             raise DaqDisconnectedError(f"emulator at {self.host}:{self.port}: the connection is closed")
         try:
             _send(self._sock, {"op": op, **arguments})
+            if one_way:
+                return None
             reply = _receive(self._sock, self.busy_poll)
         except TimeoutError:
             self._drop()  # a late reply would desynchronise the stream
