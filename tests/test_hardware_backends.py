@@ -3,6 +3,7 @@ its faults and watchdog, the same bench over a loopback socket, and the NI backe
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -466,17 +467,39 @@ while True:
 """
 
 
+def emulator_process(*options: str, **env: str) -> tuple[subprocess.Popen, int]:
+    """A ``pam-gym emulator --port 0 *options`` subprocess (``env`` added to this one's) and its port."""
+    emulator = subprocess.Popen([sys.executable, "-m", "pam_gym_cli", "emulator", "--port", "0", *options],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1", **env})
+    line = emulator.stdout.readline()
+    match = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
+    if match is None:
+        emulator.kill()
+        emulator.wait()
+    assert match, f"no port in {line!r}"
+    return emulator, int(match.group(1))
+
+
+@contextlib.contextmanager
+def running_emulator(*options: str, **env: str):
+    """:func:`emulator_process` for a ``with`` block: (process, port); SIGTERM at the end, which
+    must stop it with exit status 0."""
+    emulator, port = emulator_process(*options, **env)
+    try:
+        yield emulator, port
+    finally:
+        emulator.terminate()
+        _, stderr = emulator.communicate(timeout=60)
+    assert emulator.returncode == 0, stderr
+
+
 def test_the_emulator_process_goes_safe_when_its_client_is_killed():
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    emulator = subprocess.Popen([sys.executable, "-m", "pam_gym_cli", "emulator", "--port", "0", "--seed", "3"],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    emulator, port = emulator_process("--seed", "3")
     client = None
     try:
-        line = emulator.stdout.readline()
-        match = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
-        assert match, f"no port in {line!r}"
-        port = int(match.group(1))
-        client = subprocess.Popen([sys.executable, "-c", CLIENT, str(port)], env=env)
+        client = subprocess.Popen([sys.executable, "-c", CLIENT, str(port)],
+                                  env={**os.environ, "PYTHONUNBUFFERED": "1"})
         monitor = RemoteBackend(port=port)
         assert monitor.busy_poll == CLIENT_BUSY_POLL  # another process: the reply is polled for
         assert wait_for(lambda: len(monitor.command_history) > 20, seconds=60.0)
@@ -501,28 +524,14 @@ def test_the_emulator_process_goes_safe_when_its_client_is_killed():
 def test_a_fresh_emulator_answers_its_first_client_at_once(tmp_path):
     """With numba's cache empty (a fresh clone), compiling the plant takes seconds: the emulator
     does it before it says it listens, so a client's first request meets the 1 s timeout."""
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "NUMBA_CACHE_DIR": str(tmp_path / "cold-cache")}
-    emulator = subprocess.Popen([sys.executable, "-m", "pam_gym_cli", "emulator", "--port", "0"],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    try:
-        line = emulator.stdout.readline()
-        port = int(re.search(r"listening on 127\.0\.0\.1:(\d+)", line).group(1))
+    with running_emulator(NUMBA_CACHE_DIR=str(tmp_path / "cold-cache")) as (_, port):
         client = RemoteBackend(port=port, timeout=1.0)
         assert client.read().pressure > 0.0
         client.close()
-    finally:
-        emulator.terminate()
-        _, stderr = emulator.communicate(timeout=60)
-    assert emulator.returncode == 0, stderr
 
 
 def test_the_emulator_process_serves_at_the_realtime_priority_without_polling(realtime_allowed):
-    emulator = subprocess.Popen([sys.executable, "-m", "pam_gym_cli", "emulator", "--port", "0",
-                                 "--realtime-priority", "12"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    try:
-        line = emulator.stdout.readline()
-        port = int(re.search(r"listening on 127\.0\.0\.1:(\d+)", line).group(1))
+    with running_emulator("--realtime-priority", "12") as (emulator, port):
         client = RemoteBackend(port=port)
         client.read()  # a connection's thread exists now
         threads = [int(tid) for tid in os.listdir(f"/proc/{emulator.pid}/task")]
@@ -530,10 +539,6 @@ def test_the_emulator_process_serves_at_the_realtime_priority_without_polling(re
         assert {(os.sched_getscheduler(t), os.sched_getparam(t).sched_priority) for t in threads} \
             == {(os.SCHED_FIFO, 12)}
         client.close()
-    finally:
-        emulator.terminate()
-        _, stderr = emulator.communicate(timeout=30)
-    assert emulator.returncode == 0, stderr
 
 
 def test_the_emulator_refuses_to_poll_at_a_realtime_priority(capsys):
