@@ -80,9 +80,10 @@ class TuningProblem:
                              f"parameter {self.names}")
         if not self.scenarios:
             raise ValueError("a tuning problem needs at least one scenario")
-        timing = {(s.dt, s.duration) for s in self.scenarios}
+        timing = {(s.dt, s.duration, s.compensate_deadband) for s in self.scenarios}
         if len(timing) != 1:
-            raise ValueError(f"all tuning scenarios must share dt and duration (one batched rollout), got {timing}")
+            raise ValueError("all tuning scenarios must share dt, duration and compensate_deadband (one batched "
+                             f"rollout), got {timing}")
         for name, w in (("saturation_weight", self.saturation_weight), ("chattering_weight", self.chattering_weight)):
             if not (math.isfinite(w) and w >= 0):
                 raise ValueError(f"{name} = {w!r} must be >= 0")
@@ -127,7 +128,8 @@ class SwarmCost:
         if self._env is None or self._size != k:
             params = [sc.params for _ in range(k) for sc in s]
             self._env = self._env_cls(num_envs=k * len(s), params=params, dt=s[0].dt,
-                                      episode_seconds=s[0].duration, reference="constant")
+                                      episode_seconds=s[0].duration, reference="constant",
+                                      compensate_deadband=s[0].compensate_deadband)
             self._size = k
         return self._env
 

@@ -7,7 +7,9 @@ the step; only seeding and the Gymnasium bookkeeping differ.
 
 Per control period, for each member:
 
-1. the action [mm^2] is saturated to the valve limit (the *applied* action);
+1. the action [mm^2] is saturated to the valve limit (the *applied* action)
+   and, with ``compensate_deadband``, mapped past the valve's dead band
+   (:func:`pam_gym.physics.formulas.deadband_jump`, as the bench's software does);
 2. it enters the command-delay line; the plant receives the command from
    ``command_delay`` seconds ago (valve closed before the first command);
 3. the plant advances by ``dt`` with RK4 sub-steps of ``physics_dt``;
@@ -32,7 +34,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from pam_gym.physics import plant
+from pam_gym.physics import formulas, plant
 from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch
 from pam_gym.signals.named import named_reference
@@ -109,19 +111,25 @@ ACTION, APPLIED, COMMAND, REWARD = range(4)
 # Columns of Simulation.sensing: sensor noise, sensor memory, reference
 NOISE_X, NOISE_P, MEAS_X, V_EST, LAST_ACTION, REF, REF_V, REF_A = range(8)
 # Entries of Simulation.constants (SHARED_REF: 1 when row 0 of the reference holds every member's;
-# V_LIMIT, A_LIMIT: the velocity and acceleration bounds of the observation)
-PHYSICS_DT, VELOCITY_ALPHA, INV_DT, ERROR_SCALE, CHANGE_WEIGHT, SHARED_REF, V_LIMIT, A_LIMIT, INV_SCALES = range(9)
+# V_LIMIT, A_LIMIT: the velocity and acceleration bounds of the observation; JUMP_DEADBAND: 1 when
+# the command path compensates each valve's dead band)
+(PHYSICS_DT, VELOCITY_ALPHA, INV_DT, ERROR_SCALE, CHANGE_WEIGHT, SHARED_REF, V_LIMIT, A_LIMIT, JUMP_DEADBAND,
+ INV_SCALES) = range(10)
 # (packed so that a step is one compiled call of few arguments: numba's dispatch
 # costs about 80 ns an argument, which counts at the scalar env's 10 us a step)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _actuate(i, step_values, rows, fifo, delay_steps, head):
-    """Saturate member i's action [mm^2] and pass it through the delay line (command in m^2)."""
+def _actuate(i, step_values, constants, rows, fifo, delay_steps, head):
+    """Saturate member i's action [mm^2], compensate the dead band if asked, and pass it
+    through the delay line (command in m^2)."""
     limit = rows[i, plant.MAX_OPENING] * 1e6
     a = min(max(step_values[i, ACTION], -limit), limit)
     step_values[i, APPLIED] = a
-    fifo[i, head] = a * 1e-6
+    command = a * 1e-6
+    if constants[JUMP_DEADBAND] != 0.0:
+        command = formulas.deadband_jump(command, rows[i, plant.DEADBAND], rows[i, plant.MAX_OPENING])
+    fifo[i, head] = command
     step_values[i, COMMAND] = fifo[i, (head - delay_steps[i]) % fifo.shape[1]]
 
 
@@ -170,7 +178,7 @@ def _sense(i, step_values, sensing, constants, rows, state, obs):
 @numba.njit(cache=True, nogil=True, inline="always")
 def _member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
     """A whole control period of member i: valve command path, plant, sensors."""
-    _actuate(i, step_values, rows, fifo, delay_steps, head)
+    _actuate(i, step_values, constants, rows, fifo, delay_steps, head)
     for _ in range(n_sub):
         plant.physics_step(state, contact, rows[i], step_values[i, COMMAND], constants[PHYSICS_DT], i)
     _sense(i, step_values, sensing, constants, rows, state, obs)
@@ -228,6 +236,9 @@ class Simulation:
             (at rest, pressure at equilibrium), or None for the paper's start (lower stop, Patm).
         velocity_filter: time constant [s] of the velocity estimate's low-pass, in [0, 1] (0: none).
         reward: a ``TrackingReward``.
+        compensate_deadband: jump each valve's dead band (``valve_deadband`` of its params) in the
+            command path, so that an opening a [mm^2] gives the opening a (the paper's Section 6);
+            False leaves the dead band in the loop.
 
     Numbers may be numpy scalars; the command delay of every member must fit the
     delay line (at most ``MAX_DELAY_STEPS`` control periods).
@@ -237,7 +248,8 @@ class Simulation:
                  physics_dt: float | None = None, reference: str | Reference | RandomReference = "sine",
                  mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None,
-                 velocity_filter: float = 0.0, reward: TrackingReward | None = None) -> None:
+                 velocity_filter: float = 0.0, reward: TrackingReward | None = None,
+                 compensate_deadband: bool = False) -> None:
         nominal = _nominal_params(params, num_members)
         dt = as_real("dt", dt, "s")
         if not (math.isfinite(dt) and 0.0 < dt <= 1.0):
@@ -255,6 +267,9 @@ class Simulation:
                              "frequency f_c [Hz] is the time constant 1 / (2 pi f_c))")
         if reward is not None and not isinstance(reward, TrackingReward):
             raise TypeError(f"reward = {short_repr(reward)} must be a pam_gym.simulation.TrackingReward or None")
+        if not isinstance(compensate_deadband, (bool, np.bool_)):
+            raise TypeError(f"compensate_deadband = {short_repr(compensate_deadband)} must be True or False")
+        self.compensate_deadband = bool(compensate_deadband)
         self.num_members = int(num_members)
         self.dt = dt
         self.physics_dt = dt / n_sub
@@ -306,7 +321,7 @@ class Simulation:
         self.constants = np.concatenate([[self.physics_dt, self.velocity_filter / (self.velocity_filter + self.dt),
                                           1.0 / self.dt, self.tracking_reward.error_scale,
                                           self.tracking_reward.action_change_weight, 0.0, VELOCITY_LIMIT,
-                                          ACCELERATION_LIMIT], _INV_SCALES])
+                                          ACCELERATION_LIMIT, float(self.compensate_deadband)], _INV_SCALES])
 
     def _bind_views(self) -> None:
         """Named views into the packed arrays the compiled step writes. A copy or an

@@ -308,3 +308,71 @@ def test_info_keys_and_the_pam_interface(kind):
             assert type(value) is float, key
         np.testing.assert_allclose(np.ravel(value), np.broadcast_to(expected[key], (n,)), rtol=1e-12, err_msg=key)
     assert np.array_equal(np.ravel(info["contact"]), base.sim.contact)
+
+
+# ------------------------------------------------------------------ dead-band compensation
+def test_deadband_jump_inverts_the_valve_dead_band():
+    """valve_opening(deadband_jump(a)) = a on the whole range, 0 stays 0, and the smallest
+    opening asked for is commanded at the band's edge on its own side."""
+    from pam_gym.physics.formulas import deadband_jump, valve_opening
+
+    area, band = BENCH.max_valve_area, BENCH.valve_deadband * BENCH.max_valve_area
+    for a in np.linspace(-area, area, 201):
+        command = deadband_jump(a, band, area)
+        assert valve_opening(command, band, area) == pytest.approx(a, abs=1e-15 * area)
+        assert abs(command) >= band or a == 0.0
+    assert deadband_jump(0.0, band, area) == 0.0
+    assert deadband_jump(1e-15, band, area) == pytest.approx(band) and deadband_jump(-1e-15, band, area) < -band
+    assert deadband_jump(area, band, area) == pytest.approx(area)  # the full opening stays the full command
+    assert deadband_jump(2e-6, 0.0, area) == 2e-6  # no band, nothing to jump
+
+
+def test_compensated_dead_band_moves_the_plant_as_one_without_a_dead_band():
+    """Without the spool lag, the compensated valve is the valve with no dead band: the true
+    trajectories under the same actions agree to rounding; uncompensated they differ by mm."""
+    no_lag = dict(valve_time_constant=0.0, position_noise=0.0, pressure_noise=0.0)
+    actions = 1.5 * np.sin(np.arange(3000) * 2e-3)[:, None] + 0.4  # crosses zero both ways
+
+    def trajectory(deadband, compensate):
+        env = PAMPositionEnv(params=BENCH.replace(valve_deadband=deadband, **no_lag), reference="constant",
+                             episode_seconds=3.0, compensate_deadband=compensate)
+        env.reset(seed=0)
+        out = [env.step(a)[4]["x"] for a in actions]
+        assert env.describe()["compensate_deadband"] is compensate
+        return np.array(out), env.sim.command[0], env.sim.applied[0]
+
+    ideal, _, _ = trajectory(0.0, False)
+    compensated, command, applied = trajectory(0.08, True)
+    raw, _, _ = trajectory(0.08, False)
+    assert np.abs(compensated - ideal).max() < 1e-12
+    assert np.abs(raw - ideal).max() > 5e-3
+    # the applied action stays what the policy asked for; the valve gets it past the band
+    delayed = float(actions[-1 - round(BENCH.command_delay / 1e-3), 0])
+    assert applied == pytest.approx(float(actions[-1, 0]))
+    assert command == pytest.approx(math.copysign(1e-6 * (0.08 * 6.28 + abs(delayed) * 0.92), delayed), rel=1e-12)
+
+
+def test_compensation_is_the_same_in_the_vector_env_and_the_harness():
+    """The option reaches every member of the vector env, and the harness's Scenario carries it
+    (batched or one env a scenario, the same numbers)."""
+    from pam_gym.evaluation import Scenario, run_scenarios
+    from controllers import PID
+
+    vec = PAMPositionVectorEnv(num_envs=2, params=BENCH, reference="constant", episode_seconds=0.1,
+                               compensate_deadband=True)
+    vec.reset(seed=0)
+    vec.step(np.array([[1e-6], [-1e-6]]))
+    assert np.allclose(vec.sim.fifo[:, vec.sim.head], [0.08 * 6.28e-6, -0.08 * 6.28e-6], rtol=1e-6)
+    scenarios = [Scenario(f"sine {c}", "sine", BENCH, duration=2.0, compensate_deadband=c) for c in (False, True)]
+    batched = run_scenarios(PID(2.0, 6.0, 0.1), scenarios)[1]
+    single = run_scenarios(PID(2.0, 6.0, 0.1), scenarios, batch=False)[1]
+    for s in scenarios:
+        assert batched[s.name].metrics["iae"] == single[s.name].metrics["iae"]
+        assert batched[s.name].recording.metadata["scenario"]["compensate_deadband"] is s.compensate_deadband
+    assert batched["sine True"].metrics["iae"] != batched["sine False"].metrics["iae"]
+
+
+@pytest.mark.parametrize("bad", ["yes", 1, None])
+def test_compensate_deadband_must_be_a_bool(bad):
+    with pytest.raises(TypeError, match="compensate_deadband = .* must be True or False"):
+        PAMPositionEnv(params=BENCH, compensate_deadband=bad)

@@ -78,21 +78,20 @@ def run(env, policy, steps, inject=None, at=0, **options):
 def test_policies_track_as_in_simulation(calibration, name):
     """Each policy runs through evaluate unchanged and tracks as on the simulated bench.
 
-    The peer is PAMPosition-v0 with PAMParams.bench(control_period=dt) and the dead band
-    removed, since the hardware env compensates it (the paper's Section 6): the same plant,
-    latency and noise; without the compensation, the peer with its dead band. Measured over
-    three noise seeds (10 s of the sine): the bench's RMS error and IAE within 2 % of the
-    peer's for the PID, 8-12 % above for the SMC, -3 to +14 % for the PID-DNN, whose peer
-    alone spreads by 8 % over the seeds (other noise draws, the 16-bit quantisation and the
-    ratiometric excitation): 20 % allowed."""
+    The peer is PAMPosition-v0 with PAMParams.bench(control_period=dt) and the same
+    ``compensate_deadband`` (the paper's Section 6, on and off): the same plant, latency and
+    noise, the controller's code unchanged. Measured over three noise seeds (10 s of the
+    sine): the bench's RMS error and IAE within 2 % of the peer's for the PID, 8-12 % above
+    for the SMC, -3 to +14 % for the PID-DNN, whose peer alone spreads by 8 % over the seeds
+    (other noise draws, the 16-bit quantisation and the ratiometric excitation): 20 % allowed."""
     make = {"pid": pid, "smc": lambda: SMC(PAMParams()), "pid_dnn": PIDDNN.pretrained}[name]
     seconds = 10.0
-    for compensate, deadband in ((True, 0.0), (False, 0.08)):
+    for compensate in (True, False):
         env = make_env(calibration, episode_seconds=seconds, compensate_deadband=compensate)
         bench = evaluate(make(), env, seed=0)
         env.close()
-        sim = gym.make("PAMPosition-v0", params=PAMParams.bench(control_period=DT, valve_deadband=deadband),
-                       dt=DT, episode_seconds=seconds)
+        sim = gym.make("PAMPosition-v0", params=PAMParams.bench(control_period=DT), dt=DT, episode_seconds=seconds,
+                       compensate_deadband=compensate)
         peer = evaluate(make(), sim, seed=0)
         for metric in ("rms_error_mm", "iae"):
             assert bench.metrics[metric] == pytest.approx(peer.metrics[metric], rel=0.2), (compensate, metric)
@@ -121,7 +120,8 @@ def test_interface_spaces_and_info(calibration):
     assert info["period"] == pytest.approx(DT, abs=1e-9) and info["lateness"] == pytest.approx(0.0, abs=1e-9)
     assert info["fault"] is None and info["overruns"] == 0
     assert info["t"] == pytest.approx(20 * DT)
-    assert info["valve_volts"] == pytest.approx(env.unwrapped.calibration.opening_to_volts(2.0))
+    # the default leaves the dead band in the loop, as PAMPosition-v0 does
+    assert info["valve_volts"] == pytest.approx(env.unwrapped.calibration.opening_to_volts(2.0, compensate=False))
     assert bench.command_history[-1][1] == pytest.approx(info["valve_volts"], abs=1e-9)
     assert isinstance(env.unwrapped.describe()["calibration"], dict)
     env.close()
@@ -486,7 +486,8 @@ def test_every_episode_is_recorded(calibration, tmp_path):
     cal = env.unwrapped.calibration
     assert np.allclose([cal.pressure(v) for v in first.extras["pressure_v"]], first.pressure_measured)
     assert np.allclose(first.position_measured, result.recording.position_measured, atol=1e-7)
-    assert np.allclose([cal.opening_to_volts(a) for a in first.action_applied[:-1]], first.extras["valve_v"][:-1])
+    assert np.allclose([cal.opening_to_volts(a, compensate=False) for a in first.action_applied[:-1]],
+                       first.extras["valve_v"][:-1])
     assert first.extra_units["valve_v"] == "V" and first.extra_units["lateness"] == "s"
 
 

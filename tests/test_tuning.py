@@ -69,8 +69,10 @@ def test_any_vector_parameterised_controller_fits():
 
 
 def test_problem_validation():
-    with pytest.raises(ValueError, match="share dt and duration"):
+    with pytest.raises(ValueError, match="share dt, duration and compensate_deadband"):
         pid_problem([Scenario("a", duration=2.0), Scenario("b", duration=3.0)])
+    with pytest.raises(ValueError, match="share dt, duration and compensate_deadband"):
+        pid_problem([Scenario("a"), Scenario("b", compensate_deadband=True)])
     with pytest.raises(ValueError, match="saturation_weight"):
         pid_problem(SHORT, saturation_weight=-1.0)
 

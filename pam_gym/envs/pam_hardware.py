@@ -107,7 +107,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     |                      |                    | emulated bench's plant; the valve check's model)            |
     | velocity_filter      | 0.0                | velocity estimate's time constant [s], in [0, 1]            |
     | reward               | ``TrackingReward()`` | reward weights                                            |
-    | compensate_deadband  | True               | jump the valve's dead band (the paper's Section 6)          |
+    | compensate_deadband  | False              | jump the valve's dead band (the paper's Section 6); False,  |
+    |                      |                    | as in ``PAMPosition-v0``, leaves it in the loop              |
     | clock                | ``"virtual"``      | emulated only: ``"virtual"`` (fast, bit-for-bit per seed),  |
     |                      |                    | ``"real"`` (a dry run in real time) or a clock object       |
     | seed                 | 0                  | emulated only: the sensor noise's seed                      |
@@ -148,7 +149,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                  reference: str | Reference | RandomReference = "sine", episode_seconds: float = 20.0,
                  calibration: Calibration | str | os.PathLike | None = None, params: PAMParams | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
-                 compensate_deadband: bool = True, clock: Any = "virtual", seed: int | None = 0, truth: Any = None,
+                 compensate_deadband: bool = False, clock: Any = "virtual", seed: int | None = 0, truth: Any = None,
                  host: str = "127.0.0.1", port: int | None = None, config: str | os.PathLike | None = None,
                  recording_dir: str | os.PathLike | None = None, watchdog_periods: float = 4.0,
                  late_tolerance: float | None = None, max_consecutive_late: int = 10,
@@ -184,6 +185,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self.episode_steps = max(1, round(episode_seconds / dt))
         self.episode_seconds = self.episode_steps * dt
         self.tracking_reward = reward or TrackingReward()
+        if not isinstance(compensate_deadband, (bool, np.bool_)):
+            raise TypeError(f"compensate_deadband = {short_repr(compensate_deadband)} must be True or False")
         self.compensate_deadband = bool(compensate_deadband)
         self.watchdog_timeout = checked["watchdog_periods"] * dt
         self.settle_timeout, self.settle_seconds = checked["settle_timeout"], checked["settle_seconds"]

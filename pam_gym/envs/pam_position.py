@@ -103,6 +103,8 @@ _COMMON_DOC = """
     | velocity_filter      | 0.0                | time constant [s] of the velocity estimate's low-pass, in  |
     |                      |                    | [0, 1] (0: a plain backward difference)                    |
     | reward               | ``TrackingReward()`` | reward weights                                           |
+    | compensate_deadband  | False              | jump the valve's dead band in the command path (the        |
+    |                      |                    | paper's Section 6; ``PAMPositionHardware-v0``'s option)    |
     | render_mode          | None               | ``"human"`` or ``"rgb_array"``                             |
 
     Numbers may be numpy scalars. A bad argument raises ``TypeError`` (wrong
@@ -138,6 +140,7 @@ def _describe(sim: Simulation, env_id: str, episode_seconds: float) -> dict[str,
             "dt": sim.dt, "physics_dt": sim.physics_dt, "episode_seconds": episode_seconds,
             "mass_range": sim.mass_range, "start_position_range": sim.start_position_range,
             "velocity_filter": sim.velocity_filter, "reward": repr(sim.tracking_reward),
+            "compensate_deadband": sim.compensate_deadband,
             "default_references": sorted({repr(r) for r in sim.default_references})}
 
 
@@ -185,7 +188,8 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
                  reference: str | Reference | RandomReference = "sine", episode_seconds: float = 20.0,
                  render_mode: str | None = None, mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None, physics_dt: float | None = None,
-                 velocity_filter: float = 0.0, reward: TrackingReward | None = None) -> None:
+                 velocity_filter: float = 0.0, reward: TrackingReward | None = None,
+                 compensate_deadband: bool = False) -> None:
         if params is not None and not isinstance(params, PAMParams):
             hint = {dict: " (from a dict: PAMParams.from_dict(...))",
                     list: " (a list of parameter sets is for PAMPositionVectorEnv)"}.get(type(params), "")
@@ -194,7 +198,8 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.params = PAMParams() if params is None else params
         self.sim = Simulation(self.params, 1, dt=dt, physics_dt=physics_dt, reference=reference,
                               mass_range=mass_range, start_position_range=start_position_range,
-                              velocity_filter=velocity_filter, reward=reward)
+                              velocity_filter=velocity_filter, reward=reward,
+                              compensate_deadband=compensate_deadband)
         self.dt = self.sim.dt
         self.episode_steps = _check_episode_seconds(episode_seconds, self.dt)
         self.episode_seconds = self.episode_steps * self.dt
@@ -304,7 +309,8 @@ class PAMPositionVectorEnv(VectorEnv):
                  reference: str | Reference | RandomReference = "sine", episode_seconds: float = 20.0,
                  render_mode: str | None = None, mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None, physics_dt: float | None = None,
-                 velocity_filter: float = 0.0, reward: TrackingReward | None = None) -> None:
+                 velocity_filter: float = 0.0, reward: TrackingReward | None = None,
+                 compensate_deadband: bool = False) -> None:
         if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer)):
             raise TypeError(f"num_envs = {num_envs!r} must be a positive integer, got {type(num_envs).__name__}")
         if num_envs < 1:
@@ -313,7 +319,8 @@ class PAMPositionVectorEnv(VectorEnv):
         params = PAMParams() if params is None else params
         self.sim = Simulation(params, self.num_envs, dt=dt, physics_dt=physics_dt, reference=reference,
                               mass_range=mass_range, start_position_range=start_position_range,
-                              velocity_filter=velocity_filter, reward=reward)
+                              velocity_filter=velocity_filter, reward=reward,
+                              compensate_deadband=compensate_deadband)
         self.params = self.sim.nominal[0]
         self.dt = self.sim.dt
         self.episode_steps = _check_episode_seconds(episode_seconds, self.dt)

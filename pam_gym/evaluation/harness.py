@@ -58,6 +58,8 @@ class Scenario:
         warmup: metrics skip ``[0, warmup)`` [s].
         state: start state (x [m], v [m/s], P [Pa abs]) or None for the paper's start.
         settle_band: band [m] of the settling time (step and trapezoid references).
+        compensate_deadband: the environment's option of that name (the valve's dead band jumped
+            in the command path).
     """
 
     name: str
@@ -69,6 +71,7 @@ class Scenario:
     warmup: float = 0.0
     state: tuple[float, float, float] | None = None
     settle_band: float = 0.001
+    compensate_deadband: bool = False
 
     def reset_options(self) -> dict[str, Any]:
         options: dict[str, Any] = {"reference": self.reference}
@@ -84,7 +87,7 @@ class Scenario:
                 "reference": self.reference if isinstance(self.reference, str) else repr(self.reference),
                 "params_changed": changed, "seed": self.seed, "duration": self.duration, "dt": self.dt,
                 "warmup": self.warmup, "state": None if self.state is None else list(self.state),
-                "settle_band": self.settle_band}
+                "settle_band": self.settle_band, "compensate_deadband": self.compensate_deadband}
 
 
 @dataclass
@@ -299,10 +302,10 @@ def run_scenarios(policy, scenarios: Sequence[Scenario], *, name: str | None = N
                   batch: bool = True):
     """Evaluate ``policy`` on every scenario.
 
-    With ``batch=True`` scenarios that share a control period and a duration run
-    together as one native vector environment (one batched policy call per
-    control period); otherwise each runs on its own scalar environment. Both
-    give the same numbers.
+    With ``batch=True`` scenarios that share a control period, a duration and the
+    dead-band compensation run together as one native vector environment (one
+    batched policy call per control period); otherwise each runs on its own
+    scalar environment. Both give the same numbers.
 
     Returns ``(table, results)``: a :class:`~pam_gym.evaluation.tables.ResultsTable`
     and, per scenario name, its :class:`EvaluationResult` (a one-member recording).
@@ -322,11 +325,13 @@ def run_scenarios(policy, scenarios: Sequence[Scenario], *, name: str | None = N
     results: dict[str, EvaluationResult] = {}
     groups: dict[tuple, list[Scenario]] = {}
     for s in scenarios:
-        groups.setdefault((s.dt, s.duration) if batch else (s.dt, s.duration, s.name), []).append(s)
+        shared = (s.dt, s.duration, s.compensate_deadband)
+        groups.setdefault(shared if batch else (*shared, s.name), []).append(s)
     for group in groups.values():
         if batch:
             env = PAMPositionVectorEnv(num_envs=len(group), params=[s.params for s in group], dt=group[0].dt,
-                                       episode_seconds=group[0].duration, reference="constant")
+                                       episode_seconds=group[0].duration, reference="constant",
+                                       compensate_deadband=group[0].compensate_deadband)
             options = {"per_env": [s.reset_options() for s in group]}
             # metrics per scenario below (each has its own warm-up): none from the batch itself
             recording = evaluate(policy, env, seed=[s.seed for s in group], options=options, metrics=(),
@@ -341,7 +346,8 @@ def run_scenarios(policy, scenarios: Sequence[Scenario], *, name: str | None = N
                 results[s.name] = EvaluationResult(metrics=recording_metrics(member), recording=member)
         else:
             s = group[0]
-            env = PAMPositionEnv(params=s.params, dt=s.dt, episode_seconds=s.duration, reference=s.reference)
+            env = PAMPositionEnv(params=s.params, dt=s.dt, episode_seconds=s.duration, reference=s.reference,
+                                 compensate_deadband=s.compensate_deadband)
             results[s.name] = evaluate(policy, env, seed=s.seed, options=s.reset_options(), warmup=s.warmup,
                                        settle_band=s.settle_band, policy_name=label, scenario=s.describe())
         for s in group:

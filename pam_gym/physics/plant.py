@@ -99,16 +99,8 @@ _jit_inline = numba.njit(cache=True, nogil=True, fastmath={"nsz", "arcp", "contr
 
 @_jit
 def _opening(spool, q):
-    """Effective signed opening [m^2] of the spool position: dead band removed,
-    the rest rescaled so that the full command still gives the full opening."""
-    d = q[DEADBAND]
-    if d <= 0.0:
-        return spool
-    mag = abs(spool) - d
-    if mag <= 0.0:
-        return 0.0
-    mag *= q[MAX_OPENING] / (q[MAX_OPENING] - d)
-    return mag if spool > 0.0 else -mag
+    """Effective signed opening [m^2] of the spool position (:func:`formulas.valve_opening`)."""
+    return formulas.valve_opening(spool, q[DEADBAND], q[MAX_OPENING])
 
 
 @_jit
