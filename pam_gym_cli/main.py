@@ -250,7 +250,8 @@ def _record(args: argparse.Namespace) -> int:
             return 2
     record(args.output_dir, preset=args.preset, mass=args.mass, seeds=args.seeds, duration=args.duration,
            eq21=not args.no_eq21, dt=args.dt, hardware=args.hardware, calibration=args.calibration,
-           port=args.port, config=args.config, realtime_priority=args.realtime_priority)
+           port=args.port, config=args.config, realtime_priority=args.realtime_priority,
+           compensate_deadband=args.compensate_deadband)
     return 0
 
 
@@ -259,7 +260,8 @@ def _train_dnn(args: argparse.Namespace) -> int:
 
     pipeline(args.output_dir, seed=args.seed, interval=args.interval, epochs=args.epochs, swarm_size=args.swarm,
              iterations=args.iterations, duration=args.duration, record_seconds=args.record_seconds,
-             ship=args.ship, resume=not args.no_resume, evaluate=not args.no_evaluate, workers=args.workers)
+             ship=args.ship, resume=not args.no_resume, evaluate=not args.no_evaluate, workers=args.workers,
+             compensate_deadband=args.compensate_deadband)
     return 0
 
 
@@ -499,6 +501,8 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--realtime-priority", type=_realtime_priority, default=None,
                         help="on a bench: run each episode at Linux's SCHED_FIFO of this priority (1-99; needs "
                              "root or CAP_SYS_NICE; default: the default scheduling)")
+    record.add_argument("--compensate-deadband", action="store_true",
+                        help="jump the valve's dead band in the command path (the environments' option)")
     record.set_defaults(func=_record)
     train_dnn = sub.add_parser("train-dnn", help="the PID-DNN pipeline: record, train the network, PSO-tune its "
                                                  "PID and the PSO-PID with the same budget, compare")
@@ -520,6 +524,9 @@ def build_parser() -> argparse.ArgumentParser:
     train_dnn.add_argument("--no-evaluate", action="store_true", help="skip the final comparison")
     train_dnn.add_argument("--workers", type=_integer(1, "the workers"), default=1,
                            help="processes each PSO swarm is split over (>= 1; the same gains, bit for bit)")
+    train_dnn.add_argument("--compensate-deadband", action="store_true",
+                           help="every stage with the valve's dead band jumped in the command path (the "
+                                "environments' option; the paper's Section 6)")
     train_dnn.set_defaults(func=_train_dnn)
     from pam_gym_cli.rl import add_arguments as rl_arguments
     train_rl = sub.add_parser("train-rl", help="train a stable-baselines3 agent (plain or residual on a PID) with "

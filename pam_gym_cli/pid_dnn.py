@@ -53,7 +53,7 @@ def record(output_dir: str | Path = RESULTS / "data", *, preset: str = "bench", 
            dt: float | None = None, hardware: str | None = None, calibration: str | Path | None = None,
            port: int | None = None, config: str | Path | None = None,
            neutral_shift_threshold: float = HARDWARE_NEUTRAL_SHIFT_THRESHOLD,
-           realtime_priority: int | None = None) -> list[Path]:
+           realtime_priority: int | None = None, compensate_deadband: bool = False) -> list[Path]:
     """Open-loop excitation recordings: one APRBS per seed (and eq. 21 with ``eq21``).
 
     Returns the recording files ``aprbs_<seed>.npz`` (and ``eq21.npz``) in ``output_dir``.
@@ -74,14 +74,16 @@ def record(output_dir: str | Path = RESULTS / "data", *, preset: str = "bench", 
     While an excitation is recorded the threshold is the full opening (6.28 mm^2); the other
     checks (pressure trip and runaway, position limits, speed, sensor wiring, watchdog) stay.
     ``realtime_priority``: on a bench, the environment's ``SCHED_FIFO`` priority (None: the
-    default scheduling; see ``PAMPositionHardware-v0``).
+    default scheduling; see ``PAMPositionHardware-v0``). ``compensate_deadband``: the
+    environments' option (the valve's dead band jumped in the command path): a network meant to
+    run with it on trains on data recorded with it on.
     """
     if hardware is not None:
         return _record_on_bench(Path(output_dir), hardware, preset=preset, mass=mass, seeds=seeds,
                                 duration=duration, eq21=eq21, dt=5e-3 if dt is None else dt,
                                 calibration=calibration, port=port, config=config,
                                 neutral_shift_threshold=neutral_shift_threshold,
-                                realtime_priority=realtime_priority)
+                                realtime_priority=realtime_priority, compensate_deadband=compensate_deadband)
     if realtime_priority is not None:
         raise ValueError(f"realtime_priority = {realtime_priority!r} is for a bench (hardware=...); the "
                          "simulation does not run in real time: use None")
@@ -94,10 +96,12 @@ def record(output_dir: str | Path = RESULTS / "data", *, preset: str = "bench", 
     paths = []
     for name, excitation, seed in _excitation_jobs(seeds, duration, eq21):
         start = time.perf_counter()
-        env = PAMPositionEnv(params=params, dt=dt, reference="constant", episode_seconds=duration)
+        env = PAMPositionEnv(params=params, dt=dt, reference="constant", episode_seconds=duration,
+                             compensate_deadband=compensate_deadband)
         path = output_dir / f"{name}.npz"
         record_excitation(excitation, env, seed=seed, path=path,
-                          metadata={"name": name, "preset": preset, "mass_kg": mass, "seed": seed})
+                          metadata={"name": name, "preset": preset, "mass_kg": mass, "seed": seed,
+                                    "compensate_deadband": compensate_deadband})
         _say(f"  recorded {path} ({duration:g} s, {time.perf_counter() - start:.1f} s)")
         paths.append(path)
     return paths
@@ -125,7 +129,8 @@ def _excitation_jobs(seeds: Sequence[int], duration: float, eq21: bool) -> list:
 
 def _record_on_bench(output_dir: Path, hardware: str, *, preset: str, mass: float, seeds: Sequence[int],
                      duration: float, eq21: bool, dt: float, calibration, port, config,
-                     neutral_shift_threshold: float, realtime_priority: int | None) -> list[Path]:
+                     neutral_shift_threshold: float, realtime_priority: int | None,
+                     compensate_deadband: bool) -> list[Path]:
     """:func:`record` through ``PAMPositionHardware-v0`` on the backend ``hardware``."""
     import gymnasium as gym
 
@@ -148,12 +153,13 @@ def _record_on_bench(output_dir: Path, hardware: str, *, preset: str, mass: floa
     env = gym.make("PAMPositionHardware-v0", backend=hardware, dt=dt, params=params, calibration=calibration,
                    episode_seconds=duration, reference="constant", recording_dir=episodes,
                    safety=SafetyConfig(neutral_shift_threshold=neutral_shift_threshold),
-                   realtime_priority=realtime_priority, **options)
+                   realtime_priority=realtime_priority, compensate_deadband=compensate_deadband, **options)
     paths = []
     try:
         for name, excitation, seed in _excitation_jobs(seeds, duration, eq21):
             start = time.perf_counter()
-            data = {"name": name, "preset": preset, "mass_kg": mass, "seed": seed, "hardware": hardware}
+            data = {"name": name, "preset": preset, "mass_kg": mass, "seed": seed, "hardware": hardware,
+                    "compensate_deadband": compensate_deadband}
             record_excitation(excitation, env, seed=seed, metadata=data)
             episode = env.unwrapped.last_recording_path
             rec = Recording.load(episode)  # the environment's own file: calibrated units, volts, timing
@@ -208,19 +214,21 @@ def _gains_document(result, controller: str, network: str | None, fixed: dict[st
 def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json", *, controller: str = "PID-DNN",
          swarm_size: int = 30, iterations: int = 50, seed: int = 0, duration: float = 20.0,
          masses: Sequence[float] = (3.0, 5.0, 7.0), tune_eta: bool = False, fixed: dict[str, Any] | None = None,
-         checkpoint: str | Path | None = None, resume: bool = False, progress: int = 5, workers: int = 1):
+         checkpoint: str | Path | None = None, resume: bool = False, progress: int = 5, workers: int = 1,
+         compensate_deadband: bool = False):
     """PSO on the bench sine at ``masses`` [kg] (``duration`` [s] each), cost of
     :data:`controllers.pid_dnn.tuning.COST_WEIGHTS`; ``controller`` "PID-DNN" (around the
     network file ``network``) or "PID" (``network`` ignored). Writes the gains JSON
     (``parameters``, ``fixed`` keywords, the whole tuning record). ``checkpoint`` +
     ``resume=True``: continue an interrupted run. ``workers`` > 1: split each swarm over that many
-    processes (the same gains, bit for bit). Returns the TuningResult.
+    processes (the same gains, bit for bit). ``compensate_deadband``: tune on the valve with its
+    dead band jumped (the environments' option). Returns the TuningResult.
     """
     from controllers.pid_dnn.model import DNN
     from controllers.pid_dnn.tuning import COST_WEIGHTS, bench_scenarios, fair_pid_problem, piddnn_problem
     from controllers.tuning import tune as pso_tune
 
-    scenarios = bench_scenarios(duration, masses)
+    scenarios = bench_scenarios(duration, masses, compensate_deadband=compensate_deadband)
     fixed = dict(fixed or {})
     if controller == "PID-DNN":
         if network is None:
@@ -257,16 +265,17 @@ def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json"
 
 # ---------------------------------------------------------------------- 4. evaluation
 def evaluation_scenarios(masses: Sequence[float] = (3.0, 5.0, 7.0), duration: float = 48.0,
-                         warmup: float = 2.0, sine=None) -> list:
+                         warmup: float = 2.0, sine=None, compensate_deadband: bool = False) -> list:
     """The sine (default 5-95 mm, 0.04 Hz; or ``sine``, a ``Sine``) and the 90 % trapezoid on
-    ``PAMParams.bench(mass=m)``."""
+    ``PAMParams.bench(mass=m)`` (with the dead band jumped: ``compensate_deadband``)."""
     from pam_gym import PAMParams
     from pam_gym.evaluation import Scenario
     from pam_gym.signals.references import Sine, Trapezoid
 
     sine = Sine(amplitude=0.045, frequency=0.04, offset=0.05) if sine is None else sine
     trapezoid = Trapezoid(low=0.005, high=0.095, rise_time=4.0, high_dwell=3.0, fall_time=12.0, low_dwell=5.0)
-    return [Scenario(f"{name} {m:g} kg", ref, PAMParams.bench(mass=float(m)), duration=duration, warmup=warmup)
+    return [Scenario(f"{name} {m:g} kg", ref, PAMParams.bench(mass=float(m)), duration=duration, warmup=warmup,
+                     compensate_deadband=compensate_deadband)
             for name, ref in (("sine", sine), ("trapezoid", trapezoid)) for m in masses]
 
 
@@ -331,9 +340,9 @@ def _row(label: str, reference: str, scenarios: list, results: dict) -> dict[str
 
 def compare(policies: dict[str, Any] | None = None, output: str | Path | None = RESULTS / "comparison", *,
             masses: Sequence[float] = (3.0, 5.0, 7.0), duration: float = 48.0, warmup: float = 2.0,
-            pso_pid_gains: str | Path | None = None, sine=None):
-    """The controllers on :func:`evaluation_scenarios` (``sine``: another ``Sine`` than the default);
-    prints and saves (CSV/JSON) the table.
+            pso_pid_gains: str | Path | None = None, sine=None, compensate_deadband: bool = False):
+    """The controllers on :func:`evaluation_scenarios` (``sine``: another ``Sine`` than the default;
+    ``compensate_deadband``: the valve's dead band jumped); prints and saves (CSV/JSON) the table.
 
     Default policies: hand-tuned PID, the PSO-PID of ``pso_pid_gains`` (a gains JSON from
     :func:`tune`), the shipped PID-DNN. Returns ``(rows, table)``: one row per controller and
@@ -342,7 +351,7 @@ def compare(policies: dict[str, Any] | None = None, output: str | Path | None = 
     from pam_gym.evaluation import run_scenarios
 
     policies = _default_policies(pso_pid_gains) if policies is None else policies
-    scenarios = evaluation_scenarios(masses, duration, warmup, sine)
+    scenarios = evaluation_scenarios(masses, duration, warmup, sine, compensate_deadband)
     trapezoid = scenarios[-1].reference
     first_settle = trapezoid.low_dwell + trapezoid.rise_time + trapezoid.high_dwell
     if duration < first_settle:
@@ -357,7 +366,8 @@ def compare(policies: dict[str, Any] | None = None, output: str | Path | None = 
     if output is not None:
         output = Path(output)
         output.mkdir(parents=True, exist_ok=True)
-        (output / "summary.json").write_text(json.dumps({"masses_kg": list(masses), "rows": rows}, indent=1) + "\n")
+        summary = {"masses_kg": list(masses), "compensate_deadband": compensate_deadband, "rows": rows}
+        (output / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
         for label, table in zip(policies, tables):
             table.to_csv(output / f"{label.replace(' ', '_')}.csv")
     return rows, tables
@@ -374,8 +384,9 @@ _CRITERIA = ("below_pso", "hand_ratio_ok", "rms_below_hand", "max_error_ok", "va
 
 def sine_study(sines: Sequence[tuple[float, float, float]] = STUDY_SINES, masses: Sequence[float] = (3.5, 6.0), *,
                policies: dict[str, Any] | None = None, duration: float = 48.0, warmup: float = 2.0,
-               output: str | Path | None = None) -> list[dict[str, Any]]:
-    """The issue's criteria for the sine, checked on other sines and masses.
+               output: str | Path | None = None, compensate_deadband: bool = False) -> list[dict[str, Any]]:
+    """The issue's criteria for the sine, checked on other sines and masses (with the valve's dead
+    band jumped: ``compensate_deadband``).
 
     For each ``(amplitude, frequency, offset)`` [m, Hz, m], the controllers of :func:`compare`
     (``policies`` must have its labels "PID hand-tuned", "PID PSO", "PID-DNN") on the sine at
@@ -397,7 +408,8 @@ def sine_study(sines: Sequence[tuple[float, float, float]] = STUDY_SINES, masses
     studied = []
     for amplitude, frequency, offset in sines:  # all checked before any runs
         sine = Sine(amplitude=amplitude, frequency=frequency, offset=offset)
-        scenarios = [s for s in evaluation_scenarios(masses, duration, warmup, sine) if s.name.startswith("sine")]
+        scenarios = [s for s in evaluation_scenarios(masses, duration, warmup, sine, compensate_deadband)
+                     if s.name.startswith("sine")]
         for scenario in scenarios:
             verdict = check_feasible(sine, scenario.params, duration)
             if not verdict.feasible:
@@ -537,24 +549,36 @@ def interval_study(recordings: Sequence[str | Path], intervals: Sequence[float] 
 
 
 # ---------------------------------------------------------------------- everything
-def _same_tuning(path: Path, swarm_size: int, iterations: int, seed: int, duration: float) -> bool:
+def _same_tuning(path: Path, swarm_size: int, iterations: int, seed: int, duration: float,
+                 compensate_deadband: bool) -> bool:
     """Whether ``path`` holds a PID tuning with this budget, seed and the bench scenarios."""
     from controllers.pid_dnn.tuning import bench_scenarios
+
+    scenarios = bench_scenarios(duration, compensate_deadband=compensate_deadband)
 
     if not path.exists():
         return False
     record = json.loads(path.read_text()).get("tuning", {})
     return (record.get("swarm_size") == swarm_size and record.get("iterations") == iterations
             and record.get("seed") == seed
-            and record.get("scenarios") == json.loads(json.dumps([s.describe() for s in bench_scenarios(duration)])))
+            and record.get("scenarios") == json.loads(json.dumps([s.describe() for s in scenarios])))
+
+
+def _recorded_with(paths: Sequence[Path], compensate_deadband: bool) -> bool:
+    """Whether every recording exists and was made with this dead-band compensation."""
+    from pam_gym.recording import Recording
+
+    return all(p.exists() and Recording.load(p).metadata.get("data", {}).get("compensate_deadband", False)
+               == compensate_deadband for p in paths)
 
 
 def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float = DEFAULT_INTERVAL,
              epochs: int = 10_000, swarm_size: int = 30, iterations: int = 50, duration: float = 20.0,
              record_seconds: float = 120.0, ship: bool = False, resume: bool = True,
-             evaluate: bool = True, workers: int = 1) -> dict[str, Any]:
+             evaluate: bool = True, workers: int = 1, compensate_deadband: bool = False) -> dict[str, Any]:
     """Record, train, tune the PID-DNN and (for the comparison) the PSO-PID with the same budget,
-    compare; with ``ship=True`` copy the network and both gain files into
+    compare, every stage on the bench preset with the valve's dead band in the loop or, with
+    ``compensate_deadband``, jumped (the environments' option); with ``ship=True`` copy the network and both gain files into
     ``controllers/pid_dnn/pretrained/``. Existing recordings are reused; the PSO stages resume
     from their checkpoints (``output_dir/*.ckpt``) when ``resume``; ``workers`` > 1 splits each swarm over
     that many processes (the same gains, bit for bit). Returns the paths and timings.
@@ -569,10 +593,10 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
     _say("[1/4] recording open-loop excitations")
     data_dir = out / "data"
     names = [data_dir / f"aprbs_{s}.npz" for s in (1, 2, 3)] + [data_dir / "eq21.npz"]
-    if all(p.exists() for p in names):
+    if _recorded_with(names, compensate_deadband):
         _say(f"  reusing {[str(p) for p in names]}")
     else:
-        record(data_dir, duration=record_seconds)
+        record(data_dir, duration=record_seconds, compensate_deadband=compensate_deadband)
     timings["record_s"] = time.perf_counter() - t0
     _say("[2/4] training the network")
     t1 = time.perf_counter()
@@ -586,17 +610,18 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
 
     ckpt = out / f"piddnn-{hashlib.sha256(network.read_bytes()).hexdigest()[:12]}.ckpt"
     tune(network, out / "default_gains.json", controller="PID-DNN", swarm_size=swarm_size, iterations=iterations,
-         seed=seed, duration=duration, checkpoint=ckpt, resume=resume and ckpt.exists(), workers=workers)
+         seed=seed, duration=duration, checkpoint=ckpt, resume=resume and ckpt.exists(), workers=workers,
+         compensate_deadband=compensate_deadband)
     ckpt.unlink(missing_ok=True)  # finished: nothing to resume
     timings["tune_piddnn_s"] = time.perf_counter() - t2
     t3 = time.perf_counter()
     pid_file = out / "pso_pid_gains.json"
-    if _same_tuning(pid_file, swarm_size, iterations, seed, duration):
+    if _same_tuning(pid_file, swarm_size, iterations, seed, duration, compensate_deadband):
         _say(f"  reusing {pid_file} (same budget, seed and scenarios)")
     else:
         tune(None, pid_file, controller="PID", swarm_size=swarm_size, iterations=iterations, seed=seed,
              duration=duration, checkpoint=out / "pid.ckpt", resume=resume and (out / "pid.ckpt").exists(),
-             workers=workers)
+             workers=workers, compensate_deadband=compensate_deadband)
         (out / "pid.ckpt").unlink(missing_ok=True)
     timings["tune_pid_s"] = time.perf_counter() - t3
     if ship:
@@ -613,9 +638,10 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
         from controllers.pid_dnn.model import DNN
         piddnn = PIDDNN(DNN.load(network), **gains["parameters"], **gains["fixed"])
         compare({"PID hand-tuned": PID(**HAND_TUNED_GAINS), "PID PSO": PID(**pid_gains), "PID-DNN": piddnn},
-                out / "comparison")
+                out / "comparison", compensate_deadband=compensate_deadband)
     timings["total_s"] = time.perf_counter() - t0
     (out / "pipeline.json").write_text(json.dumps({"seed": seed, "interval": interval, "epochs": epochs,
+                                                   "compensate_deadband": compensate_deadband,
                                                    "swarm_size": swarm_size, "iterations": iterations,
                                                    "timings": timings,
                                                    "training": result.report}, indent=1) + "\n")

@@ -257,6 +257,25 @@ def test_record_writes_loadable_excitation_recordings(tmp_path, capsys):
     assert np.max(np.abs(rec.action_applied)) <= 6.28 and np.ptp(rec.action_applied) > 0.0
 
 
+def test_record_with_the_dead_band_compensated(tmp_path):
+    """--compensate-deadband reaches the environment: the same excitation then moves the bench
+    preset's muscle otherwise, and the recording says how it was made (the pipeline reuses a
+    recording only when that matches)."""
+    from pam_gym.recording import Recording
+    from pam_gym_cli.pid_dnn import _recorded_with
+
+    runs = {}
+    for flag in (False, True):
+        folder = tmp_path / str(flag)
+        argv = ["record", "--output-dir", str(folder), "--seeds", "4", "--duration", "2", "--no-eq21"]
+        assert main(argv + ["--compensate-deadband"] * flag) == 0
+        runs[flag] = Recording.load(folder / "aprbs_4.npz")
+        assert runs[flag].metadata["data"]["compensate_deadband"] is flag
+        assert _recorded_with([folder / "aprbs_4.npz"], flag) and not _recorded_with([folder / "aprbs_4.npz"], not flag)
+    assert np.array_equal(runs[False].action_applied, runs[True].action_applied)
+    assert np.abs(runs[False].position - runs[True].position).max() > 5e-4  # 0.9 mm in 2 s
+
+
 @pytest.mark.parametrize("argv, message", [
     (["record", "--mass", "0"], "--mass: 0 kg is outside the allowed range (0, inf)"),
     (["record", "--seeds", "1,-2"], "--seeds: 1,-2: seeds must be integers"),

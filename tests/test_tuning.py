@@ -16,13 +16,17 @@ from pam_gym.evaluation import Scenario, run_scenarios
 SHORT = [Scenario(f"sine {m:g} kg", "sine", PAMParams(mass=m), duration=3.0) for m in (3.0, 7.0)]
 
 
-def test_swarm_cost_equals_the_harness_per_particle():
-    problem = pid_problem(SHORT)
+@pytest.mark.parametrize("compensate", [False, True])
+def test_swarm_cost_equals_the_harness_per_particle(compensate):
+    """Also with the valve's dead band jumped: the cost's rollout has the scenarios' compensation."""
+    scenarios = [Scenario(s.name, s.reference, s.params.replace(valve_deadband=0.08), duration=s.duration,
+                          compensate_deadband=compensate) for s in SHORT] if compensate else SHORT
+    problem = pid_problem(scenarios)
     x = np.array([[2.0, 6.0, 0.1], [6.49, 5.653, 0.2146], [1.0, 0.5, 0.02]])
     costs = problem.cost_function()(x)
     for k, gains in enumerate(x):
-        _, results = run_scenarios(PID(*gains), SHORT, batch=False)
-        expected = np.mean([results[s.name].metrics["itae"] for s in SHORT])
+        _, results = run_scenarios(PID(*gains), scenarios, batch=False)
+        expected = np.mean([results[s.name].metrics["itae"] for s in scenarios])
         assert costs[k] == pytest.approx(expected, rel=1e-9)
 
 

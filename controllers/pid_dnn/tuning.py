@@ -30,10 +30,11 @@ PID_BOUNDS = {"lower": (0.1, 0.1, 0.001), "upper": (30.0, 300.0, 3.0)}
 
 
 def bench_scenarios(duration: float = 20.0, masses: Sequence[float] = (3.0, 5.0, 7.0),
-                    reference: str = "sine") -> list[Scenario]:
-    """The built-in ``sine`` (0-80 mm at 0.05 Hz) on ``PAMParams.bench(mass=m)`` for each mass [kg]."""
-    return [Scenario(f"{reference} {m:g} kg", reference, PAMParams.bench(mass=float(m)), duration=duration)
-            for m in masses]
+                    reference: str = "sine", compensate_deadband: bool = False) -> list[Scenario]:
+    """The built-in ``sine`` (0-80 mm at 0.05 Hz) on ``PAMParams.bench(mass=m)`` for each mass [kg]
+    (with the valve's dead band jumped: ``compensate_deadband``)."""
+    return [Scenario(f"{reference} {m:g} kg", reference, PAMParams.bench(mass=float(m)), duration=duration,
+                     compensate_deadband=compensate_deadband) for m in masses]
 
 
 class _Factory:
