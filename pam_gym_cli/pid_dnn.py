@@ -311,14 +311,25 @@ def ramp_settling_times(recording, trapezoid, band: float = 1e-3) -> list[float]
     return out
 
 
-def _default_policies(pso_pid_gains: str | Path | None = None) -> dict[str, Any]:
-    """The hand-tuned PID, the PSO-PID of ``pso_pid_gains`` (default: the shipped one) and the shipped PID-DNN."""
+def variant_files(compensate_deadband: bool) -> tuple[str, str, str]:
+    """The file names of one shipped variant: the network, its PID-DNN gains, the PSO-PID gains
+    tuned beside it. "default" has the valve's dead band in the loop, "compensated" jumps it."""
+    if compensate_deadband:
+        return "compensated.json", "compensated_gains.json", "pso_pid_compensated_gains.json"
+    return "default.json", "default_gains.json", "pso_pid_gains.json"
+
+
+def _default_policies(pso_pid_gains: str | Path | None = None, compensate_deadband: bool = False) -> dict[str, Any]:
+    """The hand-tuned PID, the PSO-PID of ``pso_pid_gains`` (default: the shipped one) and the shipped
+    PID-DNN, of the variant tuned with or without the dead band compensated."""
     from controllers import HAND_TUNED_GAINS, PID
     from controllers.pid_dnn.controller import PIDDNN, PRETRAINED_DIR
 
-    gains_file = Path(pso_pid_gains) if pso_pid_gains is not None else PRETRAINED_DIR / "pso_pid_gains.json"
+    network, _, pso_pid = variant_files(compensate_deadband)
+    gains_file = Path(pso_pid_gains) if pso_pid_gains is not None else PRETRAINED_DIR / pso_pid
     pso_gains = json.loads(gains_file.read_text())["parameters"]
-    return {"PID hand-tuned": PID(**HAND_TUNED_GAINS), "PID PSO": PID(**pso_gains), "PID-DNN": PIDDNN.pretrained()}
+    return {"PID hand-tuned": PID(**HAND_TUNED_GAINS), "PID PSO": PID(**pso_gains),
+            "PID-DNN": PIDDNN.pretrained(Path(network).stem)}
 
 
 def _row(label: str, reference: str, scenarios: list, results: dict) -> dict[str, Any]:
@@ -345,12 +356,13 @@ def compare(policies: dict[str, Any] | None = None, output: str | Path | None = 
     ``compensate_deadband``: the valve's dead band jumped); prints and saves (CSV/JSON) the table.
 
     Default policies: hand-tuned PID, the PSO-PID of ``pso_pid_gains`` (a gains JSON from
-    :func:`tune`), the shipped PID-DNN. Returns ``(rows, table)``: one row per controller and
+    :func:`tune`), the shipped PID-DNN (both of the "compensated" variant with
+    ``compensate_deadband``). Returns ``(rows, table)``: one row per controller and
     reference with the means over the masses.
     """
     from pam_gym.evaluation import run_scenarios
 
-    policies = _default_policies(pso_pid_gains) if policies is None else policies
+    policies = _default_policies(pso_pid_gains, compensate_deadband) if policies is None else policies
     scenarios = evaluation_scenarios(masses, duration, warmup, sine, compensate_deadband)
     trapezoid = scenarios[-1].reference
     first_settle = trapezoid.low_dwell + trapezoid.rise_time + trapezoid.high_dwell
@@ -402,7 +414,7 @@ def sine_study(sines: Sequence[tuple[float, float, float]] = STUDY_SINES, masses
     from pam_gym.physics.analysis import check_feasible
     from pam_gym.signals.references import Sine
 
-    policies = _default_policies() if policies is None else policies
+    policies = _default_policies(compensate_deadband=compensate_deadband) if policies is None else policies
     if set(_STUDIED) - set(policies):
         raise ValueError(f"sine_study needs the policies {list(_STUDIED)}, got {list(policies)}")
     studied = []
@@ -578,8 +590,9 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
              evaluate: bool = True, workers: int = 1, compensate_deadband: bool = False) -> dict[str, Any]:
     """Record, train, tune the PID-DNN and (for the comparison) the PSO-PID with the same budget,
     compare, every stage on the bench preset with the valve's dead band in the loop or, with
-    ``compensate_deadband``, jumped (the environments' option); with ``ship=True`` copy the network and both gain files into
-    ``controllers/pid_dnn/pretrained/``. Existing recordings are reused; the PSO stages resume
+    ``compensate_deadband``, jumped (the environments' option); with ``ship=True`` copy the network
+    and both gain files into ``controllers/pid_dnn/pretrained/`` (as the variant of
+    :func:`variant_files`). Existing recordings are reused; the PSO stages resume
     from their checkpoints (``output_dir/*.ckpt``) when ``resume``; ``workers`` > 1 splits each swarm over
     that many processes (the same gains, bit for bit). Returns the paths and timings.
     """
@@ -600,7 +613,8 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
     timings["record_s"] = time.perf_counter() - t0
     _say("[2/4] training the network")
     t1 = time.perf_counter()
-    network = out / "default.json"
+    network_name, gains_name, pso_pid_name = variant_files(compensate_deadband)
+    network = out / network_name
     result = train(names[:3], network, interval=interval, epochs=epochs, seed=seed, figure=out / "fig8_weights.png")
     timings["train_s"] = time.perf_counter() - t1
     _say("[3/4] tuning the PID-DNN's gains, then the PSO-PID with the same budget")
@@ -609,13 +623,13 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
     import hashlib
 
     ckpt = out / f"piddnn-{hashlib.sha256(network.read_bytes()).hexdigest()[:12]}.ckpt"
-    tune(network, out / "default_gains.json", controller="PID-DNN", swarm_size=swarm_size, iterations=iterations,
+    tune(network, out / gains_name, controller="PID-DNN", swarm_size=swarm_size, iterations=iterations,
          seed=seed, duration=duration, checkpoint=ckpt, resume=resume and ckpt.exists(), workers=workers,
          compensate_deadband=compensate_deadband)
     ckpt.unlink(missing_ok=True)  # finished: nothing to resume
     timings["tune_piddnn_s"] = time.perf_counter() - t2
     t3 = time.perf_counter()
-    pid_file = out / "pso_pid_gains.json"
+    pid_file = out / pso_pid_name
     if _same_tuning(pid_file, swarm_size, iterations, seed, duration, compensate_deadband):
         _say(f"  reusing {pid_file} (same budget, seed and scenarios)")
     else:
@@ -625,7 +639,7 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
         (out / "pid.ckpt").unlink(missing_ok=True)
     timings["tune_pid_s"] = time.perf_counter() - t3
     if ship:
-        for name in ("default.json", "default_gains.json", "pso_pid_gains.json"):
+        for name in (network_name, gains_name, pso_pid_name):
             shutil.copyfile(out / name, PRETRAINED_DIR / name)
             _say(f"  shipped {PRETRAINED_DIR / name}")
     if evaluate:
@@ -633,8 +647,8 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
         from controllers import HAND_TUNED_GAINS, PID
         from controllers.pid_dnn.controller import PIDDNN
 
-        pid_gains = json.loads((out / "pso_pid_gains.json").read_text())["parameters"]
-        gains = json.loads((out / "default_gains.json").read_text())
+        pid_gains = json.loads(pid_file.read_text())["parameters"]
+        gains = json.loads((out / gains_name).read_text())
         from controllers.pid_dnn.model import DNN
         piddnn = PIDDNN(DNN.load(network), **gains["parameters"], **gains["fixed"])
         compare({"PID hand-tuned": PID(**HAND_TUNED_GAINS), "PID PSO": PID(**pid_gains), "PID-DNN": piddnn},

@@ -200,17 +200,19 @@ def test_pretrained_runs_on_scalar_and_vector_envs():
         PIDDNN.pretrained("nope")
 
 
-def test_a_short_regeneration_lands_near_the_shipped_network():
-    """The shipped network's recipe (bench preset, APRBS, 100 ms, seed 0), shortened to one
-    60 s recording of a seed the shipped data did not use and 2,000 epochs, gives a network
-    close to the shipped one: outputs that correlate above 0.85 (measured 0.905) and a
-    validation RMS error within 1.3x of the shipped network's on the same held-out blocks
-    (measured 1.53 against 1.31 mm^2), both far below the target's spread (1.96 mm^2)."""
+@pytest.mark.parametrize("variant, compensate", [("default", False), ("compensated", True)])
+def test_a_short_regeneration_lands_near_the_shipped_network(variant, compensate):
+    """Each shipped network's recipe (bench preset, APRBS, 100 ms, seed 0, the dead band in the
+    loop or jumped), shortened to one 60 s recording of a seed the shipped data did not use and
+    2,000 epochs, gives a network close to the shipped one: outputs that correlate above 0.85
+    (measured 0.905 and 0.914) and a validation RMS error within 1.3x of the shipped network's on
+    the same held-out blocks (measured 1.53 against 1.31 mm^2, and 1.57 against 1.34), both far
+    below the target's spread (1.96 mm^2)."""
     from controllers.pid_dnn.data import record_excitation, training_arrays
     from controllers.pid_dnn.training import errors, train_dnn
 
-    shipped = PIDDNN.pretrained().network
-    env = PAMPositionEnv(params=PAMParams.bench(), episode_seconds=60.0)
+    shipped = PIDDNN.pretrained(variant).network
+    env = PAMPositionEnv(params=PAMParams.bench(), episode_seconds=60.0, compensate_deadband=compensate)
     data = training_arrays([record_excitation(APRBS(60.0, seed=11), env, seed=11)], 0.1)
     short = train_dnn(data, epochs=2000, seed=0, progress=False).network
     inputs = np.concatenate([data.train()[0], data.valid()[0]])
@@ -219,6 +221,21 @@ def test_a_short_regeneration_lands_near_the_shipped_network():
     held_out = data.valid()
     short_rms, shipped_rms = errors(short, *held_out)["rms_error_mm2"], errors(shipped, *held_out)["rms_error_mm2"]
     assert short_rms < 1.3 * shipped_rms < 0.9 * np.std(targets)
+
+
+def test_each_shipped_variant_was_tuned_on_its_valve():
+    """The gains files say on which valve their tuning ran: the default with the dead band in the
+    loop, "compensated" (PID-DNN and PSO-PID alike) with it jumped."""
+    import json
+
+    from controllers.pid_dnn import PRETRAINED_DIR
+
+    for name, compensate in (("default_gains", False), ("pso_pid_gains", False), ("compensated_gains", True),
+                             ("pso_pid_compensated_gains", True)):
+        scenarios = json.loads((PRETRAINED_DIR / f"{name}.json").read_text())["tuning"]["scenarios"]
+        assert [s.get("compensate_deadband", False) for s in scenarios] == [compensate] * 3, name
+    with pytest.raises(ValueError, match=r"shipped: \['compensated', 'default'\]"):
+        PIDDNN.pretrained("nope")
 
 
 def test_tuning_split_over_processes_gives_the_same_gains(tmp_path):

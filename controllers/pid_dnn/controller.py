@@ -153,7 +153,11 @@ class PIDDNN(Policy):
     @classmethod
     def pretrained(cls, name: str = "default", **overrides: Any) -> "PIDDNN":
         """The shipped network with its PSO-tuned gains (``pretrained/<name>.json`` and
-        ``pretrained/<name>_gains.json``); keywords override constructor arguments."""
+        ``pretrained/<name>_gains.json``); keywords override constructor arguments.
+
+        ``"default"`` was trained and tuned on ``PAMParams.bench()`` with the valve's dead band in
+        the loop (the environments' default); ``"compensated"`` on the same plant with
+        ``compensate_deadband=True``, for an environment that jumps the dead band."""
         import json
 
         net_path = PRETRAINED_DIR / f"{name}.json"
