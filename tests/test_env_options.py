@@ -338,7 +338,7 @@ def test_compensated_dead_band_moves_the_plant_as_one_without_a_dead_band():
                              episode_seconds=3.0, compensate_deadband=compensate)
         env.reset(seed=0)
         out = [env.step(a)[4]["x"] for a in actions]
-        assert env.describe()["compensate_deadband"] is compensate
+        assert env.describe()["compensate_deadband"] is compensate and env.compensate_deadband is compensate
         return np.array(out), env.sim.command[0], env.sim.applied[0]
 
     ideal, _, _ = trajectory(0.0, False)
@@ -360,6 +360,7 @@ def test_compensation_is_the_same_in_the_vector_env_and_the_harness():
 
     vec = PAMPositionVectorEnv(num_envs=2, params=BENCH, reference="constant", episode_seconds=0.1,
                                compensate_deadband=True)
+    assert vec.compensate_deadband is True
     vec.reset(seed=0)
     vec.step(np.array([[1e-6], [-1e-6]]))
     assert np.allclose(vec.sim.fifo[:, vec.sim.head], [0.08 * 6.28e-6, -0.08 * 6.28e-6], rtol=1e-6)

@@ -212,6 +212,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.stroke = self.params.stroke
         self._limit = float(self.action_space.high[0])
         self.valve_limit = self.params.max_valve_area * 1e6  # [mm^2], what the plant saturates to
+        self.compensate_deadband = self.sim.compensate_deadband  # as PAMPositionHardware-v0 names it
         self._action = np.zeros(1)
         self._renderer = None
         self._last_frame_time = -math.inf
@@ -335,6 +336,7 @@ class PAMPositionVectorEnv(VectorEnv):
         self.num_members = self.num_envs
         self.stroke = np.array([p.stroke for p in self.sim.nominal])
         self.valve_limit = np.array([p.max_valve_area * 1e6 for p in self.sim.nominal])  # [mm^2]
+        self.compensate_deadband = self.sim.compensate_deadband
         self._limit = float(self.single_action_space.high[0])
         self._rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
         self._needs_reset = np.zeros(self.num_envs, dtype=bool)
