@@ -566,11 +566,10 @@ def _same_tuning(path: Path, swarm_size: int, iterations: int, seed: int, durati
     """Whether ``path`` holds a PID tuning with this budget, seed and the bench scenarios."""
     from controllers.pid_dnn.tuning import bench_scenarios
 
-    scenarios = bench_scenarios(duration, compensate_deadband=compensate_deadband)
-
     if not path.exists():
         return False
     record = json.loads(path.read_text()).get("tuning", {})
+    scenarios = bench_scenarios(duration, compensate_deadband=compensate_deadband)
     return (record.get("swarm_size") == swarm_size and record.get("iterations") == iterations
             and record.get("seed") == seed
             and record.get("scenarios") == json.loads(json.dumps([s.describe() for s in scenarios])))
