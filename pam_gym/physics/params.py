@@ -20,12 +20,15 @@ import numpy as np
 from pam_gym.jsonfile import check_header, read_json
 from pam_gym.physics import formulas
 
-__all__ = ["PAMParams"]
+__all__ = ["PAMParams", "PAPER_MAX_VALVE_AREA"]
 
 _INF = math.inf
 MAX_COMMAND_DELAY = 1.0  # [s]
 MAX_POSITION_NOISE = 1.0e-3  # [m], 1 % of the default stroke
 MAX_PRESSURE_NOISE = 1.0e4  # [Pa], 0.1 bar
+#: The MPYE opening limit of the paper's Table 1 [m^2]: the default valve limit, and the fixed
+#: scale of the observation's previous action and of the reward's action change on every plant.
+PAPER_MAX_VALVE_AREA = 6.28e-6
 
 #: ``"format"`` and ``"version"`` of a parameter file written by :meth:`PAMParams.save`.
 PARAMS_FORMAT = "pam-gym plant parameters"
@@ -122,7 +125,7 @@ class PAMParams:
     rest_length: float = 0.400
     thread_length: float = 0.483
     turns: float = 1.25
-    max_valve_area: float = 6.28e-6
+    max_valve_area: float = PAPER_MAX_VALVE_AREA
     stroke: float = 0.100
     damping: float = 200.0
     coulomb_friction: float = 0.0
