@@ -122,6 +122,21 @@ def test_each_variation_equals_its_own_scalar_run(reference_sweep):
             assert values[i] == pytest.approx(alone[name], rel=1e-12, abs=1e-15), name
 
 
+def test_the_scenario_s_dead_band_compensation_reaches_the_plants():
+    """As the harness and the tuning: the sweep's env jumps the dead band when the scenario says so."""
+    variations = PlantVariations(2, seed=3)
+    scenario = Scenario("compensated", "sine", duration=0.4, seed=7, compensate_deadband=True)
+    swept = run_sweep({"PID": FACTORIES["PID"]}, variations, scenario).metrics["PID"]["itae"]
+    for i in range(2):
+        runs = {}
+        for compensate in (True, False):
+            env = gym.make("PAMPosition-v0", params=variations[i], episode_seconds=scenario.duration,
+                           reference="sine", compensate_deadband=compensate)
+            runs[compensate] = evaluate(PID(**HAND_TUNED_GAINS), env, seed=member_seed(scenario.seed, i)).metrics
+        assert swept[i] == pytest.approx(runs[True]["itae"], rel=1e-12)
+        assert runs[True]["itae"] != pytest.approx(runs[False]["itae"], rel=1e-5)
+
+
 def test_results_are_identical_for_any_batch_size(reference_sweep):
     for batch_size in (1, 2, 3):
         assert_identical(reference_sweep, run_sweep(FACTORIES, PlantVariations(5, seed=3), SCENARIO,

@@ -47,8 +47,8 @@ from pam_gym.evaluation.metrics import UNITS
 from pam_gym.physics.params import PAMParams
 from pam_gym.recording import CHANNELS, Recording
 
-__all__ = ["RELATIVE_SPREAD", "PlantVariations", "default_ranges", "member_seed", "SweepJob", "run_job", "rows_metrics", "auto_batch_size",
-           "run_sweep", "SweepResult", "SUMMARY_METRICS", "QUANTILES"]
+__all__ = ["RELATIVE_SPREAD", "PlantVariations", "default_ranges", "member_seed", "SweepJob", "run_job",
+           "rows_metrics", "auto_batch_size", "run_sweep", "SweepResult", "SUMMARY_METRICS", "QUANTILES"]
 
 #: Half-widths of the default ranges, relative to the base plant's value (uniform draws in
 #: ``value * (1 - s, 1 + s)``), each with its reason:
@@ -203,7 +203,8 @@ def run_job(job: SweepJob) -> dict[str, np.ndarray]:
     if dt != s.dt:  # the command delay is the loop's (the bench's: one period of the DAQ): kept in periods
         params = [p.replace(command_delay=round(p.command_delay / s.dt) * dt) for p in params]
     env = gym.make_vec("PAMPosition-v0", num_envs=len(params), vectorization_mode="vector_entry_point",
-                       params=params, dt=dt, episode_seconds=s.duration, reference=s.reference)
+                       params=params, dt=dt, episode_seconds=s.duration, reference=s.reference,
+                       compensate_deadband=s.compensate_deadband)
     options = {"state": s.state} if s.state is not None else None
     recording = evaluate(policy, env, seed=list(job.seeds), options=options, warmup=s.warmup,
                          settle_band=s.settle_band, metrics=(), policy_name=job.label).recording
@@ -263,8 +264,9 @@ def run_sweep(policy_factories: Mapping[str, Callable[[], Any]], variations: Seq
         policy_factories: ``{label: factory}``, a factory a picklable callable without arguments
             that returns a fresh policy (SB3's ``predict``, mm^2 out).
         variations: the plants (a :class:`PlantVariations` or any sequence of ``PAMParams``).
-        scenario: reference, duration [s], control period [s], warm-up [s], start state and the
-            seed the variations' reset seeds are drawn from (its ``params`` are not used).
+        scenario: reference, duration [s], control period [s], warm-up [s], start state, dead-band
+            compensation and the seed the variations' reset seeds are drawn from (its ``params`` are
+            not used).
         executor: where the jobs run (default: :class:`InProcessExecutor`).
         batch_size: variations per vector environment (memory grows as batch x steps:
             about 0.2 MB a member-second at 1 ms); default :func:`auto_batch_size`.
