@@ -132,6 +132,43 @@ def test_same_seed_same_bits(calibration):
     assert runs[0] == runs[1]
 
 
+def test_a_reset_seed_restarts_the_sensor_noise(calibration):
+    """The emulated bench's sensor noise restarts with reset(seed=...): with the valve closed (the
+    settled plant unchanged) an episode repeats bit for bit for its seed, as from a fresh env;
+    another seed gives other noise, and a reset without a seed goes on drawing."""
+    def episode(env, seed):
+        observations = [env.reset(seed=seed)[0]]
+        rewards = []
+        for _ in range(40):
+            obs, reward, _, _, _ = env.step(np.zeros(1, dtype=np.float32))
+            observations.append(obs)
+            rewards.append(reward)
+        return np.array(observations), np.array(rewards)
+
+    fresh = episode(make_env(calibration, episode_seconds=0.5).unwrapped, 3)
+    env = make_env(calibration, episode_seconds=0.5).unwrapped
+    episode(env, 11)
+    for again in (episode(env, 3), episode(env, 3)):
+        assert np.array_equal(fresh[0], again[0])
+        # (the episode's time is a difference of the clock's absolute times, rounded anew each episode)
+        assert again[1] == pytest.approx(fresh[1], rel=1e-9, abs=1e-15)
+    assert not np.array_equal(episode(env, 4)[0], fresh[0])
+    assert not np.array_equal(episode(env, None)[0], fresh[0])
+
+
+def test_gymnasium_and_sb3_checkers_pass(calibration):
+    from gymnasium.utils.env_checker import check_env as gym_check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    for check in (gym_check_env, lambda env: sb3_check_env(env, warn=True)):
+        env = make_env(calibration, episode_seconds=0.5).unwrapped
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            check(env)
+        assert all("symmetric and normalized" in str(w.message) for w in caught), [str(w.message) for w in caught]
+        env.close()
+
+
 def test_reset_options_and_bad_input(calibration):
     # unwrapped: Gymnasium's passive checker fails on a step after a first step that raised
     env = make_env(calibration, episode_seconds=0.5).unwrapped

@@ -18,6 +18,7 @@ from pam_gym.envs.spaces import INV_SCALES, OBSERVATION, action_space, observati
 from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError, DaqSample, DaqTimeoutError,
                                       MonotonicClock)
 from pam_gym.hardware.calibration import Calibration, calibrate
+from pam_gym.hardware.emulated import EmulatedBench
 from pam_gym.hardware.realtime import Pacer, RealtimeThreads, freeze_heap, thaw_heap
 from pam_gym.hardware.safety import EXIT_GUARD, BenchFault, SafetyConfig, SafetyMonitor, Watchdog
 from pam_gym.physics.params import PAMParams
@@ -111,7 +112,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     |                      |                    | as in ``PAMPosition-v0``, leaves it in the loop              |
     | clock                | ``"virtual"``      | emulated only: ``"virtual"`` (fast, bit-for-bit per seed),  |
     |                      |                    | ``"real"`` (a dry run in real time) or a clock object       |
-    | seed                 | 0                  | emulated only: the sensor noise's seed                      |
+    | seed                 | 0                  | emulated only: the sensor noise's seed (``reset(seed=...)`` |
+    |                      |                    | restarts it from the env's generator)                       |
     | truth                | None               | emulated only: a ``BenchTruth``                              |
     | host, port           | 127.0.0.1, None    | remote only: the ``pam-gym emulator`` to reach              |
     | config               | None               | nidaqmx only: the card's configuration file                 |
@@ -264,8 +266,6 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         if isinstance(backend, DaqBackend):
             return backend
         if backend == "emulated":
-            from pam_gym.hardware.emulated import EmulatedBench
-
             return EmulatedBench(self.params, truth, clock=clock, seed=seed,
                                  watchdog_timeout=self.watchdog_timeout)
         if backend == "remote":
@@ -320,6 +320,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self._fault, self._fault_message, self._fault_reported = None, "", False
         if isinstance(reference, RandomReference):
             reference = reference.sample(self.np_random)
+        if seed is not None and isinstance(self.backend, EmulatedBench):  # its noise is the episode's
+            self.backend.reseed(int(self.np_random.integers(0, 2**63 - 1)))
         try:
             if self._real_clock and not self._realtime_held:
                 self._hold_realtime()

@@ -295,6 +295,10 @@ class EmulatedBench(DaqBackend):
         self._closed = False
         self.command_history: list[tuple[float, float]] = []
 
+    def reseed(self, seed: int | None) -> None:
+        """Restart the sensor noise from ``seed`` (the env's ``reset(seed=...)``: one seed, one episode)."""
+        self._rng = np.random.default_rng(seed)
+
     # ------------------------------------------------------------------ interface
     def read(self) -> DaqSample:
         self._check_reachable()
