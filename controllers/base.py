@@ -2,7 +2,7 @@
 
 A policy maps observations of ``PAMPosition-v0`` (shape (8,) or a batch (N, 8))
 to valve openings in mm^2 (shape (1,) or (N, 1)). It reads the observation by
-the environment's documented names (``pam_gym.envs.spaces.OBSERVATION``), never by
+the environment's documented names (``pam_gym.task.OBSERVATION``), never by
 position, and keeps its memory (integrators, filters) per batch member. A
 trained SB3 model has the same ``predict`` and runs through the same harness.
 """
@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from pam_gym.envs.interface import ActionMap, action_map, pam_interface
-from pam_gym.envs.spaces import OBSERVATION, ObservationLayout
+from pam_gym.task import OBSERVATION, ObservationLayout
 
 __all__ = ["Policy", "as_batch", "gains_array"]
 

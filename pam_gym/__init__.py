@@ -7,8 +7,9 @@ Layers, each importing only those before it:
 
 * :mod:`pam_gym.physics`: parameters, formulas, the compiled plant core, limits;
 * :mod:`pam_gym.signals`: references and valve excitations;
+* :mod:`pam_gym.task`: what both environments are (spaces, observation, reward, argument rules);
 * :mod:`pam_gym.simulation`: the simulated bench behind the environments;
-* :mod:`pam_gym.envs`: the spaces, the PAM environment interface, the environments;
+* :mod:`pam_gym.envs`: the PAM environment interface, the environments;
 * :mod:`pam_gym.recording` and :mod:`pam_gym.evaluation`: the episode format, the
   harness, the metrics and result tables.
 

@@ -18,16 +18,15 @@ Per control period, for each member:
 5. a velocity estimate differentiates the measured position through a
    first-order filter of time constant ``velocity_filter`` (0: a plain
    backward difference);
-6. the observation (layout in :mod:`pam_gym.envs.spaces`) and the reward are
-   formed; every channel saturates at the bounds of
-   :func:`pam_gym.envs.spaces.observation_bounds`, so observations always lie
-   in the observation space.
+6. the observation and the reward are formed by the task's functions
+   (:func:`pam_gym.task.observe`, :func:`pam_gym.task.tracking_reward`); every
+   channel saturates at the bounds of :func:`pam_gym.task.observation_bounds`,
+   so observations always lie in the observation space.
 """
 
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -37,73 +36,15 @@ import numpy as np
 from pam_gym.physics import formulas, plant
 from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch
-from pam_gym.signals.named import named_reference
 from pam_gym.signals.references import MultiSine, RandomReference, Reference
-from pam_gym.envs.spaces import ACCELERATION_LIMIT, INV_SCALES as _INV_SCALES, OBSERVATION, VELOCITY_LIMIT
-from pam_gym.envs.spaces import observation_bounds
+from pam_gym.task import (OBSERVATION, TrackingReward, as_real, check_flag, check_range, check_reward,
+                          check_velocity_filter, observe, resolve_reference, short_repr, tracking_reward,
+                          velocity_alpha)
 
-__all__ = ["Simulation", "resolve_reference", "TrackingReward", "as_real", "short_repr"]
+__all__ = ["Simulation", "MAX_DELAY_STEPS"]
 
 _NOISE_BLOCK = 256  # sensor-noise draws fetched from a member's generator at a time
 MAX_DELAY_STEPS = 10_000  # delay-line length [control periods]: 80 kB a member, 1 s at 10 kHz
-MAX_VELOCITY_FILTER = 1.0  # [s]; a longer time constant no longer estimates a velocity
-
-
-def as_real(name: str, value, unit: str) -> float:
-    """``value`` as a float: any real number, numpy scalars included (not bool); else ``TypeError``.
-
-    A float32 (or float16) is read as its shortest decimal, the number it was
-    meant to be: ``np.float32(0.001)`` is 0.001, not 0.0010000000475."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} = {short_repr(value)} must be a real number in {unit}, got {type(value).__name__}")
-    if isinstance(value, np.floating) and value.itemsize < 8:
-        return float(str(value))
-    return float(value)
-
-
-def short_repr(value) -> str:
-    """``repr(value)``, cut to 80 characters (for error messages)."""
-    text = repr(value)
-    return text if len(text) <= 80 else text[:77] + "..."
-
-
-class TrackingReward:
-    """``reward = -(e / error_scale)^2 - action_change_weight (da / A_ref)^2`` per step.
-
-    ``e`` is the measured tracking error [m], ``da`` the change of the applied
-    action since the previous step [mm^2] and ``A_ref`` = 6.28 mm^2, so the
-    reward is dimensionless: 0 for perfect, calm tracking; -1 for a steady
-    error of ``error_scale`` (default 10 mm).
-    """
-
-    def __init__(self, error_scale: float = 0.01, action_change_weight: float = 0.01) -> None:
-        error_scale = as_real("error_scale", error_scale, "m")
-        action_change_weight = as_real("action_change_weight", action_change_weight, "-")
-        if not (error_scale > 0.0 and math.isfinite(error_scale)):
-            raise ValueError(f"error_scale = {error_scale!r} m must be positive and finite")
-        if not (action_change_weight >= 0.0 and math.isfinite(action_change_weight)):
-            raise ValueError(f"action_change_weight = {action_change_weight!r} must be >= 0 and finite")
-        self.error_scale = float(error_scale)
-        self.action_change_weight = float(action_change_weight)
-
-    def __repr__(self) -> str:
-        return f"TrackingReward(error_scale={self.error_scale!r}, action_change_weight={self.action_change_weight!r})"
-
-
-def resolve_reference(reference: str | Reference | RandomReference, params: PAMParams) -> Reference | RandomReference:
-    """A reference object from a built-in name or an object (checked against the stroke)."""
-    if isinstance(reference, str):
-        return named_reference(reference, params)
-    if isinstance(reference, RandomReference):
-        return reference
-    if not isinstance(reference, Reference):
-        raise TypeError(f"reference must be a name, a pam_gym.signals.references.Reference or a RandomReference, "
-                        f"got {reference!r}")
-    low, high = reference.bounds()
-    if low < 0.0 or high > params.stroke:
-        raise ValueError(f"reference {reference!r} spans [{low * 1e3:g}, {high * 1e3:g}] mm, outside the "
-                         f"stroke [0, {params.stroke * 1e3:g}] mm")
-    return reference
 
 
 # Columns of Simulation.step_values (per member, float64)
@@ -111,10 +52,8 @@ ACTION, APPLIED, COMMAND, REWARD = range(4)
 # Columns of Simulation.sensing: sensor noise, sensor memory, reference
 NOISE_X, NOISE_P, MEAS_X, V_EST, LAST_ACTION, REF, REF_V, REF_A = range(8)
 # Entries of Simulation.constants (SHARED_REF: 1 when row 0 of the reference holds every member's;
-# V_LIMIT, A_LIMIT: the velocity and acceleration bounds of the observation; JUMP_DEADBAND: 1 when
-# the command path compensates each valve's dead band)
-(PHYSICS_DT, VELOCITY_ALPHA, INV_DT, ERROR_SCALE, CHANGE_WEIGHT, SHARED_REF, V_LIMIT, A_LIMIT, JUMP_DEADBAND,
- INV_SCALES) = range(10)
+# JUMP_DEADBAND: 1 when the command path compensates each valve's dead band)
+PHYSICS_DT, VELOCITY_ALPHA, INV_DT, ERROR_SCALE, CHANGE_WEIGHT, SHARED_REF, JUMP_DEADBAND = range(7)
 # (packed so that a step is one compiled call of few arguments: numba's dispatch
 # costs about 80 ns an argument, which counts at the scalar env's 10 us a step)
 
@@ -134,42 +73,26 @@ def _actuate(i, step_values, constants, rows, fifo, delay_steps, head):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _clip(value, low, high):
-    return min(max(value, low), high)
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
 def _sense(i, step_values, sensing, constants, rows, state, obs):
     """Member i's sensors, velocity estimate, observation and reward after its plant step.
 
-    Every channel saturates at the bounds of ``spaces.observation_bounds``, computed
-    here from the same numbers in the same way, so that the float32 observation
-    never leaves the observation space."""
+    The sensors saturate at the ends of their range (the observation's bounds of position and
+    pressure), and the velocity estimate and the error are formed from what they read."""
     if constants[SHARED_REF] != 0.0 and i > 0:  # row 0 holds the reference of every member
         sensing[i, REF] = sensing[0, REF]
         sensing[i, REF_V] = sensing[0, REF_V]
         sensing[i, REF_A] = sensing[0, REF_A]
     alpha = constants[VELOCITY_ALPHA]
-    v_limit, a_limit = constants[V_LIMIT], constants[A_LIMIT]
-    inv_scales = constants[INV_SCALES:]
-    stroke, patm = rows[i, plant.STROKE], rows[i, plant.PATM]
-    area = rows[i, plant.MAX_OPENING]
+    stroke, patm, supply = rows[i, plant.STROKE], rows[i, plant.PATM], rows[i, plant.SUPPLY]
     applied = step_values[i, APPLIED]
-    x_meas = _clip(state[i, 0] + sensing[i, NOISE_X], -stroke, 2.0 * stroke)
-    p_meas = _clip(state[i, 2] - patm + sensing[i, NOISE_P], -patm, 2.0 * rows[i, plant.SUPPLY])
+    x_meas = min(max(state[i, 0] + sensing[i, NOISE_X], -stroke), 2.0 * stroke)
+    p_meas = min(max(state[i, 2] - patm + sensing[i, NOISE_P], -patm), 2.0 * supply)
     # the filter runs on the unsaturated estimate; only what is observed saturates
     v_est = alpha * sensing[i, V_EST] + (1.0 - alpha) * (x_meas - sensing[i, MEAS_X]) * constants[INV_DT]
-    error = sensing[i, REF] - x_meas
-    change = (applied - sensing[i, LAST_ACTION]) / 6.28
-    step_values[i, REWARD] = -(error / constants[ERROR_SCALE]) ** 2 - constants[CHANGE_WEIGHT] * change * change
-    obs[i, 0] = x_meas * inv_scales[0]
-    obs[i, 1] = _clip(v_est, -v_limit, v_limit) * inv_scales[1]
-    obs[i, 2] = p_meas * inv_scales[2]
-    obs[i, 3] = _clip(sensing[i, REF], -stroke, 2.0 * stroke) * inv_scales[3]
-    obs[i, 4] = _clip(sensing[i, REF_V], -v_limit, v_limit) * inv_scales[4]
-    obs[i, 5] = _clip(sensing[i, REF_A], -a_limit, a_limit) * inv_scales[5]
-    obs[i, 6] = _clip(error, -2.0 * stroke, 2.0 * stroke) * inv_scales[6]
-    obs[i, 7] = _clip(applied * 1e-6, -area, area) * inv_scales[7]
+    step_values[i, REWARD] = tracking_reward(sensing[i, REF] - x_meas, applied - sensing[i, LAST_ACTION],
+                                             constants[ERROR_SCALE], constants[CHANGE_WEIGHT])
+    observe(obs[i], x_meas, v_est, p_meas, sensing[i, REF], sensing[i, REF_V], sensing[i, REF_A], applied,
+            stroke, patm, supply, rows[i, plant.MAX_OPENING])
     sensing[i, MEAS_X] = x_meas
     sensing[i, V_EST] = v_est
     sensing[i, LAST_ACTION] = applied
@@ -260,33 +183,25 @@ class Simulation:
         n_sub = round(dt / physics_dt)
         if abs(n_sub * physics_dt - dt) > 1e-9 * dt:
             raise ValueError(f"dt = {dt:g} s is not a whole multiple of physics_dt = {physics_dt:g} s")
-        velocity_filter = as_real("velocity_filter", velocity_filter, "s")
-        if not (0.0 <= velocity_filter <= MAX_VELOCITY_FILTER):
-            raise ValueError(f"velocity_filter = {velocity_filter!r} s is outside the allowed range "
-                             f"[0, {MAX_VELOCITY_FILTER:g}] s (a time constant, 0 for none; a cutoff "
-                             "frequency f_c [Hz] is the time constant 1 / (2 pi f_c))")
-        if reward is not None and not isinstance(reward, TrackingReward):
-            raise TypeError(f"reward = {short_repr(reward)} must be a pam_gym.simulation.TrackingReward or None")
-        if not isinstance(compensate_deadband, (bool, np.bool_)):
-            raise TypeError(f"compensate_deadband = {short_repr(compensate_deadband)} must be True or False")
-        self.compensate_deadband = bool(compensate_deadband)
+        velocity_filter = check_velocity_filter(velocity_filter)
+        self.tracking_reward = check_reward(reward)
+        self.compensate_deadband = check_flag("compensate_deadband", compensate_deadband)
         self.num_members = int(num_members)
         self.dt = dt
         self.physics_dt = dt / n_sub
         self.n_substeps = int(n_sub)
         self.nominal = nominal
-        self.mass_range = self._check_range("mass_range", mass_range, 0.0, math.inf, "kg", open_low=True)
+        self.mass_range = check_range("mass_range", mass_range, 0.0, math.inf, "kg", open_low=True)
         if self.mass_range is not None:  # the lightest mass has the fastest friction rate
             for p in set(nominal):
                 try:
                     plant.check_step_stability(p.replace(mass=self.mass_range[0]), self.physics_dt)
                 except ValueError as exc:
                     raise ValueError(f"mass_range low = {self.mass_range[0]:g} kg: {exc}") from None
-        self.start_position_range = self._check_range(
+        self.start_position_range = check_range(
             "start_position_range", start_position_range, 0.0, min(p.stroke for p in nominal), "m",
             what="the stroke")
         self.velocity_filter = velocity_filter
-        self.tracking_reward = reward or TrackingReward()
         self._named: dict[tuple[str, float], Reference | RandomReference] = {}
         if isinstance(reference, str):  # a name is scaled to each member's own plant
             self.default_references = [self._named_reference(reference, p) for p in nominal]
@@ -302,9 +217,6 @@ class Simulation:
         self.head = 0
         self.noise_std = np.array([[p.position_noise, p.pressure_noise] for p in nominal])
         self.noisy = bool(np.any(self.noise_std > 0.0))
-        bounds = [observation_bounds(p) for p in nominal]
-        self._low = np.array([b[0] for b in bounds])  # (N, 8) SI bounds each channel saturates at
-        self._high = np.array([b[1] for b in bounds])
         self.sensing = np.zeros((self.num_members, 8))
         self._noise_block = np.zeros((self.num_members, _NOISE_BLOCK, 2))
         self._noise_cursor = np.full(self.num_members, _NOISE_BLOCK, dtype=np.int64)
@@ -318,17 +230,17 @@ class Simulation:
         self.step_values = np.zeros((self.num_members, 4))
         self._bind_views()
         self._times = np.zeros(self.num_members)
-        self.constants = np.concatenate([[self.physics_dt, self.velocity_filter / (self.velocity_filter + self.dt),
-                                          1.0 / self.dt, self.tracking_reward.error_scale,
-                                          self.tracking_reward.action_change_weight, 0.0, VELOCITY_LIMIT,
-                                          ACCELERATION_LIMIT, float(self.compensate_deadband)], _INV_SCALES])
+        self.constants = np.array([self.physics_dt, velocity_alpha(self.velocity_filter, self.dt), 1.0 / self.dt,
+                                   self.tracking_reward.error_scale, self.tracking_reward.action_change_weight, 0.0,
+                                   float(self.compensate_deadband)])
 
     def _bind_views(self) -> None:
         """Named views into the packed arrays the compiled step writes. A copy or an
         unpickled simulation must rebind them (copying a view makes an independent array,
         which the step would no longer write)."""
         self.noise = self.sensing[:, NOISE_X:NOISE_P + 1]  # this step's sensor noise (x [m], P [Pa])
-        self.sensor = self.sensing[:, MEAS_X:LAST_ACTION + 1]  # last measured x [m], v estimate [m/s], last action [mm^2]
+        # last measured x [m], v estimate [m/s], last action [mm^2]
+        self.sensor = self.sensing[:, MEAS_X:LAST_ACTION + 1]
         self.ref = self.sensing[:, REF:REF_A + 1]  # r [m], dr/dt [m/s], d2r/dt2 [m/s^2]
         self.action = self.step_values[:, ACTION]  # as given [mm^2]
         self.applied = self.step_values[:, APPLIED]  # saturated [mm^2]
@@ -351,22 +263,6 @@ class Simulation:
         return list(self.plants.params)
 
     # ----------------------------------------------------------------- checks
-    @staticmethod
-    def _check_range(name, value, low, high, unit, open_low=False, what=None):
-        if value is None:
-            return None
-        try:
-            lo, hi = value
-        except (TypeError, ValueError):
-            raise TypeError(f"{name} = {short_repr(value)} must be a pair (low, high) in {unit} or None") from None
-        lo, hi = as_real(f"{name}[0]", lo, unit), as_real(f"{name}[1]", hi, unit)
-        if not ((lo > low if open_low else lo >= low) and lo <= hi <= high and math.isfinite(hi)):
-            upper = "" if high == math.inf else f" <= {high:g}"
-            where = f" ({what})" if what else ""
-            raise ValueError(f"{name} = {value!r} {unit} is outside the allowed range: need "
-                             f"{low:g} {'<' if open_low else '<='} low <= high{upper} {unit}{where}")
-        return lo, hi
-
     def _delay_steps(self, p: PAMParams) -> int:
         k = round(p.command_delay / self.dt)
         if k > MAX_DELAY_STEPS:
@@ -472,14 +368,13 @@ class Simulation:
             self._plan = None
         # Initial observation: sensors read the start state, no motion yet (saturating as in a step).
         self._draw_noise(np.array([i]))
-        low, high = self._low[i], self._high[i]
-        x_meas = min(max(x + self.noise[i, 0], low[0]), high[0])
-        p_meas = min(max(p - params.atmospheric_pressure + self.noise[i, 1], low[2]), high[2])
+        stroke, patm, supply = params.stroke, params.atmospheric_pressure, params.supply_pressure
+        x_meas = min(max(x + self.noise[i, 0], -stroke), 2.0 * stroke)
+        p_meas = min(max(p - patm + self.noise[i, 1], -patm), 2.0 * supply)
         self.sensor[i] = (x_meas, 0.0, 0.0)
         reference.evaluate_into(np.zeros(1), self.ref[i:i + 1])
-        values = np.array([x_meas, 0.0, p_meas, self.ref[i, 0], self.ref[i, 1], self.ref[i, 2],
-                           self.ref[i, 0] - x_meas, 0.0])
-        self.obs[i] = np.clip(values, low, high) * _INV_SCALES
+        observe(self.obs[i], x_meas, 0.0, p_meas, self.ref[i, 0], self.ref[i, 1], self.ref[i, 2], 0.0,
+                stroke, patm, supply, params.max_valve_area)
         self.applied[i] = 0.0
         self.rewards[i] = 0.0
 

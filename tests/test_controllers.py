@@ -9,7 +9,7 @@ import pytest
 from controllers import PID, SMC, TABLE2_GAINS
 from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
 from pam_gym.evaluation import Scenario, evaluate, run_scenarios
-from pam_gym.envs.spaces import OBSERVATION
+from pam_gym.task import OBSERVATION
 from pam_gym.physics import formulas
 
 

@@ -15,7 +15,7 @@ import pam_gym
 from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
 from pam_gym.signals.named import random_reference
 from pam_gym.signals.references import Sine
-from pam_gym.envs.spaces import OBSERVATION
+from pam_gym.task import OBSERVATION
 
 # The one checker warning we keep: the action is in mm^2 of valve opening (the
 # physical unit is the interface; wrap with gymnasium.wrappers.RescaleAction
@@ -548,7 +548,7 @@ def test_numpy_scalar_arguments_are_accepted(cls, kwargs, attribute, value):
     (PAMPositionEnv, {"episode_seconds": -1.0}, ValueError, r"episode_seconds = -1.0 s is outside .*\(0, inf\) s"),
     (PAMPositionEnv, {"render_mode": "rgb"}, ValueError, r"render_mode = 'rgb' is not one of \['human', 'rgb_array'\]"),
     (PAMPositionVectorEnv, {"render_mode": "human"}, ValueError, r"render_mode = 'human' is not one of \['rgb_array'\]"),
-    (PAMPositionEnv, {"reward": "quadratic"}, TypeError, "reward = 'quadratic' must be a pam_gym.simulation.TrackingReward"),
+    (PAMPositionEnv, {"reward": "quadratic"}, TypeError, "reward = 'quadratic' must be a pam_gym.task.TrackingReward"),
     (PAMPositionEnv, {"params": PAMParams(command_delay=1.0), "dt": 1e-5, "physics_dt": 1e-5}, ValueError,
      r"command_delay = 1 s is 100000 control periods of dt = 1e-05 s; the delay line holds 0 to 10000 periods"),
 ])
@@ -655,3 +655,15 @@ def test_a_reference_faster_than_the_bounds_saturates_at_them():
         assert all(space.contains(o) for o in observed)
         for k in (OBSERVATION.index("reference_velocity"), OBSERVATION.index("reference_acceleration")):
             assert observed[:, k].min() == space.low[k] and observed[:, k].max() == space.high[k]
+
+
+def test_the_task_and_the_simulation_never_import_the_envs():
+    """The task layer sits below both environments: the simulation and the task import no env module."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "pam_gym"
+    for path in (root / "task.py", root / "simulation.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                assert not node.module.startswith("pam_gym.envs"), f"{path.name} imports {node.module}"

@@ -13,7 +13,7 @@ import pytest
 import pam_gym  # noqa: F401  (registers PAMPosition-v0)
 from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
 from pam_gym.envs.interface import INFO_KEYS, INTERFACE_ATTRIBUTES, PAMEnvironment, pam_interface
-from pam_gym.envs.spaces import OBSERVATION
+from pam_gym.task import OBSERVATION
 from pam_gym.physics import plant
 from pam_gym.physics.plant import PlantBatch
 from pam_gym.signals.named import random_reference

@@ -22,7 +22,7 @@ import pam_gym  # noqa: F401  (registers PAMPosition-v0)
 from controllers import PID, SMC
 from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
 from pam_gym.envs.interface import INFO_KEYS, PAMEnvironment, action_map, pam_interface
-from pam_gym.envs.spaces import OBSERVATION, action_space, observation_space
+from pam_gym.task import OBSERVATION, action_space, observation_space
 from pam_gym.evaluation import Scenario, evaluate, run_scenarios
 from pam_gym.evaluation.harness import recording_metrics
 from pam_gym.recording import Recording

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 import pam_gym  # noqa: F401
 from pam_gym import PAMParams
-from pam_gym.envs.spaces import OBSERVATION
+from pam_gym.task import OBSERVATION
 from pam_gym.physics.plant import PlantBatch, advance, advance_parallel
 from pam_gym.signals.references import Trapezoid
 from reference_solver import ReferencePlant

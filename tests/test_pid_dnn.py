@@ -134,7 +134,7 @@ def test_zero_network_equals_the_pid_bit_for_bit():
 
 
 def _obs(n, position_mm, reference_mm):
-    from pam_gym.envs.spaces import OBSERVATION
+    from pam_gym.task import OBSERVATION
 
     obs = np.zeros((n, OBSERVATION.size))
     obs[:, OBSERVATION.index("position")] = np.asarray(position_mm) * 1e-3 / 0.1

@@ -28,7 +28,7 @@ from controllers.base import Policy
 from controllers.rl.config import read_json, write_json
 from controllers.rl.residual import make_pid, residual_opening
 from pam_gym.envs.interface import pam_interface
-from pam_gym.envs.spaces import OBSERVATION
+from pam_gym.task import OBSERVATION
 
 __all__ = ["ObservationNormaliser", "RLAgent", "load_agent", "save_agent", "pretrained", "ship", "PRETRAINED_DIR",
            "AGENT_FORMAT"]

@@ -15,7 +15,7 @@ environment has:
 ``num_members``            muscles stepped together: 1 (scalar env) or N
 ``stroke``                 upper end stop [m]: a float, or (N,) on a vector env
 ``valve_limit``            saturation of the applied action [mm^2]: a float, or (N,)
-``observation_layout``     :class:`~pam_gym.envs.spaces.ObservationLayout` (names, units, scales)
+``observation_layout``     :class:`~pam_gym.task.ObservationLayout` (names, units, scales)
 ``observation_names``      ``observation_layout.names``
 ``has_true_state``         True when ``info`` reports the true state (simulation),
                            False when it reports measurements (hardware)
@@ -45,7 +45,7 @@ from gymnasium.wrappers import ClipAction, RescaleAction
 from gymnasium.wrappers.vector import ClipAction as VectorClipAction
 from gymnasium.wrappers.vector import RescaleAction as VectorRescaleAction
 
-from pam_gym.envs.spaces import ObservationLayout
+from pam_gym.task import ObservationLayout
 
 __all__ = ["PAMEnvironment", "INFO_KEYS", "INTERFACE_ATTRIBUTES", "pam_interface", "ActionMap", "action_map"]
 

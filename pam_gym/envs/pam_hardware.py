@@ -13,8 +13,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from pam_gym.envs.pam_position import valve_opening
-from pam_gym.envs.spaces import INV_SCALES, OBSERVATION, action_space, observation_bounds, observation_space
 from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError, DaqSample, DaqTimeoutError,
                                       MonotonicClock)
 from pam_gym.hardware.calibration import Calibration, calibrate
@@ -24,7 +22,9 @@ from pam_gym.hardware.safety import EXIT_GUARD, BenchFault, SafetyConfig, Safety
 from pam_gym.physics.params import PAMParams
 from pam_gym.recording import Recording
 from pam_gym.signals.references import RandomReference, Reference
-from pam_gym.simulation import MAX_VELOCITY_FILTER, TrackingReward, as_real, resolve_reference, short_repr
+from pam_gym.task import (OBSERVATION, TrackingReward, action_space, as_real, check_action, check_flag,
+                          check_reward, check_velocity_filter, episode_steps, observation_space, observe,
+                          resolve_reference, short_repr, velocity_alpha)
 
 __all__ = ["PAMPositionHardwareEnv", "BACKENDS", "EXCITATION_FILTER"]
 
@@ -62,7 +62,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Spaces, reward
 
     As ``PAMPosition-v0`` (``Box(-6.28, 6.28, (1,))`` mm^2; the 8 scaled
-    measurements of ``pam_gym.envs.spaces``; ``-(e / 10 mm)^2 - 0.01 (da / 6.28)^2``).
+    measurements of ``pam_gym.task``; ``-(e / 10 mm)^2 - 0.01 (da / 6.28)^2``).
     The position is the calibrated potentiometer (ratiometric to its filtered
     excitation), the pressure the calibrated 4-20 mA transmitter, the velocity a
     backward difference of the measured position over the measured period through
@@ -163,17 +163,11 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         dt = as_real("dt", dt, "s")
         if not (math.isfinite(dt) and 1e-4 <= dt <= 1.0):
             raise ValueError(f"dt = {dt!r} s is outside the allowed range [0.0001, 1] s")
-        episode_seconds = as_real("episode_seconds", episode_seconds, "s")
-        if not (math.isfinite(episode_seconds) and episode_seconds >= dt):
-            raise ValueError(f"episode_seconds = {episode_seconds!r} s is outside the allowed range [dt, inf) s")
-        self.velocity_filter = as_real("velocity_filter", velocity_filter, "s")
-        if not 0.0 <= self.velocity_filter <= MAX_VELOCITY_FILTER:
-            raise ValueError(f"velocity_filter = {velocity_filter!r} s is outside the allowed range "
-                             f"[0, {MAX_VELOCITY_FILTER:g}] s")
+        self.episode_steps = episode_steps(episode_seconds, dt)
+        self.velocity_filter = check_velocity_filter(velocity_filter)
         if params is not None and not isinstance(params, PAMParams):
             raise TypeError(f"params = {short_repr(params)} must be a pam_gym.PAMParams or None")
-        if reward is not None and not isinstance(reward, TrackingReward):
-            raise TypeError(f"reward = {short_repr(reward)} must be a pam_gym.simulation.TrackingReward or None")
+        self.tracking_reward = check_reward(reward)
         checked = {}
         for name, value, low in (("watchdog_periods", watchdog_periods, 1.0), ("settle_timeout", settle_timeout, 0.0),
                                  ("settle_seconds", settle_seconds, 0.0), ("settle_speed", settle_speed, 0.0),
@@ -184,12 +178,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                                  + ("(0, inf)" if low == 0.0 else f"[{low:g}, inf)"))
         self.dt = dt
         self.params = PAMParams.bench(control_period=dt) if params is None else params
-        self.episode_steps = max(1, round(episode_seconds / dt))
         self.episode_seconds = self.episode_steps * dt
-        self.tracking_reward = reward or TrackingReward()
-        if not isinstance(compensate_deadband, (bool, np.bool_)):
-            raise TypeError(f"compensate_deadband = {short_repr(compensate_deadband)} must be True or False")
-        self.compensate_deadband = bool(compensate_deadband)
+        self.compensate_deadband = check_flag("compensate_deadband", compensate_deadband)
         self.watchdog_timeout = checked["watchdog_periods"] * dt
         self.settle_timeout, self.settle_seconds = checked["settle_timeout"], checked["settle_seconds"]
         self.settle_speed, self.zero_tolerance = checked["settle_speed"], checked["zero_tolerance"]
@@ -206,7 +196,6 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self.num_members = 1
         self.stroke = self.params.stroke
         self.valve_limit = self.params.max_valve_area * 1e6  # [mm^2]
-        self._low, self._high = observation_bounds(self.params)
 
         if calibration is None and backend != "emulated":
             raise ValueError("calibration = None is only for backend='emulated'; measure the bench with "
@@ -245,7 +234,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                 self.close()
                 raise
             self._realtime = realtime if self._real_clock else None
-        self._alpha = self.velocity_filter / (self.velocity_filter + dt)
+        self._alpha = velocity_alpha(self.velocity_filter, dt)
         self._ref_out = np.zeros((1, 3))
         self._ref_t = np.zeros(1)
         self._buffer = np.zeros((_ROWS, self.episode_steps + 1))
@@ -365,7 +354,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise RuntimeError("step() called before reset(): call reset() first")
             raise RuntimeError("the episode is over (truncated); call reset() before step()")
         try:
-            a = valve_opening(action, self.valve_limit)
+            a = check_action(action, self.valve_limit)
             now = self.clock.now()
             gap = now - self._last_return
             if gap > self.watchdog_timeout:  # (the watchdog thread's trip latches a fault, seen above)
@@ -403,11 +392,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                                         f"{self.pacer.max_lateness * 1e3:.2f} ms)")
             if fault is not None:
                 return self._fault_step(fault, self.monitor.message)
-            error = self._info["reference"] - self._info["x"]
-            change = (applied - self._last_applied) / 6.28
+            reward = self.tracking_reward(self._info["reference"] - self._info["x"], applied - self._last_applied)
             self._last_applied = applied
-            w = self.tracking_reward
-            reward = -(error / w.error_scale) ** 2 - w.action_change_weight * change * change
             truncated = self._samples - 1 >= self.episode_steps
             if truncated:
                 self._end_episode("truncated")
@@ -481,8 +467,9 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self._ref_t[0] = t
         self.reference.evaluate_into(self._ref_t, self._ref_out)
         r, dr, ddr = self._ref_out[0]
-        values = np.array([x, self._v, p, r, dr, ddr, r - x, applied * 1e-6])
-        self._obs = (np.clip(values, self._low, self._high) * INV_SCALES).astype(np.float32)
+        params = self.params
+        observe(self._obs, x, self._v, p, r, dr, ddr, applied, params.stroke, params.atmospheric_pressure,
+                params.supply_pressure, params.max_valve_area)
         k = self._samples
         if k < self._buffer.shape[1]:
             buf = self._buffer

@@ -13,10 +13,11 @@ from gymnasium.vector.utils import batch_space
 
 from pam_gym.physics.params import PAMParams
 from pam_gym.signals.references import RandomReference, Reference
-from pam_gym.simulation import Simulation, TrackingReward, as_real, short_repr
-from pam_gym.envs.spaces import OBSERVATION, action_space, observation_space
+from pam_gym.simulation import Simulation
+from pam_gym.task import (OBSERVATION, TrackingReward, action_error, action_space, check_action, episode_steps,
+                          observation_space, short_repr)
 
-__all__ = ["PAMPositionEnv", "PAMPositionVectorEnv", "valve_opening"]
+__all__ = ["PAMPositionEnv", "PAMPositionVectorEnv"]
 
 _COMMON_DOC = """
     ## Description
@@ -42,9 +43,9 @@ _COMMON_DOC = """
 
     ``Box(low, high, (8,), float32)``, physical values divided by fixed
     scales so that agents see numbers of order one (bounds: generous
-    physical limits, ``pam_gym.envs.spaces.observation_space``; names in
+    physical limits, ``pam_gym.task.observation_space``; names in
     ``env.unwrapped.observation_names``, decoding in
-    ``pam_gym.envs.spaces.OBSERVATION.si``). Every observation lies in the
+    ``pam_gym.task.OBSERVATION.si``). Every observation lies in the
     space: each channel saturates at its bound, as a sensor or a DAQ channel
     does at the end of its range. Within the noise ``PAMParams`` allows, only
     the velocity estimate gets there (+-10 m/s), when the position noise is
@@ -72,7 +73,7 @@ _COMMON_DOC = """
     Dimensionless, per control period:
     ``-(e / 10 mm)^2 - 0.01 (delta_a / 6.28 mm^2)^2`` with ``e`` the measured
     tracking error and ``delta_a`` the change of the applied action (weights in
-    ``pam_gym.simulation.TrackingReward``).
+    ``pam_gym.task.TrackingReward``).
 
     ## Starting State
 
@@ -124,16 +125,6 @@ _COMMON_DOC = """
 """
 
 
-def _check_episode_seconds(episode_seconds: float, dt: float) -> int:
-    episode_seconds = as_real("episode_seconds", episode_seconds, "s")
-    if not (math.isfinite(episode_seconds) and episode_seconds > 0):
-        raise ValueError(f"episode_seconds = {episode_seconds!r} s is outside the allowed range (0, inf) s")
-    steps = round(episode_seconds / dt)
-    if steps < 1:
-        raise ValueError(f"episode_seconds = {episode_seconds!r} s is shorter than one control period dt = {dt!r} s")
-    return int(steps)
-
-
 def _describe(sim: Simulation, env_id: str, episode_seconds: float) -> dict[str, Any]:
     params = [p.to_dict() for p in sim.member_params()]  # as drawn for this episode (mass_range)
     return {"source": "simulation", "env": env_id, "params": params[0] if len(params) == 1 else params,
@@ -142,35 +133,6 @@ def _describe(sim: Simulation, env_id: str, episode_seconds: float) -> dict[str,
             "velocity_filter": sim.velocity_filter, "reward": repr(sim.tracking_reward),
             "compensate_deadband": sim.compensate_deadband,
             "default_references": sorted({repr(r) for r in sim.default_references})}
-
-
-def _action_error(given, limit: float, actions: bool = False) -> TypeError:
-    what = "actions must be real numbers" if actions else "action must be a real number"
-    kind = type(given).__name__ + (f" of {given.dtype}" if isinstance(given, np.ndarray) else "")
-    return TypeError(f"{what} in mm^2 within [{-limit:g}, {limit:g}] mm^2 (values outside are saturated), "
-                     f"got {short_repr(given)} ({kind})")
-
-
-def valve_opening(action, limit: float) -> float:
-    """One scalar env's action as a float [mm^2], or the error naming it and ``[-limit, limit]``.
-
-    Shared by the simulated and the hardware env, so both refuse the same inputs alike."""
-    if isinstance(action, np.ndarray) and action.shape == (1,) and action.dtype.kind == "f":
-        a = float(action[0])  # the common case, first
-    else:
-        try:
-            arr = np.asarray(action)
-        except ValueError:  # ragged nesting
-            raise _action_error(action, limit) from None
-        if arr.dtype.kind not in "fiu":  # bool, complex, str, None (object) are no valve opening
-            raise _action_error(action, limit)
-        if arr.size != 1:
-            raise ValueError(f"action must hold one valve opening in mm^2, got shape {arr.shape}")
-        a = float(arr.reshape(()))
-    if not math.isfinite(a):
-        raise ValueError(f"action = {a!r} mm^2 is not finite; the valve opening must be a number in "
-                         f"[{-limit:g}, {limit:g}] mm^2 (values outside are saturated)")
-    return a
 
 
 def _render_mode(render_mode: str | None, modes: list[str]) -> str | None:
@@ -201,7 +163,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
                               velocity_filter=velocity_filter, reward=reward,
                               compensate_deadband=compensate_deadband)
         self.dt = self.sim.dt
-        self.episode_steps = _check_episode_seconds(episode_seconds, self.dt)
+        self.episode_steps = episode_steps(episode_seconds, self.dt)
         self.episode_seconds = self.episode_steps * self.dt
         self.render_mode = _render_mode(render_mode, self.metadata["render_modes"])
         self.action_space = action_space(self.params.max_valve_area)
@@ -253,7 +215,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         return self.sim.obs[0].copy(), self._info()
 
     def step(self, action):
-        a = valve_opening(action, self._limit)
+        a = check_action(action, self._limit)
         if self.sim.steps.item(0) >= self.episode_steps:
             raise RuntimeError("the episode is over (truncated); call reset() before step()")
         self._action[0] = a
@@ -324,7 +286,7 @@ class PAMPositionVectorEnv(VectorEnv):
                               compensate_deadband=compensate_deadband)
         self.params = self.sim.nominal[0]
         self.dt = self.sim.dt
-        self.episode_steps = _check_episode_seconds(episode_seconds, self.dt)
+        self.episode_steps = episode_steps(episode_seconds, self.dt)
         self.episode_seconds = self.episode_steps * self.dt
         self.render_mode = _render_mode(render_mode, self.metadata["render_modes"])
         self.single_action_space = action_space(min(p.max_valve_area for p in self.sim.nominal))
@@ -418,17 +380,17 @@ class PAMPositionVectorEnv(VectorEnv):
             try:
                 actions = np.asarray(actions)
             except ValueError:  # ragged nesting
-                raise _action_error(given, self._limit, actions=True) from None
+                raise action_error(given, self._limit, actions=True) from None
             if actions.dtype.kind not in "fiu":  # bool, complex, str, None (object) are no valve openings
-                raise _action_error(given, self._limit, actions=True)
+                raise action_error(given, self._limit, actions=True)
             actions = actions.astype(np.float64, copy=False)
             if actions.shape not in shapes:
                 raise ValueError(f"actions have shape {actions.shape}, expected ({self.num_envs}, 1) in mm^2")
             actions = actions.reshape(self.num_envs)
         if not math.isfinite(actions.sum()) and not np.isfinite(actions).all():  # one reduction when all is well
             i = int(np.argmin(np.isfinite(actions)))
-            raise ValueError(f"actions[{i}] = {float(actions[i])!r} mm^2 is not finite; valve openings must be numbers in "
-                             f"[{-self._limit:g}, {self._limit:g}] mm^2 (values outside are saturated)")
+            raise ValueError(f"actions[{i}] = {float(actions[i])!r} mm^2 is not finite; valve openings must be "
+                             f"numbers in [{-self._limit:g}, {self._limit:g}] mm^2 (values outside are saturated)")
         sim = self.sim
         sim.step(actions)
         rewards = sim.rewards.copy()

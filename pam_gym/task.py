@@ -1,0 +1,337 @@
+"""The PAM position task, what both environments are: spaces, observation, reward and argument rules.
+
+``PAMPosition-v0`` (through the compiled step of :mod:`pam_gym.simulation`) and
+``PAMPositionHardware-v0`` both call what is here, so a policy written against
+the simulation sees the same encoding, reward and refusals on the bench.
+
+Observation (float32, shape (8,)); every entry is a physical quantity divided
+by a fixed scale so that an agent sees values of order one:
+
+===  ========================  ===========================  ==========  =========
+idx  name                      quantity                     SI unit     scale
+===  ========================  ===========================  ==========  =========
+0    position                  measured contraction x       m           0.1 m
+1    velocity                  velocity estimate dx/dt      m/s         0.1 m/s
+2    pressure                  measured gauge pressure      Pa          1e5 Pa
+3    reference                 r(t)                         m           0.1 m
+4    reference_velocity        dr/dt                        m/s         0.1 m/s
+5    reference_acceleration    d2r/dt2                      m/s^2       1 m/s^2
+6    error                     r - measured x               m           0.01 m
+7    previous_action           last applied valve opening   m^2         6.28e-6 m^2
+===  ========================  ===========================  ==========  =========
+
+So ``position`` is in units of 100 mm, ``pressure`` in bar gauge, ``error`` in
+cm and ``previous_action`` as a fraction of the paper's 6.28 mm^2 limit
+(:data:`pam_gym.physics.params.PAPER_MAX_VALVE_AREA`). The scales are constants
+(not derived from the plant parameters), so a policy sees the same encoding on
+every plant. Decode with :meth:`ObservationLayout.si`.
+
+Action: ``Box(-A_max, A_max, (1,), float32)`` in mm^2 of signed valve opening
+(A_max = 6.28 mm^2 by default); > 0 fills from the supply, < 0 vents.
+
+The observation (:func:`observe`) and the reward (:func:`tracking_reward`) are
+numba functions: the simulation's compiled step inlines them, the hardware env
+calls them from Python, so both compute the same numbers by the same code.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from gymnasium import spaces
+
+from pam_gym.physics.params import PAMParams, PAPER_MAX_VALVE_AREA
+from pam_gym.signals.named import named_reference
+from pam_gym.signals.references import RandomReference, Reference
+
+__all__ = ["ObservationLayout", "OBSERVATION", "VELOCITY_LIMIT", "ACCELERATION_LIMIT", "M2_PER_MM2",
+           "observation_bounds", "observation_space", "action_space", "observe", "TrackingReward",
+           "tracking_reward", "check_action", "action_error", "episode_steps", "MAX_VELOCITY_FILTER",
+           "check_velocity_filter", "velocity_alpha", "check_reward", "check_flag", "check_range",
+           "resolve_reference", "as_real", "short_repr"]
+
+M2_PER_MM2 = 1e-6
+#: The paper's valve limit in mm^2: the scale of the reward's action change.
+_PAPER_MAX_VALVE_AREA_MM2 = PAPER_MAX_VALVE_AREA / M2_PER_MM2
+
+
+# ---------------------------------------------------------------------------- arguments
+def as_real(name: str, value, unit: str) -> float:
+    """``value`` as a float: any real number, numpy scalars included (not bool); else ``TypeError``.
+
+    A float32 (or float16) is read as its shortest decimal, the number it was
+    meant to be: ``np.float32(0.001)`` is 0.001, not 0.0010000000475."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} = {short_repr(value)} must be a real number in {unit}, got {type(value).__name__}")
+    if isinstance(value, np.floating) and value.itemsize < 8:
+        return float(str(value))
+    return float(value)
+
+
+def short_repr(value) -> str:
+    """``repr(value)``, cut to 80 characters (for error messages)."""
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def check_flag(name: str, value) -> bool:
+    """``value`` as a bool (Python's or numpy's), else ``TypeError`` naming it."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} = {short_repr(value)} must be True or False")
+    return bool(value)
+
+
+def check_range(name: str, value, low: float, high: float, unit: str, open_low: bool = False,
+                what: str | None = None) -> tuple[float, float] | None:
+    """A pair (lo, hi) with ``low <= lo <= hi <= high`` (``low < lo`` if ``open_low``), or None."""
+    if value is None:
+        return None
+    try:
+        lo, hi = value
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} = {short_repr(value)} must be a pair (low, high) in {unit} or None") from None
+    lo, hi = as_real(f"{name}[0]", lo, unit), as_real(f"{name}[1]", hi, unit)
+    if not ((lo > low if open_low else lo >= low) and lo <= hi <= high and math.isfinite(hi)):
+        upper = "" if high == math.inf else f" <= {high:g}"
+        where = f" ({what})" if what else ""
+        raise ValueError(f"{name} = {value!r} {unit} is outside the allowed range: need "
+                         f"{low:g} {'<' if open_low else '<='} low <= high{upper} {unit}{where}")
+    return lo, hi
+
+
+def episode_steps(episode_seconds, dt: float) -> int:
+    """The episode's length in control periods: ``round(episode_seconds / dt)``, at least one."""
+    episode_seconds = as_real("episode_seconds", episode_seconds, "s")
+    if not (math.isfinite(episode_seconds) and episode_seconds > 0):
+        raise ValueError(f"episode_seconds = {episode_seconds!r} s is outside the allowed range (0, inf) s")
+    steps = round(episode_seconds / dt)
+    if steps < 1:
+        raise ValueError(f"episode_seconds = {episode_seconds!r} s is shorter than one control period dt = {dt!r} s")
+    return int(steps)
+
+
+#: [s] the longest time constant of the velocity estimate's low-pass: a longer one no longer
+#: estimates a velocity.
+MAX_VELOCITY_FILTER = 1.0
+
+
+def check_velocity_filter(velocity_filter) -> float:
+    """The velocity estimate's time constant [s], in [0, :data:`MAX_VELOCITY_FILTER`] (0: none)."""
+    value = as_real("velocity_filter", velocity_filter, "s")
+    if not (0.0 <= value <= MAX_VELOCITY_FILTER):
+        raise ValueError(f"velocity_filter = {value!r} s is outside the allowed range "
+                         f"[0, {MAX_VELOCITY_FILTER:g}] s (a time constant, 0 for none; a cutoff "
+                         "frequency f_c [Hz] is the time constant 1 / (2 pi f_c))")
+    return value
+
+
+def velocity_alpha(velocity_filter: float, period: float) -> float:
+    """The low-pass's coefficient over one period: ``v = alpha v + (1 - alpha) dx / period``."""
+    return velocity_filter / (velocity_filter + period)
+
+
+def resolve_reference(reference: str | Reference | RandomReference, params: PAMParams) -> Reference | RandomReference:
+    """A reference object from a built-in name or an object (checked against the stroke)."""
+    if isinstance(reference, str):
+        return named_reference(reference, params)
+    if isinstance(reference, RandomReference):
+        return reference
+    if not isinstance(reference, Reference):
+        raise TypeError(f"reference must be a name, a pam_gym.signals.references.Reference or a RandomReference, "
+                        f"got {reference!r}")
+    low, high = reference.bounds()
+    if low < 0.0 or high > params.stroke:
+        raise ValueError(f"reference {reference!r} spans [{low * 1e3:g}, {high * 1e3:g}] mm, outside the "
+                         f"stroke [0, {params.stroke * 1e3:g}] mm")
+    return reference
+
+
+# ---------------------------------------------------------------------------- the action
+def action_error(given, limit: float, actions: bool = False) -> TypeError:
+    """The error for an action that is no real number (``actions``: a vector env's batch)."""
+    what = "actions must be real numbers" if actions else "action must be a real number"
+    kind = type(given).__name__ + (f" of {given.dtype}" if isinstance(given, np.ndarray) else "")
+    return TypeError(f"{what} in mm^2 within [{-limit:g}, {limit:g}] mm^2 (values outside are saturated), "
+                     f"got {short_repr(given)} ({kind})")
+
+
+def check_action(action, limit: float) -> float:
+    """One env's action as a float [mm^2], or the error naming it and ``[-limit, limit]``
+    (the simulated and the hardware env refuse the same inputs alike)."""
+    if isinstance(action, np.ndarray) and action.shape == (1,) and action.dtype.kind == "f":
+        a = float(action[0])  # the common case, first
+    else:
+        try:
+            arr = np.asarray(action)
+        except ValueError:  # ragged nesting
+            raise action_error(action, limit) from None
+        if arr.dtype.kind not in "fiu":  # bool, complex, str, None (object) are no valve opening
+            raise action_error(action, limit)
+        if arr.size != 1:
+            raise ValueError(f"action must hold one valve opening in mm^2, got shape {arr.shape}")
+        a = float(arr.reshape(()))
+    if not math.isfinite(a):
+        raise ValueError(f"action = {a!r} mm^2 is not finite; the valve opening must be a number in "
+                         f"[{-limit:g}, {limit:g}] mm^2 (values outside are saturated)")
+    return a
+
+
+# ---------------------------------------------------------------------------- the spaces
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Names, SI units and scales of the observation vector."""
+
+    names: tuple[str, ...]
+    units: tuple[str, ...]
+    scales: tuple[float, ...]
+
+    def index(self, name: str) -> int:
+        """Position of ``name`` in the observation vector."""
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise KeyError(f"unknown observation name {name!r}; the names are {list(self.names)}") from None
+
+    def si(self, observation: np.ndarray, name: str) -> np.ndarray:
+        """Value of ``name`` in SI units from an observation of shape (..., 8)."""
+        i = self.index(name)
+        return np.asarray(observation, dtype=np.float64)[..., i] * self.scales[i]
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+
+OBSERVATION = ObservationLayout(
+    names=("position", "velocity", "pressure", "reference", "reference_velocity",
+           "reference_acceleration", "error", "previous_action"),
+    units=("m", "m/s", "Pa", "m", "m/s", "m/s^2", "m", "m^2"),
+    scales=(0.1, 0.1, 1e5, 0.1, 0.1, 1.0, 0.01, PAPER_MAX_VALVE_AREA),
+)
+
+# Bounds of the observation in SI, per channel, for a plant (see observation_space)
+VELOCITY_LIMIT = 10.0  # [m/s]: velocity estimate and reference velocity
+ACCELERATION_LIMIT = 1000.0  # [m/s^2]: reference acceleration
+_INV_SCALES = 1.0 / np.array(OBSERVATION.scales)  # what observe encodes with (a compile-time constant)
+
+
+def observation_bounds(params) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) [SI] of every observation channel for ``params`` (float64, shape (8,)).
+
+    :func:`observe` saturates each channel at these values (as a sensor or a DAQ
+    channel saturates at the end of its range) and :func:`observation_space`
+    encodes the same numbers, so every observation lies in the space.
+    """
+    s = params.stroke
+    a = params.max_valve_area
+    low = np.array([-s, -VELOCITY_LIMIT, -params.atmospheric_pressure, -s, -VELOCITY_LIMIT,
+                    -ACCELERATION_LIMIT, -2.0 * s, -a])
+    high = np.array([2.0 * s, VELOCITY_LIMIT, 2.0 * params.supply_pressure, 2.0 * s, VELOCITY_LIMIT,
+                     ACCELERATION_LIMIT, 2.0 * s, a])
+    return low, high
+
+
+def observation_space(params) -> spaces.Box:
+    """Generous physical bounds (in the scaled units above), not a normalisation.
+
+    Positions and the reference within one stroke beyond either stop, speeds
+    within 10 m/s (free fall over the stroke reaches 1.4 m/s), gauge pressure
+    from vacuum to twice the supply, reference accelerations within 1000 m/s^2
+    (the built-in references stay below 0.1 m/s^2), the error within two
+    strokes, the previous action within the valve limit.
+
+    The bounds are a promise, not a likelihood: every channel saturates at
+    them, as a sensor or a DAQ channel does at the end of its range. With the
+    largest sensor noise ``PAMParams`` allows (1 mm, 10 kPa) the measured
+    position and pressure stay far inside; the velocity estimate, a difference
+    of noisy positions over one control period (noise std
+    sqrt(2) position_noise / dt, 1.4 m/s at 1 mm and 1 kHz), saturates at
+    +-10 m/s when the noise is large against dt (for example 1 mm at 10 kHz),
+    and so do the derivatives of a user's reference faster than the bounds.
+
+    ``params``: one ``PAMParams``, or a sequence of them for the union of their
+    bounds (a vector env over a scenario grid).
+    """
+    plist = [params] if not isinstance(params, (list, tuple)) else list(params)
+    bounds = [observation_bounds(p) for p in plist]
+    low_si = np.min([b[0] for b in bounds], axis=0)
+    high_si = np.max([b[1] for b in bounds], axis=0)
+    return spaces.Box((low_si * _INV_SCALES).astype(np.float32), (high_si * _INV_SCALES).astype(np.float32),
+                      dtype=np.float32)
+
+
+def action_space(max_valve_area: float) -> spaces.Box:
+    """Signed valve opening in mm^2, for a valve limit given in m^2."""
+    limit = np.float32(max_valve_area / M2_PER_MM2)
+    return spaces.Box(-limit, limit, shape=(1,), dtype=np.float32)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _clip(value, low, high):
+    return min(max(value, low), high)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def observe(out, x, v, p, r, dr, ddr, applied, stroke, atmospheric_pressure, supply_pressure, max_valve_area):
+    """Write the observation into ``out`` (8,): measured x [m], velocity estimate v [m/s], gauge
+    pressure p [Pa], reference r [m], dr/dt [m/s], d2r/dt2 [m/s^2], the applied action [mm^2].
+
+    Each channel saturates at the bounds of :func:`observation_bounds` (the same numbers in the
+    same way: the observation never leaves the observation space); the error is ``r - x``."""
+    out[0] = _clip(x, -stroke, 2.0 * stroke) * _INV_SCALES[0]
+    out[1] = _clip(v, -VELOCITY_LIMIT, VELOCITY_LIMIT) * _INV_SCALES[1]
+    out[2] = _clip(p, -atmospheric_pressure, 2.0 * supply_pressure) * _INV_SCALES[2]
+    out[3] = _clip(r, -stroke, 2.0 * stroke) * _INV_SCALES[3]
+    out[4] = _clip(dr, -VELOCITY_LIMIT, VELOCITY_LIMIT) * _INV_SCALES[4]
+    out[5] = _clip(ddr, -ACCELERATION_LIMIT, ACCELERATION_LIMIT) * _INV_SCALES[5]
+    out[6] = _clip(r - x, -2.0 * stroke, 2.0 * stroke) * _INV_SCALES[6]
+    out[7] = _clip(applied * M2_PER_MM2, -max_valve_area, max_valve_area) * _INV_SCALES[7]
+
+
+# ---------------------------------------------------------------------------- the reward
+@numba.njit(cache=True, nogil=True, inline="always")
+def tracking_reward(error, action_change, error_scale, action_change_weight):
+    """``-(error / error_scale)^2 - action_change_weight (action_change / 6.28 mm^2)^2``
+    (error [m], action change [mm^2]; see :class:`TrackingReward`)."""
+    change = action_change / _PAPER_MAX_VALVE_AREA_MM2
+    return -(error / error_scale) ** 2 - action_change_weight * change * change
+
+
+class TrackingReward:
+    """``reward = -(e / error_scale)^2 - action_change_weight (da / A_ref)^2`` per step.
+
+    ``e`` is the measured tracking error [m], ``da`` the change of the applied
+    action since the previous step [mm^2] and ``A_ref`` = 6.28 mm^2 (the paper's
+    valve limit, on every plant), so the reward is dimensionless: 0 for perfect,
+    calm tracking; -1 for a steady error of ``error_scale`` (default 10 mm).
+    """
+
+    def __init__(self, error_scale: float = 0.01, action_change_weight: float = 0.01) -> None:
+        error_scale = as_real("error_scale", error_scale, "m")
+        action_change_weight = as_real("action_change_weight", action_change_weight, "-")
+        if not (error_scale > 0.0 and math.isfinite(error_scale)):
+            raise ValueError(f"error_scale = {error_scale!r} m must be positive and finite")
+        if not (action_change_weight >= 0.0 and math.isfinite(action_change_weight)):
+            raise ValueError(f"action_change_weight = {action_change_weight!r} must be >= 0 and finite")
+        self.error_scale = float(error_scale)
+        self.action_change_weight = float(action_change_weight)
+
+    def __call__(self, error: float, action_change: float) -> float:
+        """The reward of a step with tracking error [m] and action change [mm^2]."""
+        return tracking_reward(error, action_change, self.error_scale, self.action_change_weight)
+
+    def __repr__(self) -> str:
+        return f"TrackingReward(error_scale={self.error_scale!r}, action_change_weight={self.action_change_weight!r})"
+
+
+def check_reward(reward) -> TrackingReward:
+    """``reward``, or the default ``TrackingReward()`` for None; else ``TypeError``."""
+    if reward is None:
+        return TrackingReward()
+    if not isinstance(reward, TrackingReward):
+        raise TypeError(f"reward = {short_repr(reward)} must be a pam_gym.task.TrackingReward or None")
+    return reward
