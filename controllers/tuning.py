@@ -113,11 +113,8 @@ class SwarmCost:
     """
 
     def __init__(self, problem: TuningProblem, executor: Any = None) -> None:
-        from pam_gym.envs import PAMPositionVectorEnv
-
         self.problem = problem
         self.executor = executor
-        self._env_cls = PAMPositionVectorEnv
         self._env = None
         self._size = 0
         self.evaluations = 0
@@ -126,10 +123,7 @@ class SwarmCost:
     def _env_for(self, k: int):
         s = self.problem.scenarios
         if self._env is None or self._size != k:
-            params = [sc.params for _ in range(k) for sc in s]
-            self._env = self._env_cls(num_envs=k * len(s), params=params, dt=s[0].dt,
-                                      episode_seconds=s[0].duration, reference="constant",
-                                      compensate_deadband=s[0].compensate_deadband)
+            self._env = s[0].make_env([sc.params for _ in range(k) for sc in s])
             self._size = k
         return self._env
 

@@ -119,3 +119,44 @@ def test_classical_comparison_runs_every_policy_on_every_scenario(tmp_path, caps
     assert {r["scenario"] for r in table.rows} >= {"sine, bench", "trapezoid, printed model"}
     assert (tmp_path / "cmp.csv").exists() and (tmp_path / "cmp.json").exists()
     assert "PID Table 2" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("fields, message", [
+    ({"params": PAMParams(mass=0.01)}, r"scenario 'bad': physics_dt = 0.001 s is too long"),
+    ({"duration": 0.0}, r"duration = 0.0 s is outside the allowed range \[dt = 0.001, inf\) s"),
+    ({"dt": 0.0}, r"dt = 0.0 s is outside the allowed range \(0, 1\] s"),
+    ({"dt": 2.0}, r"dt = 2.0 s is outside the allowed range \(0, 1\] s"),
+    ({"warmup": 20.0}, r"warmup = 20.0 s is outside the allowed range \[0, duration = 20\) s"),
+    ({"reference": "sinus"}, r"scenario 'bad': unknown reference 'sinus'"),
+    ({"reference": Step(final=0.2)}, r"outside the stroke \[0, 100\] mm"),
+    ({"seed": -1}, r"seed = -1 is outside the allowed range \[0, inf\)"),
+    ({"settle_band": 0.0}, r"settle_band = 0.0 m is outside the allowed range \(0, inf\) m"),
+    ({"state": (0.2, 0.0, 2e5)}, r"state x = 0.2 m is outside the stroke \[0, 0.1\] m"),
+])
+def test_a_scenario_checks_its_fields_when_made(fields, message):
+    with pytest.raises(ValueError, match=message) as caught:
+        Scenario("bad", **fields)
+    assert "\n" not in str(caught.value)
+
+
+def test_a_scenario_builds_its_env():
+    """The harness, the tuning and the sweep run the env the scenario makes: its plant, period,
+    duration, reference and dead-band compensation."""
+    s = Scenario("s", "step", PAMParams(mass=4.0, valve_deadband=0.08), duration=0.3, dt=0.002,
+                 compensate_deadband=True)
+    env = s.make_env()
+    assert isinstance(env, PAMPositionEnv)
+    described = env.describe()
+    assert described["params"] == s.params.to_dict() and described["dt"] == 0.002
+    assert described["episode_seconds"] == 0.3 and described["compensate_deadband"] is True
+    assert described["default_references"][0].startswith("Step(")
+    plants = [PAMParams(mass=3.0), PAMParams(mass=7.0)]
+    vector = s.make_env(plants, dt=0.004)
+    assert isinstance(vector, PAMPositionVectorEnv) and vector.num_envs == 2 and vector.dt == 0.004
+    assert [p["mass"] for p in vector.describe()["params"]] == [3.0, 7.0] and vector.compensate_deadband
+    # the same episode as the env written out by hand
+    by_hand = PAMPositionEnv(params=s.params, dt=0.002, episode_seconds=0.3, reference="step",
+                             compensate_deadband=True)
+    a = evaluate(PID(2.0, 1.0, 0.05), env, seed=2).recording
+    b = evaluate(PID(2.0, 1.0, 0.05), by_hand, seed=2).recording
+    assert np.array_equal(a.position, b.position) and np.array_equal(a.action_applied, b.action_applied)

@@ -36,8 +36,10 @@ import numpy as np
 
 from pam_gym.envs.interface import action_map, pam_interface
 from pam_gym.evaluation import metrics as tracking
+from pam_gym.physics import plant
 from pam_gym.physics.params import PAMParams
 from pam_gym.recording import Recording
+from pam_gym import task
 from pam_gym.signals.references import Reference, Step, Trapezoid
 
 __all__ = ["Scenario", "EvaluationResult", "evaluate", "run_scenarios", "recording_metrics", "step_transition",
@@ -46,7 +48,7 @@ __all__ = ["Scenario", "EvaluationResult", "evaluate", "run_scenarios", "recordi
 
 @dataclass(frozen=True)
 class Scenario:
-    """One evaluation case on the simulated plant: data, not code.
+    """One evaluation case on the simulated plant: data, not code; it builds its env (:meth:`make_env`).
 
     Args:
         name: label in result tables.
@@ -60,6 +62,9 @@ class Scenario:
         settle_band: band [m] of the settling time (step and trapezoid references).
         compensate_deadband: the environment's option of that name (the valve's dead band jumped
             in the command path).
+
+    Every field is checked when the scenario is made (a bad one raises naming the value and the
+    allowed range), so a grid fails where it is written, not halfway through a run.
     """
 
     name: str
@@ -72,6 +77,58 @@ class Scenario:
     state: tuple[float, float, float] | None = None
     settle_band: float = 0.001
     compensate_deadband: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str):
+            raise TypeError(f"Scenario name = {task.short_repr(self.name)} must be a str")
+        if not isinstance(self.params, PAMParams):
+            raise TypeError(f"scenario {self.name!r}: params = {task.short_repr(self.params)} must be a PAMParams")
+        where = f"scenario {self.name!r}: "
+        if isinstance(self.seed, (bool, np.bool_)) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"{where}seed = {self.seed!r} is outside the allowed range [0, inf) (an integer)")
+        dt = task.as_real("dt", self.dt, "s")
+        if not (math.isfinite(dt) and 0.0 < dt <= 1.0):
+            raise ValueError(f"{where}dt = {self.dt!r} s is outside the allowed range (0, 1] s")
+        duration = task.as_real("duration", self.duration, "s")
+        if not (math.isfinite(duration) and duration >= dt):
+            raise ValueError(f"{where}duration = {self.duration!r} s is outside the allowed range [dt = {dt:g}, inf) s")
+        warmup = task.as_real("warmup", self.warmup, "s")
+        if not (0.0 <= warmup < duration):
+            raise ValueError(f"{where}warmup = {self.warmup!r} s is outside the allowed range "
+                             f"[0, duration = {duration:g}) s")
+        settle_band = task.as_real("settle_band", self.settle_band, "m")
+        if not (math.isfinite(settle_band) and settle_band > 0.0):
+            raise ValueError(f"{where}settle_band = {self.settle_band!r} m is outside the allowed range (0, inf) m")
+        task.check_flag("compensate_deadband", self.compensate_deadband)
+        try:
+            plant.check_step_stability(self.params, dt)  # the lightest mass the RK4 step holds at this dt
+            task.resolve_reference(self.reference, self.params)
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"{where}{exc}") from None
+        if self.state is not None:
+            try:
+                x, v, p = (float(value) for value in self.state)
+            except (TypeError, ValueError):
+                raise ValueError(f"{where}state = {self.state!r} must be (x [m], v [m/s], P [Pa abs]) "
+                                 "or None") from None
+            if not 0.0 <= x <= self.params.stroke:
+                raise ValueError(f"{where}state x = {x!r} m is outside the stroke [0, {self.params.stroke:g}] m")
+
+    def make_env(self, params: Sequence[PAMParams] | None = None, *, dt: float | None = None):
+        """The scenario's environment: its control period, duration, reference and dead-band compensation.
+
+        ``params`` None: a scalar ``PAMPosition-v0`` on the scenario's plant; a sequence of plants: a
+        native vector env of one member per plant (a batch of scenarios, a swarm's particles, a
+        sweep's variations; each reset may give a member its own reference). ``dt`` [s]: another
+        control period (a policy with its own, as an RL agent)."""
+        from pam_gym.envs import PAMPositionEnv, PAMPositionVectorEnv
+
+        options = {"dt": self.dt if dt is None else dt, "episode_seconds": self.duration,
+                   "reference": self.reference, "compensate_deadband": self.compensate_deadband}
+        if params is None:
+            return PAMPositionEnv(params=self.params, **options)
+        params = list(params)
+        return PAMPositionVectorEnv(num_envs=len(params), params=params, **options)
 
     def reset_options(self) -> dict[str, Any]:
         options: dict[str, Any] = {"reference": self.reference}
@@ -276,7 +333,8 @@ def evaluate(policy, env, *, seed: int | list[int] | None = None, options: dict 
         action_applied=columns(applied),
         **(true if iface.has_true_state else {"position": None, "velocity": None, "pressure": None}),
         metadata={
-            "policy": policy_name or repr(policy), "seed": _json_seed(seed), "scenario": scenario, "environment": iface.describe(),
+            "policy": policy_name or repr(policy), "seed": _json_seed(seed), "scenario": scenario,
+            "environment": iface.describe(),
             "dt": dt, "stroke_m": _json_number(iface.stroke), "valve_limit_mm2": _json_number(iface.valve_limit),
             "warmup": float(warmup), "settle_band": float(settle_band),
             "transition": transitions[0] if shared else None,
@@ -310,16 +368,11 @@ def run_scenarios(policy, scenarios: Sequence[Scenario], *, name: str | None = N
     Returns ``(table, results)``: a :class:`~pam_gym.evaluation.tables.ResultsTable`
     and, per scenario name, its :class:`EvaluationResult` (a one-member recording).
     """
-    from pam_gym.envs import PAMPositionEnv, PAMPositionVectorEnv
     from pam_gym.evaluation.tables import ResultsTable
 
     names = [s.name for s in scenarios]
     if len(set(names)) != len(names):
         raise ValueError(f"scenario names must be unique, got {names}")
-    for s in scenarios:
-        if not (0.0 <= s.warmup < s.duration):
-            raise ValueError(f"scenario {s.name!r}: warmup = {s.warmup!r} s is outside the allowed range "
-                             f"[0, duration = {s.duration:g}) s")
     label = name or repr(policy)
     table = ResultsTable()
     results: dict[str, EvaluationResult] = {}
@@ -329,9 +382,7 @@ def run_scenarios(policy, scenarios: Sequence[Scenario], *, name: str | None = N
         groups.setdefault(shared if batch else (*shared, s.name), []).append(s)
     for group in groups.values():
         if batch:
-            env = PAMPositionVectorEnv(num_envs=len(group), params=[s.params for s in group], dt=group[0].dt,
-                                       episode_seconds=group[0].duration, reference="constant",
-                                       compensate_deadband=group[0].compensate_deadband)
+            env = group[0].make_env([s.params for s in group])
             options = {"per_env": [s.reset_options() for s in group]}
             # metrics per scenario below (each has its own warm-up): none from the batch itself
             recording = evaluate(policy, env, seed=[s.seed for s in group], options=options, metrics=(),
@@ -346,8 +397,7 @@ def run_scenarios(policy, scenarios: Sequence[Scenario], *, name: str | None = N
                 results[s.name] = EvaluationResult(metrics=recording_metrics(member), recording=member)
         else:
             s = group[0]
-            env = PAMPositionEnv(params=s.params, dt=s.dt, episode_seconds=s.duration, reference=s.reference,
-                                 compensate_deadband=s.compensate_deadband)
+            env = s.make_env()
             results[s.name] = evaluate(policy, env, seed=s.seed, options=s.reset_options(), warmup=s.warmup,
                                        settle_band=s.settle_band, policy_name=label, scenario=s.describe())
         for s in group:

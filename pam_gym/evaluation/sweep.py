@@ -190,9 +190,6 @@ def run_job(job: SweepJob) -> dict[str, np.ndarray]:
     """Run one :class:`SweepJob` on a native vector environment: ``{metric: (len(params),) array}``.
 
     Module-level (picklable): the executors call it in their workers."""
-    import gymnasium as gym
-
-    import pam_gym  # noqa: F401  (registers PAMPosition-v0 in a fresh worker)
     from pam_gym.envs.interface import pam_interface
 
     s = job.scenario
@@ -202,9 +199,7 @@ def run_job(job: SweepJob) -> dict[str, np.ndarray]:
     params = list(job.params)
     if dt != s.dt:  # the command delay is the loop's (the bench's: one period of the DAQ): kept in periods
         params = [p.replace(command_delay=round(p.command_delay / s.dt) * dt) for p in params]
-    env = gym.make_vec("PAMPosition-v0", num_envs=len(params), vectorization_mode="vector_entry_point",
-                       params=params, dt=dt, episode_seconds=s.duration, reference=s.reference,
-                       compensate_deadband=s.compensate_deadband)
+    env = s.make_env(params, dt=dt)
     options = {"state": s.state} if s.state is not None else None
     recording = evaluate(policy, env, seed=list(job.seeds), options=options, warmup=s.warmup,
                          settle_band=s.settle_band, metrics=(), policy_name=job.label).recording
