@@ -7,6 +7,7 @@ with and without the bench preset's sensor noise. The fits start from ``PAMParam
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 
@@ -28,8 +29,9 @@ TRUE_NOISY = PAMParams.bench(**MOVED)  # 0.01 mm and 0.5 kPa of sensor noise, on
 TRUE_CLEAN = TRUE_NOISY.replace(position_noise=0.0, pressure_noise=0.0)
 
 
-def simulate(params: PAMParams, seconds: float, seed: int, excitation: Excitation | None = None):
-    env = gym.make("PAMPosition-v0", params=params, episode_seconds=seconds)
+def simulate(params: PAMParams, seconds: float, seed: int, excitation: Excitation | None = None, *,
+             compensate_deadband: bool = False):
+    env = gym.make("PAMPosition-v0", params=params, episode_seconds=seconds, compensate_deadband=compensate_deadband)
     return record_excitation(excitation or APRBS(seconds, seed=seed), env, seed=seed)
 
 
@@ -58,6 +60,24 @@ def test_noise_free_fit_recovers_every_field_to_1e_3(clean_fit):
     assert clean_fit.fit_nrmse[0]["position"] < 1e-4 and clean_fit.fit_nrmse[0]["pressure"] < 1e-4
     # the fields not fitted stay those of the start (the bench preset)
     assert clean_fit.params.replace(**{n: getattr(PAMParams.bench(), n) for n in SIX}) == PAMParams.bench()
+
+
+def test_a_plant_recorded_with_its_dead_band_jumped_is_identified_as_well():
+    """The environment jumps the dead band (``compensate_deadband=True``, in the recording's description):
+    the replay jumps it as the recording did, and the fit finds the plant's dead band behind it."""
+    rec = simulate(TRUE_CLEAN, 15.0, seed=1, compensate_deadband=True)
+    assert rec.metadata["environment"]["compensate_deadband"] is True
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", IdentifiabilityWarning)
+        result = identify(rec, SIX)
+    for name in SIX:
+        tolerance = 0.05 if name in ("discharge_coefficient", "damping", "mass") else 0.15  # the issue's
+        assert result.values[name] == pytest.approx(MOVED[name], rel=tolerance), name
+    for name in SIX:
+        assert result.values[name] == pytest.approx(MOVED[name], rel=1e-3), name  # as without the jump
+    assert result.fit_nrmse[0]["position"] < 1e-4 and result.fit_nrmse[0]["pressure"] < 1e-4
+    pred = replay(rec, TRUE_CLEAN)[0]  # the truth replays the recording exactly
+    assert np.max(np.abs(pred.position - rec.position)) < 1e-6  # [m]
 
 
 def test_noisy_fit_holds_every_true_value_inside_its_95_percent_interval(noisy_fit):
@@ -139,6 +159,16 @@ def test_argument_errors_name_value_and_range():
     with pytest.raises(ValueError, match=r"initial valve_deadband = 0.99 - \(fraction of max_valve_area\) is outside"):
         identify(rec, ["valve_deadband"], initial=PAMParams(valve_deadband=0.99))
     assert nrmse(np.array([1.0, 2.0]), np.array([1.0, 3.0])) == pytest.approx(np.sqrt(0.5) / 2.0)
+
+
+def test_a_recording_that_cannot_be_replayed_is_refused_naming_it_and_why():
+    rec = simulate(TRUE_CLEAN, 0.05, seed=0)
+    described = {k: v for k, v in rec.metadata["environment"].items() if k != "params"}
+    jumped_unknown = dataclasses.replace(rec, metadata={**rec.metadata, "environment": {
+        **described, "compensate_deadband": True}})
+    with pytest.raises(ValueError, match=r"^recording 1 was recorded with compensate_deadband=True but states "
+                                         r"neither the calibration nor the params' valve_deadband"):
+        identify([rec, jumped_unknown], ["mass"])
 
 
 # ----------------------------------------------------------------------------- parameter files

@@ -18,12 +18,10 @@ What the truth is, and why:
 * Dead band: the environment runs with ``compensate_deadband=False``, so a commanded opening a
   [mm^2] is written as ``neutral + a / A_max * full_scale``, linear in a: the bench's 0.475 V dead
   band is then the fraction 0.475 / 5 = 0.095 of the full opening in mm^2, the plant's
-  ``valve_deadband``. With the compensation on (the environment's default) the dead band is jumped
-  in volts and the plant seen from mm^2 has only what the calibration missed (its edges are measured
-  to a few mV, 0.1 % of the opening): ``test_compensated_bench_leaves_no_dead_band_to_fit`` checks
-  that effective value, near 0, instead of the bench's 9.5 %. The spool still crosses the band at
-  every reversal (the compensation jumps the command, the lagged spool follows), which the fit sees
-  as a longer valve lag: with the compensation on, the fitted lag is an effective one.
+  ``valve_deadband``. With the compensation on, the environment jumps the dead band in volts with
+  its calibration's edges; the recording says so (``compensate_deadband`` and the calibration in its
+  description), and the replay jumps the recorded openings the same way, so the fit still finds the
+  bench's 9.5 % behind the jump (``test_compensated_bench_is_identified_as_well``).
 * Delay: the latency is a whole number of control periods here (2 x 5 ms), so the fit's
   whole-period delay line can hold it exactly. A latency that is not a whole number of periods has no
   exact value on that grid: the profile picks a neighbouring period and the lag and friction absorb
@@ -151,19 +149,21 @@ def test_fitted_plant_predicts_the_held_out_bench_recording(bench_fit, uncompens
     assert start["position"] > 10 * quality["position"]  # the unfitted bench preset predicts far worse
 
 
-def test_compensated_bench_leaves_no_dead_band_to_fit(tmp_path):
-    """The environment's default: the dead band jumped in volts. Seen from mm^2 the valve has the
-    calibration's residual dead band (a few mV of 5 V, under 0.5 % of the opening), not the bench's 9.5 %."""
+def test_compensated_bench_is_identified_as_well(tmp_path):
+    """The dead band jumped in volts (``compensate_deadband=True``): the replay jumps the recorded openings
+    with the recording's calibration, and the six fields come out as they do without the jump."""
     _, calibration, (rec,) = record_on_bench(tmp_path, compensate=True, seeds=(3,), seconds=10.0)
-    residual = (0.475 - calibration.deadband_fill_v) / (calibration.full_scale_v - calibration.deadband_fill_v)
-    assert abs(residual) < 0.005  # the effective dead band the fit should find [fraction of the opening]
-    result = identify(rec, SIX, PAMParams.bench(control_period=DT, command_delay=2 * DT))
-    assert result.values["valve_deadband"] < 0.005  # effective, near 0; the bench preset's 0.08 is rejected
-    for name in TIGHT:
-        assert result.values[name] == pytest.approx(MOVED[name], rel=0.05), name
-    # at each reversal the spool still crosses the 9.5 % band with no flow: a longer effective lag
-    # (+30 % here), so the valve's own lag is identified with the compensation off
-    assert result.values["valve_time_constant"] > 1.1 * MOVED["valve_time_constant"]
+    env = rec.metadata["environment"]
+    assert env["compensate_deadband"] is True and env["calibration"] == calibration.to_json()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", IdentifiabilityWarning)
+        result = identify(rec, SIX, PAMParams.bench(control_period=DT, command_delay=2 * DT))
+    for name in SIX:
+        tolerance = 0.05 if name in TIGHT else 0.15  # the issue's
+        assert result.values[name] == pytest.approx(MOVED[name], rel=tolerance), name
+    for name in SIX:
+        assert result.values[name] == pytest.approx(MOVED[name], rel=0.02), name  # what this data gives
+    assert result.residual_std < 1.05  # down to the sensor noise
 
 
 def as_the_bench_saw_it(rec: Recording, truth) -> Recording:
@@ -211,7 +211,8 @@ def test_record_cli_writes_bench_recordings_that_identify_reads(tmp_path, capsys
                  "2", "--no-eq21"]) == 0
     assert "on the emulated bench (2 s at 5 ms" in capsys.readouterr().out
     rec, episode = Recording.load(tmp_path / "aprbs_5.npz"), Recording.load(tmp_path / "episodes" / "episode_0001.npz")
-    assert rec.metadata["environment"]["env"] == "PAMPositionHardware-v0" and rec.metadata["data"]["hardware"] == "emulated"
+    assert rec.metadata["environment"]["env"] == "PAMPositionHardware-v0"
+    assert rec.metadata["data"]["hardware"] == "emulated"
     assert rec.metadata["excitation"]["class"] == "APRBS" and rec.num_samples == 401
     for name in ("t", "position_measured", "pressure_measured", "action_applied"):
         assert np.array_equal(getattr(rec, name), getattr(episode, name)), name  # the environment's own file

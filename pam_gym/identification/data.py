@@ -1,7 +1,7 @@
 """The recordings as identification reads them: checked, and cut into tracks and segments (SI: m, Pa gauge, m^2).
 
 A track is one member of one recording with the command that reached the valve (the recorded
-opening through the command delay).
+opening, past the dead band when the recording environment jumped it, through the command delay).
 A segment is the stretch of a track one replay predicts, from the measured state at its start.
 """
 
@@ -13,6 +13,8 @@ from typing import Sequence
 
 import numpy as np
 
+from pam_gym.hardware.calibration import Calibration
+from pam_gym.physics import formulas
 from pam_gym.recording import Recording
 
 #: Position noise [m] assumed when a recording does not state a positive one (the bench preset's).
@@ -32,7 +34,7 @@ class Track:
     physics_dt: float  # RK4 step [s]
     x: np.ndarray  # measured position [m], (T+1,)
     p: np.ndarray  # measured gauge pressure [Pa], (T+1,)
-    command: np.ndarray  # command at the valve on [t_k, t_k+1) [m^2], (T,), delay applied
+    command: np.ndarray  # spool command at the valve on [t_k, t_k+1) [m^2], (T,), delay applied
     sigma: tuple[float, float]  # noise std of position [m] and pressure [Pa] used as weights
     stated_noise: tuple[float, float]  # the noise the recording states (0: none stated or none)
 
@@ -59,6 +61,35 @@ def _physics_dt(rec: Recording, dt: float) -> float:
     return dt / max(1, round(dt / value))
 
 
+def _jumped_deadband(rec: Recording, what: str) -> tuple[float, float, float] | None:
+    """The dead band the recording environment jumped: (fill side [m^2], vent side [m^2], full opening
+    [m^2]), or None where it passed the opening through (``compensate_deadband`` false or not stated).
+
+    A bench jumps it in volts with its calibration's dead band; a simulation with its plant's own."""
+    env = _environment(rec)
+    if not env.get("compensate_deadband", False):
+        return None
+    if "calibration" in env:
+        cal = Calibration.from_json(env["calibration"], f"{what}'s calibration")
+        area = cal.valve_max_area_mm2 * 1e-6
+        return (cal.deadband_fill_v / cal.full_scale_v * area, cal.deadband_vent_v / cal.full_scale_v * area, area)
+    stated = _environment_params(rec) or {}
+    deadband, area = stated.get("valve_deadband"), stated.get("max_valve_area")
+    if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in (deadband, area)):
+        raise ValueError(f"{what} was recorded with compensate_deadband=True but states neither the calibration "
+                         "nor the params' valve_deadband and max_valve_area, so its valve command is unknown")
+    band = deadband * area  # as the plant's row holds it
+    return band, band, area
+
+
+def _spool_command(opening: np.ndarray, jumped: tuple[float, float, float] | None) -> np.ndarray:
+    """The spool command [m^2] for each recorded opening [m^2]: the opening itself, or past the jumped dead band."""
+    if jumped is None:
+        return opening
+    fill, vent, area = jumped
+    return np.array([formulas.deadband_jump(a, fill if a > 0.0 else vent, area) for a in opening.tolist()])
+
+
 def read_tracks(recordings: Sequence[Recording], delay_s: float) -> list[Track]:
     """Every member of ``recordings``, checked, with its commands delayed by ``delay_s`` [s]."""
     if isinstance(recordings, Recording):
@@ -71,6 +102,7 @@ def read_tracks(recordings: Sequence[Recording], delay_s: float) -> list[Track]:
             raise TypeError(f"recordings[{index}] must be a pam_gym.recording.Recording, got {type(rec).__name__}")
         for member in range(rec.num_members):
             one = rec if rec.num_members == 1 else rec.member(member)
+            what = f"recording {index}" + (f" member {member}" if rec.num_members > 1 else "")
             dt = float(f"{one.dt:.12g}")  # the median step, without the rounding of t = k dt
             steps = np.diff(one.t)
             if np.max(np.abs(steps - dt)) > 1e-6 * dt:
@@ -80,10 +112,11 @@ def read_tracks(recordings: Sequence[Recording], delay_s: float) -> list[Track]:
             if abs(delay * dt - delay_s) > 1e-9:
                 raise ValueError(f"command_delay = {delay_s:g} s is not a whole number of control periods "
                                  f"dt = {dt:g} s of recording {index}")
-            applied = one.action_applied[:-1] * 1e-6  # [m^2]; entry k acts on [t_k, t_k+1)
-            command = np.zeros_like(applied)
-            if delay < applied.size:
-                command[delay:] = applied[:applied.size - delay]
+            # [m^2]; entry k acts on [t_k, t_k+1)
+            spool = _spool_command(one.action_applied[:-1] * 1e-6, _jumped_deadband(one, what))
+            command = np.zeros_like(spool)
+            if delay < spool.size:
+                command[delay:] = spool[:spool.size - delay]
             stated = _environment_params(one) or {}
             noise = tuple(float(stated.get(name) or 0.0) for name in ("position_noise", "pressure_noise"))
             sigma = (noise[0] if noise[0] > 0 else DEFAULT_POSITION_NOISE,
