@@ -169,6 +169,15 @@ def test_a_recording_that_cannot_be_replayed_is_refused_naming_it_and_why():
     with pytest.raises(ValueError, match=r"^recording 1 was recorded with compensate_deadband=True but states "
                                          r"neither the calibration nor the params' valve_deadband"):
         identify([rec, jumped_unknown], ["mass"])
+    for channel in ("action_applied", "position_measured", "pressure_measured"):
+        values = getattr(rec, channel).copy()
+        values[3] = np.nan
+        broken = dataclasses.replace(rec, **{channel: values})
+        with pytest.raises(ValueError, match=rf"^recording 1: channel {channel} has 1 non-finite sample\(s\), the "
+                                             r"first nan at t = 0\.003 s \(sample 3\); identification replays finite"):
+            identify([rec, broken], ["mass"])
+        with pytest.raises(ValueError, match=rf"^recording 0: channel {channel} has 1 non-finite"):
+            replay(broken, TRUE_CLEAN)
 
 
 # ----------------------------------------------------------------------------- parameter files

@@ -23,6 +23,8 @@ DEFAULT_POSITION_NOISE = 1.0e-5
 DEFAULT_PRESSURE_NOISE = 500.0
 #: Largest RK4 step [s] of a replay when the recording states no ``physics_dt`` (the simulation's default).
 MAX_REPLAY_STEP = 1e-3
+#: The channels a replay reads: the commands it plays and the sensors it is compared with.
+REPLAYED_CHANNELS = ("action_applied", "position_measured", "pressure_measured")
 
 
 @dataclass(frozen=True)
@@ -90,6 +92,17 @@ def _spool_command(opening: np.ndarray, jumped: tuple[float, float, float] | Non
     return np.array([formulas.deadband_jump(a, fill if a > 0.0 else vent, area) for a in opening.tolist()])
 
 
+def _check_finite(rec: Recording, what: str) -> None:
+    for name in REPLAYED_CHANNELS:
+        values = getattr(rec, name)
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            k = int(bad[0])
+            raise ValueError(f"{what}: channel {name} has {bad.size} non-finite sample(s), the first "
+                             f"{float(values[k])!r} at t = {float(rec.t[k]):g} s (sample {k}); identification "
+                             "replays finite recordings only")
+
+
 def read_tracks(recordings: Sequence[Recording], delay_s: float) -> list[Track]:
     """Every member of ``recordings``, checked, with its commands delayed by ``delay_s`` [s]."""
     if isinstance(recordings, Recording):
@@ -103,6 +116,7 @@ def read_tracks(recordings: Sequence[Recording], delay_s: float) -> list[Track]:
         for member in range(rec.num_members):
             one = rec if rec.num_members == 1 else rec.member(member)
             what = f"recording {index}" + (f" member {member}" if rec.num_members > 1 else "")
+            _check_finite(one, what)
             dt = float(f"{one.dt:.12g}")  # the median step, without the rounding of t = k dt
             steps = np.diff(one.t)
             if np.max(np.abs(steps - dt)) > 1e-6 * dt:
