@@ -121,6 +121,22 @@ def test_table_names_every_field_with_its_unit(noisy_fit):
     assert "N s/m" in text and "kg" in text and "95 % interval" in text and "fit NRMSE" in text
 
 
+def test_plot_writes_the_figure_and_leaves_the_callers_backend_alone(clean_fit, tmp_path):
+    matplotlib = pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    before = matplotlib.get_backend()
+    try:
+        matplotlib.use("svg")  # a caller's own choice, not the Agg canvas plot draws on
+        mine = plt.figure()
+        path = clean_fit.plot(simulate(TRUE_CLEAN, 1.0, seed=2), tmp_path / "fit.png")
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert matplotlib.get_backend() == "svg" and plt.get_fignums() == [mine.number]
+    finally:
+        plt.close("all")
+        matplotlib.use(before)
+
+
 def test_segmented_replay_of_the_truth_is_exact_without_noise():
     rec = simulate(TRUE_CLEAN, 4.0, seed=3)
     for segment in (None, 1.0):

@@ -127,14 +127,16 @@ class IdentificationResult:
     def plot(self, recording: Recording, path, *, segment_seconds: float | None = None):
         """Measured against simulated position and pressure (the paper's Fig. 3), written to ``path``.
 
-        Needs matplotlib (the ``plot`` extra); returns the path."""
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        Needs matplotlib (the ``plot`` extra); draws on its own ``Figure`` and Agg canvas, so the
+        caller's pyplot backend and figures are left as they are. Returns the path."""
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
 
         pred = self.predict(recording, segment_seconds=segment_seconds)
         q = pred.nrmse()
-        fig, (ax_x, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(9, 6))
+        fig = Figure(figsize=(9, 6))
+        FigureCanvasAgg(fig)
+        ax_x, ax_p = fig.subplots(2, 1, sharex=True)
         ax_x.plot(pred.t, 1e3 * pred.position_measured, lw=0.8, label="measured")
         ax_x.plot(pred.t, 1e3 * pred.position, lw=0.8, ls="--", label="simulated (fitted plant)")
         ax_x.set_ylabel("position [mm]")
@@ -146,5 +148,4 @@ class IdentificationResult:
         ax_p.set_xlabel("time [s]")
         fig.tight_layout()
         fig.savefig(path, dpi=120)
-        plt.close(fig)
         return path
