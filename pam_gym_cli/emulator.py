@@ -18,8 +18,11 @@ USAGE_ERROR = 2  # the exit status of a bad option, as argparse's
 
 def run(port: int = 5555, seed: int | None = 0, params_file: Path | None = None,
         watchdog: float | None = None, host: str = "127.0.0.1", busy_poll: float | None = None,
-        realtime_priority: int | None = None) -> int:
+        realtime_priority: int | None = None, no_watchdog: bool = False) -> int:
     """Serve an ``EmulatedBench`` (the bench preset, or the plant of ``params_file``) until interrupted.
+
+    ``watchdog`` [s]: the bench's device watchdog (None: :data:`pam_gym.hardware.remote.EMULATOR_WATCHDOG`);
+    ``no_watchdog``: none at all.
 
     ``busy_poll`` [s]: how long a connection polls for its next request before blocking
     (None: :data:`pam_gym.hardware.remote.SERVER_BUSY_POLL`, or 0 with ``realtime_priority``;
@@ -28,10 +31,13 @@ def run(port: int = 5555, seed: int | None = 0, params_file: Path | None = None,
     never polls then, since a real-time thread that spins is throttled by the kernel."""
     from pam_gym.hardware.emulated import EmulatedBench
     from pam_gym.hardware.realtime import RealtimeThreads
-    from pam_gym.hardware.remote import SERVER_BUSY_POLL, EmulatorServer
+    from pam_gym.hardware.remote import EMULATOR_WATCHDOG, SERVER_BUSY_POLL, EmulatorServer
     from pam_gym.physics.params import PAMParams
 
     try:
+        if no_watchdog and watchdog is not None:
+            raise ValueError(f"watchdog = {watchdog!r} s with no_watchdog: choose one")
+        watchdog = None if no_watchdog else (EMULATOR_WATCHDOG if watchdog is None else watchdog)
         if realtime_priority is not None:
             if busy_poll:
                 raise ValueError(f"busy_poll = {busy_poll!r} s with realtime_priority = {realtime_priority!r}: a "

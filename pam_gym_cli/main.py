@@ -397,7 +397,7 @@ def _emulator(args: argparse.Namespace) -> int:
     from pam_gym_cli.emulator import run
 
     return run(port=args.port, seed=args.seed, params_file=args.params, watchdog=args.watchdog,
-               busy_poll=args.busy_poll, realtime_priority=args.realtime_priority)
+               no_watchdog=args.no_watchdog, busy_poll=args.busy_poll, realtime_priority=args.realtime_priority)
 
 
 def _calibrate(args: argparse.Namespace) -> int:
@@ -567,8 +567,10 @@ def build_parser() -> argparse.ArgumentParser:
     emulator.add_argument("--params", type=_existing_file, default=None,
                           help="parameter file (JSON, PAMParams.save) of the plant (default: the bench preset)")
     emulator.add_argument("--watchdog", type=_positive("the watchdog timeout", "s"), default=None,
-                          help="device watchdog [s]: go to the safe voltage when no command or kick comes for "
-                               "this long (default: off)")
+                          help="device watchdog [s]: go to the safe voltage and lock when no command or kick "
+                               "comes for this long (default: pam_gym.hardware.remote.EMULATOR_WATCHDOG, 0.5)")
+    emulator.add_argument("--no-watchdog", action="store_true",
+                          help="run without the device watchdog: a client that stops leaves the valve where it was")
     emulator.add_argument("--busy-poll", type=_number("the busy poll", "s", 0.0, 1.0), default=None,
                           help="[s] how long a connection polls for its next request before it blocks: keeps a "
                                "core busy while a controller is connected, for timing like a card's (default "

@@ -17,7 +17,7 @@ recover):
   with Gaussian noise (``params.position_noise`` through the potentiometer gain,
   ``params.pressure_noise`` through the transmitter gain; the excitation gets the
   wiper's noise in volts) and a 16-bit ADC on +-10 V;
-* a device-side watchdog and injectable faults (:data:`FAULTS`).
+* a device-side watchdog with NI-DAQmx's rules and injectable faults (:data:`FAULTS`).
 
 With the default truth (:meth:`BenchTruth.for_params`) the volts-to-opening map
 is linear, ``opening = fill_polarity (V - neutral) / full_scale max_valve_area``,
@@ -74,7 +74,15 @@ Faults (``inject(name, **options)``, ``clear(name=None)``):
 
 Device-side commands (the watchdog's and the disconnect's safe voltage) act at
 once; host writes go through the latency. Either kind is appended to
-:attr:`EmulatedBench.command_history`. A write counts as a watchdog kick.
+:attr:`EmulatedBench.command_history`.
+
+The watchdog (``watchdog_timeout``) follows NI-DAQmx's rules, as the backend interface
+states them (:mod:`pam_gym.hardware.backend`): its timer starts at the first write after
+``safe_state()`` (the card's power-up state is safe, so it starts stopped) and only
+``kick_watchdog()`` restarts it: a write is not a kick. On expiry the device drives the safe
+voltage at once and locks: writes and kicks raise ``DaqWatchdogError`` until
+``clear_expiration()``; ``safe_state()`` stops the timer (quietly, when it has expired).
+``trip()`` is the same expiry, now.
 
 A bench is not thread-safe: :class:`pam_gym.hardware.remote.EmulatorServer`
 serialises the requests of its connections with a lock.
@@ -89,7 +97,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pam_gym.hardware.backend import (Clock, DaqBackend, DaqDisconnectedError, DaqSample, DaqTimeoutError,
-                                      MonotonicClock, VirtualClock)
+                                      DaqWatchdogError, MonotonicClock, VirtualClock)
 from pam_gym.physics import formulas, plant
 from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch
@@ -241,8 +249,8 @@ class EmulatedBench(DaqBackend):
         seed: seed of the sensor noise (None: fresh entropy).
         safe_voltage: the safe state's command [V] (default: venting, see the module docstring).
         physics_dt: RK4 step of the plant [s], in (0, 1e-3].
-        watchdog_timeout: [s] the device goes to the safe voltage when neither a write nor
-            ``kick_watchdog`` came for this long; None: no watchdog.
+        watchdog_timeout: [s] the device goes to the safe voltage and locks when its running
+            timer was not kicked for this long (module docstring); None: no watchdog.
 
     Attributes:
         command_history: list of (t [s], volts [V]) of every valve command received, the
@@ -290,6 +298,7 @@ class EmulatedBench(DaqBackend):
         self._valve_volts = self._dac(self.safe_voltage)  # the card's power-up state: safe
         self._command = np.zeros(1)
         self._last_kick = self._t0
+        self._watchdog_running = False  # the power-up state is safe: the timer starts at the first write
         self._watchdog_expired = False
         self._faults: dict[str, dict[str, object]] = {}
         self._closed = False
@@ -331,16 +340,53 @@ class EmulatedBench(DaqBackend):
         value = self.check_output(volts)
         self._check_reachable()
         t = self._advance()
+        self._check_unlocked("write")
+        if not self._watchdog_running:
+            self._watchdog_running, self._last_kick = True, t
+        self._host_write(t, value)
+
+    def _host_write(self, t: float, value: float) -> None:
+        """A host write at ``t``: recorded now, at the valve after the latency."""
         self.command_history.append((t, value))
-        self._last_kick = t
-        self._watchdog_expired = False
         start = math.ceil((t + self._latency - self._t0) / self.physics_dt - _GRID_SLACK)
         self._pending.append((max(start, self._steps), self._dac(value)))
 
+    def safe_state(self) -> None:
+        """The safe voltage, and the watchdog's timer stopped; quiet when it has expired (the device
+        holds the safe voltage then)."""
+        self._check_reachable()
+        t = self._advance()
+        self._watchdog_running = False
+        if not self._watchdog_expired:
+            self._host_write(t, self.check_output(self.safe_voltage))
+
     def kick_watchdog(self) -> None:
         self._check_reachable()
-        self._last_kick = self._advance()
-        self._watchdog_expired = False
+        t = self._advance()
+        self._check_unlocked("reset the watchdog timer")
+        self._last_kick = t
+
+    @property
+    def watchdog_expired(self) -> bool:
+        self._advance()
+        return self._watchdog_expired
+
+    def clear_expiration(self) -> None:
+        """Unlock after an expiry (or a trip): the safe voltage is written, the timer stays stopped."""
+        self._check_reachable()
+        t = self._advance()
+        if self._watchdog_expired:
+            self._watchdog_expired = self._watchdog_running = False
+            self._host_write(t, self.check_output(self.safe_voltage))
+
+    def trip(self) -> None:
+        """Expire the watchdog now: the device's safe voltage at once, the output locked."""
+        self._check_reachable()
+        t = self._advance()
+        self._watchdog_running = False
+        if not self._watchdog_expired:
+            self._watchdog_expired = True
+            self._device_command(t, self.safe_voltage)
 
     def close(self) -> None:
         """Go to the safe voltage and close; idempotent, and quiet when the device is disconnected."""
@@ -386,6 +432,7 @@ class EmulatedBench(DaqBackend):
         if name == "over_pressure":
             self._plants.set_params(0, self._plant_params.replace(supply_pressure=float(settings["supply"])))
         elif name == "disconnect":
+            self._watchdog_running = False
             self._device_command(t, self.safe_voltage)
 
     def clear(self, name: str | None = None) -> None:
@@ -401,8 +448,7 @@ class EmulatedBench(DaqBackend):
                 self._plants.set_params(0, self._plant_params)
             elif fault == "stuck_mass":
                 plant.set_contacts(self._plants.state, self._plants.contact, self._plants.rows)
-            elif fault == "disconnect":  # the link is back: the watchdog starts afresh
-                self._last_kick = self.clock.now()
+            elif fault == "disconnect":  # the link is back, the valve safe: the watchdog starts afresh
                 self._watchdog_expired = False
 
     def true_state(self) -> dict[str, float]:
@@ -418,6 +464,11 @@ class EmulatedBench(DaqBackend):
             raise DaqDisconnectedError("emulated DAQ: the bench is closed")
         if "disconnect" in self._faults:
             raise DaqDisconnectedError("emulated DAQ: the device is disconnected (fault 'disconnect')")
+
+    def _check_unlocked(self, doing: str) -> None:
+        if self._watchdog_expired:
+            raise DaqWatchdogError(f"emulated DAQ: cannot {doing}: the watchdog expired and holds the valve at the "
+                                   f"safe voltage {self.safe_voltage:g} V; clear_expiration() once it is safe")
 
     def _adc(self, volts: float) -> float:
         step = self.truth.adc_step
@@ -458,7 +509,8 @@ class EmulatedBench(DaqBackend):
         target = math.floor((now - self._t0) / self.physics_dt + _GRID_SLACK)
         while True:
             expiry = None
-            if self.watchdog_timeout is not None and not self._watchdog_expired and "disconnect" not in self._faults:
+            if self.watchdog_timeout is not None and self._watchdog_running and not self._watchdog_expired \
+                    and "disconnect" not in self._faults:
                 expiry_time = self._last_kick + self.watchdog_timeout
                 if expiry_time <= now:
                     expiry = (max(math.ceil((expiry_time - self._t0) / self.physics_dt - _GRID_SLACK), self._steps),
@@ -471,7 +523,7 @@ class EmulatedBench(DaqBackend):
                 return now
             self._integrate(event - self._steps)
             if expiry is not None and expiry[0] == event:
-                self._watchdog_expired = True
+                self._watchdog_expired, self._watchdog_running = True, False
                 self._device_command(expiry[1], self.safe_voltage)
             else:
                 while self._pending and self._pending[0][0] <= self._steps:

@@ -16,6 +16,13 @@ end before the next deadline (negative slack), or whole deadlines passed with
 no tick at all (skipped). A *late* tick only started its period behind its
 deadline by more than the tolerance (jitter); both are counted.
 
+The clock: the backend's, ``time.perf_counter`` on the real clock (:class:`~pam_gym.hardware.backend.MonotonicClock`;
+``time.monotonic`` ticks in 15.6 ms steps on Windows before CPython 3.13); a ``dt`` below its
+resolution is refused. A card that paces the loop itself (``backend.hardware_paced``: a
+hardware-timed single-point read blocks until its sample clock) needs no sleep:
+``Pacer(..., hardware_paced=True)`` keeps the grid and the accounting and leaves the waiting
+to the read.
+
 The grid starts at the first command of an episode (the first ``wait`` after
 ``start``), not at the reset: the time a policy takes over its first call
 (imports, JIT caches) is not an overrun.
@@ -174,12 +181,17 @@ class Pacer:
         tolerance: lateness [s] above which a tick is late (default 0.2 dt).
         max_consecutive_late: late ticks in a row allowed before ``latency_spike`` (default 10).
         max_lateness: a single tick later than this [s] is ``latency_spike`` at once (default 4 dt).
+        hardware_paced: the tick's read waits for the card's sample clock: ``wait`` does not sleep.
     """
 
     def __init__(self, clock: Clock, dt: float, tolerance: float | None = None, max_consecutive_late: int = 10,
-                 max_lateness: float | None = None) -> None:
+                 max_lateness: float | None = None, hardware_paced: bool = False) -> None:
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt = {dt!r} s must be positive and finite")
+        resolution = float(getattr(clock, "resolution", 0.0))
+        if dt < resolution:
+            raise ValueError(f"dt = {dt!r} s is below the clock's resolution {resolution:g} s "
+                             "(time.perf_counter here): the allowed range is dt >= the resolution")
         tolerance = 0.2 * dt if tolerance is None else float(tolerance)
         max_lateness = 4.0 * dt if max_lateness is None else float(max_lateness)
         if not (math.isfinite(tolerance) and 0.0 < tolerance):
@@ -193,6 +205,7 @@ class Pacer:
         self.clock, self.dt = clock, float(dt)
         self.tolerance, self.max_lateness = tolerance, max_lateness
         self.max_consecutive_late = max_consecutive_late
+        self.hardware_paced = bool(hardware_paced)
         self.start(clock.now(), clock.now())
 
     def start(self, t0: float, sample_time: float) -> None:
@@ -228,7 +241,7 @@ class Pacer:
         return self.t0 + (self.index + 1) * self.dt
 
     def wait(self) -> float:
-        """Sleep until the next deadline; returns it."""
+        """Sleep until the next deadline (with ``hardware_paced``, the read that follows waits); returns it."""
         now = self.clock.now()
         if not self._anchored:  # the episode's first command: the grid starts now
             self._anchored = True
@@ -236,7 +249,8 @@ class Pacer:
         deadline = self.next_deadline
         self._slack = deadline - now
         self.missed += int(self._slack < 0.0)
-        self.clock.sleep_until(deadline)
+        if not self.hardware_paced:
+            self.clock.sleep_until(deadline)
         return deadline
 
     def complete(self, deadline: float, sample_time: float) -> Tick:

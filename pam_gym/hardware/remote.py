@@ -40,9 +40,10 @@ op                     arguments                   result
 Safety on the server side: a connection that has written a valve command is the
 bench's controller; when it closes, or drops without a word (its process killed),
 the server commands the safe voltage itself, which ``command_history`` records.
-The bench's own watchdog (``EmulatedBench(watchdog_timeout=...)``) covers a
-controller that stays connected but stops commanding. A background tick keeps
-the plant current between requests.
+The bench's own watchdog (``EmulatedBench(watchdog_timeout=...)``, NI-DAQmx's rules: kicked
+only by ``kick`` or ``command``, locked on expiry until cleared) covers a controller that stays
+connected but stops commanding; ``pam-gym emulator`` runs it by default at
+:data:`EMULATOR_WATCHDOG`. A background tick keeps the plant current between requests.
 
 Timing: both ends *busy-poll* for the next message for a short while
 (``busy_poll``: 20 ms on the server after each reply, 2 ms on the client after
@@ -77,12 +78,16 @@ from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError
 from pam_gym.hardware.emulated import BenchTruth, EmulatedBench
 from pam_gym.physics.params import PAMParams
 
-__all__ = ["EmulatorServer", "RemoteBackend", "PROTOCOL_VERSION", "check_loopback"]
+__all__ = ["EmulatorServer", "RemoteBackend", "PROTOCOL_VERSION", "EMULATOR_WATCHDOG", "check_loopback"]
 
 PROTOCOL_VERSION = 3
 _HEADER = struct.Struct(">I")
 _MAX_MESSAGE = 64 * 1024 * 1024  # [bytes]; a command history of a long run fits many times over
 _TICK = 0.05  # [s] between background advances of the plant
+#: [s] the served bench's watchdog unless switched off: a client that stops commanding (stopped
+#: in a debugger, hung) has its valve vented this soon, before the muscle fills (a 1.5 s fill took
+#: it from 64 to 206 kPa), yet longer than the stalls of a loaded test machine.
+EMULATOR_WATCHDOG = 0.5
 SERVER_BUSY_POLL = 0.02  # [s] the server polls for a connection's next request before blocking
 CLIENT_BUSY_POLL = 0.002  # [s] the client polls for a reply before blocking
 _ADVANCING = frozenset({"read", "write", "command", "kick", "true_state"})  # ops that bring the plant to now
