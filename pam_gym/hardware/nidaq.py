@@ -581,7 +581,7 @@ class NidaqBackend(DaqBackend):
         if self._locked:
             raise DaqWatchdogError(f"NI-DAQ {self.config.device}: the watchdog expired or tripped; "
                                    "clear_expiration() once the valve is safe")
-        if self._armed:
+        if self._armed and self._watchdog is not None:
             try:
                 self._watchdog.reset_timer()
             except self._nidaqmx.errors.DaqError as exc:
