@@ -19,8 +19,9 @@ import pytest
 
 from pam_gym.hardware import (FAULTS, BenchTruth, DaqDisconnectedError, DaqNotFoundError, DaqTimeoutError,
                               EmulatedBench, EmulatorServer, InputChannel, MonotonicClock, NidaqBackend, NidaqConfig,
-                              RemoteBackend)
-from pam_gym.hardware.remote import CLIENT_BUSY_POLL
+                              Pacer, RemoteBackend, VirtualClock)
+from pam_gym.hardware.backend import DaqWatchdogError
+from pam_gym.hardware.remote import CLIENT_BUSY_POLL, EMULATOR_WATCHDOG
 from pam_gym.physics.params import PAMParams
 from pam_gym.simulation import Simulation
 from pam_gym_cli.main import main as cli_main
@@ -186,21 +187,67 @@ def test_the_default_safe_voltage_vents_beyond_the_dead_band():
 
 
 # ------------------------------------------------------------------ emulated bench: watchdog and faults
+def command(bench: EmulatedBench, volts: float, seconds: float, dt: float = DT) -> None:
+    """A control loop's ticks on a virtual clock: command (write and kick), wait a period, read."""
+    for _ in range(round(seconds / dt)):
+        bench.command(volts)
+        bench.clock.sleep_until(bench.clock.now() + dt)
+        bench.read()
+
+
 def test_a_stalled_agent_gets_the_safe_voltage_at_the_watchdogs_timeout():
     bench = EmulatedBench(watchdog_timeout=0.05)
-    run(bench, 8.0, 0.1)
-    t_last = bench.command_history[-1][0]
+    command(bench, 8.0, 0.1)
+    t_last = bench.command_history[-1][0]  # the last tick's command and kick
     bench.clock.advance(1.0)  # the agent stalls
     state = bench.true_state()
     assert bench.command_history[-1] == (pytest.approx(t_last + 0.05), bench.safe_voltage)
     assert bench.valve_voltage == pytest.approx(bench.safe_voltage, abs=DAC_STEP)
     assert state["t"] == pytest.approx(t_last + 1.0 + DT)
-    # kicking keeps it quiet
-    bench.kick_watchdog()
+    # locked until cleared; then kicking keeps it quiet
+    bench.safe_state()
+    bench.clear_expiration()
+    bench.command(8.0)
     for _ in range(10):
         bench.clock.advance(0.04)
         bench.kick_watchdog()
-    assert len([c for c in bench.command_history if c[0] > t_last + 0.06]) == 0
+    assert [c[1] for c in bench.command_history if c[0] > t_last + 0.06] == [bench.safe_voltage, 8.0]
+
+
+def test_a_write_is_not_a_kick_and_an_expired_watchdog_locks_until_cleared():
+    """NI-DAQmx's rules: only a timer reset kicks; on expiry the device drives the safe voltage and
+    refuses writes and timer resets until the expiration is cleared."""
+    bench = EmulatedBench(watchdog_timeout=0.05)
+    with pytest.raises(DaqWatchdogError, match="the watchdog expired") as raised:
+        run(bench, 8.0, 0.1)  # writes alone, every period
+    assert raised.value.fault == "watchdog"
+    assert bench.clock.now() == pytest.approx(0.05)  # the write at the expiry failed
+    assert bench.command_history[-1] == (pytest.approx(0.05), bench.safe_voltage) and bench.watchdog_expired
+    with pytest.raises(DaqWatchdogError):
+        bench.kick_watchdog()
+    bench.clock.advance(0.5)
+    assert bench.valve_voltage == pytest.approx(bench.safe_voltage, abs=DAC_STEP)  # nothing moved it
+    bench.safe_state()  # quiet: the device holds the safe voltage
+    bench.clear_expiration()
+    assert not bench.watchdog_expired and bench.command_history[-1][1] == bench.safe_voltage
+    bench.write_valve(8.0)
+    bench.clock.advance(0.01)
+    assert bench.valve_voltage == pytest.approx(8.0, abs=DAC_STEP)
+
+
+def test_the_watchdog_does_not_run_from_the_safe_state():
+    """A pause between episodes (the valve safe) never expires it: the first write starts the timer."""
+    bench = EmulatedBench(watchdog_timeout=0.05)
+    bench.clock.advance(2.0)  # constructed: the card's power-up state, safe
+    command(bench, 8.0, 0.1)
+    bench.safe_state()
+    bench.clock.advance(2.0)  # a pause between episodes
+    command(bench, 8.0, 0.1)
+    assert not bench.watchdog_expired and {v for _, v in bench.command_history} == {8.0, bench.safe_voltage}
+    bench.trip()  # an expiry now, from software
+    assert bench.watchdog_expired and bench.command_history[-1] == (pytest.approx(4.2), bench.safe_voltage)
+    with pytest.raises(DaqWatchdogError):
+        bench.command(8.0)
 
 
 def test_unknown_faults_and_options_list_the_allowed_ones():
@@ -461,7 +508,7 @@ import sys, time
 from pam_gym.hardware import RemoteBackend
 backend = RemoteBackend(port=int(sys.argv[1]))
 while True:
-    backend.write_valve(8.0)
+    backend.command(8.0)
     backend.read()
     time.sleep(0.002)
 """
@@ -521,6 +568,32 @@ def test_the_emulator_process_goes_safe_when_its_client_is_killed():
                 process.wait()
 
 
+def test_the_emulator_process_runs_its_watchdog_by_default():
+    """A client that stays connected but stops commanding has its valve vented by the device watchdog."""
+    with running_emulator() as (_, port):
+        client = RemoteBackend(port=port)
+        client.command(8.0)
+        stopped = time.monotonic()
+        assert wait_for(lambda: client.command_history[-1][1] == client.safe_voltage, seconds=5.0)
+        assert time.monotonic() - stopped < EMULATOR_WATCHDOG + 1.0
+        with pytest.raises(DaqWatchdogError, match="the watchdog expired"):  # locked
+            client.command(8.0)
+            client.read()  # (a command's error answers the next request)
+        assert client.watchdog_expired
+        client.safe_state()  # a reset: safe, then cleared
+        client.clear_expiration()
+        assert not client.watchdog_expired
+        client.write_valve(8.0)
+        assert client.command_history[-1][1] == 8.0
+        client.close()
+    with running_emulator("--no-watchdog") as (emulator, port):
+        client = RemoteBackend(port=port)
+        client.command(8.0)
+        time.sleep(EMULATOR_WATCHDOG + 0.3)
+        assert client.command_history[-1][1] == 8.0
+        client.close()
+
+
 def test_a_fresh_emulator_answers_its_first_client_at_once(tmp_path):
     """With numba's cache empty (a fresh clone), compiling the plant takes seconds: the emulator
     does it before it says it listens, so a client's first request meets the 1 s timeout."""
@@ -553,11 +626,11 @@ def test_the_emulator_refuses_to_poll_at_a_realtime_priority(capsys):
 # ------------------------------------------------------------------ the NI backend, without its driver
 def test_the_nidaq_configuration_file_round_trips(tmp_path):
     config = NidaqConfig(safe_voltage=2.35, device="cDAQ1Mod1", position=InputChannel("ai3", 0.0, 10.0, "DIFF"),
-                         valve="ao1", watchdog_timeout=None, watchdog_device="cDAQ1")
+                         valve="ao1", watchdog_timeout=None, watchdog_device="cDAQ1", allow_no_device_watchdog=True)
     path = config.save(tmp_path / "daq.json")
     assert NidaqConfig.load(path) == config
     data = json.loads(path.read_text())
-    assert data["format"] == "pam-gym nidaq configuration" and data["version"] == 1
+    assert data["format"] == "pam-gym nidaq configuration" and data["version"] == 2
     assert data["channels"]["position"] == {"physical": "ai3", "range_V": [0.0, 10.0], "terminal": "DIFF"}
     assert NidaqConfig.load(NidaqConfig(safe_voltage=5.0).save(tmp_path / "default.json")) == NidaqConfig(5.0)
 
@@ -579,7 +652,7 @@ def test_a_bad_nidaq_configuration_names_the_entry(change, message):
 
 def test_a_bad_nidaq_configuration_file_names_the_file(tmp_path):
     good = NidaqConfig(safe_voltage=2.35).to_dict()
-    cases = [({**good, "version": 2}, "version 2; this pam-gym reads version 1"),
+    cases = [({**good, "version": 3}, "version 3; this pam-gym reads version 2"),
              ({**good, "format": "other"}, "is not a pam-gym nidaq configuration"),
              ({**good, "extra": 1}, r"unknown keys \['extra'\]"),
              ({**good, "channels": {**good["channels"], "valve": {"physical": "ao0"}}}, "channel 'valve' must have"),
@@ -608,7 +681,7 @@ def test_with_nidaqmx_but_without_the_driver_the_backend_names_the_device():
         pass
     else:
         pytest.skip("the NI-DAQmx driver is installed: the missing-driver path cannot be exercised here")
-    with pytest.raises(DaqNotFoundError, match="NI-DAQ Dev7: the NI-DAQmx driver is not installed"):
+    with pytest.raises(DaqNotFoundError, match="NI-DAQ Dev7, opening the tasks: the NI-DAQmx driver is not installed"):
         NidaqBackend(NidaqConfig(safe_voltage=2.35, device="Dev7"))
 
 
@@ -625,3 +698,20 @@ def test_the_emulator_command_refuses_a_bad_port_or_a_taken_one(capsys):
         port = taken.getsockname()[1]
         assert cli_main(["emulator", "--port", str(port)]) == 2
     assert "in use" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ the clock
+def test_the_real_clock_is_perf_counter(monkeypatch):
+    clock = MonotonicClock()
+    monkeypatch.setattr(time, "perf_counter", lambda: 1234.5)
+    monkeypatch.setattr(time, "monotonic", lambda: 0.0)  # 15.6 ms steps on Windows before CPython 3.13
+    assert clock.now() == 1234.5
+
+
+def test_a_period_below_the_clocks_resolution_is_refused(monkeypatch):
+    coarse = type("Info", (), {"resolution": 0.0156, "monotonic": True, "adjustable": False, "implementation": ""})
+    monkeypatch.setattr(time, "get_clock_info", lambda name: coarse)
+    with pytest.raises(ValueError, match=r"dt = 0.005 s is below the clock's resolution 0.0156 s"):
+        Pacer(MonotonicClock(), 0.005)
+    assert Pacer(MonotonicClock(), 0.02).dt == 0.02
+    assert Pacer(VirtualClock(), 1e-6).dt == 1e-6  # simulated time is exact

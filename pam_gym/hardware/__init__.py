@@ -10,7 +10,8 @@
 """
 
 from pam_gym.hardware.backend import (Clock, DaqBackend, DaqDisconnectedError, DaqError, DaqNotFoundError,
-                                      DaqSample, DaqTimeoutError, MonotonicClock, VirtualClock)
+                                      DaqSample, DaqTimeoutError, DaqUnsupportedError, DaqWatchdogError,
+                                      MonotonicClock, VirtualClock)
 from pam_gym.hardware.emulated import FAULTS, BenchTruth, EmulatedBench
 from pam_gym.hardware.nidaq import InputChannel, NidaqBackend, NidaqConfig
 from pam_gym.hardware.remote import EmulatorServer, RemoteBackend
@@ -19,6 +20,6 @@ from pam_gym.hardware.realtime import Pacer  # absolute-deadline pacing with its
 from pam_gym.hardware.safety import FAULT_NAMES, BenchFault, SafetyConfig  # the hardware env's safety layer
 
 __all__ = ["Clock", "DaqBackend", "DaqDisconnectedError", "DaqError", "DaqNotFoundError", "DaqSample",
-           "DaqTimeoutError", "MonotonicClock", "VirtualClock", "FAULTS", "BenchTruth", "EmulatedBench",
+           "DaqTimeoutError", "DaqUnsupportedError", "DaqWatchdogError", "MonotonicClock", "VirtualClock", "FAULTS", "BenchTruth", "EmulatedBench",
            "InputChannel", "NidaqBackend", "NidaqConfig", "EmulatorServer", "RemoteBackend",
            "Calibration", "calibrate", "Pacer", "FAULT_NAMES", "BenchFault", "SafetyConfig"]

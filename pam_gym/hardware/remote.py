@@ -9,11 +9,12 @@ on a card. ``pam-gym emulator`` runs a server from the command line.
 Only loopback addresses are served (127.0.0.0/8, ::1, "localhost"): the
 emulator is a test fixture, never a network service.
 
-Protocol (version 3): each message is a 4-byte big-endian length followed by
+Protocol (version 4): each message is a 4-byte big-endian length followed by
 that many bytes of UTF-8 JSON. A request is ``{"op": NAME, ...arguments}``; the
 reply is ``{"ok": true, "result": ...}`` or ``{"ok": false, "error": CLASS,
 "message": TEXT}`` with CLASS one of ``DaqError``, ``DaqNotFoundError``,
-``DaqTimeoutError``, ``DaqDisconnectedError``, ``ValueError``, ``TypeError``
+``DaqTimeoutError``, ``DaqDisconnectedError``, ``DaqWatchdogError``, ``DaqUnsupportedError``,
+``ValueError``, ``TypeError``
 (the client raises the same class). Floats travel as JSON numbers written by
 ``repr``, so they arrive bit for bit. ``command``, a tick's output, has no reply: the
 client goes on to wait for its next deadline while the server applies it, and an error
@@ -29,6 +30,9 @@ op                     arguments                   result
 ``safe_state``                                     null
 ``set_safe_voltage``   ``volts``                   null
 ``kick``                                           null
+``watchdog_expired``                               true or false
+``clear_expiration``                               null
+``trip``                                           null
 ``inject``             ``name``, ``options``       null
 ``clear``              ``name`` (or null: all)     null
 ``active_faults``                                  ``{name: options}``
@@ -74,13 +78,14 @@ import threading
 import time
 
 from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError, DaqNotFoundError, DaqSample,
-                                      DaqTimeoutError, MonotonicClock, VirtualClock)
+                                      DaqTimeoutError, DaqUnsupportedError, DaqWatchdogError, MonotonicClock,
+                                      VirtualClock)
 from pam_gym.hardware.emulated import BenchTruth, EmulatedBench
 from pam_gym.physics.params import PAMParams
 
 __all__ = ["EmulatorServer", "RemoteBackend", "PROTOCOL_VERSION", "EMULATOR_WATCHDOG", "check_loopback"]
 
-PROTOCOL_VERSION = 3
+PROTOCOL_VERSION = 4
 _HEADER = struct.Struct(">I")
 _MAX_MESSAGE = 64 * 1024 * 1024  # [bytes]; a command history of a long run fits many times over
 _TICK = 0.05  # [s] between background advances of the plant
@@ -90,9 +95,11 @@ _TICK = 0.05  # [s] between background advances of the plant
 EMULATOR_WATCHDOG = 0.5
 SERVER_BUSY_POLL = 0.02  # [s] the server polls for a connection's next request before blocking
 CLIENT_BUSY_POLL = 0.002  # [s] the client polls for a reply before blocking
-_ADVANCING = frozenset({"read", "write", "command", "kick", "true_state"})  # ops that bring the plant to now
+_ADVANCING = frozenset({"read", "write", "command", "kick", "true_state", "watchdog_expired", "clear_expiration",
+                        "trip"})  # ops that bring the plant to now
 _ERRORS: dict[str, type[Exception]] = {cls.__name__: cls for cls in (
-    DaqError, DaqNotFoundError, DaqTimeoutError, DaqDisconnectedError, ValueError, TypeError)}
+    DaqError, DaqNotFoundError, DaqTimeoutError, DaqDisconnectedError, DaqWatchdogError, DaqUnsupportedError,
+    ValueError, TypeError)}
 
 
 def _check_busy_poll(seconds: float) -> float:
@@ -274,6 +281,12 @@ class EmulatorServer:
                 bench.safe_voltage = request["volts"]
             elif op == "kick":
                 bench.kick_watchdog()
+            elif op == "watchdog_expired":
+                return bench.watchdog_expired
+            elif op == "clear_expiration":
+                bench.clear_expiration()
+            elif op == "trip":
+                bench.trip()
             elif op == "inject":
                 bench.inject(request["name"], **request.get("options", {}))
             elif op == "clear":
@@ -403,6 +416,17 @@ class RemoteBackend(DaqBackend):
 
     def kick_watchdog(self) -> None:
         self._request("kick")
+
+    @property
+    def watchdog_expired(self) -> bool:
+        return self._request("watchdog_expired")
+
+    def clear_expiration(self) -> None:
+        self._request("clear_expiration")
+
+    def trip(self) -> None:
+        """The server bench's ``trip`` (serialised with this backend's other calls by the caller)."""
+        self._request("trip")
 
     def close(self) -> None:
         """Ask the server to go safe and hang up; idempotent, quiet when the connection is already gone."""
