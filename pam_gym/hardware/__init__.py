@@ -20,6 +20,6 @@ from pam_gym.hardware.realtime import Pacer  # absolute-deadline pacing with its
 from pam_gym.hardware.safety import FAULT_NAMES, BenchFault, SafetyConfig  # the hardware env's safety layer
 
 __all__ = ["Clock", "DaqBackend", "DaqDisconnectedError", "DaqError", "DaqNotFoundError", "DaqSample",
-           "DaqTimeoutError", "DaqUnsupportedError", "DaqWatchdogError", "MonotonicClock", "VirtualClock", "FAULTS", "BenchTruth", "EmulatedBench",
-           "InputChannel", "NidaqBackend", "NidaqConfig", "EmulatorServer", "RemoteBackend",
-           "Calibration", "calibrate", "Pacer", "FAULT_NAMES", "BenchFault", "SafetyConfig"]
+           "DaqTimeoutError", "DaqUnsupportedError", "DaqWatchdogError", "MonotonicClock", "VirtualClock", "FAULTS",
+           "BenchTruth", "EmulatedBench", "InputChannel", "NidaqBackend", "NidaqConfig", "EmulatorServer",
+           "RemoteBackend", "Calibration", "calibrate", "Pacer", "FAULT_NAMES", "BenchFault", "SafetyConfig"]
