@@ -9,11 +9,12 @@ on a card. ``pam-gym emulator`` runs a server from the command line.
 Only loopback addresses are served (127.0.0.0/8, ::1, "localhost"): the
 emulator is a test fixture, never a network service.
 
-Protocol (version 3): each message is a 4-byte big-endian length followed by
+Protocol (version 4): each message is a 4-byte big-endian length followed by
 that many bytes of UTF-8 JSON. A request is ``{"op": NAME, ...arguments}``; the
 reply is ``{"ok": true, "result": ...}`` or ``{"ok": false, "error": CLASS,
 "message": TEXT}`` with CLASS one of ``DaqError``, ``DaqNotFoundError``,
-``DaqTimeoutError``, ``DaqDisconnectedError``, ``ValueError``, ``TypeError``
+``DaqTimeoutError``, ``DaqDisconnectedError``, ``DaqWatchdogError``, ``DaqUnsupportedError``,
+``ValueError``, ``TypeError``
 (the client raises the same class). Floats travel as JSON numbers written by
 ``repr``, so they arrive bit for bit. ``command``, a tick's output, has no reply: the
 client goes on to wait for its next deadline while the server applies it, and an error
@@ -29,6 +30,9 @@ op                     arguments                   result
 ``safe_state``                                     null
 ``set_safe_voltage``   ``volts``                   null
 ``kick``                                           null
+``watchdog_expired``                               true or false
+``clear_expiration``                               null
+``trip``                                           null
 ``inject``             ``name``, ``options``       null
 ``clear``              ``name`` (or null: all)     null
 ``active_faults``                                  ``{name: options}``
@@ -40,9 +44,10 @@ op                     arguments                   result
 Safety on the server side: a connection that has written a valve command is the
 bench's controller; when it closes, or drops without a word (its process killed),
 the server commands the safe voltage itself, which ``command_history`` records.
-The bench's own watchdog (``EmulatedBench(watchdog_timeout=...)``) covers a
-controller that stays connected but stops commanding. A background tick keeps
-the plant current between requests.
+The bench's own watchdog (``EmulatedBench(watchdog_timeout=...)``, NI-DAQmx's rules: kicked
+only by ``kick`` or ``command``, locked on expiry until cleared) covers a controller that stays
+connected but stops commanding; ``pam-gym emulator`` runs it by default at
+:data:`EMULATOR_WATCHDOG`. A background tick keeps the plant current between requests.
 
 Timing: both ends *busy-poll* for the next message for a short while
 (``busy_poll``: 20 ms on the server after each reply, 2 ms on the client after
@@ -73,21 +78,28 @@ import threading
 import time
 
 from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError, DaqNotFoundError, DaqSample,
-                                      DaqTimeoutError, MonotonicClock, VirtualClock)
+                                      DaqTimeoutError, DaqUnsupportedError, DaqWatchdogError, MonotonicClock,
+                                      VirtualClock)
 from pam_gym.hardware.emulated import BenchTruth, EmulatedBench
 from pam_gym.physics.params import PAMParams
 
-__all__ = ["EmulatorServer", "RemoteBackend", "PROTOCOL_VERSION", "check_loopback"]
+__all__ = ["EmulatorServer", "RemoteBackend", "PROTOCOL_VERSION", "EMULATOR_WATCHDOG", "check_loopback"]
 
-PROTOCOL_VERSION = 3
+PROTOCOL_VERSION = 4
 _HEADER = struct.Struct(">I")
 _MAX_MESSAGE = 64 * 1024 * 1024  # [bytes]; a command history of a long run fits many times over
 _TICK = 0.05  # [s] between background advances of the plant
+#: [s] the served bench's watchdog unless switched off: a client that stops commanding (stopped
+#: in a debugger, hung) has its valve vented this soon, before the muscle fills (a 1.5 s fill took
+#: it from 64 to 206 kPa), yet longer than the stalls of a loaded test machine.
+EMULATOR_WATCHDOG = 0.5
 SERVER_BUSY_POLL = 0.02  # [s] the server polls for a connection's next request before blocking
 CLIENT_BUSY_POLL = 0.002  # [s] the client polls for a reply before blocking
-_ADVANCING = frozenset({"read", "write", "command", "kick", "true_state"})  # ops that bring the plant to now
+_ADVANCING = frozenset({"read", "write", "command", "kick", "true_state", "watchdog_expired", "clear_expiration",
+                        "trip"})  # ops that bring the plant to now
 _ERRORS: dict[str, type[Exception]] = {cls.__name__: cls for cls in (
-    DaqError, DaqNotFoundError, DaqTimeoutError, DaqDisconnectedError, ValueError, TypeError)}
+    DaqError, DaqNotFoundError, DaqTimeoutError, DaqDisconnectedError, DaqWatchdogError, DaqUnsupportedError,
+    ValueError, TypeError)}
 
 
 def _check_busy_poll(seconds: float) -> float:
@@ -269,6 +281,12 @@ class EmulatorServer:
                 bench.safe_voltage = request["volts"]
             elif op == "kick":
                 bench.kick_watchdog()
+            elif op == "watchdog_expired":
+                return bench.watchdog_expired
+            elif op == "clear_expiration":
+                bench.clear_expiration()
+            elif op == "trip":
+                bench.trip()
             elif op == "inject":
                 bench.inject(request["name"], **request.get("options", {}))
             elif op == "clear":
@@ -398,6 +416,17 @@ class RemoteBackend(DaqBackend):
 
     def kick_watchdog(self) -> None:
         self._request("kick")
+
+    @property
+    def watchdog_expired(self) -> bool:
+        return self._request("watchdog_expired")
+
+    def clear_expiration(self) -> None:
+        self._request("clear_expiration")
+
+    def trip(self) -> None:
+        """The server bench's ``trip`` (serialised with this backend's other calls by the caller)."""
+        self._request("trip")
 
     def close(self) -> None:
         """Ask the server to go safe and hang up; idempotent, quiet when the connection is already gone."""
