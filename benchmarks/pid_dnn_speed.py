@@ -89,8 +89,7 @@ def training(quick: bool) -> None:
 
 
 def tuning(shipped: PIDDNN, quick: bool, workers: int) -> None:
-    from controllers.pid_dnn.tuning import COST_WEIGHTS, bench_scenarios, piddnn_problem
-    from controllers.tuning import tune
+    from controllers.tuning import COST_WEIGHTS, bench_scenarios, piddnn_problem, tune
     from pam_gym.evaluation.executors import ProcessExecutor
 
     swarm, iterations, duration = (4, 2, 1.0) if quick else (30, 50, 20.0)

@@ -1,4 +1,4 @@
-"""Our PSO (controllers.pso) against pyswarms' GlobalBestPSO and nevergrad's PSO on the
+"""Our PSO (controllers.tuning.pso) against pyswarms' GlobalBestPSO and nevergrad's PSO on the
 10-dimensional Rastrigin, Rosenbrock and Ackley functions, at the same evaluation budget.
 
 Each optimiser gets ``--budget`` cost evaluations (default 3030: a swarm of 30 over the
@@ -6,7 +6,7 @@ initial swarm and 100 iterations) on each of ``--seeds`` seeds (default 30); the
 the median, the quartiles and the min/max of the best value reached (the lowest cost among
 the points each optimiser evaluated; every optimum is 0).
 
-* ours: ``controllers.pso.minimize`` with its defaults (constriction form, w = 0.7298,
+* ours: ``controllers.tuning.minimize`` with its defaults (constriction form, w = 0.7298,
   c1 = c2 = 1.49618, global best, velocity clamp 0.5 of the range, absorbing bounds),
   swarm 30, ``budget // 30 - 1`` iterations;
 * pyswarms: ``GlobalBestPSO(n_particles=30, options={c1, c2: 1.49618, w: 0.7298})`` with its
@@ -44,7 +44,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
-from controllers.pso import C_CONSTRICTION, W_CONSTRICTION, minimize  # noqa: E402
+from controllers.tuning import C_CONSTRICTION, W_CONSTRICTION, minimize  # noqa: E402
 
 DIM = 10
 SWARM = 30

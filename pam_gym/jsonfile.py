@@ -1,6 +1,6 @@
 """The versioned JSON files of pam-gym (plant parameters, bench calibrations, NI card
-configurations, networks): reading one, and checking its ``format`` and ``version`` header,
-with messages that name the file and what it is not."""
+configurations, networks, gains, tuned parameters, PSO checkpoints): reading one, and checking
+its ``format`` and ``version`` header, with messages that name the file and what it is not."""
 
 from __future__ import annotations
 
@@ -12,21 +12,27 @@ from typing import Any
 __all__ = ["read_json", "check_header"]
 
 
-def read_json(path: str | os.PathLike[str], kind: str, error: type[Exception] = ValueError) -> Any:
-    """The JSON value in the file at ``path`` (``kind`` names the file type in the message)."""
-    text = Path(path).read_text(encoding="utf-8")
+def _advised(message: str, advice: str) -> str:
+    return f"{message}; {advice}" if advice else message
+
+
+def read_json(path: str | os.PathLike[str], kind: str, error: type[Exception] = ValueError,
+              advice: str = "") -> Any:
+    """The JSON value in the file at ``path`` (``kind`` names the file type in the message,
+    ``advice`` says what to do about a bad file)."""
     try:
-        return json.loads(text)
-    except ValueError as exc:
-        raise error(f"{path} is not a {kind}: not JSON ({exc})") from None
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError both are
+        raise error(_advised(f"{path} is not a {kind}: not JSON ({exc})", advice)) from None
 
 
 def check_header(data: Any, source: str, kind: str, file_format: str, version: int, version_name: str,
-                 error: type[Exception] = ValueError) -> None:
+                 error: type[Exception] = ValueError, advice: str = "") -> None:
     """``error`` unless ``data`` is a JSON object of ``file_format`` at ``version`` exactly (an int)."""
     if not isinstance(data, dict) or data.get("format") != file_format:
         found = data.get("format") if isinstance(data, dict) else type(data).__name__
-        raise error(f"{source} is not a {kind}: format {found!r}, expected {file_format!r}")
+        raise error(_advised(f"{source} is not a {kind}: format {found!r}, expected {file_format!r}", advice))
     found_version = data.get("version")
     if type(found_version) is not int or found_version != version:
-        raise error(f"{source} has {version_name} version {found_version!r}; this pam-gym reads version {version}")
+        raise error(_advised(f"{source} has {version_name} version {found_version!r}; this pam-gym reads "
+                             f"version {version}", advice))

@@ -217,7 +217,7 @@ def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json"
          checkpoint: str | Path | None = None, resume: bool = False, progress: int = 5, workers: int = 1,
          compensate_deadband: bool = False):
     """PSO on the bench sine at ``masses`` [kg] (``duration`` [s] each), cost of
-    :data:`controllers.pid_dnn.tuning.COST_WEIGHTS`; ``controller`` "PID-DNN" (around the
+    :data:`controllers.tuning.COST_WEIGHTS`; ``controller`` "PID-DNN" (around the
     network file ``network``) or "PID" (``network`` ignored). Writes the gains JSON
     (``parameters``, ``fixed`` keywords, the whole tuning record). ``checkpoint`` +
     ``resume=True``: continue an interrupted run. ``workers`` > 1: split each swarm over that many
@@ -225,7 +225,7 @@ def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json"
     dead band jumped (the environments' option). Returns the TuningResult.
     """
     from controllers.pid_dnn.model import DNN
-    from controllers.pid_dnn.tuning import COST_WEIGHTS, bench_scenarios, fair_pid_problem, piddnn_problem
+    from controllers.tuning import COST_WEIGHTS, bench_scenarios, fair_pid_problem, piddnn_problem
     from controllers.tuning import tune as pso_tune
 
     scenarios = bench_scenarios(duration, masses, compensate_deadband=compensate_deadband)
@@ -253,10 +253,10 @@ def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json"
     output.write_text(json.dumps(doc, indent=1) + "\n")
     _say(f"  {controller}: {result.parameters}  cost {result.cost:.3f}  ({result.seconds:.1f} s)  -> {output}")
     try:  # the paper's Fig. 6: the swarm's best and mean cost over the iterations
-        from controllers import pso
+        from controllers.tuning import plot_convergence
 
         figure = output.with_name(output.stem + "_convergence.png")
-        pso.plot_convergence(result.history(), path=figure)
+        plot_convergence(result.history(), path=figure)
         _say(f"  convergence (Fig. 6) -> {figure}")
     except ImportError:
         _say("  no convergence plot: matplotlib is not installed")
@@ -520,7 +520,7 @@ def interval_study(recordings: Sequence[str | Path], intervals: Sequence[float] 
     from controllers.pid_dnn.controller import PIDDNN
     from controllers.pid_dnn.data import training_arrays
     from controllers.pid_dnn.training import train_dnn
-    from controllers.pid_dnn.tuning import COST_WEIGHTS, bench_scenarios, piddnn_problem
+    from controllers.tuning import COST_WEIGHTS, bench_scenarios, piddnn_problem
     from controllers.tuning import tune as pso_tune
     from pam_gym import PAMParams
     from pam_gym.evaluation import Scenario, run_scenarios
@@ -564,7 +564,7 @@ def interval_study(recordings: Sequence[str | Path], intervals: Sequence[float] 
 def _same_tuning(path: Path, swarm_size: int, iterations: int, seed: int, duration: float,
                  compensate_deadband: bool) -> bool:
     """Whether ``path`` holds a PID tuning with this budget, seed and the bench scenarios."""
-    from controllers.pid_dnn.tuning import bench_scenarios
+    from controllers.tuning import bench_scenarios
 
     if not path.exists():
         return False

@@ -155,7 +155,7 @@ def test_corrupt_checkpoint_is_one_line_naming_the_file(capsys, tmp_path):
     assert main([*TUNE, "--iterations", "2"]) == 2
     out, err = capsys.readouterr()
     assert "tuned in" not in out and err.count("\n") == 1
-    assert err.startswith("pam-gym tune: error: checkpoint c.json is corrupt or was edited: it is not valid JSON (")
+    assert err.startswith("pam-gym tune: error: c.json is not a PSO checkpoint: not JSON (")
     assert err.endswith("; delete it to start afresh\n")
     assert not (tmp_path / "x.json").exists()
 

@@ -1,4 +1,4 @@
-"""The particle swarm optimiser (controllers.pso): convergence, reproducibility, resume, bounds, stopping."""
+"""The particle swarm optimiser (controllers.tuning.pso): convergence, reproducibility, resume, bounds, stopping."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controllers.pso import CheckpointError, PSOHistory, PSOState, ProgressPrinter, minimize, plot_convergence
+from controllers.tuning import CheckpointError, PSOHistory, PSOState, ProgressPrinter, minimize, plot_convergence
 
 
 def sphere(x: np.ndarray) -> np.ndarray:
@@ -182,7 +182,7 @@ def test_checkpoint_is_strict_json_holding_the_result(tmp_path):
 KILLED_RUN = """
 import os, signal, sys
 import numpy as np
-from controllers.pso import minimize
+from controllers.tuning import minimize
 calls = 0
 def cost(x):
     global calls
@@ -375,14 +375,15 @@ def test_corrupt_checkpoint_is_named_with_what_is_wrong(tmp_path, written_checkp
 
 
 @pytest.mark.parametrize("content, match", [
-    (lambda good: good[: len(good) // 2].encode(), r"is corrupt or was edited: it is not valid JSON \(.*line \d+ "
-                                                   r"column"),
-    (lambda good: b"", r"it is not valid JSON"),
-    (lambda good: b"\xff\xfe{", r"it is not valid JSON"),
-    (lambda good: b"[1, 2]", r"is not a PSO checkpoint"),
-    (lambda good: b'{"format": "something else"}', r"is not a PSO checkpoint"),
+    (lambda good: good[: len(good) // 2].encode(), r" is not a PSO checkpoint: not JSON \(.*line \d+ column.*\); "
+                                                   r"delete it to start afresh"),
+    (lambda good: b"", r" is not a PSO checkpoint: not JSON"),
+    (lambda good: b"\xff\xfe{", r" is not a PSO checkpoint: not JSON \('utf-8' codec can't decode"),
+    (lambda good: b"[1, 2]", r" is not a PSO checkpoint: format 'list', expected 'pam-gym-pso-checkpoint'; name a "
+                             r"checkpoint this pam-gym wrote, or a new file to start afresh"),
+    (lambda good: b'{"format": "something else"}', r" is not a PSO checkpoint: format 'something else'"),
     (lambda good: good.replace('"version": 2', '"version": 1').encode(),
-     r"has version 1; this version of pam-gym reads version 2 only: delete it"),
+     r" has checkpoint version 1; this pam-gym reads version 2; name a checkpoint this pam-gym wrote"),
 ], ids=["truncated", "empty", "not utf-8", "not an object", "another format", "another version"])
 def test_unreadable_checkpoint_is_named(tmp_path, written_checkpoint, content, match):
     path = tmp_path / "pso.json"
@@ -406,6 +407,26 @@ def test_the_written_checkpoint_resumes(tmp_path, written_checkpoint):
     path.write_text(written_checkpoint)
     resumed = minimize(sphere, **{**CORRUPT_RUN, "iterations": 6}, checkpoint=path, resume=True)
     assert_same(resumed, minimize(sphere, **{**CORRUPT_RUN, "iterations": 6}))
+
+
+
+#: A checkpoint written before the optimiser moved into controllers.tuning (format version 2),
+#: at iteration 4 of this run:
+SHIPPED_RUN = dict(lower=[-1.0, -1.0, 0.01], upper=[1.0, 1.0, 10.0], scale=["linear", "linear", "log"], swarm_size=6,
+                   seed=3, topology="ring", problem={"cost": "shifted sphere"})
+
+
+def shifted_sphere(x: np.ndarray) -> np.ndarray:
+    return np.sum((x - 0.3) ** 2, axis=1)
+
+
+def test_a_checkpoint_of_the_earlier_layout_resumes_bit_for_bit(tmp_path):
+    path = tmp_path / "pso.json"
+    path.write_bytes((Path(__file__).parent / "data" / "pso_checkpoint_v2.json").read_bytes())
+    assert json.loads(path.read_text())["iteration"] == 4
+    resumed = minimize(shifted_sphere, **{**SHIPPED_RUN, "iterations": 10}, checkpoint=path, resume=True)
+    assert resumed.nit == 10 and len(resumed.history) == 11
+    assert_same(resumed, minimize(shifted_sphere, **{**SHIPPED_RUN, "iterations": 10}))
 
 
 # --------------------------------------------------------------------------- velocity clamp

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from controllers import PID
-from controllers.pso import CheckpointError
-from controllers.tuning import (TuningProblem, load_tuned, pid_problem, save_tuned, tune, tune_pid)
+from controllers.tuning import CheckpointError, TuningProblem, load_tuned, pid_problem, save_tuned, tune, tune_pid
 from pam_gym import PAMParams
 from controllers import HAND_TUNED_GAINS
 from pam_gym.evaluation import Scenario, run_scenarios

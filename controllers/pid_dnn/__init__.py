@@ -7,9 +7,10 @@
 * :mod:`~controllers.pid_dnn.training`: offline series-parallel training as an
   inverse model (torch, one thread), the paper's error figures, Fig. 8;
 * :mod:`~controllers.pid_dnn.controller`: :class:`PIDDNN`, u = sat(u_DNN + u_PID),
-  with optional feedback-error learning online (eqs. 18-19);
-* :mod:`~controllers.pid_dnn.tuning`: the PSO problem for its PID gains, on the
-  PSO-PID's scenarios and cost.
+  with optional feedback-error learning online (eqs. 18-19).
+
+Its PID gains are tuned by :func:`controllers.tuning.piddnn_problem`, on the PSO-PID's
+scenarios and cost.
 
 torch is imported by the training module only; inference never uses it.
 """

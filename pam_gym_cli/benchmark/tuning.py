@@ -9,12 +9,12 @@ cost on the plant they are judged on:
     cost = mean over the built-in sine (0-80 mm, 0.05 Hz, 20 s) at 3, 5, 7 kg of
            ITAE [mm s^2] + 10 x saturation fraction + 0.01 x action variation [mm^2/s]
 
-(:data:`controllers.pid_dnn.tuning.COST_WEIGHTS`, the PID-DNN pipeline's cost:
+(:data:`controllers.tuning.COST_WEIGHTS`, the PID-DNN pipeline's cost:
 chattering and saturation are part of the score). The benchmark's signals are
 other references (5-95 mm), so no controller is judged on what it was tuned on.
 
 Tuned parameters: PID kp, ki, kd (log scale, the bounds of
-:data:`controllers.pid_dnn.tuning.PID_BOUNDS`); SMC surface bandwidth lam,
+:data:`controllers.tuning.PID_BOUNDS`); SMC surface bandwidth lam,
 switching gain, boundary layer and reaching rate (:data:`SMC_BOUNDS`, log
 scale) on each plant's nominal 5 kg model; the PID-DNN's kp, ki, kd around
 the network. The network itself is trained (not tuned) by the PID-DNN
@@ -36,7 +36,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from controllers.pid_dnn.tuning import COST_WEIGHTS, PID_BOUNDS
+from controllers.tuning import COST_WEIGHTS, PID_BOUNDS
 from pam_gym.evaluation import Scenario
 from pam_gym_cli.benchmark.suite import PLANTS
 
@@ -111,8 +111,7 @@ class FairTuning:
     def problem(self, controller: str, plant: str, network=None):
         """The tuning problem of ``controller`` (one of :data:`TUNED_CONTROLLERS`) on ``plant``;
         the PID-DNN needs its ``network`` (a :class:`controllers.pid_dnn.DNN`)."""
-        from controllers.pid_dnn.tuning import piddnn_problem
-        from controllers.tuning import TuningProblem, pid_problem
+        from controllers.tuning import TuningProblem, pid_problem, piddnn_problem
 
         scenarios = self.scenarios(plant)
         if controller == "PSO-PID":
@@ -180,7 +179,7 @@ class TunedSet:
         return json.loads(path.read_text()) if path.is_file() else {}
 
     def histories(self) -> dict[tuple[str, str], Any]:
-        """(controller, plant) -> :class:`controllers.pso.PSOHistory` of its tuning (Fig. 6)."""
+        """(controller, plant) -> :class:`controllers.tuning.PSOHistory` of its tuning (Fig. 6)."""
         from controllers.tuning import TuningResult
 
         return {key: TuningResult(**doc["tuning"]).history() for key, doc in self.documents.items()}

@@ -13,7 +13,7 @@ environment (N = particles x scenarios members) through
 with the objective ITAE [mm s^2] by default, as in the paper. Any controller
 whose parameters are a vector fits: give a ``factory`` that maps an array of
 shape (K, D) to a policy holding K parameter sets (the PID does this with its
-per-member gains).
+per-member gains). The concrete problems are in :mod:`~controllers.tuning.presets`.
 
 The swarm's particles can be split over an executor
 (:mod:`pam_gym.evaluation.executors`: local processes, Ray): ``tune(...,
@@ -27,24 +27,22 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import numpy as np
 
-from controllers import pso
 from controllers.pid import PID
+from controllers.tuning.pso import ProgressPrinter, PSOHistory, minimize
 from pam_gym.evaluation import Scenario, evaluate
-from pam_gym.physics.params import PAMParams
+from pam_gym.jsonfile import check_header, read_json
 
-__all__ = ["TuningProblem", "TuningResult", "default_scenarios", "pid_problem", "tune", "tune_pid",
-           "save_tuned", "load_tuned", "particle_metrics"]
+__all__ = ["TuningProblem", "SwarmCost", "TuningResult", "tune", "save_tuned", "load_tuned", "particle_metrics",
+           "TUNED_FORMAT", "TUNED_VERSION"]
 
-
-def default_scenarios(duration: float = 20.0) -> list[Scenario]:
-    """The paper-style sine (0 to 80 mm at 0.05 Hz) on masses of 3, 5 and 7 kg."""
-    return [Scenario(f"sine {m:g} kg", "sine", PAMParams(mass=m), duration=duration) for m in (3.0, 5.0, 7.0)]
+TUNED_FORMAT = "pam-gym tuned parameters"
+TUNED_VERSION = 1
 
 
 @dataclass
@@ -55,7 +53,7 @@ class TuningProblem:
         name: the controller's name (stored with the result).
         factory: (K, D) parameters -> a policy holding K parameter sets.
         names: the D parameter names. lower, upper: bounds (D,). scale: "linear"/"log" per dimension.
-        scenarios: evaluation scenarios (one control period and duration for all).
+        scenarios: evaluation scenarios (one control period and duration for all), at least one.
         objective: a metric of ``pam_gym.evaluation.metrics.tracking_metrics`` (default "itae").
         saturation_weight, chattering_weight: penalty weights (cost units per unit of
             saturation fraction, and per mm^2/s of action variation).
@@ -66,7 +64,7 @@ class TuningProblem:
     names: tuple[str, ...]
     lower: np.ndarray
     upper: np.ndarray
-    scenarios: list[Scenario] = field(default_factory=default_scenarios)
+    scenarios: list[Scenario]
     scale: tuple[str, ...] | str = "linear"
     objective: str = "itae"
     saturation_weight: float = 0.0
@@ -95,7 +93,7 @@ class TuningProblem:
 
     def describe(self) -> dict[str, Any]:
         """What defines the cost besides the bounds and scale, as JSON data: a tuning checkpoint
-        resumes only under the same description (:func:`controllers.pso.minimize` checks the
+        resumes only under the same description (:func:`~controllers.tuning.pso.minimize` checks the
         bounds and scale itself). The factory is code: the controller's name stands for it."""
         return {"controller": self.name, "parameters": list(self.names), "objective": self.objective,
                 "saturation_weight": float(self.saturation_weight), "chattering_weight": float(self.chattering_weight),
@@ -167,8 +165,8 @@ class SwarmCost:
         return np.mean(per_scenario, axis=1)
 
 
-#: A worker's cost of the problem it was last given, so that its vector environment (0.3 s to
-#: build for 45 bench plants) is built once per tuning, not once per swarm.
+#: A worker's cost of the problem it was last given, so that its vector environment (slow to build
+#: for many plants) is built once per tuning, not once per swarm.
 _WORKER_COST: dict[str, SwarmCost] = {}
 
 
@@ -184,21 +182,6 @@ def particle_metrics(job: tuple[TuningProblem, np.ndarray]) -> tuple[dict[str, n
     cost.problem = problem  # the same description; the factory came with this job
     before = cost.plant_steps
     return cost.metrics(x), cost.plant_steps - before
-
-
-def _pid_factory(x: np.ndarray) -> PID:
-    return PID(kp=x[:, 0], ki=x[:, 1], kd=x[:, 2])
-
-
-def pid_problem(scenarios: Sequence[Scenario] | None = None, lower=(0.1, 0.1, 0.001), upper=(30.0, 300.0, 3.0),
-                **kwargs) -> TuningProblem:
-    """The paper's "optimal PID": kp [mm^2/mm], ki [mm^2/(mm s)], kd [mm^2 s/mm] by ITAE.
-
-    The bounds span two to three decades each and are searched on a log scale
-    (gains matter by their ratio); ``scale="linear"`` overrides it."""
-    kwargs.setdefault("scale", "log")
-    return TuningProblem("PID", _pid_factory, ("kp", "ki", "kd"), np.array(lower), np.array(upper),
-                         scenarios=list(scenarios) if scenarios is not None else default_scenarios(), **kwargs)
 
 
 @dataclass
@@ -220,9 +203,9 @@ class TuningResult:
     history_nfev: list[int]
     total_seconds: float  # wall time of this run and of the runs it resumed from a checkpoint [s]
 
-    def history(self) -> pso.PSOHistory:
-        """The convergence record as :class:`controllers.pso.PSOHistory` (for ``plot_convergence``)."""
-        return pso.PSOHistory(iteration=np.arange(len(self.history_best)), best=np.array(self.history_best),
+    def history(self) -> PSOHistory:
+        """The convergence record as :class:`~controllers.tuning.pso.PSOHistory` (for ``plot_convergence``)."""
+        return PSOHistory(iteration=np.arange(len(self.history_best)), best=np.array(self.history_best),
                               mean=np.array(self.history_mean), nfev=np.array(self.history_nfev))
 
     def policy(self):
@@ -235,21 +218,21 @@ class TuningResult:
 def tune(problem: TuningProblem, *, swarm_size: int = 30, iterations: int = 50, seed: int | None = 0,
          progress: bool | int = False, checkpoint: str | Path | None = None, executor: Any = None,
          **pso_options) -> TuningResult:
-    """Minimise the problem's cost with :func:`controllers.pso.minimize`.
+    """Minimise the problem's cost with :func:`~controllers.tuning.pso.minimize`.
 
     ``progress``: print a line every that many iterations (True: 5). Other keywords go
-    to :func:`controllers.pso.minimize` (``resume``, ``stall_iterations``, ``callback`` ...).
-    A checkpoint carries :meth:`TuningProblem.describe`: resuming it under other
-    scenarios, objective or penalty weights raises :class:`controllers.pso.CheckpointError`.
+    to :func:`~controllers.tuning.pso.minimize` (``resume``, ``stall_iterations``, ``callback`` ...).
+    A checkpoint carries :meth:`TuningProblem.describe`: resuming it under other scenarios,
+    objective or penalty weights raises :class:`~controllers.tuning.checkpoint.CheckpointError`.
     ``executor``: split each swarm's rollout over its workers (same result, bit for bit).
     """
     cost = problem.cost_function(executor)
     callback = pso_options.pop("callback", None)
     if progress and callback is None:
-        callback = pso.ProgressPrinter(every=5 if progress is True else int(progress))
-    res = pso.minimize(cost, problem.lower, problem.upper, swarm_size=swarm_size, iterations=iterations,
-                       seed=seed, scale=problem.scale, callback=callback, checkpoint=checkpoint,
-                       problem=problem.describe(), **pso_options)
+        callback = ProgressPrinter(every=5 if progress is True else int(progress))
+    res = minimize(cost, problem.lower, problem.upper, swarm_size=swarm_size, iterations=iterations, seed=seed,
+                   scale=problem.scale, callback=callback, checkpoint=checkpoint, problem=problem.describe(),
+                   **pso_options)
     return TuningResult(controller=problem.name, parameters=dict(zip(problem.names, map(float, res.x))),
                         cost=float(res.cost), objective=problem.objective,
                         scenarios=[s.describe() for s in problem.scenarios], seed=res.seed, swarm_size=swarm_size,
@@ -259,28 +242,18 @@ def tune(problem: TuningProblem, *, swarm_size: int = 30, iterations: int = 50, 
                         history_nfev=[int(v) for v in res.history.nfev], total_seconds=res.total_elapsed)
 
 
-def tune_pid(scenarios: Sequence[Scenario] | None = None, *, swarm_size: int = 30, iterations: int = 50,
-             seed: int | None = 0, progress: bool = False, **kwargs) -> TuningResult:
-    """The paper's "optimal PID": PSO on ITAE over ``scenarios`` (default: sine at 3, 5, 7 kg)."""
-    problem_keys = {"lower", "upper", "objective", "saturation_weight", "chattering_weight", "scale"}
-    problem = pid_problem(scenarios, **{k: v for k, v in kwargs.items() if k in problem_keys})
-    return tune(problem, swarm_size=swarm_size, iterations=iterations, seed=seed, progress=progress,
-                **{k: v for k, v in kwargs.items() if k not in problem_keys})
-
-
 def save_tuned(result: TuningResult, path: str | Path) -> None:
     """Write the tuned parameters and their provenance as JSON (human readable)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"format": "pam-gym tuned parameters", "version": 1, **result.__dict__},
+    path.write_text(json.dumps({"format": TUNED_FORMAT, "version": TUNED_VERSION, **result.__dict__},
                                indent=2) + "\n")
 
 
 def load_tuned(path: str | Path) -> TuningResult:
     """Read what :func:`save_tuned` wrote."""
-    data = json.loads(Path(path).read_text())
-    if data.pop("format", None) != "pam-gym tuned parameters":
-        raise ValueError(f"{path} is not a pam-gym tuned-parameters file")
-    data.pop("version", None)
+    data = read_json(path, "pam-gym tuned-parameters file")
+    check_header(data, str(path), "pam-gym tuned-parameters file", TUNED_FORMAT, TUNED_VERSION, "tuned-parameters")
+    del data["format"], data["version"]
     data.setdefault("total_seconds", data.get("seconds"))  # files from before resumed runs were timed: one run
     return TuningResult(**data)
