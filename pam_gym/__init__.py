@@ -21,9 +21,9 @@ from gymnasium.envs.registration import register, registry
 from pam_gym.envs import PAMPositionEnv, PAMPositionVectorEnv
 from pam_gym.physics.params import PAMParams
 from pam_gym.recording import Recording
+from pam_gym.version import __version__
 
-__all__ = ["PAMParams", "PAMPositionEnv", "PAMPositionVectorEnv", "Recording"]
-__version__ = "0.1.0"
+__all__ = ["PAMParams", "PAMPositionEnv", "PAMPositionVectorEnv", "Recording", "__version__"]
 
 if "PAMPosition-v0" not in registry:
     register(

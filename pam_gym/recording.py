@@ -52,7 +52,6 @@ A reader refuses a file whose ``schema_version`` is newer than
 
 from __future__ import annotations
 
-import importlib.metadata
 import io
 import json
 import math
@@ -68,6 +67,8 @@ from typing import Any, Mapping
 
 import numpy as np
 import numpy.lib.format  # looked up at call time (``numpy.lib.format.write_array``), so it can be patched
+
+from pam_gym.version import __version__
 
 __all__ = ["CHANNELS", "FORMAT", "SCHEMA_VERSION", "Recording", "RecordingError"]
 
@@ -261,7 +262,7 @@ class Recording:
         temporary one. Missing parent folders are created.
         """
         path = Path(path)
-        metadata = {**self.metadata, "schema_version": SCHEMA_VERSION, "package_version": _package_version()}
+        metadata = {**self.metadata, "schema_version": SCHEMA_VERSION, "package_version": __version__}
         channels = {name: unit for name, (unit, _) in CHANNELS.items() if getattr(self, name) is not None}
         header = {"format": FORMAT, "schema_version": SCHEMA_VERSION, "channels": channels,
                   "extra_units": self.extra_units, "metadata": metadata}
@@ -400,14 +401,6 @@ def _json_form(value: Any, where: str) -> Any:
 
 
 # ---------------------------------------------------------------------- file helpers
-
-
-def _package_version() -> str:
-    try:
-        return importlib.metadata.version("pam-gym")
-    except importlib.metadata.PackageNotFoundError:
-        from pam_gym import __version__  # imported late: pam_gym may import this module
-        return __version__
 
 
 def _zip_info(name: str) -> zipfile.ZipInfo:

@@ -24,7 +24,6 @@ valid continuation but not bit-identical to an uninterrupted one.
 from __future__ import annotations
 
 import csv
-import importlib.metadata
 import math
 import sys
 import time
@@ -37,6 +36,7 @@ from controllers.rl.agent import ObservationNormaliser, RLAgent, save_agent
 from controllers.rl.config import (CONTROL_PERIOD, ENVIRONMENT, RESIDUAL_LIMIT, RESIDUAL_PID_GAINS, hyperparameters,
                                    read_json, training_plants, validation_scenarios, write_json)
 from controllers.rl.residual import ResidualPIDWrapper
+from pam_gym import __version__
 from pam_gym.evaluation import run_scenarios
 from pam_gym.signals.named import random_reference
 
@@ -52,13 +52,6 @@ def torch_one_thread() -> None:
     import torch
 
     torch.set_num_threads(1)
-
-
-def _package_version() -> str:
-    try:
-        return importlib.metadata.version("pam-gym")
-    except importlib.metadata.PackageNotFoundError:
-        return "unknown"
 
 
 def make_training_env(*, residual: bool, seed: int, gamma: float, environment: dict[str, Any] | None = None):
@@ -257,7 +250,7 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
             state.update(best_score_mm=result["score_mm"], best_timesteps=timesteps)
             meta = {**base, "seed": config["seed"], "training_steps": timesteps, "planned_steps": steps,
                     "wall_seconds": wall, "validation_score_mm": result["score_mm"], "validation": result,
-                    "hyperparameters": params, "environment": setup, "package_version": _package_version(),
+                    "hyperparameters": params, "environment": setup, "package_version": __version__,
                     "stable_baselines3_version": stable_baselines3.__version__, "name": agent.name}
             save_agent(out / "best", model, normaliser, meta)
             write_json(out / "best" / HYPERPARAMETERS_FILE, config)
