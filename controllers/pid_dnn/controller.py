@@ -158,7 +158,7 @@ class PIDDNN(Policy):
         ``"default"`` was trained and tuned on ``PAMParams.bench()`` with the valve's dead band in
         the loop (the environments' default); ``"compensated"`` on the same plant with
         ``compensate_deadband=True``, for an environment that jumps the dead band."""
-        import json
+        from pam_gym.jsonfile import check_header, read_json
 
         net_path = PRETRAINED_DIR / f"{name}.json"
         gains_path = PRETRAINED_DIR / f"{name}_gains.json"
@@ -166,10 +166,8 @@ class PIDDNN(Policy):
             shipped = sorted(p.stem for p in PRETRAINED_DIR.glob("*.json") if not p.stem.endswith("_gains"))
             raise ValueError(f"no pretrained PID-DNN named {name!r}; shipped: {shipped}")
         network = DNN.load(net_path)
-        tuned = json.loads(gains_path.read_text())
-        if tuned.get("format") != "pam-gym PID-DNN gains" or tuned.get("version") != 1:
-            raise ValueError(f"{gains_path} is not a version-1 'pam-gym PID-DNN gains' file "
-                             f"(format {tuned.get('format')!r}, version {tuned.get('version')!r})")
+        tuned = read_json(gains_path, "PID-DNN gains file")
+        check_header(tuned, str(gains_path), "PID-DNN gains file", "pam-gym PID-DNN gains", 1, "gains file")
         kwargs = {**tuned["parameters"], **tuned.get("fixed", {}), **overrides}
         return cls(network, **kwargs)
 

@@ -38,7 +38,7 @@ import numpy as np
 from controllers.pid_dnn.data import INPUT_NAMES
 from pam_gym.jsonfile import check_header, read_json
 
-__all__ = ["DNN", "ModelFileError", "FORMAT", "VERSION", "sigmoid"]
+__all__ = ["DNN", "ModelFileError", "FORMAT", "VERSION"]
 
 FORMAT = "pam-gym dynamic neural network"
 VERSION = 1
@@ -46,11 +46,6 @@ VERSION = 1
 
 class ModelFileError(ValueError):
     """A network file could not be read; the message names the file and what is wrong."""
-
-
-def sigmoid(a: np.ndarray) -> np.ndarray:
-    """1 / (1 + exp(-a)), elementwise (numerically safe for large |a|)."""
-    return 0.5 * (1.0 + np.tanh(0.5 * a))
 
 
 def _array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -116,11 +111,10 @@ class DNN:
 
     def _refresh(self) -> None:
         # folded for inference: W1 (x - off) / scale = W1s x + c
-        self._W1s = self.W1 / self.input_scale
-        self._c1 = self.b1 - self._W1s @ self.input_offset
-        self._W1sT = np.ascontiguousarray(self._W1s.T)
+        w1s = self.W1 / self.input_scale
+        c1 = self.b1 - w1s @ self.input_offset
         # the same halved for tanh(a / 2): halving is exact, so the hidden sums keep their bits
-        self._W1hT, self._c1h = 0.5 * self._W1sT, 0.5 * self._c1
+        self._W1hT, self._c1h = 0.5 * np.ascontiguousarray(w1s.T), 0.5 * c1
         w2 = self.W2[0] * self.output_scale
         # sigmoid(a) = (1 + tanh(a / 2)) / 2: out = (w2 / 2) . tanh(a / 2) + c2 + sum(w2) / 2
         self._w2h = 0.5 * w2
@@ -162,10 +156,6 @@ class DNN:
                    input_scale=np.ones(n) if input_scale is None else input_scale,
                    output_offset=output_offset, output_scale=output_scale, interval=interval)
 
-    def parameter_vector(self) -> np.ndarray:
-        """W1, b1, W2, b2 flattened in that order (the Fig. 8 traces)."""
-        return np.concatenate([self.W1.ravel(), self.b1, self.W2.ravel(), self.b2])
-
     # ------------------------------------------------------------------ inference
     def forward(self, x: np.ndarray) -> np.ndarray:
         """u [mm^2] for inputs (5,) -> float or (N, 5) -> (N,), numpy, float64."""
@@ -181,10 +171,6 @@ class DNN:
         a = x @ self._W1hT
         a += self._c1h
         return np.tanh(a, out=a) @ self._w2h + self._c2h
-
-    def hidden_outputs(self, x: np.ndarray) -> np.ndarray:
-        """Sigmoid outputs (N, H) for inputs (N, 5) (used by the online update)."""
-        return sigmoid(np.asarray(x, dtype=np.float64) @ self._W1sT + self._c1)
 
     __call__ = forward
 
@@ -247,9 +233,6 @@ class DNN:
     def load(cls, path: str | os.PathLike[str]) -> "DNN":
         """Read a file written by :meth:`save`; ModelFileError naming the file and the fault."""
         return cls.from_dict(read_json(path, "network file", error=ModelFileError), str(path))
-
-    def copy(self) -> "DNN":
-        return DNN.from_dict(json.loads(json.dumps(self.to_dict())))
 
     def __repr__(self) -> str:
         return f"DNN(5-{self.hidden}-1, interval={self.interval * 1e3:g} ms)"
