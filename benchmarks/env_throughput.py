@@ -8,7 +8,7 @@ N = 1, 16, 256, 1024, all with random actions in one process. Prints the ratios.
 import argparse
 from pathlib import Path
 
-from pam_gym_cli.throughput import run
+from pam_experiment.throughput import run
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -41,7 +41,7 @@ from pam_gym.identification import identify
 from pam_gym.physics.params import UNITS, PAMParams
 from pam_gym.recording import Recording
 from pam_gym.signals.excitations import APRBS
-from pam_gym_cli.pid_dnn import HARDWARE_NEUTRAL_SHIFT_THRESHOLD
+from controllers.pid_dnn.pipeline import HARDWARE_NEUTRAL_SHIFT_THRESHOLD
 
 FIELDS = ("discharge_coefficient", "damping", "coulomb_friction", "valve_time_constant", "valve_deadband", "mass")
 BENCH_DT = 0.005  # [s] the hardware environment's default control period

@@ -72,7 +72,7 @@ def forward(net) -> None:
 
 
 def training(quick: bool) -> None:
-    from pam_gym_cli.pid_dnn import DEFAULT_INTERVAL, record, train
+    from controllers.pid_dnn.pipeline import DEFAULT_INTERVAL, record, train
 
     data = Path("results/pid_dnn/quick_data" if quick else "results/pid_dnn/data")
     seeds = (1,) if quick else (1, 2, 3)

@@ -41,7 +41,7 @@ import torch
 from pam_gym.evaluation import Scenario
 from pam_gym.evaluation.executors import make_executor
 from pam_gym.evaluation.sweep import PlantVariations, auto_batch_size, run_sweep
-from pam_gym_cli.sweep import shipped_factories
+from pam_experiment.sweep import shipped_factories
 
 
 def identical(a: dict, b: dict) -> bool:

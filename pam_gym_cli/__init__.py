@@ -1,7 +1,6 @@
-"""The ``pam-gym`` command line and the benchmark orchestration.
+"""The pam-gym command line, and nothing else.
 
-This package sits above both ``pam_gym`` (the plant, environments and harness)
-and ``controllers``: it is the only place that imports the two together to run
-jobs (``pam-gym bench``, ``tune``, ``compare``, ...). Each subcommand is a thin
-shell over a Python function.
+It sits above pam_gym (the plant, environments and harness), controllers and pam_experiment
+(the experiments): each subcommand in pam_gym_cli.commands defines its options and calls one
+library function; the shared option types are in pam_gym_cli.options.
 """

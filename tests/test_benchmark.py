@@ -9,11 +9,11 @@ import types
 import numpy as np
 import pytest
 
-from pam_gym_cli.benchmark import results as tables
-from pam_gym_cli.benchmark.runner import PolicyBank, evaluate_entries, run_benchmark
-from pam_gym_cli.benchmark.suite import (PLANTS, ROBUSTNESS_GROUPS, SIGNALS, main_scenarios,
+from pam_experiment import results as tables
+from pam_experiment.runner import PolicyBank, evaluate_entries, run_benchmark
+from pam_experiment.suite import (PLANTS, ROBUSTNESS_GROUPS, SIGNALS, main_scenarios,
                                          policy_entries, rl_entry, signal_feasibility)
-from pam_gym_cli.benchmark.tuning import SHIPPED_DIR, TUNED_CONTROLLERS, FairTuning, TunedSet, retune, smc_factory
+from pam_experiment.tuning import SHIPPED_DIR, TUNED_CONTROLLERS, FairTuning, TunedSet, retune, smc_factory
 from pam_gym_cli.main import main
 
 PNG = b"\x89PNG\r\n\x1a\n"

@@ -28,13 +28,22 @@ def run_quick(tmp_path: Path, script: str, *args: str) -> subprocess.CompletedPr
     return done
 
 
+def load_script(script: str):
+    """The module of ``benchmarks/script``, imported without running its main()."""
+    spec = importlib.util.spec_from_file_location(Path(script).stem, BENCHMARKS / script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def installed(module: str) -> bool:
     return importlib.util.find_spec(module) is not None
 
 
 #: The scripts the tests below run: a new script needs its quick test here.
 TESTED = {"env_throughput.py", "plant_accuracy.py", "pso_vs_libraries.py", "tuning_speed.py", "pid_dnn_speed.py",
-          "identification_speed.py", "sweep_speed.py", "hardware_timing.py", "rl_training.py"}
+          "identification_speed.py", "sweep_speed.py", "hardware_timing.py", "rl_training.py", "sine_study.py",
+          "adaptation_study.py", "interval_study.py"}
 
 
 def test_every_script_is_covered():
@@ -185,3 +194,72 @@ def test_hardware_timing_attributes_a_miss_to_steal_or_cpu_wait_near_it():
 def test_rl_training(tmp_path):
     done = run_quick(tmp_path, "rl_training.py", "--out", "rl")
     assert "RMS mm" in done.stdout and "PSO-PID" in done.stdout
+
+
+def test_sine_study(tmp_path):
+    done = run_quick(tmp_path, "sine_study.py", "--output", "sine.json")
+    (row,) = json.loads((tmp_path / "sine.json").read_text())
+    assert (row["amplitude_m"], row["frequency_hz"], row["offset_m"], row["masses_kg"]) == (0.03, 0.1, 0.05, [3.5])
+    assert set(row["controllers"]) == {"PID hand-tuned", "PID PSO", "PID-DNN"}
+    assert "masses [3.5] kg" in done.stdout and " 20- 80 0.1" in done.stdout
+
+
+def test_sine_study_reports_what_the_comparison_measures_on_that_sine():
+    from pam_gym.signals.references import Sine
+    from controllers.pid_dnn.pipeline import compare
+
+    sine_study = load_script("sine_study.py").sine_study
+
+    sine, masses = (0.03, 0.1, 0.05), (4.5,)
+    rows = sine_study([sine], masses, duration=12.0, warmup=1.0)
+    peer, _ = compare(output=None, masses=masses, duration=12.0, warmup=1.0,
+                      sine=Sine(amplitude=sine[0], frequency=sine[1], offset=sine[2]))
+    (row,) = rows
+    for r in (r for r in peer if r["reference"] == "sine"):
+        mine = row["controllers"][r["controller"]]
+        assert mine["itae_mm_s2"] == r["itae_mm_s2"][0] and mine["rms_error_mm"] == r["rms_error_mm"][0]
+        assert mine["action_variation_mm2_s"] == r["action_variation_mm2_s"][0]
+        assert mine["max_error_percent"] == r["max_error_percent"][0]
+    c = row["controllers"]
+    assert row["hand_ratio"] == c["PID hand-tuned"]["itae_mm_s2"] / c["PID-DNN"]["itae_mm_s2"]
+    assert row["below_pso"] == (c["PID-DNN"]["itae_mm_s2"] < c["PID PSO"]["itae_mm_s2"])
+    assert row["all_hold"] == all(row[k] for k in ("below_pso", "hand_ratio_ok", "rms_below_hand", "max_error_ok",
+                                                   "variation_ok"))
+    with pytest.raises(ValueError, match="duration = 6.0 s: .* at least 12 s"):
+        compare(output=None, masses=masses, duration=6.0)
+
+
+def test_sine_study_judges_a_controller_against_itself_as_no_better():
+    from controllers import HAND_TUNED_GAINS, PID
+
+    sine_study = load_script("sine_study.py").sine_study
+    hand = PID(**HAND_TUNED_GAINS)
+    (row,) = sine_study([(0.04, 0.05, 0.05)], (5.0,), duration=4.0, warmup=1.0,
+                        policies={"PID hand-tuned": hand, "PID PSO": PID(**HAND_TUNED_GAINS), "PID-DNN": hand})
+    assert row["hand_ratio"] == 1.0
+    assert not row["below_pso"] and not row["hand_ratio_ok"] and not row["rms_below_hand"] and not row["all_hold"]
+    assert row["max_error_ok"] and row["variation_ok"]  # the same action variation is within 1.5x of itself
+    with pytest.raises(ValueError, match="needs the policies"):
+        sine_study([(0.04, 0.05, 0.05)], (5.0,), policies={"PID-DNN": hand})
+    # 10-90 mm at 0.07 Hz asks 3.5 kg for more speed than the full opening gives
+    with pytest.raises(ValueError, match=r"frequency 0.07 Hz.* not feasible at 3.5 kg: .* at most 14.0 mm/s"):
+        sine_study([(0.04, 0.05, 0.05), (0.04, 0.07, 0.05)], (6.0, 3.5))
+
+
+def test_adaptation_study_tunes_eta_and_judges_both(tmp_path):
+    run_quick(tmp_path, "adaptation_study.py", "--output", "adaptation")
+    gains = json.loads((tmp_path / "adaptation/gains_eta.json").read_text())
+    assert set(gains["parameters"]) == {"kp", "ki", "kd", "eta"} and gains["parameters"]["eta"] > 0
+    rows = json.loads((tmp_path / "adaptation/summary.json").read_text())["rows"]
+    assert [(r["controller"], r["reference"]) for r in rows] == [
+        ("PID-DNN", "sine"), ("PID-DNN", "trapezoid"), ("PID-DNN + eta", "sine"), ("PID-DNN + eta", "trapezoid")]
+
+
+def test_interval_study(tmp_path):
+    done = run_quick(tmp_path, "interval_study.py", "--data", "data", "--output", "interval.json")
+    (row,) = json.loads((tmp_path / "interval.json").read_text())
+    assert row["interval_ms"] == 100.0 and row["validation_rms_mm2"] > 0
+    assert set(row["tuned_gains"]) == {"kp", "ki", "kd"}
+    assert all(np.isfinite(row[k]) for k in ("hand_gains_itae_sine", "hand_gains_itae_trapezoid", "tuned_itae_sine",
+                                             "tuned_itae_trapezoid"))
+    assert (tmp_path / "data/aprbs_1.npz").exists() and "100 ms: validation RMS" in done.stdout

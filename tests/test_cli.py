@@ -183,12 +183,12 @@ def test_ctrl_c_ends_tune_with_one_line_and_the_run_resumes(capsys, monkeypatch)
 
 
 def test_ctrl_c_without_checkpoint(capsys, monkeypatch):
-    import pam_gym_cli.comparison
+    import pam_experiment.comparison
 
     def interrupted(**kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(pam_gym_cli.comparison, "run_comparison", interrupted)
+    monkeypatch.setattr(pam_experiment.comparison, "run_comparison", interrupted)
     assert main(["compare"]) == 130
     assert capsys.readouterr().err == "pam-gym compare: interrupted\n"
 
@@ -262,7 +262,7 @@ def test_record_with_the_dead_band_compensated(tmp_path):
     preset's muscle otherwise, and the recording says how it was made (the pipeline reuses a
     recording only when that matches)."""
     from pam_gym.recording import Recording
-    from pam_gym_cli.pid_dnn import _recorded_with
+    from controllers.pid_dnn.pipeline import recorded_with
 
     runs = {}
     for flag in (False, True):
@@ -271,7 +271,7 @@ def test_record_with_the_dead_band_compensated(tmp_path):
         assert main(argv + ["--compensate-deadband"] * flag) == 0
         runs[flag] = Recording.load(folder / "aprbs_4.npz")
         assert runs[flag].metadata["data"]["compensate_deadband"] is flag
-        assert _recorded_with([folder / "aprbs_4.npz"], flag) and not _recorded_with([folder / "aprbs_4.npz"], not flag)
+        assert recorded_with([folder / "aprbs_4.npz"], flag) and not recorded_with([folder / "aprbs_4.npz"], not flag)
     assert np.array_equal(runs[False].action_applied, runs[True].action_applied)
     assert np.abs(runs[False].position - runs[True].position).max() > 5e-4  # 0.9 mm in 2 s
 
@@ -326,7 +326,8 @@ def test_identify_prints_the_table_and_writes_the_parameter_file(capsys, excitat
 
 def test_identify_errors(capsys, excitation_files, tmp_path):
     assert "cannot fit gravity" in usage_error(capsys, ["identify", excitation_files[0], "--fit", "mass,gravity"])
-    assert "missing.npz is not a file (no such file)" in usage_error(capsys, ["identify", "missing.npz", "--fit", "mass"])
+    missing = usage_error(capsys, ["identify", "missing.npz", "--fit", "mass"])
+    assert "missing.npz is not a file (no such file)" in missing
     assert "required: --fit" in usage_error(capsys, ["identify", excitation_files[0]])
     Path("bad.json").write_text("{}")
     assert main(["identify", excitation_files[0], "--fit", "mass", "--initial", "bad.json", "--no-plot"]) == 2

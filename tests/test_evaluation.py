@@ -112,7 +112,7 @@ def test_evaluate_refuses_an_episode_that_ends_early():
 
 
 def test_classical_comparison_runs_every_policy_on_every_scenario(tmp_path, capsys):
-    from pam_gym_cli.comparison import PLANTS, comparison_scenarios, run_comparison
+    from pam_experiment.comparison import PLANTS, comparison_scenarios, run_comparison
 
     table = run_comparison(duration=0.5, output=tmp_path / "cmp")
     assert len(table.rows) == 3 * sum(len(comparison_scenarios(plant)) for plant in PLANTS) == 30

@@ -68,7 +68,7 @@ from pam_gym.identification import IdentifiabilityWarning, identify, replay
 from pam_gym.physics.params import PAMParams
 from pam_gym.recording import Recording
 from pam_gym.signals.excitations import APRBS
-from pam_gym_cli.pid_dnn import HARDWARE_NEUTRAL_SHIFT_THRESHOLD
+from controllers.pid_dnn.pipeline import HARDWARE_NEUTRAL_SHIFT_THRESHOLD
 
 DT = 0.005  # the hardware environment's default control period [s]
 SECONDS = 20.0
@@ -239,7 +239,7 @@ def test_record_cli_runs_a_bench_at_the_realtime_priority(tmp_path, capsys, real
 
 def test_record_cli_refuses_a_realtime_priority_off_a_bench(tmp_path, capsys):
     from pam_gym_cli.main import main
-    from pam_gym_cli.pid_dnn import record
+    from controllers.pid_dnn.pipeline import record
 
     assert main(["record", "--output-dir", str(tmp_path), "--realtime-priority", "10"]) == 2
     assert "--realtime-priority is for a bench (--hardware)" in capsys.readouterr().err

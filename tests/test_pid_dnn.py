@@ -239,10 +239,10 @@ def test_each_shipped_variant_was_tuned_on_its_valve():
 
 
 def test_tuning_split_over_processes_gives_the_same_gains(tmp_path):
-    """`pam-gym train-dnn --workers 2` tunes through pam_gym_cli.pid_dnn.tune(workers=2): bit for bit
+    """`pam-gym train-dnn --workers 2` tunes through controllers.pid_dnn.pipeline.tune(workers=2): bit for bit
     the gains of one process."""
     from controllers.pid_dnn.controller import PRETRAINED_DIR
-    from pam_gym_cli.pid_dnn import tune
+    from controllers.pid_dnn.pipeline import tune
 
     kwargs = dict(swarm_size=4, iterations=2, duration=0.5, progress=0)
     one = tune(PRETRAINED_DIR / "default.json", tmp_path / "one.json", **kwargs)
@@ -250,62 +250,12 @@ def test_tuning_split_over_processes_gives_the_same_gains(tmp_path):
     assert two.parameters == one.parameters and two.cost == one.cost
 
 
-def test_adaptation_study_tunes_eta_and_judges_both(tmp_path):
-    from pam_gym_cli.pid_dnn import adaptation_study
-
-    result, rows = adaptation_study(output=tmp_path, swarm_size=4, iterations=1, duration=0.5,
-                                    judge_seconds=12.5)
-    assert set(result.parameters) == {"kp", "ki", "kd", "eta"} and result.parameters["eta"] > 0
-    assert [(r["controller"], r["reference"]) for r in rows] == [
-        ("PID-DNN", "sine"), ("PID-DNN", "trapezoid"), ("PID-DNN + eta", "sine"), ("PID-DNN + eta", "trapezoid")]
-    assert (tmp_path / "gains_eta.json").exists() and (tmp_path / "summary.json").exists()
-
-
 def test_the_comparison_takes_another_sine_for_its_sine_scenarios():
     from pam_gym.signals.references import Sine
-    from pam_gym_cli.pid_dnn import evaluation_scenarios
+    from controllers.pid_dnn.pipeline import evaluation_scenarios
 
     other = Sine(amplitude=0.035, frequency=0.03, offset=0.045)
     default, chosen = evaluation_scenarios((3.5,)), evaluation_scenarios((3.5,), sine=other)
     assert [s.name for s in chosen] == [s.name for s in default] == ["sine 3.5 kg", "trapezoid 3.5 kg"]
     assert chosen[0].reference is other and default[0].reference.frequency == 0.04
     assert repr(chosen[1].reference) == repr(default[1].reference)  # the trapezoid is the same
-
-
-def test_sine_study_reports_what_the_comparison_measures_on_that_sine():
-    from pam_gym.signals.references import Sine
-    from pam_gym_cli.pid_dnn import compare, sine_study
-
-    sine, masses = (0.03, 0.1, 0.05), (4.5,)
-    rows = sine_study([sine], masses, duration=12.0, warmup=1.0)
-    peer, _ = compare(output=None, masses=masses, duration=12.0, warmup=1.0,
-                      sine=Sine(amplitude=sine[0], frequency=sine[1], offset=sine[2]))
-    (row,) = rows
-    for r in (r for r in peer if r["reference"] == "sine"):
-        mine = row["controllers"][r["controller"]]
-        assert mine["itae_mm_s2"] == r["itae_mm_s2"][0] and mine["rms_error_mm"] == r["rms_error_mm"][0]
-        assert mine["action_variation_mm2_s"] == r["action_variation_mm2_s"][0]
-        assert mine["max_error_percent"] == r["max_error_percent"][0]
-    c = row["controllers"]
-    assert row["hand_ratio"] == c["PID hand-tuned"]["itae_mm_s2"] / c["PID-DNN"]["itae_mm_s2"]
-    assert row["below_pso"] == (c["PID-DNN"]["itae_mm_s2"] < c["PID PSO"]["itae_mm_s2"])
-    assert row["all_hold"] == all(row[k] for k in ("below_pso", "hand_ratio_ok", "rms_below_hand", "max_error_ok",
-                                                   "variation_ok"))
-    with pytest.raises(ValueError, match="duration = 6.0 s: .* at least 12 s"):
-        compare(output=None, masses=masses, duration=6.0)
-
-
-def test_sine_study_judges_a_controller_against_itself_as_no_better():
-    from pam_gym_cli.pid_dnn import sine_study
-
-    hand = PID(**HAND_TUNED_GAINS)
-    (row,) = sine_study([(0.04, 0.05, 0.05)], (5.0,), duration=4.0, warmup=1.0,
-                        policies={"PID hand-tuned": hand, "PID PSO": PID(**HAND_TUNED_GAINS), "PID-DNN": hand})
-    assert row["hand_ratio"] == 1.0
-    assert not row["below_pso"] and not row["hand_ratio_ok"] and not row["rms_below_hand"] and not row["all_hold"]
-    assert row["max_error_ok"] and row["variation_ok"]  # the same action variation is within 1.5x of itself
-    with pytest.raises(ValueError, match="needs the policies"):
-        sine_study([(0.04, 0.05, 0.05)], (5.0,), policies={"PID-DNN": hand})
-    # 10-90 mm at 0.07 Hz asks 3.5 kg for more speed than the full opening gives
-    with pytest.raises(ValueError, match=r"frequency 0.07 Hz.* not feasible at 3.5 kg: .* at most 14.0 mm/s"):
-        sine_study([(0.04, 0.05, 0.05), (0.04, 0.07, 0.05)], (6.0, 3.5))

@@ -279,7 +279,7 @@ def test_the_rl_factory_keeps_the_agent_it_was_made_with(tmp_path):
     import shutil
 
     from controllers import rl
-    from pam_gym_cli.sweep import AgentSnapshot
+    from pam_experiment.sweep import AgentSnapshot
 
     folder = tmp_path / "agent"
     shutil.copytree(rl.PRETRAINED_DIR, folder)

@@ -58,7 +58,7 @@ from pam_gym.physics import formulas
 from pam_gym.physics.params import PAMParams
 
 __all__ = ["Calibration", "CALIBRATION_FORMAT", "CALIBRATION_VERSION", "CALIBRATION_FIELDS", "calibrate",
-           "NAMUR_LOW_A", "NAMUR_HIGH_A", "SAFE_VENT_FRACTION", "LOOP_SPAN_A", "LOOP_ZERO_A"]
+           "open_backend", "NAMUR_LOW_A", "NAMUR_HIGH_A", "SAFE_VENT_FRACTION", "LOOP_SPAN_A", "LOOP_ZERO_A"]
 
 CALIBRATION_FORMAT = "pam-gym bench calibration"
 CALIBRATION_VERSION = 1
@@ -474,3 +474,23 @@ def calibrate(backend: DaqBackend, *, stroke: float = 0.1, pressure_span_pa: flo
         position_high_m=stroke + limit_margin_m, pressure_limit_pa=min(1.1 * full_pressure, pressure_span_pa),
         safe_voltage=0.0)
     return calibration.replace(safe_voltage=calibration.vent_voltage(SAFE_VENT_FRACTION, backend.output_range))
+
+
+def open_backend(name: str, *, port: int = 5555, config: str | Path | None = None, host: str = "127.0.0.1",
+                 seed: int = 0) -> DaqBackend:
+    """The DAQ backend a calibration measures through: ``"emulated"`` (the bench preset in process,
+    on a virtual clock), ``"remote"`` (``pam-gym emulator`` at ``host``:``port``) or ``"nidaqmx"``
+    (the card of the ``config`` file)."""
+    if name == "emulated":
+        from pam_gym.hardware.emulated import EmulatedBench
+
+        return EmulatedBench(clock="virtual", seed=seed)
+    if name == "remote":
+        from pam_gym.hardware.remote import RemoteBackend
+
+        return RemoteBackend(host=host, port=port)
+    if name == "nidaqmx":
+        from pam_gym.hardware.nidaq import NidaqBackend
+
+        return NidaqBackend.from_config(config)
+    raise ValueError(f"backend = {name!r}; allowed: 'emulated', 'remote', 'nidaqmx'")

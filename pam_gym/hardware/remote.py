@@ -77,7 +77,8 @@ from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError
 from pam_gym.hardware.emulated import BenchTruth, EmulatedBench
 from pam_gym.physics.params import PAMParams
 
-__all__ = ["EmulatorServer", "RemoteBackend", "PROTOCOL_VERSION", "check_loopback"]
+__all__ = ["EmulatorServer", "RemoteBackend", "PROTOCOL_VERSION", "check_loopback", "start_emulator",
+           "serve_until_stopped"]
 
 PROTOCOL_VERSION = 3
 _HEADER = struct.Struct(">I")
@@ -472,3 +473,55 @@ class RemoteBackend(DaqBackend):
     def __repr__(self) -> str:
         return (f"RemoteBackend(host={self.host!r}, port={self.port!r}, timeout={self.timeout!r}, "
                 f"busy_poll={self.busy_poll!r})")
+
+
+def start_emulator(params: PAMParams | None = None, *, host: str = "127.0.0.1", port: int = 0, seed: int | None = 0,
+                   watchdog: float | None = None, busy_poll: float | None = None,
+                   realtime_priority: int | None = None) -> EmulatorServer:
+    """An :class:`EmulatorServer` of an :class:`EmulatedBench` on the real clock (the bench preset,
+    or ``params``), listening on ``host``:``port`` (``pam-gym emulator``).
+
+    ``busy_poll`` [s]: how long a connection polls for its next request before blocking (None:
+    :data:`SERVER_BUSY_POLL`, or 0 with ``realtime_priority``; 0: never). ``realtime_priority``:
+    the process's threads at ``SCHED_FIFO`` of that priority, set before the bench and the server
+    start their threads (which inherit it), as a card's driver would serve; it never polls then,
+    since a real-time thread that spins is throttled by the kernel. ``watchdog`` [s]: the
+    device watchdog (None: off). A bad option is a ValueError; a taken port an OSError."""
+    from pam_gym.hardware.realtime import RealtimeThreads
+
+    if realtime_priority is not None:
+        if busy_poll:
+            raise ValueError(f"busy_poll = {busy_poll!r} s with realtime_priority = {realtime_priority!r}: a "
+                             "real-time thread that polls holds a core until the kernel throttles it (50 ms "
+                             "stalls a second); use 0 or the default scheduling")
+        busy_poll = 0.0
+        RealtimeThreads(realtime_priority).raise_process()
+    bench = EmulatedBench(PAMParams.bench() if params is None else params, clock="real", seed=seed,
+                          watchdog_timeout=watchdog)
+    return EmulatorServer(bench, host=host, port=port, busy_poll=SERVER_BUSY_POLL if busy_poll is None else busy_poll)
+
+
+def serve_until_stopped(server: EmulatorServer) -> None:
+    """Serve ``server`` from this thread until Ctrl-C or SIGTERM, then stop it (the valve at the
+    safe voltage). The process is made a quiet server first: what its imports made is frozen out
+    of the garbage collector (a full collection, tens of ms, would land inside some client's
+    tick) and the interpreter switches threads after 0.5 ms instead of 5 ms, so that the tick and
+    the accept loop get the lock from a busy-polling connection in time."""
+    import gc
+    import signal
+    import sys
+
+    def terminate(signum, frame):  # SIGTERM ends serving the way Ctrl-C does: through the finally below
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    gc.collect()
+    gc.freeze()
+    sys.setswitchinterval(5e-4)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+        signal.signal(signal.SIGTERM, previous)

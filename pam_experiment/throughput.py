@@ -102,8 +102,9 @@ def throughput_report(scalar_steps: int = 20000, vector_seconds: float = 0.4, ro
         probe = vector_steps_per_second(_make_pam_vec, n, 50, _pam_actions)
         steps = max(50, int(vector_seconds * probe / n))
         rows.append(ThroughputRow(f"vector N={n}", *_unpack_peer("CartPoleVectorEnv", _paired(
-            lambda: vector_steps_per_second(_make_pam_vec, n, steps, _pam_actions),
-            lambda: vector_steps_per_second(lambda k: CartPoleVectorEnv(num_envs=k), n, steps, _cartpole_actions),
+            lambda n=n, steps=steps: vector_steps_per_second(_make_pam_vec, n, steps, _pam_actions),
+            lambda n=n, steps=steps: vector_steps_per_second(lambda k: CartPoleVectorEnv(num_envs=k), n, steps,
+                                                             _cartpole_actions),
             rounds))))
     return rows
 

@@ -18,7 +18,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from pam_gym.evaluation.metrics import UNITS
-from pam_gym_cli.benchmark.suite import PLANTS, ROBUSTNESS_GROUPS, SIGNALS
+from pam_experiment.suite import PLANTS, ROBUSTNESS_GROUPS, SIGNALS
 
 __all__ = ["TABLE_COLUMNS", "PAPER_TABLE4", "PAPER_ORDER", "format_number", "main_rows", "best_marks",
            "format_main_table", "robustness_summary", "format_robustness_table", "ordering_verdicts",
@@ -199,7 +199,8 @@ def format_ordering(verdicts: Sequence[dict[str, Any]]) -> str:
     for v in verdicts:
         parts = []
         for m in _ORDER_METRICS:
-            parts.append(f"{m.upper()} " + ("holds" if v[m]["holds"] else "<".join(_short(p) for p in v[m]["observed_order"])))
+            order = "holds" if v[m]["holds"] else "<".join(_short(p) for p in v[m]["observed_order"])
+            parts.append(f"{m.upper()} {order}")
         lines.append(f"  {v['case']:<42}" + "; ".join(parts))
     return "\n".join(lines)
 

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from pam_gym_cli.benchmark import results as tables
-from pam_gym_cli.benchmark.suite import PLANTS, ROBUSTNESS_GROUPS, SIGNALS, WARMUP
+from pam_experiment import results as tables
+from pam_experiment.suite import PLANTS, ROBUSTNESS_GROUPS, SIGNALS, WARMUP
 
 __all__ = ["COLOURS", "write_report", "draw_figures"]
 

@@ -19,11 +19,11 @@ from typing import Any, Callable, Sequence, TextIO
 import numpy as np
 
 from pam_gym.evaluation import run_scenarios
-from pam_gym_cli.benchmark import results as tables
-from pam_gym_cli.benchmark.suite import (DURATION, PLANTS, QUICK_DURATION, PolicyEntry, main_scenarios,
+from pam_experiment import results as tables
+from pam_experiment.suite import (DURATION, PLANTS, QUICK_DURATION, PolicyEntry, main_scenarios,
                                          policy_entries, rl_entry, robustness_scenarios, scenario_group,
                                          signal_feasibility)
-from pam_gym_cli.benchmark.tuning import FairTuning, TunedSet, retune, ship
+from pam_experiment.tuning import FairTuning, TunedSet, retune, ship
 
 __all__ = ["BenchmarkRun", "PolicyBank", "ProgressBar", "run_benchmark", "evaluate_entries", "DEFAULT_OUTPUT"]
 
@@ -144,7 +144,7 @@ def evaluate_entries(entries: list[PolicyEntry], *, duration: float, seed: int, 
                 policies.append(entry.build(plant))
                 sizes.append(len(mine))
 
-        def on_step(k: int, labels=labels, steps=steps) -> None:
+        def on_step(k: int, labels=labels, steps=steps, dt=dt) -> None:
             if progress is not None and k % max(1, steps // 100) == 0 and k // max(1, steps // 100) <= 100:
                 progress.advance(f"{labels}: {k * dt:.1f} of {duration:g} s simulated")
 
@@ -221,13 +221,13 @@ def run_benchmark(output: str | Path = DEFAULT_OUTPUT, *, quick: bool = False, s
         print(f"{name}: absent, {reason}")
     run.files.update(tables.write_tables(run, output))
     if figures:
-        from pam_gym_cli.benchmark.report import write_report
+        from pam_experiment.report import write_report
 
         run.files.update(write_report(run, output))
     run.seconds = time.perf_counter() - start
     run.files["timing"] = output / "timing.json"  # apart from bench.json: it depends on the machine
     run.files["timing"].write_text(json.dumps({"seconds": run.seconds, "config": config}, indent=1) + "\n")
-    for name, path in run.files.items():
+    for path in run.files.values():
         print(f"wrote {path}")
     print(f"pam-gym bench: {run.seconds:.0f} s")
     return run

@@ -33,8 +33,8 @@ from pam_gym.physics.params import PAMParams
 from pam_gym.signals.references import Reference, Sine, Trapezoid
 
 __all__ = ["PLANTS", "SIGNALS", "FEASIBLE_SIGNALS", "DURATION", "WARMUP", "QUICK_DURATION", "ROBUSTNESS_GROUPS",
-           "PolicyEntry", "plant_params", "signal_feasibility", "main_scenarios", "robustness_scenarios", "scenario_group",
-           "policy_entries", "rl_entry"]
+           "PolicyEntry", "plant_params", "signal_feasibility", "main_scenarios", "robustness_scenarios",
+           "scenario_group", "policy_entries", "rl_entry"]
 
 #: The plants, by the name used in scenario labels; the controllers' nominal model is each at 5 kg.
 PLANTS: dict[str, PAMParams] = {"default": PAMParams(), "bench": PAMParams.bench()}
@@ -121,7 +121,7 @@ class PolicyEntry:
 
 def policy_entries(tuned) -> list[PolicyEntry]:
     """The classical contestants and the PID-DNN; ``tuned`` is a
-    :class:`pam_gym_cli.benchmark.tuning.TunedSet` (per plant: PSO-PID gains, SMC
+    :class:`pam_experiment.tuning.TunedSet` (per plant: PSO-PID gains, SMC
     parameters, the PID-DNN's network and gains)."""
     from controllers import HAND_TUNED_GAINS, PID
 
@@ -151,7 +151,8 @@ def rl_entry() -> tuple[PolicyEntry | None, str]:
     except Exception as exc:  # any failure to load the shipped agent makes it absent, with the reason
         return None, f"controllers.rl.pretrained() failed: {type(exc).__name__}: {exc}"
     dt = float(agent.dt)
-    if not (math.isfinite(dt) and dt > 0 and all(abs(d / dt - round(d / dt)) < 1e-9 for d in (DURATION, QUICK_DURATION))):
+    divides = all(abs(d / dt - round(d / dt)) < 1e-9 for d in (DURATION, QUICK_DURATION)) if dt > 0 else False
+    if not (math.isfinite(dt) and dt > 0 and divides):
         return None, (f"the agent's control period dt = {dt!r} s does not divide the {DURATION:g} s (quick: "
                       f"{QUICK_DURATION:g} s) episodes")
     label = f"RL ({agent.algorithm})"

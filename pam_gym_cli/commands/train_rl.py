@@ -1,9 +1,8 @@
-"""``pam-gym train-rl``: train a stable-baselines3 agent (plain or residual) and optionally ship it.
+"""pam-gym train-rl: train a stable-baselines3 agent (plain or residual) and optionally ship it.
 
-Thin layer over :func:`controllers.rl.training.train`: parses the options,
-reads a hyper-parameter override file, trains, prints the best agent's
-validation figures and, with ``--ship``, copies it into the package
-(``controllers/rl/pretrained``, what ``controllers.rl.pretrained()`` loads).
+Over controllers.rl.training.train: reads a hyper-parameter override file, trains, prints the
+best agent's validation figures and, with --ship, copies it into the package
+(controllers/rl/pretrained, what controllers.rl.pretrained() loads).
 """
 
 from __future__ import annotations
@@ -13,10 +12,11 @@ import json
 from pathlib import Path
 from typing import Any
 
-__all__ = ["add_arguments", "run"]
+from pam_gym_cli.options import integer, output_folder
 
 
 def _overrides(path: Path | None) -> dict[str, Any] | None:
+    """The hyper-parameters of the --hyperparameters file (None: the defaults); a bad file ends the job."""
     if path is None:
         return None
     try:
@@ -29,10 +29,11 @@ def _overrides(path: Path | None) -> dict[str, Any] | None:
     return data.get("hyperparameters", data)  # a run's hyperparameters.json works too
 
 
-def add_arguments(parser: argparse.ArgumentParser, *, integer, output_folder) -> None:
-    """The options of ``train-rl`` (``integer(minimum, what)`` and ``output_folder`` are main's checked types)."""
+def add_parser(sub) -> argparse.ArgumentParser:
     from controllers.rl.config import ALGORITHMS
 
+    parser = sub.add_parser("train-rl", help="train a stable-baselines3 agent (plain or residual on a PID) with "
+                                             "validation through the harness, checkpoints and resume")
     parser.add_argument("--algorithm", choices=ALGORITHMS, default="sac",
                         help="SB3 algorithm (default sac: best of a short sac/td3/ppo comparison, docs/rl.md)")
     parser.add_argument("--residual", action="store_true",
@@ -51,6 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser, *, integer, output_folder) ->
                         help="JSON object of hyper-parameters replacing the defaults (controllers/rl/config.py)")
     parser.add_argument("--ship", action="store_true",
                         help="copy the best agent into the package (controllers/rl/pretrained)")
+    return parser
 
 
 def run(args: argparse.Namespace) -> int:

@@ -18,7 +18,7 @@ Tuned parameters: PID kp, ki, kd (log scale, the bounds of
 switching gain, boundary layer and reaching rate (:data:`SMC_BOUNDS`, log
 scale) on each plant's nominal 5 kg model; the PID-DNN's kp, ki, kd around
 the network. The network itself is trained (not tuned) by the PID-DNN
-pipeline (:func:`pam_gym_cli.pid_dnn.record`, :func:`pam_gym_cli.pid_dnn.train`)
+pipeline (:func:`controllers.pid_dnn.pipeline.record`, :func:`controllers.pid_dnn.pipeline.train`)
 on bench recordings at 5 kg.
 
 The shipped results live in ``tuned/`` beside this module (``pam-gym bench
@@ -38,7 +38,7 @@ import numpy as np
 
 from controllers.pid_dnn.tuning import COST_WEIGHTS, PID_BOUNDS
 from pam_gym.evaluation import Scenario
-from pam_gym_cli.benchmark.suite import PLANTS
+from pam_experiment.suite import PLANTS
 
 __all__ = ["FairTuning", "TunedSet", "SMC_BOUNDS", "SHIPPED_DIR", "TUNED_CONTROLLERS", "smc_factory", "retune",
            "ship"]
@@ -98,7 +98,7 @@ class FairTuning:
     chattering_weight: float = COST_WEIGHTS["chattering_weight"]
 
     def scenarios(self, plant: str) -> list[Scenario]:
-        """The tuning scenarios on ``plant`` (a key of :data:`~pam_gym_cli.benchmark.suite.PLANTS`)."""
+        """The tuning scenarios on ``plant`` (a key of :data:`~pam_experiment.suite.PLANTS`)."""
         if plant not in PLANTS:
             raise ValueError(f"plant = {plant!r}; allowed: {list(PLANTS)}")
         return [Scenario(f"tuning sine {m:g} kg", "sine", PLANTS[plant].replace(mass=float(m)),
@@ -206,11 +206,11 @@ def _say(text: str) -> None:
 
 def _train_network(folder: Path, data_folder: Path, quick: bool):
     """Record the bench excitations and train the network with the PID-DNN pipeline's defaults."""
-    from pam_gym_cli import pid_dnn
+    from controllers.pid_dnn import pipeline
 
     # quick: the shortest recordings the time-block split accepts (6 blocks of 10 s)
-    recordings = pid_dnn.record(data_folder, duration=60.0 if quick else 120.0, eq21=False)
-    result = pid_dnn.train(recordings, folder / "network.json", epochs=200 if quick else 10_000, seed=0,
+    recordings = pipeline.record(data_folder, duration=60.0 if quick else 120.0, eq21=False)
+    result = pipeline.train(recordings, folder / "network.json", epochs=200 if quick else 10_000, seed=0,
                            progress=False)
     # about 100 snapshots of the weights: enough for Fig. 8, small enough to ship
     step = max(1, len(result.history_epochs) // 100)
@@ -265,7 +265,7 @@ def retune(folder: str | Path, fair: FairTuning = FairTuning(), *, quick: bool =
     manifest = {"command": command, "made_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
                 "fair_tuning": fair.describe(), "quick": quick, "seconds": seconds,
                 "network_trained": train_network,
-                "network": "network.json (trained by pam_gym_cli.pid_dnn.train on APRBS seeds 1-3 of "
+                "network": "network.json (trained by controllers.pid_dnn.pipeline.train on APRBS seeds 1-3 of "
                            "PAMParams.bench() at 5 kg, 100 ms interval, seed 0)"}
     (folder / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
     _say(f"retune: done in {time.perf_counter() - start:.0f} s")

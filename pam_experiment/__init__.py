@@ -1,19 +1,19 @@
 """``pam-gym bench``: the controller comparison of the paper's Table 4 and Figs. 9-14, on one suite.
 
-* :mod:`~pam_gym_cli.benchmark.suite`: the plants, the signals (checked for
+* :mod:`~pam_experiment.suite`: the plants, the signals (checked for
   feasibility), the scenarios (main, robustness, stress) and the policies;
-* :mod:`~pam_gym_cli.benchmark.tuning`: the fair tuning (one PSO budget and one
+* :mod:`~pam_experiment.tuning`: the fair tuning (one PSO budget and one
   cost for every tunable controller, on the plant it is judged on) and the
   shipped tuned parameters in ``tuned/``;
-* :mod:`~pam_gym_cli.benchmark.runner`: runs every policy through the harness,
+* :mod:`~pam_experiment.runner`: runs every policy through the harness,
   with a progress bar;
-* :mod:`~pam_gym_cli.benchmark.results`: the terminal table, CSV, JSON, the
+* :mod:`~pam_experiment.results`: the terminal table, CSV, JSON, the
   robustness statistics and the test of the paper's ordering;
-* :mod:`~pam_gym_cli.benchmark.report`: the figures and ``report.md``.
+* :mod:`~pam_experiment.report`: the figures and ``report.md``.
 
 ``docs/benchmark.md`` describes what it runs and how to read it.
 """
 
-from pam_gym_cli.benchmark.runner import BenchmarkRun, run_benchmark
+from pam_experiment.runner import BenchmarkRun, run_benchmark
 
 __all__ = ["BenchmarkRun", "run_benchmark"]

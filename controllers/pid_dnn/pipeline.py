@@ -1,8 +1,9 @@
-"""Jobs of the PID-DNN pipeline (issue 8): record, train, tune, compare, the interval study, all of it.
+"""The PID-DNN pipeline: record, train, tune, compare, and all four in order (:func:`pipeline`).
 
-Each job is a thin Python function that prints its progress; the ``pam-gym``
-subcommands call them. The pipeline with its defaults regenerates the shipped
-files in ``controllers/pid_dnn/pretrained/`` (``ship=True``):
+Each stage is a function that prints its progress (``pam-gym record`` and
+``pam-gym train-dnn`` call them; the studies in ``benchmarks/`` build on them).
+The pipeline with its defaults regenerates the shipped files in
+``controllers/pid_dnn/pretrained/`` (``ship=True``):
 
 1. :func:`record`: open-loop APRBS recordings (seeds 1, 2, 3; 120 s each) and one
    eq. 21 recording on ``PAMParams.bench()`` at the controllers' nominal 5 kg;
@@ -11,8 +12,7 @@ files in ``controllers/pid_dnn/pretrained/`` (``ship=True``):
 3. :func:`tune`: its PID gains by PSO (30 particles x 50 iterations, seed 0) on the
    bench sine at 3, 5, 7 kg with ITAE + 10 x saturation + 0.01 x action variation;
    the PSO-PID is tuned by the same call with ``controller="PID"``;
-4. :func:`compare`: the controllers on the evaluation references (below) at 3, 5, 7 kg;
-   :func:`sine_study`: the sine's criteria on other feasible sines and masses.
+4. :func:`compare`: the controllers on the evaluation references (below) at 3, 5, 7 kg.
 
 Evaluation references (:func:`evaluation_scenarios`), never used in tuning:
 a sine from 5 to 95 mm at 0.04 Hz (at most 79 % of the speed limit at 3 kg) and
@@ -31,12 +31,13 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["record", "train", "tune", "compare", "sine_study", "interval_study", "adaptation_study", "pipeline",
-           "evaluation_scenarios", "STUDY_SINES",
-           "DEFAULT_INTERVAL", "ramp_settling_times"]
+__all__ = ["record", "train", "tune", "compare", "pipeline", "evaluation_scenarios", "ramp_settling_times",
+           "variant_files", "default_policies", "comparison_row", "format_rows", "recorded_with",
+           "DEFAULT_INTERVAL", "RESULTS", "HARDWARE_NEUTRAL_SHIFT_THRESHOLD"]
 
-#: The network interval picked by :func:`interval_study` (README / the issue's report).
+#: The network interval [s] picked by the interval study (``benchmarks/interval_study.py``).
 DEFAULT_INTERVAL = 0.1
+#: Where the pipeline's files go by default.
 RESULTS = Path("results/pid_dnn")
 #: [mm^2] neutral-shift threshold of the safety while an excitation is recorded on a bench (see :func:`record`):
 #: the full opening, so that only a shift beyond any plausible model error trips.
@@ -319,7 +320,7 @@ def variant_files(compensate_deadband: bool) -> tuple[str, str, str]:
     return "default.json", "default_gains.json", "pso_pid_gains.json"
 
 
-def _default_policies(pso_pid_gains: str | Path | None = None, compensate_deadband: bool = False) -> dict[str, Any]:
+def default_policies(pso_pid_gains: str | Path | None = None, compensate_deadband: bool = False) -> dict[str, Any]:
     """The hand-tuned PID, the PSO-PID of ``pso_pid_gains`` (default: the shipped one) and the shipped
     PID-DNN, of the variant tuned with or without the dead band compensated."""
     from controllers import HAND_TUNED_GAINS, PID
@@ -332,7 +333,7 @@ def _default_policies(pso_pid_gains: str | Path | None = None, compensate_deadba
             "PID-DNN": PIDDNN.pretrained(Path(network).stem)}
 
 
-def _row(label: str, reference: str, scenarios: list, results: dict) -> dict[str, Any]:
+def comparison_row(label: str, reference: str, scenarios: list, results: dict) -> dict[str, Any]:
     """One controller on one reference: each metric per mass (the scenarios named ``reference ...``)."""
     chosen = [s for s in scenarios if s.name.startswith(reference)]
     ms = [results[s.name].metrics for s in chosen]
@@ -362,7 +363,7 @@ def compare(policies: dict[str, Any] | None = None, output: str | Path | None = 
     """
     from pam_gym.evaluation import run_scenarios
 
-    policies = _default_policies(pso_pid_gains, compensate_deadband) if policies is None else policies
+    policies = default_policies(pso_pid_gains, compensate_deadband) if policies is None else policies
     scenarios = evaluation_scenarios(masses, duration, warmup, sine, compensate_deadband)
     trapezoid = scenarios[-1].reference
     first_settle = trapezoid.low_dwell + trapezoid.rise_time + trapezoid.high_dwell
@@ -373,7 +374,7 @@ def compare(policies: dict[str, Any] | None = None, output: str | Path | None = 
     for label, policy in policies.items():
         table, results = run_scenarios(policy, scenarios, name=label)
         tables.append(table)
-        rows.extend(_row(label, ref, scenarios, results) for ref in ("sine", "trapezoid"))
+        rows.extend(comparison_row(label, ref, scenarios, results) for ref in ("sine", "trapezoid"))
     _say(format_rows(rows, masses))
     if output is not None:
         output = Path(output)
@@ -383,91 +384,6 @@ def compare(policies: dict[str, Any] | None = None, output: str | Path | None = 
         for label, table in zip(policies, tables):
             table.to_csv(output / f"{label.replace(' ', '_')}.csv")
     return rows, tables
-
-
-#: (amplitude [m], frequency [Hz], offset [m]) of sines over the bench's 100 mm stroke that no
-#: tuning, judged comparison or test uses: slow to fast, over the full stroke and part of it, each
-#: feasible at 3 to 7 kg (at most 85 % of the speed limit).
-STUDY_SINES = ((0.045, 0.02, 0.05), (0.035, 0.03, 0.045), (0.045, 0.03, 0.05), (0.03, 0.04, 0.05),
-               (0.04, 0.05, 0.05), (0.03, 0.06, 0.05), (0.015, 0.1, 0.05))
-_STUDIED = ("PID hand-tuned", "PID PSO", "PID-DNN")  # the policies' labels, as compare()'s defaults
-_CRITERIA = ("below_pso", "hand_ratio_ok", "rms_below_hand", "max_error_ok", "variation_ok")
-
-
-def sine_study(sines: Sequence[tuple[float, float, float]] = STUDY_SINES, masses: Sequence[float] = (3.5, 6.0), *,
-               policies: dict[str, Any] | None = None, duration: float = 48.0, warmup: float = 2.0,
-               output: str | Path | None = None, compensate_deadband: bool = False) -> list[dict[str, Any]]:
-    """The issue's criteria for the sine, checked on other sines and masses (with the valve's dead
-    band jumped: ``compensate_deadband``).
-
-    For each ``(amplitude, frequency, offset)`` [m, Hz, m], the controllers of :func:`compare`
-    (``policies`` must have its labels "PID hand-tuned", "PID PSO", "PID-DNN") on the sine at
-    ``masses`` [kg]. A row holds the three mean ITAEs [mm s^2], RMS errors [mm] and action
-    variations [mm^2/s], the PID-DNN's largest error [% of the stroke], and whether each
-    criterion holds: ITAE below the PSO-PID's (``below_pso``), at least 1.5x below the
-    hand-tuned PID's (``hand_ratio``, ``hand_ratio_ok``), RMS error below the hand-tuned PID's,
-    maximum error under 2.3 % of the stroke, action variation at most 1.5x the PSO-PID's.
-    Prints the table; writes it as JSON to ``output``. Returns the rows. A sine that the plant
-    cannot follow at one of the masses (:func:`pam_gym.physics.analysis.check_feasible`) is refused.
-    """
-    from pam_gym.evaluation import run_scenarios
-    from pam_gym.physics.analysis import check_feasible
-    from pam_gym.signals.references import Sine
-
-    policies = _default_policies(compensate_deadband=compensate_deadband) if policies is None else policies
-    if set(_STUDIED) - set(policies):
-        raise ValueError(f"sine_study needs the policies {list(_STUDIED)}, got {list(policies)}")
-    studied = []
-    for amplitude, frequency, offset in sines:  # all checked before any runs
-        sine = Sine(amplitude=amplitude, frequency=frequency, offset=offset)
-        scenarios = [s for s in evaluation_scenarios(masses, duration, warmup, sine, compensate_deadband)
-                     if s.name.startswith("sine")]
-        for scenario in scenarios:
-            verdict = check_feasible(sine, scenario.params, duration)
-            if not verdict.feasible:
-                raise ValueError(f"sine (amplitude {amplitude!r} m, frequency {frequency!r} Hz, offset {offset!r} m) "
-                                 f"is not feasible at {scenario.params.mass:g} kg: {verdict.message}")
-        studied.append(((amplitude, frequency, offset), scenarios))
-    rows = []
-    for (amplitude, frequency, offset), scenarios in studied:
-        means = {}
-        for label in _STUDIED:
-            _, results = run_scenarios(policies[label], scenarios, name=label)
-            r = _row(label, "sine", scenarios, results)
-            means[label] = {key: float(np.mean(r[key])) for key in ("itae_mm_s2", "rms_error_mm",
-                                                                     "action_variation_mm2_s")}
-            means[label]["max_error_percent"] = float(max(r["max_error_percent"]))
-        hand, pso, dnn = (means[k] for k in _STUDIED)
-        ratio = hand["itae_mm_s2"] / dnn["itae_mm_s2"]
-        checks = {"below_pso": dnn["itae_mm_s2"] < pso["itae_mm_s2"], "hand_ratio_ok": ratio >= 1.5,
-                  "rms_below_hand": dnn["rms_error_mm"] < hand["rms_error_mm"],
-                  "max_error_ok": dnn["max_error_percent"] < 2.3,
-                  "variation_ok": dnn["action_variation_mm2_s"] <= 1.5 * pso["action_variation_mm2_s"]}
-        rows.append({"amplitude_m": amplitude, "frequency_hz": frequency, "offset_m": offset,
-                     "masses_kg": list(masses), "controllers": means, "hand_ratio": ratio, **checks,
-                     "all_hold": all(checks.values())})
-    _say(format_study(rows))
-    if output is not None:
-        Path(output).parent.mkdir(parents=True, exist_ok=True)
-        Path(output).write_text(json.dumps(rows, indent=1) + "\n")
-    return rows
-
-
-def format_study(rows: list[dict[str, Any]]) -> str:
-    head = (f"{'sine [mm, Hz]':<16} {'ITAE hand / PSO / DNN [mm s^2]':<32} {'ratio':>5} {'RMS hand / PSO / DNN [mm]':<26} "
-            f"{'max %':>5} {'dA/dt PSO / DNN':<16} criteria")
-    lines = [f"masses {rows[0]['masses_kg'] if rows else []} kg", head]
-    for r in rows:
-        c = r["controllers"]
-        lo, hi = 1e3 * (r["offset_m"] - r["amplitude_m"]), 1e3 * (r["offset_m"] + r["amplitude_m"])
-        itae = " / ".join(f"{c[k]['itae_mm_s2']:.1f}" for k in _STUDIED)
-        rms = " / ".join(f"{c[k]['rms_error_mm']:.3f}" for k in _STUDIED)
-        var = " / ".join(f"{c[k]['action_variation_mm2_s']:.0f}" for k in _STUDIED[1:])
-        failed = [k for k in _CRITERIA if not r[k]]
-        lines.append(f"{lo:3.0f}-{hi:3.0f} {r['frequency_hz']:<6g}  {itae:<32} {r['hand_ratio']:5.2f} {rms:<26} "
-                     f"{c['PID-DNN']['max_error_percent']:5.2f} {var:<16} "
-                     + ("all hold" if not failed else "fails " + ", ".join(failed)))
-    return "\n".join(lines)
 
 
 def format_rows(rows: list[dict[str, Any]], masses: Sequence[float]) -> str:
@@ -481,83 +397,6 @@ def format_rows(rows: list[dict[str, Any]], masses: Sequence[float]) -> str:
                      f"{max(r['max_error_percent']):9.2f} {np.mean(r['rms_error_mm']):7.3f} "
                      f"{np.mean(r['action_variation_mm2_s']):12.0f} {np.mean(r['saturation_percent']):6.2f} {settle}")
     return "\n".join(lines)
-
-
-# ---------------------------------------------------------------------- online adaptation
-def adaptation_study(network: str | Path | None = None, output: str | Path = RESULTS / "adaptation", *,
-                     swarm_size: int = 30, iterations: int = 50, seed: int = 0, duration: float = 20.0,
-                     judge_seconds: float = 48.0):
-    """Does online adaptation (eqs. 18-19, feedback-error learning) help? PSO tunes kp, ki, kd
-    and eta together around ``network`` (default: the shipped one) with the budget, scenarios
-    and cost of the shipped gains; :func:`compare` then judges the fixed and the adaptive
-    PID-DNN side by side (``judge_seconds`` per reference). Writes ``output/gains_eta.json`` and ``output/summary.json``;
-    returns ``(result, rows)``.
-    """
-    from controllers.pid_dnn.controller import PIDDNN, PRETRAINED_DIR
-
-    network = Path(network) if network is not None else PRETRAINED_DIR / "default.json"
-    output = Path(output)
-    result = tune(network, output / "gains_eta.json", swarm_size=swarm_size, iterations=iterations, seed=seed,
-                  duration=duration, tune_eta=True)
-    shipped = PIDDNN.pretrained()
-    adaptive = PIDDNN(shipped.network, **result.parameters)
-    rows, _ = compare({"PID-DNN": shipped, "PID-DNN + eta": adaptive}, output, duration=judge_seconds)
-    return result, rows
-
-
-# ---------------------------------------------------------------------- the interval study
-def interval_study(recordings: Sequence[str | Path], intervals: Sequence[float] = (0.001, 0.005, 0.01, 0.02, 0.05,
-                                                                                   0.1, 0.15, 0.2), *,
-                   epochs: int = 10_000, seed: int = 0, tune_budget: tuple[int, int] = (12, 12),
-                   tune_duration: float = 20.0, output: str | Path | None = RESULTS / "interval_study.json"):
-    """For each network interval [s]: train, report the validation error, and measure the
-    closed-loop ITAE on the bench sine and trapezoid at 3, 5, 7 kg (20 s) with the hand-tuned
-    PID gains and with gains from a short PSO (``tune_budget`` = particles, iterations) on the
-    tuning scenarios. Returns the rows (also written as JSON)."""
-    import tempfile
-
-    from controllers import HAND_TUNED_GAINS
-    from controllers.pid_dnn.controller import PIDDNN
-    from controllers.pid_dnn.data import training_arrays
-    from controllers.pid_dnn.training import train_dnn
-    from controllers.pid_dnn.tuning import COST_WEIGHTS, bench_scenarios, piddnn_problem
-    from controllers.tuning import tune as pso_tune
-    from pam_gym import PAMParams
-    from pam_gym.evaluation import Scenario, run_scenarios
-
-    files = [str(p) for p in recordings]
-    check = [Scenario(f"{ref} {m:g} kg", ref, PAMParams.bench(mass=m), duration=20.0)
-             for ref in ("sine", "trapezoid") for m in (3.0, 5.0, 7.0)]
-    rows = []
-    for interval in intervals:
-        start = time.perf_counter()
-        data = training_arrays(files, interval)
-        res = train_dnn(data, epochs=epochs, seed=seed, progress=False)
-        net = res.network
-        row = {"interval_ms": interval * 1e3, "validation_rms_mm2": res.report["validation"]["rms_error_mm2"],
-               "validation_max_mm2": res.report["validation"]["max_error_mm2"],
-               "validation_variance_mm4": res.report["validation"]["error_variance_mm4"],
-               "train_seconds": res.report["seconds"]}
-        _, r = run_scenarios(PIDDNN(net, **HAND_TUNED_GAINS), check)
-        itae = [r[s.name].metrics["itae"] for s in check]
-        row["hand_gains_itae_sine"], row["hand_gains_itae_trapezoid"] = float(np.mean(itae[:3])), float(np.mean(itae[3:]))
-        problem = piddnn_problem(net, bench_scenarios(tune_duration), **COST_WEIGHTS)
-        tuned = pso_tune(problem, swarm_size=tune_budget[0], iterations=tune_budget[1], seed=seed)
-        _, r = run_scenarios(PIDDNN(net, **tuned.parameters), check)
-        itae = [r[s.name].metrics["itae"] for s in check]
-        row["tuned_gains"] = tuned.parameters
-        row["tuned_cost"] = tuned.cost
-        row["tuned_itae_sine"], row["tuned_itae_trapezoid"] = float(np.mean(itae[:3])), float(np.mean(itae[3:]))
-        row["seconds"] = time.perf_counter() - start
-        rows.append(row)
-        _say(f"  {interval * 1e3:6g} ms: validation RMS {row['validation_rms_mm2']:.3f} mm^2 (max "
-             f"{row['validation_max_mm2']:.2f}); ITAE hand gains sine {row['hand_gains_itae_sine']:.2f} trap "
-             f"{row['hand_gains_itae_trapezoid']:.2f}; short-PSO cost {tuned.cost:.2f}, ITAE sine "
-             f"{row['tuned_itae_sine']:.2f} trap {row['tuned_itae_trapezoid']:.2f}  ({row['seconds']:.0f} s)")
-    if output is not None:
-        Path(output).parent.mkdir(parents=True, exist_ok=True)
-        Path(output).write_text(json.dumps(rows, indent=1) + "\n")
-    return rows
 
 
 # ---------------------------------------------------------------------- everything
@@ -575,7 +414,7 @@ def _same_tuning(path: Path, swarm_size: int, iterations: int, seed: int, durati
             and record.get("scenarios") == json.loads(json.dumps([s.describe() for s in scenarios])))
 
 
-def _recorded_with(paths: Sequence[Path], compensate_deadband: bool) -> bool:
+def recorded_with(paths: Sequence[Path], compensate_deadband: bool) -> bool:
     """Whether every recording exists and was made with this dead-band compensation."""
     from pam_gym.recording import Recording
 
@@ -605,7 +444,7 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
     _say("[1/4] recording open-loop excitations")
     data_dir = out / "data"
     names = [data_dir / f"aprbs_{s}.npz" for s in (1, 2, 3)] + [data_dir / "eq21.npz"]
-    if _recorded_with(names, compensate_deadband):
+    if recorded_with(names, compensate_deadband):
         _say(f"  reusing {[str(p) for p in names]}")
     else:
         record(data_dir, duration=record_seconds, compensate_deadband=compensate_deadband)

@@ -1,0 +1,44 @@
+"""pam-gym bench: the controller benchmark of pam_experiment."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from pam_gym_cli.options import integer, output_folder
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    parser = sub.add_parser("bench", help="the main benchmark: PID, PSO-PID, SMC, PID-DNN and the RL agent on one "
+                                          "suite (Table 4, Figs. 6-12, robustness, stress); docs/benchmark.md")
+    parser.add_argument("--out", type=output_folder, default="results/bench",
+                        help="folder for table.txt, bench.csv, bench.json, report.md and figures/")
+    parser.add_argument("--quick", action="store_true", help="14 s scenarios and 2 robustness seeds (smoke run); "
+                                                              "with --retune also a tiny PSO budget")
+    parser.add_argument("--seed", type=integer(0, "the seed"), default=0,
+                        help="base seed of the scenarios (robustness: seed to seed + 4) and of --retune (>= 0)")
+    parser.add_argument("--retune", action="store_true",
+                        help="train the PID-DNN's network and PSO-tune every controller afresh (20 particles x 30 "
+                             "iterations each, per plant; about 30 min on 2 busy cores) into OUT/tuned")
+    parser.add_argument("--ship", action="store_true", help="with --retune: copy the new parameter files into the "
+                                                            "package (pam_experiment/tuned)")
+    parser.add_argument("--tuned", type=Path, default=None,
+                        help="folder of tuned parameter files to use (default: the shipped ones)")
+    parser.add_argument("--no-rl", action="store_true", help="leave the RL agent out")
+    parser.add_argument("--no-figures", action="store_true", help="tables only (no matplotlib needed)")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    from pam_experiment import run_benchmark
+
+    if args.ship and not args.retune:
+        print("pam-gym bench: error: --ship copies what --retune made: pass --retune too", file=sys.stderr)
+        return 2
+    if args.retune and args.tuned is not None:
+        print("pam-gym bench: error: --retune makes its own tuned parameters; drop --tuned", file=sys.stderr)
+        return 2
+    run_benchmark(args.out, quick=args.quick, seed=args.seed, retune_now=args.retune, ship_tuned=args.ship,
+                  tuned_folder=args.tuned, include_rl=not args.no_rl, figures=not args.no_figures)
+    return 0

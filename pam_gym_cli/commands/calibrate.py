@@ -1,0 +1,50 @@
+"""pam-gym calibrate: measure a bench's calibration through a DAQ backend and write the file."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from pam_gym_cli.options import existing_file, integer, output_file
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    parser = sub.add_parser("calibrate", help="measure a bench's calibration (sensor zeros and gains, valve "
+                                              "neutral, polarity and dead band) and write it to a file")
+    parser.add_argument("--backend", choices=("emulated", "remote", "nidaqmx"), default="emulated",
+                        help="the DAQ: the emulated bench in process, pam-gym emulator over loopback, or an "
+                             "NI card")
+    parser.add_argument("--port", type=integer(1, "the port"), default=5555,
+                        help="port of pam-gym emulator on 127.0.0.1 (--backend remote)")
+    parser.add_argument("--config", type=existing_file, default=None,
+                        help="the card's configuration file (--backend nidaqmx)")
+    parser.add_argument("--out", type=output_file, required=True, help="calibration file (JSON) to write")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """Calibrate, print the table, write the file; exit status 0, 1 when the bench fails, 2 on a bad option."""
+    from pam_gym.hardware.backend import DaqError
+    from pam_gym.hardware.calibration import calibrate, open_backend
+
+    if args.backend == "nidaqmx" and args.config is None:
+        print("pam-gym calibrate: error: --backend nidaqmx needs --config FILE (the card's channels)", file=sys.stderr)
+        return 2
+    try:
+        daq = open_backend(args.backend, port=args.port, config=args.config)
+    except DaqError as exc:
+        print(f"pam-gym calibrate: {exc}", file=sys.stderr)
+        return 1
+    try:
+        print(f"pam-gym calibrate: measuring through {type(daq).__name__} (the mass moves over the whole "
+              "stroke; about a minute on a bench)", flush=True)
+        calibration = calibrate(daq)
+    except DaqError as exc:
+        print(f"pam-gym calibrate: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        daq.close()
+    print(calibration.table())
+    calibration.save(args.out)
+    print(f"pam-gym calibrate: wrote {args.out}")
+    return 0

@@ -1,0 +1,102 @@
+"""pam-gym identify: fit plant parameters to recordings and write a parameter file."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from pam_gym_cli.options import existing_file, integer, output_file, plot_file, positive
+
+
+def fit_fields(text: str) -> tuple[str, ...]:
+    """Comma-separated names of fittable PAMParams fields, each once."""
+    from pam_gym.identification import FIT_BOUNDS
+
+    names = tuple(part.strip() for part in text.split(",") if part.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(f"{text!r} names no field; fittable: "
+                                         f"{','.join(sorted([*FIT_BOUNDS, 'command_delay']))}")
+    fittable = sorted([*FIT_BOUNDS, "command_delay"])
+    unknown = [name for name in names if name not in fittable]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"cannot fit {', '.join(unknown)}; fittable: {','.join(fittable)}")
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"{text} names a field twice")
+    return names
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    parser = sub.add_parser("identify", help="fit plant parameters to recordings (system identification) and "
+                                             "write a parameter file")
+    parser.add_argument("recordings", nargs="+", type=existing_file, metavar="RECORDING",
+                        help="recording files (.npz) to fit, e.g. from pam-gym record or a bench")
+    parser.add_argument("--fit", type=fit_fields, required=True,
+                        help="comma-separated fields to fit, e.g. discharge_coefficient,damping,coulomb_friction,"
+                             "valve_time_constant,valve_deadband,mass")
+    parser.add_argument("--initial", type=existing_file, default=None,
+                        help="parameter file (JSON, PAMParams.save) to start from and to take the other fields "
+                             "from (default: the bench preset)")
+    parser.add_argument("--output", type=output_file, default="results/identified_params.json",
+                        help="parameter file (JSON with units) to write the fitted plant to")
+    parser.add_argument("--plot", type=plot_file, default=None,
+                        help="figure of measured against simulated position and pressure (default: the output "
+                             "path with .png, when matplotlib is installed)")
+    parser.add_argument("--no-plot", action="store_true", help="draw no figure")
+    parser.add_argument("--validate", nargs="+", type=existing_file, default=[], metavar="RECORDING",
+                        help="held-out recordings: report the fitted plant's NRMSE on them (the figure shows the "
+                             "first)")
+    parser.add_argument("--segment-seconds", type=positive("the segment length", "s"), default=None,
+                        help="restart the replay from the measured state every this many seconds [s] "
+                             "(default: one free run per recording)")
+    parser.add_argument("--no-pressure", action="store_true",
+                        help="fit to the position sensor alone (the pressure channel gets weight 0)")
+    parser.add_argument("--iterations", type=integer(1, "the iterations"), default=30,
+                        help="most Jacobian evaluations of the least-squares fit (>= 1)")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    import warnings
+
+    from pam_gym.identification import IdentifiabilityWarning, identify
+    from pam_gym.physics.params import PAMParams
+    from pam_gym.recording import Recording, RecordingError
+
+    try:
+        recordings = [Recording.load(path) for path in args.recordings]
+        held_out = [Recording.load(path) for path in args.validate]
+        initial = PAMParams.load(args.initial) if args.initial is not None else None
+    except (RecordingError, ValueError) as err:  # both name the file
+        print(f"pam-gym identify: error: {err}", file=sys.stderr)
+        return 2
+    start = "the bench preset" if initial is None else str(args.initial)
+    samples = sum(r.num_samples * r.num_members for r in recordings)
+    print(f"fitting {', '.join(args.fit)} to {len(recordings)} recording(s), {samples} samples, from {start}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IdentifiabilityWarning)  # the table lists them
+        try:
+            result = identify(recordings, args.fit, initial, segment_seconds=args.segment_seconds,
+                              weights={"pressure": 0.0} if args.no_pressure else None,
+                              max_iterations=args.iterations, progress=lambda line: print(f"  {line}", flush=True))
+        except ValueError as err:
+            print(f"pam-gym identify: error: {err}", file=sys.stderr)
+            return 2
+    print(result.table())
+    for path, rec in zip(args.validate, held_out):
+        quality = result.nrmse(rec)
+        print(f"held-out {path}: position NRMSE {100 * quality['position']:.3f} %, "
+              f"pressure NRMSE {100 * quality['pressure']:.3f} %")
+    result.params.save(args.output)
+    print(f"saved {args.output}")
+    plot = args.plot
+    if plot is None and not args.no_plot:
+        try:
+            import matplotlib  # noqa: F401
+            plot = args.output.with_suffix(".png")
+        except ImportError:
+            print("no figure: matplotlib is not installed (pip install matplotlib)")
+    if plot is not None and not args.no_plot:
+        result.plot(held_out[0] if held_out else recordings[0], plot)
+        print(f"saved {plot} (measured against simulated position and pressure, "
+              f"{'held-out' if held_out else 'fitting'} recording)")
+    return 0
