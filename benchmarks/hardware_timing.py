@@ -69,7 +69,7 @@ from controllers import PID
 from pam_gym.hardware.calibration import calibrate
 from pam_gym.hardware.emulated import EmulatedBench
 from pam_gym.hardware.backend import MonotonicClock
-from pam_gym.hardware.remote import CLIENT_BUSY_POLL, SERVER_BUSY_POLL, RemoteBackend, _poll_readable
+from pam_gym.hardware.remote import CLIENT_BUSY_POLL, SERVER_BUSY_POLL, RemoteBackend, poll_readable
 
 DT = 5e-3
 DEFAULT_PRIORITY = 50  # SCHED_FIFO, as ros2_control's control loop
@@ -181,7 +181,7 @@ PEER_MESSAGE = 32  # bytes each way, about a sample's or a command's JSON
 
 def _peer_receive(sock: socket.socket, busy_poll: float) -> bytes:
     if busy_poll > 0.0:
-        _poll_readable(sock, busy_poll)
+        poll_readable(sock, busy_poll)
     return sock.recv(PEER_MESSAGE)
 
 

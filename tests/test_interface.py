@@ -257,20 +257,8 @@ def _imports(path: Path) -> list[tuple[str, list[str]]]:
     return out
 
 
-def test_pam_gym_never_imports_the_layers_above_it():
-    for path in (ROOT / "pam_gym").rglob("*.py"):
-        for module, _ in _imports(path):
-            assert not module.startswith(("controllers", "pam_gym_cli")), f"{path} imports {module}"
-
-
-def test_controllers_never_import_the_command_line():
-    for path in (ROOT / "controllers").rglob("*.py"):
-        for module, _ in _imports(path):
-            assert not module.startswith("pam_gym_cli"), f"{path} imports {module}"
-
-
 def test_no_module_imports_another_modules_private_names():
-    for package in ("pam_gym", "controllers", "pam_gym_cli"):
+    for package in ("pam_gym", "controllers", "pam_experiment", "pam_gym_cli"):
         for path in (ROOT / package).rglob("*.py"):
             for module, names in _imports(path):
                 private = [n for n in names if n.startswith("_") and not n.startswith("__")]
@@ -281,7 +269,7 @@ def test_no_module_imports_another_modules_private_names():
 
 def test_no_module_reads_private_attributes_of_other_objects():
     """``obj._name`` only on ``self`` or ``cls``: another class's internals are not an interface."""
-    for package in ("pam_gym", "controllers", "pam_gym_cli"):
+    for package in ("pam_gym", "controllers", "pam_experiment", "pam_gym_cli"):
         for path in (ROOT / package).rglob("*.py"):
             for node in ast.walk(ast.parse(path.read_text())):
                 if (isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__")

@@ -77,7 +77,7 @@ from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError
 from pam_gym.hardware.emulated import BenchTruth, EmulatedBench
 from pam_gym.physics.params import PAMParams
 
-__all__ = ["EmulatorServer", "RemoteBackend", "PROTOCOL_VERSION", "check_loopback", "start_emulator",
+__all__ = ["EmulatorServer", "RemoteBackend", "PROTOCOL_VERSION", "check_loopback", "poll_readable", "start_emulator",
            "serve_until_stopped"]
 
 PROTOCOL_VERSION = 3
@@ -116,7 +116,7 @@ def _send(sock: socket.socket, message: dict) -> None:
     sock.sendall(_HEADER.pack(len(payload)) + payload)
 
 
-def _poll_readable(sock: socket.socket, seconds: float) -> None:
+def poll_readable(sock: socket.socket, seconds: float) -> None:
     """Busy-wait up to ``seconds`` for ``sock`` to have data (a zero-timeout select, which lets go
     of the interpreter lock at every call); the caller's ``recv`` then finds it without sleeping."""
     end = time.monotonic() + seconds
@@ -138,7 +138,7 @@ def _receive_exactly(sock: socket.socket, size: int) -> bytes | None:
 def _receive(sock: socket.socket, busy_poll: float = 0.0) -> dict | None:
     """The next message, or None when the peer closed the connection; polls ``busy_poll`` s first."""
     if busy_poll > 0.0:
-        _poll_readable(sock, busy_poll)
+        poll_readable(sock, busy_poll)
     header = _receive_exactly(sock, _HEADER.size)
     if header is None:
         return None
