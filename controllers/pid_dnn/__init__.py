@@ -10,6 +10,8 @@
   with optional feedback-error learning online (eqs. 18-19);
 * :mod:`~controllers.pid_dnn.tuning`: the PSO problem for its PID gains, on the
   PSO-PID's scenarios and cost.
+* :mod:`~controllers.pid_dnn.pipeline`: record, train, tune and compare, the stages
+  that regenerate the shipped files (``pam-gym record``, ``pam-gym train-dnn``).
 
 torch is imported by the training module only; inference never uses it.
 """
