@@ -7,7 +7,9 @@
 * :mod:`~controllers.pid_dnn.training`: offline series-parallel training as an
   inverse model (torch, one thread), the paper's error figures, Fig. 8;
 * :mod:`~controllers.pid_dnn.controller`: :class:`PIDDNN`, u = sat(u_DNN + u_PID),
-  with optional feedback-error learning online (eqs. 18-19).
+  with optional feedback-error learning online (eqs. 18-19);
+* :mod:`~controllers.pid_dnn.pipeline`: record, train, tune and compare, the stages
+  that regenerate the shipped files (``pam-gym record``, ``pam-gym train-dnn``).
 
 Its PID gains are tuned by :func:`controllers.tuning.piddnn_problem`, on the PSO-PID's
 scenarios and cost.
