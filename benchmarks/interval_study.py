@@ -23,7 +23,7 @@ from controllers import HAND_TUNED_GAINS, PIDDNN
 from controllers.pid_dnn.data import training_arrays
 from controllers.pid_dnn.pipeline import RESULTS, record
 from controllers.pid_dnn.training import train_dnn
-from controllers.pid_dnn.tuning import COST_WEIGHTS, bench_scenarios, piddnn_problem
+from controllers.tuning import COST_WEIGHTS, bench_scenarios, piddnn_problem
 from controllers.tuning import tune as pso_tune
 from pam_gym import PAMParams
 from pam_gym.evaluation import Scenario, run_scenarios

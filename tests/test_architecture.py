@@ -17,20 +17,18 @@ ROOT = Path(__file__).resolve().parents[1]
 #: modules and the parts of lower layers, never one of its own layer or above. "pam_gym" is the
 #: package's front (pam_gym/__init__.py: the envs' registration and the public names).
 PAM_GYM_LAYERS = (
-    {"jsonfile"},
+    {"jsonfile", "version"},
     {"physics"},
     {"signals", "recording"},
-    {"simulation", "task", "hardware"},  # the plant stepped for the task; the bench's DAQ backends
+    {"task"},  # what both environments are: spaces, observation, reward, validation
+    {"simulation", "hardware"},  # the plant stepped for the task; the bench's DAQ backends
     {"envs"},  # the simulated and the hardware environment
     {"pam_gym", "identification"},
     {"evaluation"},  # the harness, its metrics, tables, executors and sweeps
 )
 #: Upward imports of today that their owners are removing (issue 22), each with the reason; the
 #: test fails once one is gone, so that this list only shrinks.
-KNOWN_UPWARD = {
-    ("simulation", "envs"): "the spaces and the observation move into the task layer",
-    ("recording", "pam_gym"): "the package version gets one source below the front",
-}
+KNOWN_UPWARD: dict[tuple[str, str], str] = {}
 
 
 def imports(path: Path, root: Path = ROOT) -> list[tuple[str, list[str], int]]:
