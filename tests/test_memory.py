@@ -229,7 +229,7 @@ def test_piddnn_delay_lines_across_reset(m, options):
 
 
 def test_piddnn_members_are_independent():
-    m, net = 3, network(3, seed=11)
+    net = network(3, seed=11)
     kp, ki, kd = np.array([1.5, 3.0, 0.5]), np.array([4.0, 1.0, 8.0]), np.array([0.05, 0.0, 0.1])
     eta = np.array([2e-3, 0.0, 8e-3])
     obs = observations(6, 64, 3)
