@@ -87,9 +87,13 @@ class LawPID:
         self.previous = e
         return sat, u_pid
 
+    def output(self, ob: np.ndarray) -> float:
+        return self.step(error_mm(ob))[0]
+
 
 def error_mm(ob: np.ndarray) -> float:
-    return ob[6] * SCALES[6] * 1e3
+    """The observed error [mm], decoded in float64 as the controllers decode it."""
+    return float(ob[6]) * SCALES[6] * 1e3
 
 
 def run_batched(policy, obs: np.ndarray, starts: dict[int, list[int]]) -> np.ndarray:
@@ -105,14 +109,14 @@ def run_batched(policy, obs: np.ndarray, starts: dict[int, list[int]]) -> np.nda
 
 
 def run_laws(laws, obs: np.ndarray, starts: dict[int, list[int]]) -> np.ndarray:
+    """:func:`run_batched` for one law per member (each with ``reset`` and ``output(observation)``)."""
     steps, members = obs.shape[:2]
     out = np.empty((steps, members))
     for k in range(steps):
         for j in starts.get(k, []):
             laws[j].reset()
         for j in range(members):
-            out[k, j] = laws[j].output(obs[k, j]) if hasattr(laws[j], "output") else laws[j].step(
-                error_mm(obs[k, j]))[0]
+            out[k, j] = laws[j].output(obs[k, j])
     return out
 
 
@@ -321,17 +325,22 @@ def test_residual_wrapper_restarts_its_pid():
     twin = PAMPositionEnv(episode_seconds=0.05)
     law = LawPID(**HAND_TUNED_GAINS)
     rng = np.random.default_rng(12)
-    for seed, options in ((0, {"reference": "sine"}), (1, {"reference": "step", "state": (0.03, 0.0, 2.5e5)})):
+    near = (0.048, 0.0, float(PAMParams().holding_pressure(0.048)))  # 2 mm from the constant 50 mm
+    for seed, options in ((0, {"reference": "sine"}), (1, {"reference": "constant", "state": near})):
         obs, _ = wrapper.reset(seed=seed, options=options)
         ref_obs, _ = twin.reset(seed=seed, options=options)
         law.reset()
+        applied = []
         for _ in range(40):
             a = rng.uniform(-1.0, 1.0)
-            total = clip(law.step(error_mm(ref_obs))[0] + limit_r * np.float32(a))
+            # the PID's output as a policy returns it (float32), plus the correction
+            total = clip(float(np.float32(law.step(error_mm(ref_obs))[0])) + limit_r * float(np.float32(a)))
             obs, _, _, _, info = wrapper.step(np.array([a], dtype=np.float32))
             ref_obs, _, _, _, ref_info = twin.step(np.array([total], dtype=np.float32))
-            assert info["action_applied"] == pytest.approx(ref_info["action_applied"], rel=2e-6, abs=2e-6)
-            np.testing.assert_allclose(obs, ref_obs, rtol=1e-5, atol=1e-6)
+            assert info["action_applied"] == pytest.approx(ref_info["action_applied"], rel=1e-6, abs=1e-9)
+            np.testing.assert_allclose(obs, ref_obs, rtol=1e-6, atol=1e-9)
+            applied.append(info["action_applied"])
+        assert np.mean(np.abs(applied) < LIMIT) > 0.5  # the PID's memory shows in the output
 
 
 class _FixedModel:
@@ -458,10 +467,11 @@ def test_particle_cost_does_not_depend_on_its_batch():
     cost = problem.cost_function()
     swarm = np.array([[2.0, 6.0, 0.1], [6.5, 5.7, 0.21], [1.0, 20.0, 0.02], [4.0, 1.0, 0.3]])
     forward = cost(swarm)
-    cost(np.array([[9.0, 50.0, 1.0], [0.5, 0.5, 0.005], [3.0, 3.0, 0.03]]))  # another swarm in between
+    # another swarm of the same size in between: the cost's vector environment is reused
+    cost(np.array([[9.0, 50.0, 1.0], [0.5, 0.5, 0.005], [3.0, 3.0, 0.03], [20.0, 100.0, 2.0]]))
     backward = cost(swarm[::-1])[::-1]
     np.testing.assert_array_equal(backward, forward)
-    np.testing.assert_array_equal(cost(np.repeat(swarm[2:3], 3, axis=0)), np.repeat(forward[2], 3))
+    np.testing.assert_array_equal(cost(np.repeat(swarm[2:3], 4, axis=0)), np.repeat(forward[2], 4))
     share, _ = particle_metrics((problem, swarm[1:3]))
     np.testing.assert_array_equal(share["itae"].mean(axis=1), forward[1:3])
     for particle, value in zip(swarm, forward):
