@@ -41,7 +41,7 @@ from pam_gym.task import (OBSERVATION, TrackingReward, as_real, check_flag, chec
                           check_velocity_filter, observe, resolve_reference, short_repr, tracking_reward,
                           velocity_alpha)
 
-__all__ = ["Simulation", "MAX_DELAY_STEPS"]
+__all__ = ["Simulation", "MAX_DELAY_STEPS", "member_step"]
 
 _NOISE_BLOCK = 256  # sensor-noise draws fetched from a member's generator at a time
 MAX_DELAY_STEPS = 10_000  # delay-line length [control periods]: 80 kB a member, 1 s at 10 kHz
@@ -99,8 +99,12 @@ def _sense(i, step_values, sensing, constants, rows, state, obs):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
-    """A whole control period of member i: valve command path, plant, sensors."""
+def member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
+    """A whole control period of member i: valve command path, plant, sensors.
+
+    The arguments are :meth:`Simulation.kernel_arrays` with the delay line's ``head`` and the
+    sub-step count; a compiled loop that steps members itself (a closed-loop rollout) calls
+    this, so its periods are the step's, bit for bit."""
     _actuate(i, step_values, constants, rows, fifo, delay_steps, head)
     for _ in range(n_sub):
         plant.physics_step(state, contact, rows[i], step_values[i, COMMAND], constants[PHYSICS_DT], i)
@@ -111,7 +115,7 @@ def _member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, he
 def _control_step(step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
     """A control period of every member in one compiled call."""
     for i in range(state.shape[0]):
-        _member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs)
+        member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs)
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
@@ -119,7 +123,7 @@ def _control_step_parallel(step_values, sensing, constants, rows, fifo, delay_st
     """:func:`_control_step` with the members spread over numba's threads (same bits:
     members are independent)."""
     for i in numba.prange(state.shape[0]):
-        _member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs)
+        member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs)
 
 
 class MemberStart(NamedTuple):
@@ -257,6 +261,11 @@ class Simulation:
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._bind_views()
+
+    def kernel_arrays(self) -> tuple:
+        """The packed arrays of :func:`member_step`: (step_values, sensing, constants, rows, fifo,
+        delay_steps); its further arguments are ``head``, ``n_substeps``, state, contact and obs."""
+        return self.step_values, self.sensing, self.constants, self.plants.rows, self.fifo, self.delay_steps
 
     def member_params(self) -> list[PAMParams]:
         """The parameters of each member in its current episode (a drawn mass included)."""
