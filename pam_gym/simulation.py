@@ -123,12 +123,12 @@ NOISE_X, NOISE_P, MEAS_X, V_EST, LAST_ACTION, REF, REF_V, REF_A = range(8)
 def _actuate(i, step_values, constants, rows, fifo, delay_steps, head):
     """Saturate member i's action [mm^2], compensate the dead band if asked, and pass it
     through the delay line (command in m^2)."""
-    limit = rows[i, plant.MAX_OPENING] * 1e6
+    limit = rows[i, plant.MAX_VALVE_AREA] * 1e6
     a = min(max(step_values[i, ACTION], -limit), limit)
     step_values[i, APPLIED] = a
     command = a * 1e-6
     if constants[JUMP_DEADBAND] != 0.0:
-        command = formulas.deadband_jump(command, rows[i, plant.DEADBAND], rows[i, plant.MAX_OPENING])
+        command = formulas.deadband_jump(command, rows[i, plant.DEADBAND], rows[i, plant.MAX_VALVE_AREA])
     fifo[i, head] = command
     step_values[i, COMMAND] = fifo[i, (head - delay_steps[i]) % fifo.shape[1]]
 
@@ -153,7 +153,7 @@ def _sense(i, step_values, sensing, constants, rows, state, obs):
     v_limit, a_limit = constants[V_LIMIT], constants[A_LIMIT]
     inv_scales = constants[INV_SCALES:]
     stroke, patm = rows[i, plant.STROKE], rows[i, plant.PATM]
-    area = rows[i, plant.MAX_OPENING]
+    area = rows[i, plant.MAX_VALVE_AREA]
     applied = step_values[i, APPLIED]
     x_meas = _clip(state[i, 0] + sensing[i, NOISE_X], -stroke, 2.0 * stroke)
     p_meas = _clip(state[i, 2] - patm + sensing[i, NOISE_P], -patm, 2.0 * rows[i, plant.SUPPLY])

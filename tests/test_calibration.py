@@ -57,7 +57,7 @@ def test_calibrate_recovers_the_bench_truth(case):
     assert cal.neutral_voltage == pytest.approx(truth.neutral_voltage, abs=0.025)
     assert cal.deadband_fill_v == pytest.approx(truth.deadband_fill, abs=0.025)
     # the safe state vents, halfway from the vent edge to the full opening
-    assert cal.volts_to_opening(cal.safe_voltage) == pytest.approx(-0.5 * cal.valve_max_area_mm2)
+    assert cal.volts_to_opening(cal.safe_voltage) == pytest.approx(-0.5 * cal.valve_limit_mm2)
     assert truth.fill_polarity * (cal.safe_voltage - truth.neutral_voltage) < -truth.deadband_vent - 1.0
     # the trip lies above the full-fill pressure (5 bar gauge in the bench preset), below the span
     assert 5.0e5 < cal.pressure_limit_pa < truth.pressure_span
@@ -68,7 +68,7 @@ def test_file_round_trip_and_errors(tmp_path):
     path = cal.save(tmp_path / "cal.json")
     assert Calibration.load(path) == cal
     data = json.loads(path.read_text())
-    assert data["format"] == "pam-gym bench calibration" and data["version"] == 1
+    assert data["format"] == "pam-gym bench calibration" and data["version"] == 2
     assert data["fields"]["neutral_voltage"] == {"value": 5.0123456789, "unit": "V",
                                                  "meaning": CALIBRATION_FIELDS["neutral_voltage"][1]}
 
@@ -79,7 +79,7 @@ def test_file_round_trip_and_errors(tmp_path):
         with pytest.raises(ValueError, match=match):
             Calibration.load(tmp_path / "bad.json")
 
-    broken(lambda d: d.update(version=2), "version 2")
+    broken(lambda d: d.update(version=3), "version 3")
     broken(lambda d: d.update(format="other"), "not a pam-gym bench calibration")
     broken(lambda d: d["fields"].pop("safe_voltage"), r"missing fields \['safe_voltage'\]")
     broken(lambda d: d["fields"].update(extra={"value": 1, "unit": "V"}), r"unknown fields \['extra'\]")
@@ -89,6 +89,18 @@ def test_file_round_trip_and_errors(tmp_path):
     (tmp_path / "text.json").write_text("not json")
     with pytest.raises(ValueError, match="not JSON"):
         Calibration.load(tmp_path / "text.json")
+
+
+def test_a_version_1_file_still_loads(tmp_path):
+    """Version 1 named the valve limit ``valve_max_area_mm2``; such a file reads as the same calibration."""
+    cal = Calibration.nominal(neutral_voltage=5.0123456789, valve_limit_mm2=5.5)
+    data = cal.to_json()
+    data["version"] = 1
+    data["fields"] = {("valve_max_area_mm2" if name == "valve_limit_mm2" else name): entry
+                      for name, entry in data["fields"].items()}
+    (tmp_path / "v1.json").write_text(json.dumps(data))
+    assert Calibration.load(tmp_path / "v1.json") == cal
+    assert Calibration.load(tmp_path / "v1.json").valve_limit_mm2 == 5.5
 
 
 def test_invalid_fields_name_the_range():

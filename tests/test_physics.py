@@ -207,11 +207,13 @@ def test_full_opening_from_rest_reference_times():
             top = t
     # analytic lift-off: choked filling at constant volume up to the holding pressure
     g, rt = params.gamma, params.gas_constant * params.temperature
-    psi = params.discharge_coefficient * math.sqrt(g / rt * (2 / (g + 1)) ** ((g + 1) / (g - 1))) * params.supply_pressure
+    psi = (params.discharge_coefficient * math.sqrt(g / rt * (2 / (g + 1)) ** ((g + 1) / (g - 1)))
+           * params.supply_pressure)
     dp_dt = rt * g * A_MAX * psi / params.volume(0.0)
     t_release = (params.holding_pressure(0.0) - params.atmospheric_pressure) / dp_dt
     assert released == pytest.approx(t_release, abs=2 * dt)
-    assert lift_off == pytest.approx(0.021, abs=0.0015)  # x > 1 um about 2 ms after the release (docs/model.md: 18.9 ms)
+    # x > 1 um about 2 ms after the release (docs/model.md: 18.9 ms)
+    assert lift_off == pytest.approx(0.021, abs=0.0015)
     assert x50 == pytest.approx(0.26, abs=0.01)
     assert top == pytest.approx(0.56, abs=0.01)
 
@@ -344,3 +346,36 @@ def test_step_duration_must_be_whole_multiple():
     plant = PlantBatch(PAMParams(), 1, 1e-3)
     with pytest.raises(ValueError, match="whole multiple"):
         plant.step(np.zeros(1), 1.5e-3)
+
+
+# ------------------------------------------------------------------ the valve command path
+def test_deadband_jump_array_is_the_scalar_jump_element_by_element():
+    """The SMC's batched inversion and the simulation's scalar compensation are one map, bit for
+    bit, and both are the docstring's s = sign(a) (d + |a| (A - d) / A), 0 at 0."""
+    from pam_gym.physics.valve import deadband_jump, deadband_jump_array
+
+    d = 0.08 * A_MAX
+    a = np.concatenate([np.random.default_rng(0).uniform(-A_MAX, A_MAX, 1000), [0.0, A_MAX, -A_MAX, 1e-12]])
+    batched = deadband_jump_array(a, d, A_MAX)
+    assert np.array_equal(batched, [deadband_jump(x, d, A_MAX) for x in a])
+    written_out = np.where(a != 0.0, np.sign(a) * (d + np.abs(a) * (A_MAX - d) / A_MAX), 0.0)
+    np.testing.assert_allclose(batched, written_out, rtol=1e-15, atol=0.0)
+    assert np.array_equal(deadband_jump_array(a, 0.0, A_MAX), a)  # no band: nothing to jump
+
+
+@pytest.mark.parametrize("polarity", [1, -1])
+def test_command_voltage_jumps_each_side_of_its_dead_band(polarity):
+    """Volts for a fraction f of the full opening, written out: neutral + polarity (band + |f|
+    (full - band)) on the side of f; linear without compensation; travel() is the inverse,
+    0 inside the band."""
+    from pam_gym.physics.valve import CommandVoltage
+
+    cv = CommandVoltage(neutral=5.05, polarity=polarity, band_fill=0.3, band_vent=0.55, full_scale=5.0)
+    for f in np.linspace(-1.0, 1.0, 41):
+        band = 0.3 if f > 0 else 0.55
+        expected = 5.05 + polarity * np.sign(f) * (band + abs(f) * (5.0 - band)) if f != 0.0 else 5.05
+        assert cv.volts(f) == pytest.approx(expected, abs=1e-12)
+        assert cv.travel(cv.volts(f)) == pytest.approx(f, abs=1e-12)
+        assert cv.volts(f, compensate=False) == pytest.approx(5.05 + polarity * f * 5.0, abs=1e-12)
+    assert cv.travel(5.05 + polarity * 0.29) == 0.0 and cv.travel(5.05 - polarity * 0.54) == 0.0
+    assert cv.travel(5.05 + polarity * 7.0) == 1.0 and cv.travel(5.05 - polarity * 7.0) == -1.0  # beyond full scale

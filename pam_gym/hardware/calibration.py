@@ -26,18 +26,15 @@ The MPYE's spool is centred at ``neutral_voltage``; ``fill_polarity`` (+1 or -1)
 says which side of neutral fills the muscle (it depends on the port the muscle
 is plumbed to). No air flows within ``deadband_fill_v`` of neutral on the fill
 side and ``deadband_vent_v`` on the vent side; the opening then grows linearly to
-the full ``valve_max_area_mm2`` at ``full_scale_v`` from neutral. A commanded
-opening ``a`` [mm^2] maps to::
+the full ``valve_limit_mm2`` at ``full_scale_v`` from neutral. A commanded
+opening ``a`` [mm^2] is the fraction ``a / valve_limit_mm2`` of the full opening,
+which :class:`pam_gym.physics.valve.CommandVoltage` maps to volts: past the dead
+band (``compensate=True``: the smallest opening the policy asks for already moves
+air, the band is not left to the controller's integrator) or linearly
+(``compensate=False``: the dead band stays in the loop, as an uncompensated bench
+has it). :meth:`Calibration.volts_to_opening` is the inverse (0 inside the dead band).
 
-    a > 0:  u = neutral + polarity * (deadband_fill_v + a / A_max * (full_scale_v - deadband_fill_v))
-    a < 0:  u = neutral - polarity * (deadband_vent_v + |a| / A_max * (full_scale_v - deadband_vent_v))
-    a = 0:  u = neutral
-
-so the smallest opening the policy asks for already moves air: the dead band
-is jumped, not left to the controller's integrator. :meth:`Calibration.volts_to_opening`
-is the inverse (0 inside the dead band); ``compensate=False`` maps linearly
-(``u = neutral + polarity * a / A_max * full_scale_v``) and leaves the dead band
-in the loop, as an uncompensated bench has it.
+Version 1 files, which named ``valve_limit_mm2`` ``valve_max_area_mm2``, still load.
 """
 
 from __future__ import annotations
@@ -55,13 +52,16 @@ import numpy as np
 from pam_gym.hardware.backend import DaqBackend, DaqError, DaqSample
 from pam_gym.jsonfile import check_header, read_json
 from pam_gym.physics import formulas
-from pam_gym.physics.params import PAMParams
+from pam_gym.physics.params import PAPER_MAX_VALVE_AREA, PAMParams
+from pam_gym.physics.valve import CommandVoltage
 
 __all__ = ["Calibration", "CALIBRATION_FORMAT", "CALIBRATION_VERSION", "CALIBRATION_FIELDS", "calibrate",
            "NAMUR_LOW_A", "NAMUR_HIGH_A", "SAFE_VENT_FRACTION", "LOOP_SPAN_A", "LOOP_ZERO_A"]
 
 CALIBRATION_FORMAT = "pam-gym bench calibration"
-CALIBRATION_VERSION = 1
+CALIBRATION_VERSION = 2
+#: Fields renamed since version 1: old name -> new name.
+_RENAMED_SINCE_V1 = {"valve_max_area_mm2": "valve_limit_mm2"}
 LOOP_ZERO_A = 4e-3  # [A] the 4-20 mA loop's zero
 LOOP_SPAN_A = 16e-3  # [A] its span
 NAMUR_LOW_A = 3.6e-3  # [A] NAMUR NE 43: below is a device or loop fault
@@ -83,7 +83,7 @@ CALIBRATION_FIELDS: dict[str, tuple[str, str]] = {
     "deadband_fill_v": ("V", "dead band from neutral towards filling"),
     "deadband_vent_v": ("V", "dead band from neutral towards venting"),
     "full_scale_v": ("V", "command from neutral to the full opening (valve data sheet)"),
-    "valve_max_area_mm2": ("mm^2", "valve opening at full scale"),
+    "valve_limit_mm2": ("mm^2", "valve opening at full scale"),
     "position_low_m": ("m", "soft lower position limit"),
     "position_high_m": ("m", "soft upper position limit"),
     "pressure_limit_pa": ("Pa", "pressure trip (gauge)"),
@@ -121,7 +121,7 @@ class Calibration:
     deadband_fill_v: float
     deadband_vent_v: float
     full_scale_v: float
-    valve_max_area_mm2: float
+    valve_limit_mm2: float
     position_low_m: float
     position_high_m: float
     pressure_limit_pa: float
@@ -146,13 +146,16 @@ class Calibration:
         self._check("full_scale_v", 0.5, 10.0)
         for side in ("deadband_fill_v", "deadband_vent_v"):
             self._check(side, 0.0, self.full_scale_v, open_high=True, why="below full_scale_v")
-        self._check("valve_max_area_mm2", 1e-3, 1e3)
+        self._check("valve_limit_mm2", 1e-3, 1e3)
         if not self.position_low_m < self.position_high_m:
             raise ValueError(f"position_low_m = {self.position_low_m!r} m must be below position_high_m = "
                              f"{self.position_high_m!r} m")
         self._check("pressure_limit_pa", 1e3, self.pressure_span_pa * 1.05,
                     why="positive, within the transmitter's range")
         self._check("safe_voltage", 0.0, 10.0)
+        object.__setattr__(self, "_voltage", CommandVoltage(self.neutral_voltage, self.fill_polarity,
+                                                           self.deadband_fill_v, self.deadband_vent_v,
+                                                           self.full_scale_v))
 
     def _check(self, name: str, low: float, high: float, open_high: bool = False, why: str = "") -> None:
         value = getattr(self, name)
@@ -170,7 +173,7 @@ class Calibration:
         values: dict[str, Any] = dict(
             excitation_v=10.0, position_zero_v=0.0, position_gain_v_per_m=10.0 / stroke, pressure_zero_v=1.0,
             pressure_span_pa=1e6, pressure_shunt_ohm=250.0, neutral_voltage=5.0, fill_polarity=fill_polarity,
-            deadband_fill_v=0.4, deadband_vent_v=0.4, full_scale_v=5.0, valve_max_area_mm2=6.28,
+            deadband_fill_v=0.4, deadband_vent_v=0.4, full_scale_v=5.0, valve_limit_mm2=PAPER_MAX_VALVE_AREA * 1e6,
             position_low_m=-0.003, position_high_m=stroke + 0.003, pressure_limit_pa=5.5e5,
             safe_voltage=5.0 - fill_polarity * (0.4 + SAFE_VENT_FRACTION * 4.6))
         values.update(overrides)
@@ -187,7 +190,8 @@ class Calibration:
         return (ratio * self.excitation_v - self.position_zero_v) / self.position_gain_v_per_m
 
     def position_volts(self, x: float, excitation_v: float | None = None) -> float:
-        """The wiper voltage [V] that reads as contraction ``x`` [m] at ``excitation_v`` (default: the calibration's)."""
+        """The wiper voltage [V] that reads as contraction ``x`` [m] at ``excitation_v`` (default: the
+        calibration's)."""
         excitation = self.excitation_v if excitation_v is None else excitation_v
         return (self.position_zero_v + self.position_gain_v_per_m * x) * excitation / self.excitation_v
 
@@ -204,33 +208,23 @@ class Calibration:
         return volts / self.pressure_shunt_ohm
 
     # ----------------------------------------------------------------- valve
+    @property
+    def command_voltage(self) -> CommandVoltage:
+        """The valve's command voltage as calibrated (neutral, polarity, dead bands, full scale)."""
+        return self._voltage
+
     def opening_to_volts(self, opening_mm2: float, compensate: bool = True,
                          output_range: tuple[float, float] = (0.0, 10.0)) -> float:
         """Valve command [V] for a signed opening [mm^2] (> 0 fills), saturated at the full
         opening and at ``output_range`` [V]; ``compensate`` jumps the dead band (module docstring)."""
-        limit = self.valve_max_area_mm2
+        limit = self.valve_limit_mm2
         a = min(max(float(opening_mm2), -limit), limit)
-        fraction = abs(a) / limit
-        if not compensate:
-            offset = math.copysign(fraction * self.full_scale_v, a)
-        elif a > 0.0:
-            offset = self.deadband_fill_v + fraction * (self.full_scale_v - self.deadband_fill_v)
-        elif a < 0.0:
-            offset = -(self.deadband_vent_v + fraction * (self.full_scale_v - self.deadband_vent_v))
-        else:
-            offset = 0.0
         low, high = output_range
-        return min(max(self.neutral_voltage + self.fill_polarity * offset, low), high)
+        return min(max(self._voltage.volts(a / limit, compensate), low), high)
 
     def volts_to_opening(self, volts: float) -> float:
         """The signed opening [mm^2] the calibrated valve model gives for a command [V] (0 in the dead band)."""
-        offset = self.fill_polarity * (float(volts) - self.neutral_voltage)
-        band = self.deadband_fill_v if offset > 0.0 else self.deadband_vent_v
-        beyond = abs(offset) - band
-        if beyond <= 0.0:
-            return 0.0
-        fraction = min(beyond / (self.full_scale_v - band), 1.0)
-        return math.copysign(fraction * self.valve_max_area_mm2, offset)
+        return self._voltage.travel(volts) * self.valve_limit_mm2
 
     @property
     def fill_edge_v(self) -> float:
@@ -245,7 +239,7 @@ class Calibration:
     def vent_voltage(self, fraction: float = SAFE_VENT_FRACTION,
                      output_range: tuple[float, float] = (0.0, 10.0)) -> float:
         """The command [V] that vents at ``fraction`` (0-1) of the valve's travel beyond the vent dead band."""
-        return self.opening_to_volts(-fraction * self.valve_max_area_mm2, output_range=output_range)
+        return self.opening_to_volts(-fraction * self.valve_limit_mm2, output_range=output_range)
 
     # ------------------------------------------------------------------ files
     def to_dict(self) -> dict[str, Any]:
@@ -268,6 +262,9 @@ class Calibration:
     @classmethod
     def from_json(cls, data: Any, source: str = "calibration") -> "Calibration":
         """The inverse of :meth:`to_json`; ``ValueError`` naming ``source`` and the bad entry."""
+        if isinstance(data, dict) and data.get("version") == 1 and isinstance(data.get("fields"), dict):
+            fields = {_RENAMED_SINCE_V1.get(name, name): entry for name, entry in data["fields"].items()}
+            data = {**data, "version": CALIBRATION_VERSION, "fields": fields}
         check_header(data, source, "pam-gym bench calibration", CALIBRATION_FORMAT, CALIBRATION_VERSION,
                      "calibration")
         fields = data.get("fields")
@@ -358,7 +355,8 @@ def _pressure_slope(samples: list[DaqSample], skip: float) -> tuple[float, float
 
 
 def calibrate(backend: DaqBackend, *, stroke: float = 0.1, pressure_span_pa: float = 1e6,
-              pressure_shunt_ohm: float = 250.0, full_scale_v: float = 5.0, valve_max_area_mm2: float = 6.28,
+              pressure_shunt_ohm: float = 250.0, full_scale_v: float = 5.0,
+              valve_limit_mm2: float = PAPER_MAX_VALVE_AREA * 1e6,
               params: PAMParams | None = None, sample_period: float = 1e-3, probe_seconds: float = 1.0,
               probe_pressure_pa: float = 2e5, settle_timeout: float = 60.0,
               limit_margin_m: float = 0.003) -> Calibration:
@@ -382,7 +380,7 @@ def calibrate(backend: DaqBackend, *, stroke: float = 0.1, pressure_span_pa: flo
        distance (the edges are what the compensation needs; a dead band's asymmetry is not
        observable from the edges alone).
 
-    ``pressure_span_pa``, ``pressure_shunt_ohm``, ``full_scale_v`` and ``valve_max_area_mm2``
+    ``pressure_span_pa``, ``pressure_shunt_ohm``, ``full_scale_v`` and ``valve_limit_mm2``
     come from the data sheets; ``params`` (default ``PAMParams.bench()``) gives the supply and
     atmospheric pressures and the gas for the orifice flux. Ends with the valve at the safe
     (full vent) voltage. Raises ``DaqError`` when the bench does not respond as a muscle would.
@@ -470,7 +468,7 @@ def calibrate(backend: DaqBackend, *, stroke: float = 0.1, pressure_span_pa: flo
         excitation_v=excitation, position_zero_v=zero_ratio * excitation, position_gain_v_per_m=gain,
         pressure_zero_v=pressure_zero, pressure_span_pa=pressure_span_pa, pressure_shunt_ohm=pressure_shunt_ohm,
         neutral_voltage=neutral, fill_polarity=polarity, deadband_fill_v=band, deadband_vent_v=band,
-        full_scale_v=full_scale_v, valve_max_area_mm2=valve_max_area_mm2, position_low_m=x_low,
+        full_scale_v=full_scale_v, valve_limit_mm2=valve_limit_mm2, position_low_m=x_low,
         position_high_m=stroke + limit_margin_m, pressure_limit_pa=min(1.1 * full_pressure, pressure_span_pa),
         safe_voltage=0.0)
     return calibration.replace(safe_voltage=calibration.vent_voltage(SAFE_VENT_FRACTION, backend.output_range))

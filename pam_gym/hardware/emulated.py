@@ -84,6 +84,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,6 +94,7 @@ from pam_gym.hardware.backend import (Clock, DaqBackend, DaqDisconnectedError, D
 from pam_gym.physics import formulas, plant
 from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch
+from pam_gym.physics.valve import CommandVoltage, jump
 
 __all__ = ["BenchTruth", "EmulatedBench", "FAULTS", "SAFE_VENT_FRACTION"]
 
@@ -205,6 +207,13 @@ class BenchTruth:
                "A (a transmitter's 4 mA, within NAMUR NE 43's 3.8-4.2 mA)")
         _check("BenchTruth.shunt_resistance", self.shunt_resistance, 1.0,
                self.adc_range / LOOP_SIGNAL_RANGE[1], "ohm (20.5 mA must stay within the ADC range)")
+        object.__setattr__(self, "_voltage", CommandVoltage(self.neutral_voltage, self.fill_polarity,
+                                                           self.deadband_fill, self.deadband_vent, self.full_scale))
+
+    @property
+    def command_voltage(self) -> CommandVoltage:
+        """The true valve's command voltage (neutral, polarity, dead bands, full scale)."""
+        return self._voltage
 
     @property
     def adc_step(self) -> float:
@@ -224,7 +233,7 @@ class BenchTruth:
     def vent_voltage(self, fraction: float) -> float:
         """The command [V] that vents at ``fraction`` (0-1) of the vent side's travel beyond its dead band."""
         _check("fraction", fraction, 0.0, 1.0, "-")
-        distance = self.deadband_vent + fraction * (self.full_scale - self.deadband_vent)
+        distance = jump(fraction, self.deadband_vent, self.full_scale)
         return float(min(max(self.neutral_voltage - self.fill_polarity * distance, 0.0), self.dac_range))
 
 
@@ -439,18 +448,18 @@ class EmulatedBench(DaqBackend):
         truth, area = self.truth, self._plant_params.max_valve_area
         if "over_pressure" in self._faults:
             return area
-        neutral = truth.neutral_voltage
+        voltage = truth.command_voltage
         if "neutral_shift" in self._faults:
-            neutral -= truth.fill_polarity * self._faults["neutral_shift"]["shift"]
-        relative = truth.fill_polarity * (self._valve_volts - neutral)
-        band = truth.deadband_fill if relative > 0.0 else truth.deadband_vent
+            shifted = truth.neutral_voltage - truth.fill_polarity * self._faults["neutral_shift"]["shift"]
+            voltage = dataclasses.replace(voltage, neutral=shifted)
         core_band = self._plant_params.valve_deadband * area
-        distance = abs(relative)
-        if distance <= band:
-            spool = core_band * distance / band if band > 0.0 else 0.0
-        else:
-            spool = core_band + (area - core_band) * min((distance - band) / (truth.full_scale - band), 1.0)
-        return math.copysign(spool, relative)
+        travel = voltage.travel(self._valve_volts)
+        if travel != 0.0:  # beyond the dead band: past the core's band, as far in as the volts are
+            return math.copysign(jump(abs(travel), core_band, area), travel)
+        # inside it: through the core's band in proportion, so that the spool's lag stays continuous
+        relative = voltage.offset(self._valve_volts)
+        band = voltage.band(relative)
+        return math.copysign(core_band * abs(relative) / band if band > 0.0 else 0.0, relative)
 
     def _advance(self) -> float:
         """Bring the plant to the clock's now, applying queued commands and the watchdog; returns now."""

@@ -52,6 +52,7 @@ from pam_gym.hardware.calibration import NAMUR_HIGH_A, NAMUR_LOW_A, Calibration
 from pam_gym.physics import formulas, plant
 from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch
+from pam_gym.physics.valve import deadband_jump
 
 __all__ = ["BenchFault", "FAULT_NAMES", "SafetyConfig", "SafetyMonitor", "ValvePlausibility", "Watchdog",
            "ExitGuard", "EXIT_GUARD"]
@@ -181,10 +182,7 @@ class ValvePlausibility:
 
     def _spool_command(self, opening_mm2: float) -> float:
         """The spool position [m^2] that the plant core's dead band turns into ``opening_mm2``."""
-        if opening_mm2 == 0.0:
-            return 0.0
-        area, band = self.params.max_valve_area, self._core_band
-        return math.copysign(band + abs(opening_mm2) * 1e-6 * (area - band) / area, opening_mm2)
+        return deadband_jump(opening_mm2 * 1e-6, self._core_band, self.params.max_valve_area)
 
     def written(self, volts: float) -> None:
         """The command [V] just written (before the period it starts acting on, after the latency)."""
@@ -317,7 +315,7 @@ class SafetyMonitor:
         if self._last_p is not None and period > 0.0:
             self._p_rate += min(1.0, period / 0.05) * ((p_gauge - self._last_p) / period - self._p_rate)
         self._last_p = p_gauge
-        venting = self.valve.acting_opening <= -0.5 * self.calibration.valve_max_area_mm2
+        venting = self.valve.acting_opening <= -0.5 * self.calibration.valve_limit_mm2
         if not (venting and self._p_rate > cfg.runaway_rate):
             self._runaway_since = None
             return False

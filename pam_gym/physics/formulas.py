@@ -26,13 +26,9 @@ with ``k_choked = Cf sqrt(gamma/(R T) (2/(gamma+1))^((gamma+1)/(gamma-1)))``
 and ``k_sub = Cf sqrt(2 gamma / (R T (gamma-1)))`` (:func:`orifice_constants`);
 mass flow ``|A_v| psi`` [kg/s]. ``docs/model.md`` derives and discusses them.
 
-Valve dead band d of a full opening A (spool position s, opening a, both signed)::
-
-    a = sign(s) max(|s| - d, 0) A / (A - d)      the valve        (valve_opening)
-    s = sign(a) (d + |a| (A - d) / A), 0 at 0    its compensator  (deadband_jump)
-
-so the full command still gives the full opening, and the compensator jumps the
-band: valve_opening(deadband_jump(a)) = a.
+The valve's dead band and its compensator live with the rest of the valve
+command path in :mod:`pam_gym.physics.valve`; ``valve_opening`` and
+``deadband_jump`` are importable from here too.
 """
 
 from __future__ import annotations
@@ -41,6 +37,8 @@ import math
 
 import numba
 import numpy as np
+
+from pam_gym.physics.valve import deadband_jump, valve_opening
 
 __all__ = ["braid_constants", "orifice_constants", "effective_area", "effective_area_slope", "volume",
            "diameter", "muscle_force", "orifice_flux", "orifice_flux_array", "mass_flow", "valve_opening",
@@ -134,27 +132,3 @@ def mass_flow(pressure, opening, supply_pressure, atmospheric_pressure, k_choked
         pu, pd = pd, pu
         sign = -sign
     return sign * abs(opening) * orifice_flux(pu, pd, k_choked, k_sub, critical_ratio, inv_gamma)
-
-
-@_formula
-def valve_opening(spool, deadband, max_opening):
-    """Signed opening [m^2] of a valve whose spool stands at ``spool`` [m^2]: the dead band
-    ``deadband`` [m^2] removed, the rest rescaled so that ``max_opening`` still gives the full opening."""
-    if deadband <= 0.0:
-        return spool
-    magnitude = abs(spool) - deadband
-    if magnitude <= 0.0:
-        return 0.0
-    magnitude *= max_opening / (max_opening - deadband)
-    return magnitude if spool > 0.0 else -magnitude
-
-
-@_formula
-def deadband_jump(opening, deadband, max_opening):
-    """The spool command [m^2] that gives the signed ``opening`` [m^2] through
-    :func:`valve_opening`'s dead band: the inverse of that map (0 stays at 0, the
-    smallest opening asked for already moves air)."""
-    if deadband <= 0.0 or opening == 0.0:
-        return opening
-    magnitude = deadband + abs(opening) * (max_opening - deadband) / max_opening
-    return magnitude if opening > 0.0 else -magnitude

@@ -34,7 +34,7 @@ import math
 import numba
 import numpy as np
 
-from pam_gym.physics import formulas
+from pam_gym.physics import formulas, valve
 from pam_gym.physics.params import PAMParams
 
 __all__ = ["PlantBatch", "pack_params", "physics_step", "advance", "advance_parallel", "advance_any", "set_contacts",
@@ -42,7 +42,7 @@ __all__ = ["PlantBatch", "pack_params", "physics_step", "advance", "advance_para
 
 # Column layout of a packed parameter row (derived constants precomputed once).
 (MASS, GRAVITY, SUPPLY, PATM, RT, K_CHOKED, K_SUB, CRITICAL_RATIO, INV_GAMMA, REST_LENGTH, B2, BRAID_K,
- MAX_OPENING, STROKE, DAMPING, COULOMB, COULOMB_VELOCITY, VALVE_TAU, DEADBAND, A_IN, A_OUT, A_V, INV_MASS, WEIGHT,
+ MAX_VALVE_AREA, STROKE, DAMPING, COULOMB, COULOMB_VELOCITY, VALVE_TAU, DEADBAND, A_IN, A_OUT, A_V, INV_MASS, WEIGHT,
  RT_IN, RT_OUT) = range(26)
 N_PARAM_COLUMNS = 26
 N_STATE = 5
@@ -70,7 +70,7 @@ def pack_params(params: PAMParams) -> np.ndarray:
     row[REST_LENGTH] = params.rest_length
     row[B2] = b2
     row[BRAID_K] = braid_k
-    row[MAX_OPENING] = params.max_valve_area
+    row[MAX_VALVE_AREA] = params.max_valve_area
     row[STROKE] = params.stroke
     row[DAMPING] = params.damping
     row[COULOMB] = params.coulomb_friction
@@ -99,8 +99,8 @@ _jit_inline = numba.njit(cache=True, nogil=True, fastmath={"nsz", "arcp", "contr
 
 @_jit
 def _opening(spool, q):
-    """Effective signed opening [m^2] of the spool position (:func:`formulas.valve_opening`)."""
-    return formulas.valve_opening(spool, q[DEADBAND], q[MAX_OPENING])
+    """Effective signed opening [m^2] of the spool position (:func:`pam_gym.physics.valve.valve_opening`)."""
+    return valve.valve_opening(spool, q[DEADBAND], q[MAX_VALVE_AREA])
 
 
 @_jit
