@@ -17,6 +17,7 @@ import numpy as np
 
 from pam_gym.envs.interface import ActionMap, action_map, pam_interface
 from pam_gym.envs.spaces import OBSERVATION, ObservationLayout
+from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 
 __all__ = ["Policy", "as_batch", "gains_array"]
 
@@ -48,18 +49,18 @@ class Policy(ABC):
     Args:
         dt: control period [s]; taken from the environment by :meth:`attach`.
         layout: the observation layout (default: the environments' one).
-        output_limit: valve opening limit [mm^2] the output is saturated to.
+        valve_limit: valve opening limit [mm^2] the output is saturated to.
     """
 
     def __init__(self, dt: float | None = None, layout: ObservationLayout = OBSERVATION,
-                 output_limit: float = 6.28) -> None:
+                 valve_limit: float = PAPER_MAX_VALVE_AREA * 1e6) -> None:
         if dt is not None and not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} s must be positive and finite")
-        if not (math.isfinite(output_limit) and output_limit > 0):
-            raise ValueError(f"output_limit = {output_limit!r} mm^2 must be positive and finite")
+        if not (math.isfinite(valve_limit) and valve_limit > 0):
+            raise ValueError(f"valve_limit = {valve_limit!r} mm^2 must be positive and finite")
         self.dt = dt
         self.layout = layout
-        self.output_limit = float(output_limit)
+        self.valve_limit = float(valve_limit)
         self._action_map = ActionMap()
         self._batch: int | None = None
 
@@ -73,7 +74,7 @@ class Policy(ABC):
         iface = pam_interface(env)
         self.dt = float(iface.dt)
         self.layout = iface.observation_layout
-        self.output_limit = float(np.min(iface.valve_limit))
+        self.valve_limit = float(np.min(iface.valve_limit))
         self._action_map = action_map(env)
         return self
 
@@ -134,9 +135,9 @@ class Policy(ABC):
             raise ValueError(f"{type(self).__name__} computed a non-finite action for member {i} from the observation "
                              f"{obs[i].tolist()}")
         out = np.empty((n, 1), dtype=np.float32)  # saturated, in the action space's dtype
-        saturated = np.maximum(action, -self.output_limit)
+        saturated = np.maximum(action, -self.valve_limit)
         if self._action_map.identity:  # (min selects: rounding to float32 after it or in it is the same)
-            np.minimum(saturated, self.output_limit, out=out[:, 0])
+            np.minimum(saturated, self.valve_limit, out=out[:, 0])
         else:
-            out[:, 0] = self._action_map.to_outer(np.minimum(saturated, self.output_limit))
+            out[:, 0] = self._action_map.to_outer(np.minimum(saturated, self.valve_limit))
         return (out[0] if single else out), state

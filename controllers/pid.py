@@ -6,6 +6,7 @@ import numba
 import numpy as np
 
 from controllers.base import Policy, gains_array
+from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 
 __all__ = ["PID", "TABLE2_GAINS", "HAND_TUNED_GAINS", "ANTI_WINDUP_MODES", "pid_step", "check_pid_options",
            "show_gains"]
@@ -78,7 +79,7 @@ class PID(Policy):
 
         P_k = kp e_k
         D_k = a D_{k-1} + b (e_k - e_{k-1}),  a = tf / (tf + dt),  b = kd / (tf + dt)
-        u_k = P_k + I_k + D_k,                 applied: sat(u_k) to +-output_limit
+        u_k = P_k + I_k + D_k,                 applied: sat(u_k) to +-valve_limit
         I_{k+1} = I_k + ki dt e_k              (forward Euler), with anti-windup:
 
     * ``"clamping"`` (default): the integrator holds while the output is
@@ -100,8 +101,9 @@ class PID(Policy):
 
     def __init__(self, kp: float | np.ndarray, ki: float | np.ndarray = 0.0, kd: float | np.ndarray = 0.0, *,
                  derivative_filter: float = 0.005, anti_windup: str = "clamping",
-                 tracking_time: float | None = None, dt: float | None = None, output_limit: float = 6.28) -> None:
-        super().__init__(dt=dt, output_limit=output_limit)
+                 tracking_time: float | None = None, dt: float | None = None,
+                 valve_limit: float = PAPER_MAX_VALVE_AREA * 1e6) -> None:
+        super().__init__(dt=dt, valve_limit=valve_limit)
         self.kp = gains_array("kp", kp, "mm^2/mm")
         self.ki = gains_array("ki", ki, "mm^2/(mm s)")
         self.kd = gains_array("kd", kd, "mm^2 s/mm")
@@ -144,6 +146,6 @@ class PID(Policy):
         out = np.empty(e.shape[0])
         tt = self.tracking_time if self.tracking_time is not None else 10.0 * self.dt
         pid_step(e, self._no_feedforward, self.kp, self.ki, self.kd, self.dt, self.derivative_filter,
-                 self.output_limit, ANTI_WINDUP_MODES[self.anti_windup], tt, self.integral, self.derivative,
+                 self.valve_limit, ANTI_WINDUP_MODES[self.anti_windup], tt, self.integral, self.derivative,
                  self.last_error, self.fresh, out, self._pid_part)
         return out

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
 from controllers.base import Policy
+from pam_gym.envs.interface import pam_interface
 from pam_gym.physics import formulas
 from pam_gym.physics.params import PAMParams
+from pam_gym.physics.valve import deadband_jump_array
 
 __all__ = ["SMC"]
 
@@ -46,7 +49,10 @@ class SMC(Policy):
     * the valve opening that delivers mdot through the orifice law: filling,
       ``A_v = mdot / psi(Ps, P)``; venting, ``A_v = mdot / psi(P, Patm)``
       (0 where the port cannot deliver that sign of flow); a dead band of the
-      nominal valve is inverted; the result is saturated to +-A_max.
+      nominal valve is inverted (:func:`pam_gym.physics.valve.deadband_jump`)
+      unless the environment jumps the dead band itself (its
+      ``compensate_deadband``, read by :meth:`attach`); the result is
+      saturated to +-A_max.
 
     Args:
         params: the nominal model (``PAMParams``), which may differ from the plant.
@@ -61,7 +67,7 @@ class SMC(Policy):
         params = PAMParams() if params is None else params
         if not isinstance(params, PAMParams):
             raise TypeError(f"params must be a pam_gym.PAMParams (the nominal model), got {params!r}")
-        super().__init__(dt=dt, output_limit=params.max_valve_area * 1e6)
+        super().__init__(dt=dt, valve_limit=params.max_valve_area * 1e6)
         reaching_rate = lam if reaching_rate is None else reaching_rate
         for name, value, unit in (("lam", lam, "1/s"), ("gain", gain, "m/s^3"),
                                   ("boundary_layer", boundary_layer, "m/s^2"), ("reaching_rate", reaching_rate, "1/s")):
@@ -78,6 +84,14 @@ class SMC(Policy):
         self._rt = params.gas_constant * params.temperature
         self._braid = params.braid_constants
         self._orifice = (*params.orifice_constants, params.critical_ratio, 1.0 / params.gamma)
+        self.invert_deadband = True  # until attach() learns whether the environment jumps the dead band
+
+    def attach(self, env: Any) -> "SMC":
+        """As :meth:`Policy.attach`; the nominal dead band is inverted only on an environment that
+        leaves it in the loop (``compensate_deadband`` False): inverting it there too would jump it twice."""
+        super().attach(env)
+        self.invert_deadband = not pam_interface(env).compensate_deadband
+        return self
 
     def __repr__(self) -> str:
         return (f"SMC(lam={self.lam}, gain={self.gain}, boundary_layer={self.boundary_layer}, "
@@ -129,15 +143,15 @@ class SMC(Policy):
         mdot = needed / (g_per_exponent * np.where(needed >= 0.0, a_in, a_out))
 
         fill_flux = self._flux(np.full_like(pressure, p.supply_pressure), np.minimum(pressure, p.supply_pressure))
-        vent_flux = self._flux(np.maximum(pressure, p.atmospheric_pressure), np.full_like(pressure, p.atmospheric_pressure))
+        vent_flux = self._flux(np.maximum(pressure, p.atmospheric_pressure),
+                               np.full_like(pressure, p.atmospheric_pressure))
         with np.errstate(divide="ignore", invalid="ignore"):
             opening = np.where(mdot >= 0.0,
                                np.where(pressure < p.supply_pressure, mdot / fill_flux, 0.0),
                                np.where(pressure > p.atmospheric_pressure, mdot / vent_flux, 0.0))
         a_max = p.max_valve_area
-        if p.valve_deadband > 0:  # invert the nominal dead band
-            d = p.valve_deadband * a_max
-            opening = np.where(opening != 0.0, np.sign(opening) * (np.abs(opening) * (a_max - d) / a_max + d), 0.0)
+        if self.invert_deadband and p.valve_deadband > 0:
+            opening = deadband_jump_array(opening, p.valve_deadband * a_max, a_max)
         opening = np.clip(np.nan_to_num(opening), -a_max, a_max)
         if self.integral:  # integrate unless saturated and the error pushes further
             saturated = np.abs(opening) >= a_max

@@ -27,14 +27,14 @@ def test_pid_matches_hand_computed_discrete_response():
     #   k=1: P 4, I 0.1, D 0.1*(2-1)/0.1 = 1    -> 5.1;   I <- 0.1 + 0.2 = 0.3
     #   k=2: P 4, I 0.3, D 0                    -> 4.3;   I <- 0.5
     #   k=3: P -2, I 0.5, D 0.1*(-3)/0.1 = -3   -> -4.5;  I <- 0.4
-    pid = PID(2.0, 1.0, 0.1, derivative_filter=0.0, dt=0.1, output_limit=100.0)
+    pid = PID(2.0, 1.0, 0.1, derivative_filter=0.0, dt=0.1, valve_limit=100.0)
     out = [float(pid.predict(obs_with_error(e)[0])[0][0]) for e in (1.0, 2.0, 2.0, -1.0)]
     np.testing.assert_allclose(out, [2.0, 5.1, 4.3, -4.5], rtol=1e-6)
 
 
 def test_pid_filtered_derivative_is_first_order_lowpass():
     # D_k = tf/(tf+dt) D_{k-1} + kd/(tf+dt) (e_k - e_{k-1}); a unit error step after a zero sample
-    pid = PID(0.0, 0.0, 1.0, derivative_filter=0.02, dt=0.01, output_limit=1e6)
+    pid = PID(0.0, 0.0, 1.0, derivative_filter=0.02, dt=0.01, valve_limit=1e6)
     outs = [float(pid.predict(obs_with_error(e)[0])[0][0]) for e in (0.0, 1.0, 1.0, 1.0)]
     a, b = 0.02 / 0.03, 1.0 / 0.03
     np.testing.assert_allclose(outs, [0.0, b, a * b, a * a * b], rtol=1e-6)
@@ -98,7 +98,7 @@ def test_policy_needs_a_control_period_and_validates_gains():
 def test_attach_reads_the_environment():
     env = PAMPositionEnv(dt=2e-3)
     pid = PID(1.0).attach(env)
-    assert pid.dt == 2e-3 and pid.output_limit == pytest.approx(6.28)
+    assert pid.dt == 2e-3 and pid.valve_limit == pytest.approx(6.28)
 
 
 def test_table2_gains():
@@ -163,7 +163,7 @@ def pid_against_reference(anti_windup, tracking_time):
     ie = OBSERVATION.index("error")
     errors_mm = obs[:, ie].astype(np.float64) * OBSERVATION.scales[ie] * 1e3  # what the PID reads
     pid = PID(**PID_GAINS, derivative_filter=PID_TF, anti_windup=anti_windup, tracking_time=tracking_time, dt=PID_DT,
-              output_limit=PID_LIMIT)
+              valve_limit=PID_LIMIT)
     outputs, integrals = [], []
     for o in obs:
         outputs.append(pid.predict(o)[0][0])
@@ -306,11 +306,20 @@ def valve_opening(params, command):
     return np.sign(command) * np.maximum(np.abs(command) - d, 0.0) * a_max / (a_max - d)
 
 
-def smc_on_its_nominal_model(params, seconds):
+def deadband_jump(params, opening):
+    """The spool command [m^2] that gives ``opening`` through the dead band (docs/model.md: the
+    band's edge plus the opening rescaled, 0 at 0): what a compensating environment sends."""
+    a_max, d = params.max_valve_area, params.valve_deadband * params.max_valve_area
+    return np.where(opening != 0.0, np.sign(opening) * (d + np.abs(opening) * (a_max - d) / a_max), 0.0)
+
+
+def smc_on_its_nominal_model(params, seconds, compensate_deadband=False):
     """The SMC on the plant it models, no noise: (sliding variable s, requested and
     delivered mass flow, flow of the command without dead band [kg/s], openings [m^2],
-    positions [m], t [s]) per control period."""
-    env = PAMPositionEnv(params=params, reference=SINE, episode_seconds=seconds)
+    positions [m], t [s]) per control period; ``compensate_deadband``: on an environment
+    that jumps the dead band itself."""
+    env = PAMPositionEnv(params=params, reference=SINE, episode_seconds=seconds,
+                         compensate_deadband=compensate_deadband)
     smc = SMC(params).attach(env)
     obs, _ = env.reset(seed=0)
     observations, sigma, openings = [], [], []
@@ -330,7 +339,8 @@ def smc_on_its_nominal_model(params, seconds):
                                             params.critical_ratio, 1.0 / params.gamma)
                          for pg, a in zip(gauge, openings)])
     x = observations[:, OBSERVATION.index("position")] * OBSERVATION.scales[0]
-    return s, requested, flow(valve_opening(params, openings)), flow(openings), openings, x, np.arange(len(s)) * dt
+    spool = deadband_jump(params, openings) if compensate_deadband else openings
+    return s, requested, flow(valve_opening(params, spool)), flow(openings), openings, x, np.arange(len(s)) * dt
 
 
 # Measured with `.venv/bin/python tests/test_controllers.py`: on the exact nominal model
@@ -349,14 +359,16 @@ SMC_MODELS = {
 }
 
 
-@pytest.mark.parametrize("model", list(SMC_MODELS))
-def test_smc_equivalent_control_holds_the_sliding_variable_and_delivers_the_mass_flow(model):
+@pytest.mark.parametrize("model, compensate", [(model, False) for model in SMC_MODELS] + [("dead_band", True)])
+def test_smc_equivalent_control_holds_the_sliding_variable_and_delivers_the_mass_flow(model, compensate):
     """The equivalent control on the exact nominal model without noise: after the reaching
     phase the sliding variable stays deep inside the boundary layer, and the opening the
-    SMC outputs delivers, through the plant's valve (dead band, orifice law) at the observed
-    pressure, the mass flow its control law requests."""
+    SMC outputs delivers, through the environment's command path (the dead band jumped or
+    not) and the plant's valve (dead band, orifice law) at the observed pressure, the mass
+    flow its control law requests. On an environment that jumps the dead band the SMC must
+    not invert it too (it did, and the valve delivered up to twice the flow)."""
     params = SMC_MODELS[model]
-    s, requested, delivered, flow_of_command, openings, x, t = smc_on_its_nominal_model(params, 12.0)  # + 2 s descent
+    s, requested, delivered, flow_of_command, openings, x, t = smc_on_its_nominal_model(params, 12.0, compensate)
     after = t >= 0.3
     assert np.max(np.abs(s[after])) < SMC_S_AFTER_REACHING < 0.01 * SMC(params).boundary_layer
     assert np.ptp(x) > 0.079  # 0 to 80 mm
@@ -367,6 +379,23 @@ def test_smc_equivalent_control_holds_the_sliding_variable_and_delivers_the_mass
     # opening (behind a dead band a small opening's flow is a small difference)
     scale = np.abs(flow_of_command[unsaturated])
     assert np.all(np.abs(delivered[unsaturated] - requested[unsaturated]) <= SMC_MDOT_RTOL * scale)
+
+
+def test_smc_inverts_the_dead_band_only_where_the_environment_leaves_it_in_the_loop():
+    """The same observations: on an environment that jumps the dead band (compensate_deadband)
+    the SMC asks for the opening itself, which that environment's jump turns into the command
+    the SMC sends, inverted, on an environment that does not."""
+    params = SMC_MODELS["dead_band"]
+    observations = np.array([smc_observation(x, v, r) for x, v, r in
+                             ((0.05, 0.0, 0.0501), (0.05, 0.0, 0.0499), (0.03, 0.01, 0.0302), (0.06, -0.02, 0.0598))])
+    inverting = SMC(params).attach(PAMPositionEnv(params=params))
+    compensated = SMC(params).attach(PAMPositionEnv(params=params, compensate_deadband=True))
+    assert inverting.invert_deadband and not compensated.invert_deadband
+    sent_inverted = inverting.predict(observations)[0][:, 0].astype(np.float64)
+    asked = compensated.predict(observations)[0][:, 0].astype(np.float64)
+    assert np.all(np.abs(sent_inverted) < 6.0) and np.all(asked != 0.0)  # unsaturated, filling and venting
+    assert np.any(asked > 0) and np.any(asked < 0)
+    np.testing.assert_allclose(deadband_jump(params, asked * 1e-6) * 1e6, sent_inverted, rtol=1e-6)
 
 
 def test_smc_equivalent_control_exact_with_unequal_inflow_and_outflow_exponents():

@@ -41,6 +41,7 @@ class LagEnv:
     num_members = 1
     stroke = 0.1
     valve_limit = 4.0
+    compensate_deadband = False
     observation_layout = OBSERVATION
     observation_names = OBSERVATION.names
     has_true_state = False
@@ -89,6 +90,18 @@ class Proportional:
         return np.array([self.kp * e_mm], dtype=np.float32).reshape(np.shape(obs)[:-1] + (1,)), state
 
 
+@pytest.mark.parametrize("compensate", [False, True])
+def test_every_env_says_whether_it_jumps_the_dead_band(compensate):
+    """``compensate_deadband`` is part of the interface: the scalar, vector and hardware env (as
+    gym.make wraps it) name the option they were made with, so a controller can see its valve."""
+    hardware = gym.make("PAMPositionHardware-v0", backend="emulated", episode_seconds=1.0,
+                        compensate_deadband=compensate)
+    for env in (PAMPositionEnv(compensate_deadband=compensate),
+                PAMPositionVectorEnv(num_envs=2, compensate_deadband=compensate), hardware):
+        assert pam_interface(env).compensate_deadband is compensate
+    hardware.close()
+
+
 def test_minimal_env_satisfies_the_interface():
     env = LagEnv()
     assert isinstance(env, PAMEnvironment)
@@ -121,7 +134,7 @@ def test_evaluate_runs_on_an_env_with_no_simulator_against_closed_form():
 def test_controllers_attach_through_the_interface_alone():
     env = LagEnv()
     pid = PID(1.0, 0.5, 0.0).attach(env)
-    assert pid.dt == 0.01 and pid.output_limit == 4.0
+    assert pid.dt == 0.01 and pid.valve_limit == 4.0
     result = evaluate(PID(1.0, 0.5, 0.0), env)
     assert np.max(np.abs(result.recording.action_applied)) <= 4.0
 

@@ -238,6 +238,22 @@ def test_each_shipped_variant_was_tuned_on_its_valve():
         PIDDNN.pretrained("nope")
 
 
+@pytest.mark.parametrize("variant, compensate", [("default", False), ("compensated", True)])
+def test_each_shipped_variant_refuses_the_other_valve(variant, compensate):
+    """A shipped variant runs on the valve its gains were tuned on (the environment's
+    compensate_deadband) and refuses the other, naming the variant that fits; a PIDDNN built
+    from its parts has no such record and runs on either."""
+    policy = PIDDNN.pretrained(variant)
+    assert policy.variant == variant and policy.tuned_compensate_deadband is compensate
+    policy.attach(PAMPositionEnv(compensate_deadband=compensate))
+    other = "default" if compensate else "compensated"
+    message = (rf"PIDDNN.pretrained\('{variant}'\) was tuned with compensate_deadband={compensate}; this "
+               rf"environment has compensate_deadband={not compensate}: use PIDDNN.pretrained\('{other}'\)")
+    with pytest.raises(ValueError, match=message):
+        policy.attach(PAMPositionVectorEnv(num_envs=2, compensate_deadband=not compensate))
+    PIDDNN(policy.network, kp=policy.kp).attach(PAMPositionEnv(compensate_deadband=not compensate))
+
+
 def test_tuning_split_over_processes_gives_the_same_gains(tmp_path):
     """`pam-gym train-dnn --workers 2` tunes through pam_gym_cli.pid_dnn.tune(workers=2): bit for bit
     the gains of one process."""

@@ -4,7 +4,7 @@ At every control step t (period dt) and for every batch member::
 
     u_DNN = DNN(u(k-1), u(k-2), r(k), y(k-1), y(k-2))        [mm^2], numpy, batched
     u_PID = PID on e = r - y (controllers.PID's law)           [mm^2]
-    u     = sat(u_DNN + u_PID) to +-output_limit
+    u     = sat(u_DNN + u_PID) to +-valve_limit
 
 The network works at its own interval Ts = m dt (m whole; :meth:`attach` and
 the first ``predict`` refuse a dt that does not divide Ts). Its inputs come
@@ -44,7 +44,7 @@ of the weights, reset to the trained ones at ``episode_start``.
 
 from __future__ import annotations
 
-import math
+import json
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +55,8 @@ from controllers.base import Policy, gains_array
 from controllers.pid import ANTI_WINDUP_MODES, check_pid_options, pid_step, show_gains
 from controllers.pid_dnn.data import interval_steps
 from controllers.pid_dnn.model import DNN
+from pam_gym.envs.interface import pam_interface
+from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 
 __all__ = ["PIDDNN", "PRETRAINED_DIR"]
 
@@ -123,8 +125,8 @@ class PIDDNN(Policy):
                  dnn_gain: float | np.ndarray = 1.0, derivative_filter: float = 0.005,
                  anti_windup: str = "clamping", tracking_time: float | None = None,
                  reference_lookahead: bool = True, u_history: str = "command", dt: float | None = None,
-                 output_limit: float = 6.28) -> None:
-        super().__init__(dt=dt, output_limit=output_limit)
+                 valve_limit: float = PAPER_MAX_VALVE_AREA * 1e6) -> None:
+        super().__init__(dt=dt, valve_limit=valve_limit)
         if not isinstance(network, DNN):
             raise TypeError(f"network must be a controllers.pid_dnn.DNN, got {type(network).__name__}")
         self.network = network
@@ -148,6 +150,10 @@ class PIDDNN(Policy):
         self.u_history = u_history
         self.adaptive = bool(np.any(self.eta > 0))
         self._steps: int | None = None
+        #: the shipped variant (``pretrained``'s name) and the valve its gains were tuned on (the
+        #: environments' ``compensate_deadband``); None for a PIDDNN built from its parts
+        self.variant: str | None = None
+        self.tuned_compensate_deadband: bool | None = None
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -157,21 +163,19 @@ class PIDDNN(Policy):
 
         ``"default"`` was trained and tuned on ``PAMParams.bench()`` with the valve's dead band in
         the loop (the environments' default); ``"compensated"`` on the same plant with
-        ``compensate_deadband=True``, for an environment that jumps the dead band."""
-        import json
-
+        ``compensate_deadband=True``, for an environment that jumps the dead band. The gains file
+        names that valve (its tuning scenarios' ``compensate_deadband``), and :meth:`attach`
+        refuses an environment with the other one."""
         net_path = PRETRAINED_DIR / f"{name}.json"
         gains_path = PRETRAINED_DIR / f"{name}_gains.json"
         if not net_path.exists() or not gains_path.exists():
-            shipped = sorted(p.stem for p in PRETRAINED_DIR.glob("*.json") if not p.stem.endswith("_gains"))
-            raise ValueError(f"no pretrained PID-DNN named {name!r}; shipped: {shipped}")
+            raise ValueError(f"no pretrained PID-DNN named {name!r}; shipped: {sorted(_shipped_valves())}")
         network = DNN.load(net_path)
-        tuned = json.loads(gains_path.read_text())
-        if tuned.get("format") != "pam-gym PID-DNN gains" or tuned.get("version") != 1:
-            raise ValueError(f"{gains_path} is not a version-1 'pam-gym PID-DNN gains' file "
-                             f"(format {tuned.get('format')!r}, version {tuned.get('version')!r})")
+        tuned = _read_gains(gains_path)
         kwargs = {**tuned["parameters"], **tuned.get("fixed", {}), **overrides}
-        return cls(network, **kwargs)
+        policy = cls(network, **kwargs)
+        policy.variant, policy.tuned_compensate_deadband = name, _tuned_valve(tuned, gains_path)
+        return policy
 
     @property
     def interval_steps(self) -> int:
@@ -181,7 +185,14 @@ class PIDDNN(Policy):
         return interval_steps(self.network.interval, self.dt)
 
     def attach(self, env: Any) -> "PIDDNN":
-        """As :meth:`Policy.attach`; refuses a control period that does not divide the network's interval."""
+        """As :meth:`Policy.attach`; refuses a control period that does not divide the network's
+        interval, and a shipped variant on the valve it was not tuned on (``compensate_deadband``)."""
+        env_setting = bool(pam_interface(env).compensate_deadband)
+        if self.tuned_compensate_deadband is not None and env_setting != self.tuned_compensate_deadband:
+            right = [name for name, valve in sorted(_shipped_valves().items()) if valve == env_setting]
+            raise ValueError(f"PIDDNN.pretrained({self.variant!r}) was tuned with compensate_deadband="
+                             f"{self.tuned_compensate_deadband}; this environment has compensate_deadband="
+                             f"{env_setting}: use PIDDNN.pretrained({right[0] if right else '...'!r})")
         super().attach(env)
         try:
             self._steps = interval_steps(self.network.interval, self.dt)
@@ -258,14 +269,14 @@ class PIDDNN(Policy):
         elif self.dnn_gain[0] != 1.0:
             ff = ff * self.dnn_gain[0]
         tt = self.tracking_time if self.tracking_time is not None else 10.0 * self.dt
-        pid_step(e, ff, self.kp, self.ki, self.kd, self.dt, self.derivative_filter, self.output_limit,
+        pid_step(e, ff, self.kp, self.ki, self.kd, self.dt, self.derivative_filter, self.valve_limit,
                  ANTI_WINDUP_MODES[self.anti_windup], tt, self.integral, self.derivative, self.last_error, self.fresh,
                  self._out, self._pid)
         u = self._out  # (predict copies what it returns)
         if self.adaptive:
             self._adapt(h, z, self._pid)
         # the command as the valve gets it (saturated), or the network's own output, into the u line
-        _push(u if self.u_history == "command" else ff, self.output_limit, m, p, self.u_line, self._u_sum1,
+        _push(u if self.u_history == "command" else ff, self.valve_limit, m, p, self.u_line, self._u_sum1,
               self._u_sum2)
         self._pointer = (p + 1) % (2 * m * (m + 1))
         return u
@@ -287,3 +298,28 @@ class PIDDNN(Policy):
         self.b2 += eta * d3
         self.W1 += (eta[:, None] * d2)[:, :, None] * z[:, None, :]
         self.b1 += eta[:, None] * d2
+
+
+def _read_gains(path: Path) -> dict[str, Any]:
+    """A version-1 'pam-gym PID-DNN gains' file (``ValueError`` naming it otherwise)."""
+    tuned = json.loads(path.read_text())
+    if tuned.get("format") != "pam-gym PID-DNN gains" or tuned.get("version") != 1:
+        raise ValueError(f"{path} is not a version-1 'pam-gym PID-DNN gains' file "
+                         f"(format {tuned.get('format')!r}, version {tuned.get('version')!r})")
+    return tuned
+
+
+def _tuned_valve(tuned: dict[str, Any], path: Path) -> bool:
+    """The ``compensate_deadband`` every tuning scenario of a gains file ran with (absent: False,
+    the scenarios' default)."""
+    valves = {bool(s.get("compensate_deadband", False)) for s in tuned.get("tuning", {}).get("scenarios", [])}
+    if len(valves) != 1:
+        raise ValueError(f"{path}: its tuning scenarios must all name one valve (compensate_deadband), "
+                         f"found {sorted(valves)}")
+    return valves.pop()
+
+
+def _shipped_valves() -> dict[str, bool]:
+    """Each shipped variant's name and the valve (``compensate_deadband``) its gains were tuned on."""
+    return {p.stem: _tuned_valve(_read_gains(PRETRAINED_DIR / f"{p.stem}_gains.json"), p)
+            for p in PRETRAINED_DIR.glob("*.json") if not p.stem.endswith("_gains")}

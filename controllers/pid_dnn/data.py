@@ -63,6 +63,7 @@ import numpy as np
 from scipy import signal
 
 from controllers.base import Policy
+from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 from pam_gym.recording import Recording
 from pam_gym.signals.excitations import Excitation
 
@@ -79,8 +80,9 @@ class ExcitationPolicy(Policy):
     The step counter is per member and restarts at ``episode_start`` / :meth:`reset`.
     """
 
-    def __init__(self, excitation: Excitation, dt: float | None = None, output_limit: float = 6.28) -> None:
-        super().__init__(dt=dt, output_limit=output_limit)
+    def __init__(self, excitation: Excitation, dt: float | None = None,
+                 valve_limit: float = PAPER_MAX_VALVE_AREA * 1e6) -> None:
+        super().__init__(dt=dt, valve_limit=valve_limit)
         if not hasattr(excitation, "command"):
             raise TypeError(f"excitation {excitation!r} has no command(t) method")
         self.excitation = excitation
@@ -247,7 +249,7 @@ def training_arrays(recordings: Sequence[Recording | str | Path], interval: floa
     g = int(math.ceil(guard / dt))
 
     inputs, targets, times, sources, blocks = [], [], [], [], []
-    for index, (rec, name) in enumerate(members):
+    for index, (rec, _name) in enumerate(members):
         stroke = float(rec.metadata.get("stroke_m", 0.1)) if np.ndim(rec.metadata.get("stroke_m", 0.1)) == 0 \
             else float(rec.metadata["stroke_m"][0])
         y_f = lowpass_zero_phase(rec.position_measured, dt, cutoff)
@@ -267,8 +269,11 @@ def training_arrays(recordings: Sequence[Recording | str | Path], interval: floa
         ys = np.stack([y[j], y[j - 1], y[j - 2]], axis=1)
         on_stop = np.any((ys < stop_margin) | (ys > stroke - stop_margin), axis=1)
         keep = (~on_stop) & (t0 >= skip_seconds) & ((j + 1) * m + g <= len(rec.t) - 1)
-        inputs.append(x[keep]); targets.append(u[j][keep]); times.append(t0[keep])
-        sources.append(np.full(int(keep.sum()), index)); blocks.append(block[keep])
+        inputs.append(x[keep])
+        targets.append(u[j][keep])
+        times.append(t0[keep])
+        sources.append(np.full(int(keep.sum()), index))
+        blocks.append(block[keep])
     block = np.concatenate(blocks)
     validation = (block % validation_every) == (validation_offset % validation_every)
     info = {"recordings": [name for _, name in members], "dt": dt, "interval": interval, "interval_steps": m,

@@ -29,6 +29,7 @@ from controllers.rl.config import read_json, write_json
 from controllers.rl.residual import make_pid, residual_opening
 from pam_gym.envs.interface import pam_interface
 from pam_gym.envs.spaces import OBSERVATION
+from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 
 __all__ = ["ObservationNormaliser", "RLAgent", "load_agent", "save_agent", "pretrained", "ship", "PRETRAINED_DIR",
            "AGENT_FORMAT"]
@@ -93,8 +94,8 @@ class RLAgent(Policy):
     """
 
     def __init__(self, model: Any, *, dt: float, algorithm: str, normaliser: ObservationNormaliser | None,
-                 action_limit: float, residual_gains: dict[str, float] | None = None, valve_limit: float = 6.28,
-                 metadata: dict[str, Any] | None = None) -> None:
+                 action_limit: float, residual_gains: dict[str, float] | None = None,
+                 valve_limit: float = PAPER_MAX_VALVE_AREA * 1e6, metadata: dict[str, Any] | None = None) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt = {dt!r} s must be positive and finite")
         if not (math.isfinite(action_limit) and action_limit > 0):
@@ -102,7 +103,7 @@ class RLAgent(Policy):
         if normaliser is not None and normaliser.mean.size != OBSERVATION.size:
             raise ValueError(f"the normaliser has {normaliser.mean.size} entries; the observation has "
                              f"{OBSERVATION.size}: {list(OBSERVATION.names)}")
-        super().__init__(dt=dt, output_limit=valve_limit)
+        super().__init__(dt=dt, valve_limit=valve_limit)
         self.model = model
         self.algorithm = algorithm.upper()
         self.normaliser = normaliser
@@ -140,7 +141,7 @@ class RLAgent(Policy):
                              f"{list(layout.scales)}")
         super().attach(env)
         if self.pid is not None:
-            self.pid = make_pid(self.residual_gains, self.dt, self.output_limit)
+            self.pid = make_pid(self.residual_gains, self.dt, self.valve_limit)
             self._batch = None  # the new PID allocates its memory on the next call
         return self
 

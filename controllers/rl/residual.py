@@ -26,7 +26,7 @@ __all__ = ["residual_opening", "ResidualPIDWrapper", "make_pid"]
 
 def make_pid(gains: dict[str, float], dt: float, valve_limit: float) -> PID:
     """The residual's PID: ``gains`` (mm -> mm^2) at control period ``dt`` [s], saturated to ``valve_limit`` [mm^2]."""
-    return PID(gains["kp"], gains["ki"], gains["kd"], dt=dt, output_limit=valve_limit)
+    return PID(gains["kp"], gains["ki"], gains["kd"], dt=dt, valve_limit=valve_limit)
 
 
 def residual_opening(pid: PID, observation: np.ndarray, agent_action: np.ndarray, residual_limit: float,

@@ -15,6 +15,10 @@ environment has:
 ``num_members``            muscles stepped together: 1 (scalar env) or N
 ``stroke``                 upper end stop [m]: a float, or (N,) on a vector env
 ``valve_limit``            saturation of the applied action [mm^2]: a float, or (N,)
+``compensate_deadband``    True when the environment jumps the valve's dead band in its
+                           command path (:func:`pam_gym.physics.valve.deadband_jump`, or
+                           the calibration's volts on a bench): a controller that inverts
+                           the dead band itself, or was tuned on one valve, reads it in ``attach``
 ``observation_layout``     :class:`~pam_gym.envs.spaces.ObservationLayout` (names, units, scales)
 ``observation_names``      ``observation_layout.names``
 ``has_true_state``         True when ``info`` reports the true state (simulation),
@@ -50,8 +54,9 @@ from pam_gym.envs.spaces import ObservationLayout
 __all__ = ["PAMEnvironment", "INFO_KEYS", "INTERFACE_ATTRIBUTES", "pam_interface", "ActionMap", "action_map"]
 
 INFO_KEYS = ("x", "v", "p", "reference", "action_applied", "t")
-INTERFACE_ATTRIBUTES = ("dt", "episode_steps", "num_members", "stroke", "valve_limit", "observation_layout",
-                        "observation_names", "has_true_state", "current_references", "describe")
+INTERFACE_ATTRIBUTES = ("dt", "episode_steps", "num_members", "stroke", "valve_limit", "compensate_deadband",
+                        "observation_layout", "observation_names", "has_true_state", "current_references",
+                        "describe")
 
 
 @runtime_checkable
@@ -63,6 +68,7 @@ class PAMEnvironment(Protocol):
     num_members: int
     stroke: float | np.ndarray
     valve_limit: float | np.ndarray
+    compensate_deadband: bool
     observation_layout: ObservationLayout
     observation_names: tuple[str, ...]
     has_true_state: bool
