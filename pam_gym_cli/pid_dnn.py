@@ -31,6 +31,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
+
 __all__ = ["record", "train", "tune", "compare", "sine_study", "interval_study", "adaptation_study", "pipeline",
            "evaluation_scenarios", "STUDY_SINES",
            "DEFAULT_INTERVAL", "ramp_settling_times"]
@@ -40,7 +42,7 @@ DEFAULT_INTERVAL = 0.1
 RESULTS = Path("results/pid_dnn")
 #: [mm^2] neutral-shift threshold of the safety while an excitation is recorded on a bench (see :func:`record`):
 #: the full opening, so that only a shift beyond any plausible model error trips.
-HARDWARE_NEUTRAL_SHIFT_THRESHOLD = 6.28
+HARDWARE_NEUTRAL_SHIFT_THRESHOLD = PAPER_MAX_VALVE_AREA * 1e6
 
 
 def _say(text: str) -> None:
@@ -71,7 +73,7 @@ def record(output_dir: str | Path = RESULTS / "data", *, preset: str = "bench", 
     with the nominal plant, which an unidentified bench is not: on a plant 20-30 % off the
     nominal one an open-loop excitation reads false shifts of 0.6-3.3 mm^2 (the most near the
     lower stop, where the pressure hardly depends on the opening), above the default 0.55 mm^2.
-    While an excitation is recorded the threshold is the full opening (6.28 mm^2); the other
+    While an excitation is recorded the threshold is the full opening (the paper's valve); the other
     checks (pressure trip and runaway, position limits, speed, sensor wiring, watchdog) stay.
     ``realtime_priority``: on a bench, the environment's ``SCHED_FIFO`` priority (None: the
     default scheduling; see ``PAMPositionHardware-v0``). ``compensate_deadband``: the

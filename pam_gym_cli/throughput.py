@@ -17,6 +17,7 @@ import numpy as np
 from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
 
 import pam_gym  # noqa: F401  (registers PAMPosition-v0)
+from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 
 __all__ = ["scalar_steps_per_second", "vector_steps_per_second", "throughput_report", "ThroughputRow"]
 
@@ -69,7 +70,8 @@ def _make_pam_vec(n: int):
 
 
 def _pam_actions(rng, n):
-    return rng.uniform(-6.28, 6.28, (n, 1)).astype(np.float32)
+    limit = PAPER_MAX_VALVE_AREA * 1e6  # [mm^2], the action space's bound
+    return rng.uniform(-limit, limit, (n, 1)).astype(np.float32)
 
 
 def _cartpole_actions(rng, n):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from controllers import HAND_TUNED_GAINS, PID, PIDDNN
-from controllers.pid_dnn.data import (ExcitationPolicy, interval_steps, lowpass_zero_phase, split_blocks,
+from controllers.pid_dnn.data import (interval_steps, lowpass_zero_phase, split_blocks,
                                       training_arrays, record_excitation)
 from controllers.pid_dnn.model import DNN, ModelFileError
 from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
@@ -165,7 +165,7 @@ def test_memory_is_per_member_and_episode_start_resets():
 def test_online_adaptation_changes_the_weights_per_member_and_resets():
     net = DNN.random(0.002, seed=5, output_scale=2.0)
     pol = PIDDNN(net, kp=2.0, ki=0.0, kd=0.0, eta=[0.0, 1e-2], dt=1e-3)
-    for k in range(5):
+    for _ in range(5):
         pol.predict(_obs(2, [10.0, 10.0], [15.0, 15.0]))
     assert np.array_equal(pol.W1[0], net.W1) and not np.array_equal(pol.W1[1], net.W1)
     # u_PID > 0 pushes the network's output up (feedback-error learning)

@@ -419,8 +419,8 @@ def test_aprbs_deterministic_for_a_seed():
     assert not np.array_equal(a.command(t), c.command(t))
 
 
-def test_aprbs_max_opening():
-    exc = APRBS(30.0, max_opening=2.0, seed=0)
+def test_aprbs_valve_limit():
+    exc = APRBS(30.0, valve_limit=2.0, seed=0)
     assert np.all(np.abs(exc.levels) <= 2.0)
 
 

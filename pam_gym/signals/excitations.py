@@ -9,6 +9,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
+
 __all__ = ["Excitation", "Eq21Excitation", "APRBS"]
 
 TWO_PI = 2.0 * math.pi
@@ -52,15 +54,15 @@ class Eq21Excitation(Excitation):
 class APRBS(Excitation):
     """Amplitude-modulated pseudo-random binary sequence over the whole valve range.
 
-    Levels are uniform in ``[-max_opening, max_opening]`` mm^2, each held for a
+    Levels are uniform in ``[-valve_limit, valve_limit]`` mm^2, each held for a
     time uniform in ``hold_range`` [s]. Filling is about 11 times faster than
     venting on this plant, so filling levels are held ``fill_hold_ratio`` as
     long; without it an open-loop run sits on the upper stop. The sequence is
     fixed by ``seed`` and ``duration``.
     """
 
-    def __init__(self, duration: float, max_opening: float = 6.28, hold_range: tuple[float, float] = (0.05, 0.5),
-                 fill_hold_ratio: float = 0.1, seed: int = 0) -> None:
+    def __init__(self, duration: float, valve_limit: float = PAPER_MAX_VALVE_AREA * 1e6,
+                 hold_range: tuple[float, float] = (0.05, 0.5), fill_hold_ratio: float = 0.1, seed: int = 0) -> None:
         if not (duration > 0.0 and math.isfinite(duration)):
             raise ValueError(f"APRBS: duration = {duration!r} s must be positive and finite")
         if not (0.0 < hold_range[0] <= hold_range[1]):
@@ -70,7 +72,7 @@ class APRBS(Excitation):
         rng = np.random.default_rng(seed)
         levels, starts, t = [], [], 0.0
         while t < duration:
-            level = rng.uniform(-max_opening, max_opening)
+            level = rng.uniform(-valve_limit, valve_limit)
             hold = rng.uniform(*hold_range) * (fill_hold_ratio if level > 0.0 else 1.0)
             levels.append(level)
             starts.append(t)
