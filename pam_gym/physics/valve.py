@@ -48,35 +48,35 @@ _formula = numba.njit(cache=True, nogil=True, inline="always", fastmath={"nsz", 
 
 
 @_formula
-def valve_opening(spool, deadband, max_opening):
+def valve_opening(spool, deadband, max_valve_area):
     """Signed opening [m^2] of a valve whose spool stands at ``spool`` [m^2]: the dead band
-    ``deadband`` [m^2] removed, the rest rescaled so that ``max_opening`` still gives the full opening."""
+    ``deadband`` [m^2] removed, the rest rescaled so that ``max_valve_area`` still gives the full opening."""
     if deadband <= 0.0:
         return spool
     magnitude = abs(spool) - deadband
     if magnitude <= 0.0:
         return 0.0
-    magnitude *= max_opening / (max_opening - deadband)
+    magnitude *= max_valve_area / (max_valve_area - deadband)
     return magnitude if spool > 0.0 else -magnitude
 
 
 @_formula
-def deadband_jump(opening, deadband, max_opening):
+def deadband_jump(opening, deadband, max_valve_area):
     """The spool command [m^2] that gives the signed ``opening`` [m^2] through
     :func:`valve_opening`'s dead band: the inverse of that map (0 stays at 0, the
     smallest opening asked for already moves air)."""
     if deadband <= 0.0 or opening == 0.0:
         return opening
-    magnitude = deadband + abs(opening) * (max_opening - deadband) / max_opening
+    magnitude = deadband + abs(opening) * (max_valve_area - deadband) / max_valve_area
     return magnitude if opening > 0.0 else -magnitude
 
 
 @numba.njit(cache=True, nogil=True)
-def deadband_jump_array(openings, deadband, max_opening):
+def deadband_jump_array(openings, deadband, max_valve_area):
     """:func:`deadband_jump` element by element over a 1-D float64 array of openings [m^2]."""
     out = np.empty(openings.shape[0])
     for i in range(openings.shape[0]):
-        out[i] = deadband_jump(openings[i], deadband, max_opening)
+        out[i] = deadband_jump(openings[i], deadband, max_valve_area)
     return out
 
 
