@@ -321,5 +321,6 @@ def _tuned_valve(tuned: dict[str, Any], path: Path) -> bool:
 
 def _shipped_valves() -> dict[str, bool]:
     """Each shipped variant's name and the valve (``compensate_deadband``) its gains were tuned on."""
-    return {p.stem: _tuned_valve(_read_gains(PRETRAINED_DIR / f"{p.stem}_gains.json"), p)
-            for p in PRETRAINED_DIR.glob("*.json") if not p.stem.endswith("_gains")}
+    gains = {p.stem: PRETRAINED_DIR / f"{p.stem}_gains.json" for p in PRETRAINED_DIR.glob("*.json")
+             if not p.stem.endswith("_gains")}
+    return {name: _tuned_valve(_read_gains(path), path) for name, path in gains.items() if path.exists()}
