@@ -8,6 +8,7 @@ emulated bench's own ``command_history`` (what the device last received) and
 
 from __future__ import annotations
 
+import functools
 import gc
 import os
 import signal
@@ -83,10 +84,12 @@ def test_policies_track_as_in_simulation(calibration, name):
     noise, the controller's code unchanged. Measured over three noise seeds (10 s of the
     sine): the bench's RMS error and IAE within 2 % of the peer's for the PID, 8-12 % above
     for the SMC, -3 to +14 % for the PID-DNN, whose peer alone spreads by 8 % over the seeds
-    (other noise draws, the 16-bit quantisation and the ratiometric excitation): 20 % allowed."""
-    make = {"pid": pid, "smc": lambda: SMC(PAMParams()), "pid_dnn": PIDDNN.pretrained}[name]
+    (other noise draws, the 16-bit quantisation and the ratiometric excitation): 20 % allowed.
+    The PID-DNN is the shipped variant tuned on that valve."""
     seconds = 10.0
-    for compensate in (True, False):
+    for compensate, variant in ((True, "compensated"), (False, "default")):
+        make = {"pid": pid, "smc": lambda: SMC(PAMParams()),
+                "pid_dnn": functools.partial(PIDDNN.pretrained, variant)}[name]
         env = make_env(calibration, episode_seconds=seconds, compensate_deadband=compensate)
         bench = evaluate(make(), env, seed=0)
         env.close()
