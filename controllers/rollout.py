@@ -433,7 +433,7 @@ def _kernel(policy, sim: Simulation, n: int, steps: int, dt: float):
     if isinstance(policy, (np.ndarray, ExcitationPolicy)):
         if isinstance(policy, ExcitationPolicy):
             u = np.asarray(policy.excitation.command(np.arange(steps) * dt), dtype=np.float64)
-            limit = policy.output_limit  # saturated and sent as float32, as predict does
+            limit = policy.valve_limit  # saturated and sent as float32, as predict does
             commands = np.clip(np.broadcast_to(u, (steps,)), -limit, limit).astype(np.float32).astype(np.float64)
             commands = commands[None, :]
             policy._allocate(n)
@@ -454,7 +454,7 @@ def _kernel(policy, sim: Simulation, n: int, steps: int, dt: float):
     if isinstance(policy, PID):
         i_err = layout.index("error")
         tt = policy.tracking_time if policy.tracking_time is not None else 10.0 * policy.dt
-        pid_args = (policy.kp, policy.ki, policy.kd, policy.dt, policy.derivative_filter, policy.output_limit,
+        pid_args = (policy.kp, policy.ki, policy.kd, policy.dt, policy.derivative_filter, policy.valve_limit,
                     ANTI_WINDUP_MODES[policy.anti_windup], tt, policy.integral, policy.derivative, policy.last_error,
                     policy.fresh, np.zeros(n), policy._no_feedforward, np.empty(n), policy._pid_part)
         return lambda k0, k1, head, *rest: _pid_chunk(k0, k1, head, i_err, float(layout.scales[i_err]), *pid_args,
@@ -472,7 +472,7 @@ def _kernel(policy, sim: Simulation, n: int, steps: int, dt: float):
                 net.interval, policy._m, state["pointer"], policy.u_line, policy.y_line, policy._u_sum1,
                 policy._u_sum2, policy._started, policy._inputs, policy._error, net._W1hT, net._c1h, net._w2h,
                 net._c2h, gains, float(policy.dnn_gain[0]), policy.u_history == "command", policy.kp, policy.ki,
-                policy.kd, policy.dt, policy.derivative_filter, policy.output_limit,
+                policy.kd, policy.dt, policy.derivative_filter, policy.valve_limit,
                 ANTI_WINDUP_MODES[policy.anti_windup], tt, policy.integral, policy.derivative, policy.last_error,
                 policy.fresh, np.empty(n), policy._out, policy._pid, *rest)
             policy._pointer = state["pointer"]
@@ -484,4 +484,4 @@ def _kernel(policy, sim: Simulation, n: int, steps: int, dt: float):
     model, coefficients = _smc_model(policy), tuple(float(c) for c in policy.coefficients)
     return lambda k0, k1, head, *rest: _smc_chunk(k0, k1, head, columns, scales, model, coefficients, policy.sigma,
                                                   policy.last_ref_accel, policy.fresh, policy.integral, policy.dt,
-                                                  policy.output_limit, *rest)
+                                                  policy.valve_limit, *rest)

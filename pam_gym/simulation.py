@@ -9,7 +9,7 @@ Per control period, for each member:
 
 1. the action [mm^2] is saturated to the valve limit (the *applied* action)
    and, with ``compensate_deadband``, mapped past the valve's dead band
-   (:func:`pam_gym.physics.formulas.deadband_jump`, as the bench's software does);
+   (:func:`pam_gym.physics.valve.deadband_jump`, as the bench's software does);
 2. it enters the command-delay line; the plant receives the command from
    ``command_delay`` seconds ago (valve closed before the first command);
 3. the plant advances by ``dt`` with RK4 sub-steps of ``physics_dt``;
@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from pam_gym.physics import formulas, plant
+from pam_gym.physics import plant, valve
 from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch
 from pam_gym.signals.references import MultiSine, RandomReference, Reference
@@ -62,12 +62,12 @@ PHYSICS_DT, VELOCITY_ALPHA, INV_DT, ERROR_SCALE, CHANGE_WEIGHT, SHARED_REF, JUMP
 def _actuate(i, step_values, constants, rows, fifo, delay_steps, head):
     """Saturate member i's action [mm^2], compensate the dead band if asked, and pass it
     through the delay line (command in m^2)."""
-    limit = rows[i, plant.MAX_OPENING] * 1e6
+    limit = rows[i, plant.MAX_VALVE_AREA] * 1e6
     a = min(max(step_values[i, ACTION], -limit), limit)
     step_values[i, APPLIED] = a
     command = a * 1e-6
     if constants[JUMP_DEADBAND] != 0.0:
-        command = formulas.deadband_jump(command, rows[i, plant.DEADBAND], rows[i, plant.MAX_OPENING])
+        command = valve.deadband_jump(command, rows[i, plant.DEADBAND], rows[i, plant.MAX_VALVE_AREA])
     fifo[i, head] = command
     step_values[i, COMMAND] = fifo[i, (head - delay_steps[i]) % fifo.shape[1]]
 
@@ -92,7 +92,7 @@ def _sense(i, step_values, sensing, constants, rows, state, obs):
     step_values[i, REWARD] = tracking_reward(sensing[i, REF] - x_meas, applied - sensing[i, LAST_ACTION],
                                              constants[ERROR_SCALE], constants[CHANGE_WEIGHT])
     observe(obs[i], x_meas, v_est, p_meas, sensing[i, REF], sensing[i, REF_V], sensing[i, REF_A], applied,
-            stroke, patm, supply, rows[i, plant.MAX_OPENING])
+            stroke, patm, supply, rows[i, plant.MAX_VALVE_AREA])
     sensing[i, MEAS_X] = x_meas
     sensing[i, V_EST] = v_est
     sensing[i, LAST_ACTION] = applied

@@ -314,7 +314,7 @@ def test_info_keys_and_the_pam_interface(kind):
 def test_deadband_jump_inverts_the_valve_dead_band():
     """valve_opening(deadband_jump(a)) = a on the whole range, 0 stays 0, and the smallest
     opening asked for is commanded at the band's edge on its own side."""
-    from pam_gym.physics.formulas import deadband_jump, valve_opening
+    from pam_gym.physics.valve import deadband_jump, valve_opening
 
     area, band = BENCH.max_valve_area, BENCH.valve_deadband * BENCH.max_valve_area
     for a in np.linspace(-area, area, 201):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from controllers import HAND_TUNED_GAINS, PID, PIDDNN
-from controllers.pid_dnn.data import (ExcitationPolicy, interval_steps, lowpass_zero_phase, split_blocks,
+from controllers.pid_dnn.data import (interval_steps, lowpass_zero_phase, split_blocks,
                                       training_arrays, record_excitation)
 from controllers.pid_dnn.model import DNN, ModelFileError
 from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
@@ -165,7 +165,7 @@ def test_memory_is_per_member_and_episode_start_resets():
 def test_online_adaptation_changes_the_weights_per_member_and_resets():
     net = DNN.random(0.002, seed=5, output_scale=2.0)
     pol = PIDDNN(net, kp=2.0, ki=0.0, kd=0.0, eta=[0.0, 1e-2], dt=1e-3)
-    for k in range(5):
+    for _ in range(5):
         pol.predict(_obs(2, [10.0, 10.0], [15.0, 15.0]))
     assert np.array_equal(pol.W1[0], net.W1) and not np.array_equal(pol.W1[1], net.W1)
     # u_PID > 0 pushes the network's output up (feedback-error learning)
@@ -236,6 +236,22 @@ def test_each_shipped_variant_was_tuned_on_its_valve():
         assert [s.get("compensate_deadband", False) for s in scenarios] == [compensate] * 3, name
     with pytest.raises(ValueError, match=r"shipped: \['compensated', 'default'\]"):
         PIDDNN.pretrained("nope")
+
+
+@pytest.mark.parametrize("variant, compensate", [("default", False), ("compensated", True)])
+def test_each_shipped_variant_refuses_the_other_valve(variant, compensate):
+    """A shipped variant runs on the valve its gains were tuned on (the environment's
+    compensate_deadband) and refuses the other, naming the variant that fits; a PIDDNN built
+    from its parts has no such record and runs on either."""
+    policy = PIDDNN.pretrained(variant)
+    assert policy.variant == variant and policy.tuned_compensate_deadband is compensate
+    policy.attach(PAMPositionEnv(compensate_deadband=compensate))
+    other = "default" if compensate else "compensated"
+    message = (rf"PIDDNN.pretrained\('{variant}'\) was tuned with compensate_deadband={compensate}; this "
+               rf"environment has compensate_deadband={not compensate}: use PIDDNN.pretrained\('{other}'\)")
+    with pytest.raises(ValueError, match=message):
+        policy.attach(PAMPositionVectorEnv(num_envs=2, compensate_deadband=not compensate))
+    PIDDNN(policy.network, kp=policy.kp).attach(PAMPositionEnv(compensate_deadband=not compensate))
 
 
 def test_tuning_split_over_processes_gives_the_same_gains(tmp_path):

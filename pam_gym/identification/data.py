@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from pam_gym.hardware.calibration import Calibration
-from pam_gym.physics import formulas
+from pam_gym.physics import valve
 from pam_gym.recording import Recording
 
 #: Position noise [m] assumed when a recording does not state a positive one (the bench preset's).
@@ -73,7 +73,7 @@ def _jumped_deadband(rec: Recording, what: str) -> tuple[float, float, float] | 
         return None
     if "calibration" in env:
         cal = Calibration.from_json(env["calibration"], f"{what}'s calibration")
-        area = cal.valve_max_area_mm2 * 1e-6
+        area = cal.valve_limit_mm2 * 1e-6
         return (cal.deadband_fill_v / cal.full_scale_v * area, cal.deadband_vent_v / cal.full_scale_v * area, area)
     stated = _environment_params(rec) or {}
     deadband, area = stated.get("valve_deadband"), stated.get("max_valve_area")
@@ -89,7 +89,7 @@ def _spool_command(opening: np.ndarray, jumped: tuple[float, float, float] | Non
     if jumped is None:
         return opening
     fill, vent, area = jumped
-    return np.array([formulas.deadband_jump(a, fill if a > 0.0 else vent, area) for a in opening.tolist()])
+    return np.array([valve.deadband_jump(a, fill if a > 0.0 else vent, area) for a in opening.tolist()])
 
 
 def _check_finite(rec: Recording, what: str) -> None:
