@@ -40,7 +40,7 @@ import numpy as np
 
 from controllers.base import Policy
 from controllers.pid import ANTI_WINDUP_MODES, PID, pid_step
-from controllers.pid_dnn.controller import PIDDNN, _gather, _push
+from controllers.pid_dnn.controller import PIDDNN, gather_inputs, push_history
 from controllers.pid_dnn.data import ExcitationPolicy
 from controllers.smc import SMC
 from pam_gym import simulation
@@ -195,7 +195,7 @@ def _piddnn_chunk(k0, k1, head, columns, scales, lookahead, ts, m, pointer, u_li
     period = fifo.shape[1]
     n = state.shape[0]
     for k in range(k0, k1):
-        _gather(obs, columns[0], scales[0], columns[1], scales[1], columns[2], scales[2], columns[3], scales[3],
+        gather_inputs(obs, columns[0], scales[0], columns[1], scales[1], columns[2], scales[2], columns[3], scales[3],
                 columns[4], scales[4], lookahead, ts, m, pointer, u_line, y_line, u_sum1, u_sum2, started, x_in,
                 error_mm)
         _network(x_in, w1h_t, c1h, w2h, c2h, ff)
@@ -207,7 +207,7 @@ def _piddnn_chunk(k0, k1, head, columns, scales, lookahead, ts, m, pointer, u_li
                 ff[i] = ff[i] * gain
         pid_step(error_mm, ff, kp, ki, kd, dt, tf, limit, mode, tt, integral, derivative, last_error, fresh, out,
                  pid_out)
-        _push(out if history_is_command else ff, limit, m, pointer, u_line, u_sum1, u_sum2)
+        push_history(out if history_is_command else ff, limit, m, pointer, u_line, u_sum1, u_sum2)
         pointer = (pointer + 1) % (2 * m * (m + 1))
         for i in range(n):
             _send(step_values, i, out[i], limit)

@@ -58,13 +58,13 @@ from pam_gym.envs.interface import pam_interface
 from pam_gym.jsonfile import check_header, read_json
 from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 
-__all__ = ["PIDDNN", "PRETRAINED_DIR"]
+__all__ = ["PIDDNN", "PRETRAINED_DIR", "gather_inputs", "push_history"]
 
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 
 
 @numba.njit(cache=True, nogil=True)
-def _gather(obs, i_pos, s_pos, i_ref, s_ref, i_vel, s_vel, i_acc, s_acc, i_err, s_err, lookahead, ts, m, p,
+def gather_inputs(obs, i_pos, s_pos, i_ref, s_ref, i_vel, s_vel, i_acc, s_acc, i_err, s_err, lookahead, ts, m, p,
             u_line, y_line, u_sum1, u_sum2, started, x, error_mm):
     """Network inputs x (N, 5) from the observations and the delay lines; writes y(t) into its line."""
     ly = m + 1
@@ -91,7 +91,7 @@ def _gather(obs, i_pos, s_pos, i_ref, s_ref, i_vel, s_vel, i_acc, s_acc, i_err, 
 
 
 @numba.njit(cache=True, nogil=True)
-def _push(values, limit, m, p, u_line, u_sum1, u_sum2):
+def push_history(values, limit, m, p, u_line, u_sum1, u_sum2):
     """Put the saturated values into the u delay line (ring of 2 m) and update the window sums."""
     L = 2 * m
     for i in range(values.shape[0]):
@@ -257,7 +257,7 @@ class PIDDNN(Policy):
         m, p = self._m, self._pointer
         idx, sc = self._columns
         x, e = self._inputs, self._error
-        _gather(obs, idx[0], sc[0], idx[1], sc[1], idx[2], sc[2], idx[3], sc[3], idx[4], sc[4],
+        gather_inputs(obs, idx[0], sc[0], idx[1], sc[1], idx[2], sc[2], idx[3], sc[3], idx[4], sc[4],
                 self.reference_lookahead, self.network.interval, m, p, self.u_line, self.y_line, self._u_sum1,
                 self._u_sum2, self._started, x, e)
         if self.adaptive:
@@ -276,7 +276,7 @@ class PIDDNN(Policy):
         if self.adaptive:
             self._adapt(h, z, self._pid)
         # the command as the valve gets it (saturated), or the network's own output, into the u line
-        _push(u if self.u_history == "command" else ff, self.valve_limit, m, p, self.u_line, self._u_sum1,
+        push_history(u if self.u_history == "command" else ff, self.valve_limit, m, p, self.u_line, self._u_sum1,
               self._u_sum2)
         self._pointer = (p + 1) % (2 * m * (m + 1))
         return u
