@@ -231,7 +231,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="3 s instead of 60 s")
     parser.add_argument("--seconds", type=float, default=None, help="run length [s] (default 60, quick 3)")
     parser.add_argument("--output", type=Path, default=None, help="JSON file for the report")
-    parser.add_argument("--peer", action="store_true", help="the same loop without the env and the emulator (module docstring)")
+    parser.add_argument("--peer", action="store_true",
+                        help="the same loop without the env and the emulator (module docstring)")
     parser.add_argument("--no-poll", action="store_true", help="with --peer: no busy polling on either end")
     parser.add_argument("--realtime-priority", type=int, default=None,
                         help="run the environment and the emulator at Linux's SCHED_FIFO of this priority "
@@ -324,11 +325,12 @@ def main() -> None:
     print(f"period error: median {e['median'] * 1e6:.0f} us, p99 {e['p99'] * 1e6:.0f} us, max {e['max'] * 1e6:.0f} us "
           f"(target p99 < 1000 us; from the second tick on, the first period {periods[0] * 1e3:.2f} ms)")
     lt = report["lateness_s"]
-    print(f"lateness:     median {lt['median'] * 1e6:.0f} us, p99 {lt['p99'] * 1e6:.0f} us, max {lt['max'] * 1e6:.0f} us")
+    print(f"lateness:     median {lt['median'] * 1e6:.0f} us, p99 {lt['p99'] * 1e6:.0f} us, "
+          f"max {lt['max'] * 1e6:.0f} us")
     print(slack_line(report) + " (what each tick's work left of its period)")
     print_stalls(report)
-    print(f"the default overrun policy would {'have ended' if report['default_policy_would_trip'] else 'not have ended'}"
-          " the run")
+    verdict = "have ended" if report["default_policy_would_trip"] else "not have ended"
+    print(f"the default overrun policy would {verdict} the run")
     if args.output is not None:
         args.output.write_text(json.dumps(report, indent=2))
 

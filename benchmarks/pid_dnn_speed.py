@@ -40,7 +40,8 @@ def _per_call(fn, calls: int, repeats: int = 7) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true",
-                        help="1,000 training epochs on one 60 s recording instead of 10,000 on the pipeline's three of 120 s")
+                        help="1,000 training epochs on one 60 s recording instead of 10,000 on the pipeline's "
+                             "three of 120 s")
     parser.add_argument("--parts", default="forward,training,tuning",
                         help="comma-separated parts to run: forward, training, tuning (default: all)")
     parser.add_argument("--workers", type=int, default=1,

@@ -191,7 +191,7 @@ class ReferencePlant:
                     kink.terminal, kink.direction = True, 0
                     events.append(kink)
                     kink_ids.append(j)
-                sol = solve_ivp(lambda _t, yy: self.rhs(yy, u, free), (t, t_end), y, method="DOP853",
+                sol = solve_ivp(lambda _t, yy, u=u, free=free: self.rhs(yy, u, free), (t, t_end), y, method="DOP853",
                                 rtol=RTOL, atol=ATOL, events=events)
                 y = sol.y[:, -1].copy()
                 t = float(sol.t[-1])

@@ -36,8 +36,8 @@ from pam_gym.signals.named import random_reference
 from pam_gym.signals.references import MultiSine, Reference, Sine, Trapezoid
 
 __all__ = ["ALGORITHMS", "CONTROL_PERIOD", "DEFAULT_HYPERPARAMETERS", "ENVIRONMENT", "RESIDUAL_PID_GAINS",
-           "RESIDUAL_LIMIT", "training_plants", "judged_scenarios", "validation_scenarios", "unseen_scenarios", "hyperparameters",
-           "write_json", "read_json"]
+           "RESIDUAL_LIMIT", "training_plants", "judged_scenarios", "validation_scenarios", "unseen_scenarios",
+           "hyperparameters", "write_json", "read_json"]
 
 #: The algorithms ``train`` offers (stable-baselines3 classes of the same names).
 ALGORITHMS = ("sac", "td3", "ppo")

@@ -127,8 +127,9 @@ def _check_tensorboard(tensorboard: str | None) -> None:
     try:
         import tensorboard as _  # noqa: F401
     except ImportError:
-        raise ModuleNotFoundError(f"--tensorboard {tensorboard}: TensorBoard logging needs the tensorboard package, which "
-                           "pam-gym does not install (pip install tensorboard), or leave the option out") from None
+        raise ModuleNotFoundError(f"--tensorboard {tensorboard}: TensorBoard logging needs the tensorboard package, "
+                                  "which pam-gym does not install (pip install tensorboard), or leave the option "
+                                  "out") from None
 
 
 class _Curve:

@@ -68,7 +68,7 @@ class Executor(ABC):
             progress: Progress | None = None) -> list[Any]:
         """``[function(item) for item in items]``, wherever it runs; ``progress(done)`` after each job."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (optional: an executor without workers has nothing to release)
         """Release the workers (the executor cannot be used afterwards)."""
 
     def __enter__(self) -> "Executor":

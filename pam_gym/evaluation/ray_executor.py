@@ -44,8 +44,8 @@ class RayExecutor(Executor):
     Args:
         address: a running cluster (``"auto"``: the one started on this machine with
             ``ray start --head``, ``"ray://host:10001"``, ``"host:6379"``); None starts a new
-            local instance (with ``num_cpus`` CPUs, default all), shut down by :meth:`close`. If Ray is already initialised in this process, that
-            instance is used (and left running).
+            local instance (with ``num_cpus`` CPUs, default all), shut down by :meth:`close`. If Ray
+            is already initialised in this process, that instance is used (and left running).
         num_cpus: CPUs of a local instance (not allowed with an address).
         threads: numba and torch threads per task.
         init_options: further keywords of ``ray.init`` (e.g. ``runtime_env``).

@@ -128,7 +128,8 @@ class MultiSine(Reference):
     """
 
     def __init__(self, offset: float | np.ndarray, amplitudes: Sequence[float] | np.ndarray = (),
-                 frequencies: Sequence[float] | np.ndarray = (), phases: Sequence[float] | np.ndarray | None = None) -> None:
+                 frequencies: Sequence[float] | np.ndarray = (),
+                 phases: Sequence[float] | np.ndarray | None = None) -> None:
         self.offset = np.asarray(offset, dtype=float)
         self.amplitudes = np.atleast_1d(np.asarray(amplitudes, dtype=float))
         self.frequencies = np.atleast_1d(np.asarray(frequencies, dtype=float))
