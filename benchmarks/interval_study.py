@@ -25,7 +25,7 @@ from controllers.pid_dnn.pipeline import RESULTS, record
 from controllers.pid_dnn.training import train_dnn
 from controllers.tuning import COST_WEIGHTS, bench_scenarios, piddnn_problem
 from controllers.tuning import tune as pso_tune
-from pam_gym import PAMParams
+from pam_gym import PAMParams, Sensing
 from pam_gym.evaluation import Scenario, run_scenarios
 
 
@@ -39,7 +39,8 @@ def interval_study(recordings: Sequence[str | Path], intervals: Sequence[float] 
     PID gains and with gains from a short PSO (``tune_budget`` = particles, iterations) on the
     tuning scenarios. Returns the rows (also written as JSON)."""
     files = [str(p) for p in recordings]
-    check = [Scenario(f"{ref} {m:g} kg", ref, PAMParams.bench(mass=m), duration=check_duration)
+    check = [Scenario(f"{ref} {m:g} kg", ref, PAMParams.bench(mass=m), duration=check_duration,
+                      sensing=Sensing.bench())
              for ref in ("sine", "trapezoid") for m in (3.0, 5.0, 7.0)]
     rows = []
     for interval in intervals:

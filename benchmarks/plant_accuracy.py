@@ -54,13 +54,13 @@ def main(quick: bool = False) -> None:
           f"{'margin':>7}")
     replays = {}
     cases = {"default": T.FREE_MOTION_CASES["default"]} if quick else T.FREE_MOTION_CASES
-    for name, (params, tx, tp) in cases.items():
-        cmds, xs, ps = T.pd_closed_loop(params)
-        truth = ReferencePlant(params).simulate(cmds, 1e-3)
+    for name, (params, delay, tx, tp) in cases.items():
+        cmds, xs, ps = T.pd_closed_loop(params, delay)
+        truth = ReferencePlant(params, delay).simulate(cmds, 1e-3)
         errors = T.max_errors(np.column_stack([xs, np.zeros_like(xs), ps]), truth)
         free, span = T.free_motion_coverage(xs, params.stroke)
         row(f"free motion, {name}", errors, (tx, tp), f"free {free:.0%}, range {span:.0%} of the stroke")
-        replays[name] = (params, cmds, truth)
+        replays[name] = (params, delay, cmds, truth)
     if quick:
         print(f"\n({time.perf_counter() - start:.0f} s; --quick: the default plant's free motion only)")
         return
@@ -90,7 +90,7 @@ def main(quick: bool = False) -> None:
     print(f"sub-stepping, paper, 5 ms period: max|dx| {coarse[0]:.2e} m at a 5 ms step, {fine[0]:.2e} m with "
           f"1 ms sub-steps (tolerance {T.SUBSTEP_TOLERANCE:.1e} m)")
     params = PAMParams()
-    for name, cmds in (("upper_stop", T.piecewise_commands(7)), ("free_motion", replays["default"][1])):
+    for name, cmds in (("upper_stop", T.piecewise_commands(7)), ("free_motion", replays["default"][2])):
         ours, truth = T.run_plant(params, cmds), ReferencePlant(params).simulate(cmds, 1e-3)
         rel = np.max(np.abs(ours[:, 4] - truth[:, 4])) / np.max(np.abs(truth[:, 4]))
         print(f"air taken in, default, {name}: max error {rel:.2e} of the largest value "
@@ -98,11 +98,11 @@ def main(quick: bool = False) -> None:
 
     print("\nconvergence of the free-motion runs in the RK4 step (bare core, same valve commands):")
     print(f"{'case':<22} " + " ".join(f"{f'{h * 1e3:g} ms: dx m, dP Pa':>26}" for h in (1e-3, 5e-4, 2.5e-4)))
-    for name, (params, cmds, truth) in replays.items():
-        valve = ReferencePlant(params).delayed(cmds, 1e-3)  # the bare core has no delay line
+    for name, (params, delay, cmds, truth) in replays.items():
+        valve = ReferencePlant(params, delay).delayed(cmds)  # the bare core has no delay line
         cells = []
         for h in (1e-3, 5e-4, 2.5e-4):
-            dx, dp = T.max_errors(T.run_plant(params.replace(command_delay=0.0), valve, physics_dt=h), truth)
+            dx, dp = T.max_errors(T.run_plant(params, valve, physics_dt=h), truth)
             cells.append(f"{dx:>12.2e} {dp:>12.2e}")
         print(f"{name:<22} " + " ".join(f"{c:>26}" for c in cells))
     print(f"\n({time.perf_counter() - start:.0f} s)")

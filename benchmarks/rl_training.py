@@ -33,24 +33,25 @@ from controllers import HAND_TUNED_GAINS, PID
 from controllers.pid_dnn import PRETRAINED_DIR as PID_DNN_DIR
 from controllers.rl import PRETRAINED_DIR, load_agent
 from controllers.rl.config import CONTROL_PERIOD, judged_scenarios, unseen_scenarios
-from pam_gym import PAMParams
+from pam_gym import PAMParams, Sensing
 from pam_gym.evaluation import Scenario, run_scenarios
 
 METRICS = (("rms_error_mm", "RMS mm", 1.0, "{:.3f}"), ("action_variation_per_second", "chatter mm^2/s", 1.0,
            "{:.0f}"), ("saturation_fraction", "sat %", 100.0, "{:.1f}"))
 
 
-def degraded_plant() -> PAMParams:
-    """The bench with 3x the valve lag and sensor noise and 2 ms of command delay."""
-    bench = PAMParams.bench()
-    return bench.replace(valve_time_constant=3 * bench.valve_time_constant, position_noise=3 * bench.position_noise,
-                         pressure_noise=3 * bench.pressure_noise, command_delay=2 * CONTROL_PERIOD)
+def degraded_plant() -> tuple[PAMParams, Sensing]:
+    """The bench with 3x the valve lag and sensor noise and two periods of command delay."""
+    bench, sensing = PAMParams.bench(), Sensing.bench()
+    return (bench.replace(valve_time_constant=3 * bench.valve_time_constant),
+            sensing.replace(position_noise=3 * sensing.position_noise, pressure_noise=3 * sensing.pressure_noise,
+                            command_delay_periods=2))
 
 
 def degradation(duration: float) -> list[Scenario]:
-    plants = {"printed model": PAMParams.paper(), "more lag and noise": degraded_plant()}
-    return [Scenario(f"{ref} {label}", ref, params=params, duration=duration, dt=CONTROL_PERIOD)
-            for ref in ("sine", "trapezoid") for label, params in plants.items()]
+    plants = {"printed model": (PAMParams.paper(), Sensing.ideal()), "more lag and noise": degraded_plant()}
+    return [Scenario(f"{ref} {label}", ref, params=params, duration=duration, dt=CONTROL_PERIOD, sensing=sensing)
+            for ref in ("sine", "trapezoid") for label, (params, sensing) in plants.items()]
 
 
 def policies(agent_dirs: list[Path]) -> dict:

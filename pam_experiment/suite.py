@@ -1,8 +1,9 @@
 """The benchmark's scenario suite and its policies.
 
-Plants: the default plant ``PAMParams()`` and the bench preset
-``PAMParams.bench()`` (valve lag and dead band, sensor noise, friction, one
-period of command delay), the controllers' nominal mass 5 kg on both.
+Plants: the default plant ``PAMParams()`` (with an ideal loop) and the bench
+preset ``PAMParams.bench()`` (valve lag and dead band, friction) with the bench's
+loop ``Sensing.bench()`` (sensor noise, one period of command delay), the
+controllers' nominal mass 5 kg on both.
 
 Signals (the paper's Section 5.2, over 90 % of the 100 mm stroke; neither is
 used in tuning, which runs on the built-in 0-80 mm sine):
@@ -31,13 +32,16 @@ from pam_gym.evaluation import Scenario
 from pam_gym.physics.analysis import check_feasible
 from pam_gym.physics.params import PAMParams
 from pam_gym.signals.references import Reference, Sine, Trapezoid
+from pam_gym.task import Sensing
 
-__all__ = ["PLANTS", "SIGNALS", "FEASIBLE_SIGNALS", "DURATION", "WARMUP", "QUICK_DURATION", "ROBUSTNESS_GROUPS",
-           "PolicyEntry", "plant_params", "signal_feasibility", "main_scenarios", "robustness_scenarios",
+__all__ = ["PLANTS", "SENSING", "SIGNALS", "FEASIBLE_SIGNALS", "DURATION", "WARMUP", "QUICK_DURATION",
+           "ROBUSTNESS_GROUPS", "PolicyEntry", "plant_params", "signal_feasibility", "main_scenarios", "robustness_scenarios",
            "scenario_group", "policy_entries", "rl_entry"]
 
 #: The plants, by the name used in scenario labels; the controllers' nominal model is each at 5 kg.
 PLANTS: dict[str, PAMParams] = {"default": PAMParams(), "bench": PAMParams.bench()}
+#: The loop of each plant: the command delay and the sensor noise.
+SENSING: dict[str, Sensing] = {"default": Sensing.ideal(), "bench": Sensing.bench()}
 #: The signals of the suite (module docstring).
 SIGNALS: dict[str, Reference] = {
     "sine": Sine(amplitude=0.045, frequency=0.04, offset=0.05),
@@ -50,14 +54,15 @@ FEASIBLE_SIGNALS = ("sine", "trapezoid")
 DURATION, WARMUP = 30.0, 2.0
 #: Seconds per scenario in a ``--quick`` run: past the trapezoid's first high dwell (its step metrics).
 QUICK_DURATION = 14.0
-#: Robustness variations of the bench plant: group name -> what changes (on top of the bench preset).
-ROBUSTNESS_GROUPS: dict[str, Callable[[PAMParams], PAMParams]] = {
-    "mass 3 kg": lambda p: p.replace(mass=3.0),
-    "mass 5 kg": lambda p: p,
-    "mass 7 kg": lambda p: p.replace(mass=7.0),
-    "noise x4": lambda p: p.replace(position_noise=4 * p.position_noise, pressure_noise=4 * p.pressure_noise),
-    "valve lag x3": lambda p: p.replace(valve_time_constant=3 * p.valve_time_constant),
-    "dead band 15 %": lambda p: p.replace(valve_deadband=0.15),
+#: Robustness variations of the bench: group name -> what changes (on top of the bench preset and its
+#: loop): ``(params, sensing) -> (params, sensing)``.
+ROBUSTNESS_GROUPS: dict[str, Callable[[PAMParams, Sensing], tuple[PAMParams, Sensing]]] = {
+    "mass 3 kg": lambda p, s: (p.replace(mass=3.0), s),
+    "mass 5 kg": lambda p, s: (p, s),
+    "mass 7 kg": lambda p, s: (p.replace(mass=7.0), s),
+    "noise x4": lambda p, s: (p, s.replace(position_noise=4 * s.position_noise, pressure_noise=4 * s.pressure_noise)),
+    "valve lag x3": lambda p, s: (p.replace(valve_time_constant=3 * p.valve_time_constant), s),
+    "dead band 15 %": lambda p, s: (p.replace(valve_deadband=0.15), s),
 }
 
 
@@ -67,7 +72,8 @@ def signal_feasibility(duration: float = DURATION) -> list[dict[str, Any]]:
     signal of :data:`FEASIBLE_SIGNALS` is not feasible; returns one row per check."""
     rows = []
     variations = {f"{plant}": params for plant, params in PLANTS.items()}
-    variations.update({f"bench, {group}": change(PLANTS["bench"]) for group, change in ROBUSTNESS_GROUPS.items()})
+    variations.update({f"bench, {group}": change(PLANTS["bench"], SENSING["bench"])[0]
+                       for group, change in ROBUSTNESS_GROUPS.items()})
     for where, params in variations.items():
         for name, reference in SIGNALS.items():
             verdict = check_feasible(reference, params, duration)
@@ -78,12 +84,12 @@ def signal_feasibility(duration: float = DURATION) -> list[dict[str, Any]]:
     return rows
 
 
-def plant_params(plant: str, dt: float = 1e-3) -> PAMParams:
-    """The plant ``plant`` (a key of :data:`PLANTS`) for a control period ``dt`` [s]: the bench
-    preset's command delay is one control period, so it follows ``dt``."""
+def plant_params(plant: str) -> tuple[PAMParams, Sensing]:
+    """The plant ``plant`` (a key of :data:`PLANTS`) and its loop's sensing (the delay in control
+    periods: it follows any control period)."""
     if plant not in PLANTS:
         raise ValueError(f"plant = {plant!r}; allowed: {list(PLANTS)}")
-    return PAMParams.bench(control_period=dt) if plant == "bench" else PLANTS[plant]
+    return PLANTS[plant], SENSING[plant]
 
 
 def scenario_group(name: str) -> tuple[str, str, str]:
@@ -94,18 +100,19 @@ def scenario_group(name: str) -> tuple[str, str, str]:
 
 def main_scenarios(plant: str, *, dt: float = 1e-3, duration: float = DURATION, seed: int = 0) -> list[Scenario]:
     """The sine, the trapezoid and the stress sine on ``plant`` (a key of :data:`PLANTS`)."""
-    params = plant_params(plant, dt)
+    params, sensing = plant_params(plant)
     return [Scenario(f"{signal}, {plant}", SIGNALS[signal], params, seed=seed, duration=duration, dt=dt,
-                     warmup=WARMUP) for signal in SIGNALS]
+                     warmup=WARMUP, sensing=sensing) for signal in SIGNALS]
 
 
 def robustness_scenarios(*, seeds: tuple[int, ...] = (0, 1, 2, 3, 4), dt: float = 1e-3,
                          duration: float = DURATION) -> list[Scenario]:
     """The sine on every :data:`ROBUSTNESS_GROUPS` variation of the bench plant, once per noise seed."""
-    bench = plant_params("bench", dt)
-    return [Scenario(f"sine, bench, {group}, seed {seed}", SIGNALS["sine"], change(bench), seed=seed,
-                     duration=duration, dt=dt, warmup=WARMUP)
-            for group, change in ROBUSTNESS_GROUPS.items() for seed in seeds]
+    bench = plant_params("bench")
+    return [Scenario(f"sine, bench, {group}, seed {seed}", SIGNALS["sine"], params, seed=seed,
+                     duration=duration, dt=dt, warmup=WARMUP, sensing=sensing)
+            for group, change in ROBUSTNESS_GROUPS.items() for params, sensing in [change(*bench)]
+            for seed in seeds]
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,8 @@ The controllers (each built in the worker from a picklable factory):
   travel with the jobs (:class:`AgentSnapshot`).
 
 The plants are :class:`pam_gym.evaluation.sweep.PlantVariations` around
-``PAMParams.bench()`` (mass, damping, friction, valve lag, dead band, sensor
-noise, supply pressure); see docs/sweep.md.
+``PAMParams.bench()`` and ``Sensing.bench()`` (mass, damping, friction, valve lag,
+dead band, sensor noise, supply pressure); see docs/sweep.md.
 """
 
 from __future__ import annotations
@@ -118,7 +118,8 @@ def sweep(*, variations: int = 1000, duration: float = 20.0, reference: str = "s
     plants = PlantVariations(variations, seed=seed)
     scenario = Scenario("sweep", reference, duration=duration, seed=seed)
     ranges = ", ".join(f"{k} {lo:.4g}..{hi:.4g}" for k, (lo, hi) in plants.ranges.items())
-    print(f"sweep: {variations} plant variations around PAMParams.bench() (SI: {ranges}), seed {seed}")
+    print(f"sweep: {variations} plant variations around PAMParams.bench() and Sensing.bench() (SI: {ranges}), "
+          f"seed {seed}")
     for note in notes:
         print(note)
     with make_executor(executor, workers=workers, address=address) as ex:

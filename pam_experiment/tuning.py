@@ -38,7 +38,7 @@ import numpy as np
 
 from controllers.tuning import COST_WEIGHTS, PID_BOUNDS
 from pam_gym.evaluation import Scenario
-from pam_experiment.suite import PLANTS
+from pam_experiment.suite import PLANTS, SENSING
 
 __all__ = ["FairTuning", "TunedSet", "SMC_BOUNDS", "SHIPPED_DIR", "TUNED_CONTROLLERS", "smc_factory", "retune",
            "ship"]
@@ -102,7 +102,7 @@ class FairTuning:
         if plant not in PLANTS:
             raise ValueError(f"plant = {plant!r}; allowed: {list(PLANTS)}")
         return [Scenario(f"tuning sine {m:g} kg", "sine", PLANTS[plant].replace(mass=float(m)),
-                         duration=self.duration) for m in self.masses]
+                         duration=self.duration, sensing=SENSING[plant]) for m in self.masses]
 
     def cost_keywords(self) -> dict[str, Any]:
         return {"objective": self.objective, "saturation_weight": self.saturation_weight,

@@ -7,7 +7,8 @@ Layers, each importing only those before it:
 
 * :mod:`pam_gym.physics`: parameters, formulas, the compiled plant core, limits;
 * :mod:`pam_gym.signals`: references and valve excitations;
-* :mod:`pam_gym.task`: what both environments are (spaces, observation, reward, argument rules);
+* :mod:`pam_gym.task`: what both environments are (spaces, observation, reward, the loop's
+  :class:`~pam_gym.task.Sensing`, argument rules);
 * :mod:`pam_gym.simulation`: the simulated bench behind the environments;
 * :mod:`pam_gym.envs`: the PAM environment interface, the environments;
 * :mod:`pam_gym.recording` and :mod:`pam_gym.evaluation`: the episode format, the
@@ -22,9 +23,10 @@ from gymnasium.envs.registration import register, registry
 from pam_gym.envs import PAMPositionEnv, PAMPositionVectorEnv
 from pam_gym.physics.params import PAMParams
 from pam_gym.recording import Recording
+from pam_gym.task import Sensing
 from pam_gym.version import __version__
 
-__all__ = ["PAMParams", "PAMPositionEnv", "PAMPositionVectorEnv", "Recording", "__version__"]
+__all__ = ["PAMParams", "PAMPositionEnv", "PAMPositionVectorEnv", "Recording", "Sensing", "__version__"]
 
 if "PAMPosition-v0" not in registry:
     register(

@@ -11,9 +11,9 @@ Per control period, for each member:
    and, with ``compensate_deadband``, mapped past the valve's dead band
    (:func:`pam_gym.physics.formulas.deadband_jump`, as the bench's software does);
 2. it enters the command-delay line; the plant receives the command from
-   ``command_delay`` seconds ago (valve closed before the first command);
+   ``sensing.command_delay_periods`` control periods ago (valve closed before the first command);
 3. the plant advances by ``dt`` with RK4 sub-steps of ``physics_dt``;
-4. the sensors read position and gauge pressure (plus Gaussian noise),
+4. the sensors read position and gauge pressure (plus the Gaussian noise of ``sensing``),
    saturating at the ends of their range (the observation bounds);
 5. a velocity estimate differentiates the measured position through a
    first-order filter of time constant ``velocity_filter`` (0: a plain
@@ -37,14 +37,13 @@ from pam_gym.physics import formulas, plant
 from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch
 from pam_gym.signals.references import MultiSine, RandomReference, Reference
-from pam_gym.task import (OBSERVATION, TrackingReward, as_real, check_flag, check_range, check_reward,
-                          check_velocity_filter, observe, resolve_reference, short_repr, tracking_reward,
+from pam_gym.task import (OBSERVATION, Sensing, TrackingReward, as_real, check_flag, check_range, check_reward,
+                          check_sensing, check_velocity_filter, observe, resolve_reference, short_repr, tracking_reward,
                           velocity_alpha)
 
-__all__ = ["Simulation", "MAX_DELAY_STEPS"]
+__all__ = ["Simulation"]
 
 _NOISE_BLOCK = 256  # sensor-noise draws fetched from a member's generator at a time
-MAX_DELAY_STEPS = 10_000  # delay-line length [control periods]: 80 kB a member, 1 s at 10 kHz
 
 
 # Columns of Simulation.step_values (per member, float64)
@@ -162,9 +161,10 @@ class Simulation:
         compensate_deadband: jump each valve's dead band (``valve_deadband`` of its params) in the
             command path, so that an opening a [mm^2] gives the opening a (the paper's Section 6);
             False leaves the dead band in the loop.
+        sensing: the loop's command delay [control periods] and sensor noise of every member (a
+            single ``Sensing``, a list of one per member, or None: ``Sensing.ideal()``).
 
-    Numbers may be numpy scalars; the command delay of every member must fit the
-    delay line (at most ``MAX_DELAY_STEPS`` control periods).
+    Numbers may be numpy scalars.
     """
 
     def __init__(self, params: PAMParams | Sequence[PAMParams], num_members: int, dt: float = 1e-3,
@@ -172,8 +172,9 @@ class Simulation:
                  mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
-                 compensate_deadband: bool = False) -> None:
+                 compensate_deadband: bool = False, sensing: Sensing | Sequence[Sensing] | None = None) -> None:
         nominal = _nominal_params(params, num_members)
+        self.nominal_sensing = check_sensing(sensing, num_members)
         dt = as_real("dt", dt, "s")
         if not (math.isfinite(dt) and 0.0 < dt <= 1.0):
             raise ValueError(f"dt = {dt!r} s is outside the allowed range (0, 1] s")
@@ -211,11 +212,11 @@ class Simulation:
                 resolve_reference(resolved, p)
             self.default_references = [resolved] * self.num_members
 
-        self.delay_steps = np.array([self._delay_steps(p) for p in nominal], dtype=np.int64)
+        self.delay_steps = np.array([s.command_delay_periods for s in self.nominal_sensing], dtype=np.int64)
         self.plants = PlantBatch(nominal, physics_dt=self.physics_dt)
         self.fifo = np.zeros((self.num_members, int(self.delay_steps.max()) + 1))
         self.head = 0
-        self.noise_std = np.array([[p.position_noise, p.pressure_noise] for p in nominal])
+        self.noise_std = np.array([[s.position_noise, s.pressure_noise] for s in self.nominal_sensing])
         self.noisy = bool(np.any(self.noise_std > 0.0))
         self.sensing = np.zeros((self.num_members, 8))
         self._noise_block = np.zeros((self.num_members, _NOISE_BLOCK, 2))
@@ -261,18 +262,6 @@ class Simulation:
     def member_params(self) -> list[PAMParams]:
         """The parameters of each member in its current episode (a drawn mass included)."""
         return list(self.plants.params)
-
-    # ----------------------------------------------------------------- checks
-    def _delay_steps(self, p: PAMParams) -> int:
-        k = round(p.command_delay / self.dt)
-        if k > MAX_DELAY_STEPS:
-            raise ValueError(f"command_delay = {p.command_delay:g} s is {k} control periods of dt = {self.dt:g} s; "
-                             f"the delay line holds 0 to {MAX_DELAY_STEPS} periods (command_delay <= "
-                             f"{MAX_DELAY_STEPS * self.dt:g} s at this dt)")
-        if abs(k * self.dt - p.command_delay) > 1e-9:
-            raise ValueError(f"command_delay = {p.command_delay:g} s is not a whole number of control "
-                             f"periods dt = {self.dt:g} s")
-        return int(k)
 
     # ------------------------------------------------------------------ reset
     def _named_reference(self, name: str, params: PAMParams) -> Reference | RandomReference:

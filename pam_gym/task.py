@@ -1,4 +1,4 @@
-"""The PAM position task, what both environments are: spaces, observation, reward and argument rules.
+"""The PAM position task, what both environments are: spaces, observation, reward, the loop's sensing, argument rules.
 
 ``PAMPosition-v0`` (through the compiled step of :mod:`pam_gym.simulation`) and
 ``PAMPositionHardware-v0`` both call what is here, so a policy written against
@@ -36,6 +36,7 @@ calls them from Python, so both compute the same numbers by the same code.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
 from dataclasses import dataclass
@@ -44,7 +45,7 @@ import numba
 import numpy as np
 from gymnasium import spaces
 
-from pam_gym.physics.params import PAMParams, PAPER_MAX_VALVE_AREA
+from pam_gym.physics.params import LEGACY_SENSING_FIELDS, PAPER_MAX_VALVE_AREA, PAMParams
 from pam_gym.signals.named import named_reference
 from pam_gym.signals.references import RandomReference, Reference
 
@@ -52,7 +53,8 @@ __all__ = ["ObservationLayout", "OBSERVATION", "VELOCITY_LIMIT", "ACCELERATION_L
            "observation_bounds", "observation_space", "action_space", "observe", "TrackingReward",
            "tracking_reward", "check_action", "action_error", "episode_steps", "MAX_VELOCITY_FILTER",
            "check_velocity_filter", "velocity_alpha", "check_reward", "check_flag", "check_range",
-           "resolve_reference", "as_real", "short_repr"]
+           "resolve_reference", "as_real", "short_repr", "Sensing", "check_sensing", "MAX_DELAY_STEPS",
+           "MAX_POSITION_NOISE", "MAX_PRESSURE_NOISE"]
 
 M2_PER_MM2 = 1e-6
 #: The paper's valve limit in mm^2: the scale of the reward's action change.
@@ -148,6 +150,140 @@ def resolve_reference(reference: str | Reference | RandomReference, params: PAMP
         raise ValueError(f"reference {reference!r} spans [{low * 1e3:g}, {high * 1e3:g}] mm, outside the "
                          f"stroke [0, {params.stroke * 1e3:g}] mm")
     return reference
+
+
+# ---------------------------------------------------------------------------- the loop
+#: [control periods] the longest command delay: the delay line's length (80 kB a member, 1 s at 10 kHz).
+MAX_DELAY_STEPS = 10_000
+#: [m] the largest position noise std, 1 % of the default stroke.
+MAX_POSITION_NOISE = 1.0e-3
+#: [Pa] the largest pressure noise std, 0.1 bar.
+MAX_PRESSURE_NOISE = 1.0e4
+
+
+@dataclass(frozen=True)
+class Sensing:
+    """What the control loop puts between the controller and the plant: the command delay and the sensor noise.
+
+    These belong to the loop, not to the plant (:class:`~pam_gym.physics.params.PAMParams`): the
+    delay counts control periods, so a user gives the control period once (``dt`` of the
+    environment) and the delay follows it.
+
+    Fields:
+        command_delay_periods: the valve receives the command of this many control periods ago
+            (valve closed before the first one), 0 to :data:`MAX_DELAY_STEPS` (the delay line).
+        position_noise: std [m] of the Gaussian noise on the measured position, 0 to 1 mm.
+        pressure_noise: std [Pa] of the Gaussian noise on the measured gauge pressure, 0 to 10 kPa.
+
+    The noise limits lie far beyond the bench (0.01 mm, 0.5 kPa; :meth:`bench`): a larger value
+    is almost surely a unit slip (mm for m); they also keep the noisy measurements well inside
+    the observation bounds. Presets: :meth:`ideal` (the default, nothing added) and :meth:`bench`.
+    """
+
+    command_delay_periods: int = 0
+    position_noise: float = 0.0
+    pressure_noise: float = 0.0
+
+    def __post_init__(self) -> None:
+        periods = self.command_delay_periods
+        if isinstance(periods, (bool, np.bool_)) or not isinstance(periods, (int, np.integer)):
+            raise TypeError(f"Sensing.command_delay_periods = {short_repr(periods)} must be a whole number of "
+                            f"control periods, got {type(periods).__name__}")
+        if not 0 <= periods <= MAX_DELAY_STEPS:
+            raise ValueError(f"Sensing.command_delay_periods = {periods} is outside the allowed range "
+                             f"[0, {MAX_DELAY_STEPS}] control periods (the delay line's length)")
+        object.__setattr__(self, "command_delay_periods", int(periods))
+        for name, high, unit in (("position_noise", MAX_POSITION_NOISE, "m"),
+                                 ("pressure_noise", MAX_PRESSURE_NOISE, "Pa")):
+            value = as_real(f"Sensing.{name}", getattr(self, name), unit)
+            if not 0.0 <= value <= high:
+                raise ValueError(f"Sensing.{name} = {value:g} is outside the allowed range [0, {high:g}] {unit}")
+            object.__setattr__(self, name, value)
+
+    @classmethod
+    def ideal(cls) -> "Sensing":
+        """No delay, no noise: the controller acts on the plant's true outputs at once."""
+        return cls()
+
+    @classmethod
+    def bench(cls) -> "Sensing":
+        """The paper's bench, each value with its basis:
+
+        * ``command_delay_periods = 1``: the DAQ writes the command computed from the previous
+          sample (one period of transport delay, whatever the period).
+        * ``position_noise = 0.01 mm``: the resolution of the paper's Opkon linear potentiometer
+          (Section 2). A 16-bit DAQ on +-10 V with a 10 V excitation over the 100 mm stroke
+          resolves 20 V / 2^16 = 0.31 mV = 3 um, a third of that, so quantisation is not
+          modelled separately here (the emulated bench quantises at the voltage level).
+        * ``pressure_noise = 0.5 kPa``: the WIKA ECO-1 transmitter's 4-20 mA through 250 ohm gives
+          1-5 V for its span (0-10 bar); 2 mV rms of loop and DAQ noise is 500 Pa. Its accuracy
+          class (about 0.5 % of span) is a calibration offset, not noise. The 16-bit step,
+          0.3 mV = 76 Pa, is far below.
+        """
+        return cls(command_delay_periods=1, position_noise=1.0e-5, pressure_noise=500.0)
+
+    def replace(self, **changes) -> "Sensing":
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def delay_seconds(self, dt: float) -> float:
+        """The command delay [s] in a loop of control period ``dt`` [s]."""
+        return self.command_delay_periods * dt
+
+    def to_dict(self) -> dict[str, int | float]:
+        """The fields as a plain dict (JSON-serialisable; the delay in control periods)."""
+        return {"command_delay_periods": self.command_delay_periods, "position_noise": self.position_noise,
+                "pressure_noise": self.pressure_noise}
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "Sensing":
+        """The inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
+        if not isinstance(values, dict):
+            raise TypeError(f"Sensing.from_dict expects a dict, got {type(values).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown Sensing fields {unknown}; the fields are {sorted(known)}")
+        return cls(**values)
+
+    @classmethod
+    def from_legacy(cls, values: dict, dt: float) -> "Sensing":
+        """The sensing of a parameter dict written when the plant carried it, in a loop of period ``dt`` [s].
+
+        Rule: ``command_delay`` [s] becomes ``round(command_delay / dt)`` periods and must be a whole
+        number of them (within 1 ns), else ``ValueError``; ``position_noise`` [m] and
+        ``pressure_noise`` [Pa] are taken as they are; a missing one is 0; the other keys (the
+        physics, for :meth:`PAMParams.from_dict`) are ignored."""
+        if not isinstance(values, dict):
+            raise TypeError(f"Sensing.from_legacy expects a dict, got {type(values).__name__}")
+        dt = as_real("dt", dt, "s")
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt = {dt!r} s is outside the allowed range (0, inf) s")
+        legacy = {name: as_real(name, values.get(name) or 0.0, unit) for name, unit in LEGACY_SENSING_FIELDS.items()}
+        delay = legacy["command_delay"]
+        periods = round(delay / dt) if math.isfinite(delay) else -1
+        if periods < 0 or abs(periods * dt - delay) > 1e-9:
+            raise ValueError(f"command_delay = {delay:g} s is not a whole number of control periods dt = {dt:g} s")
+        return cls(int(periods), legacy["position_noise"], legacy["pressure_noise"])
+
+
+def check_sensing(sensing, num_members: int = 1) -> list[Sensing]:
+    """``sensing`` (None: :meth:`Sensing.ideal`; one ``Sensing``; or a list of one per member) as a
+    list of ``num_members``; else ``TypeError`` or ``ValueError`` naming it."""
+    if sensing is None:
+        return [Sensing.ideal()] * num_members
+    if isinstance(sensing, Sensing):
+        return [sensing] * num_members
+    if not isinstance(sensing, (list, tuple)):
+        hint = " (from a dict: Sensing.from_dict(...))" if isinstance(sensing, dict) else ""
+        raise TypeError(f"sensing = {short_repr(sensing)} must be a pam_gym.Sensing, a list of {num_members} of "
+                        f"them or None, got {type(sensing).__name__}{hint}")
+    for k, s in enumerate(sensing):
+        if not isinstance(s, Sensing):
+            raise TypeError(f"sensing[{k}] = {short_repr(s)} must be a pam_gym.Sensing, got {type(s).__name__}")
+    if len(sensing) != num_members:
+        raise ValueError(f"{len(sensing)} sensings given for {num_members} members")
+    return list(sensing)
 
 
 # ---------------------------------------------------------------------------- the action
@@ -246,7 +382,7 @@ def observation_space(params) -> spaces.Box:
 
     The bounds are a promise, not a likelihood: every channel saturates at
     them, as a sensor or a DAQ channel does at the end of its range. With the
-    largest sensor noise ``PAMParams`` allows (1 mm, 10 kPa) the measured
+    largest sensor noise :class:`Sensing` allows (1 mm, 10 kPa) the measured
     position and pressure stay far inside; the velocity estimate, a difference
     of noisy positions over one control period (noise std
     sqrt(2) position_noise / dt, 1.4 m/s at 1 mm and 1 kHz), saturates at

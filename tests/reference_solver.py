@@ -13,8 +13,8 @@ What it models, each from the equations:
   a_out, a_V);
 * viscous damping and smoothed Coulomb friction;
 * the valve's first-order spool lag and its dead band (rescaled outside);
-* the command delay: the valve receives the command of ``command_delay``
-  seconds ago (a whole number of control periods), closed before the first;
+* the command delay: the valve receives the command of ``command_delay_periods``
+  control periods ago, closed before the first;
 * hard inelastic end stops: contacts and lift-offs are terminal events, after
   which the integration restarts in the new mode.
 
@@ -46,13 +46,13 @@ class ReferencePlant:
     """The plant of ``params`` solved to about 1e-12 relative accuracy.
 
     ``simulate`` takes the commands the environment applied (before its delay
-    line); ``params.command_delay`` is applied here. For a comparison with the
-    bare plant core (``PlantBatch``, which has no delay line) use parameters
-    without command delay.
+    line); ``command_delay_periods`` (the loop's, ``Sensing``) is applied here. For a
+    comparison with the bare plant core (``PlantBatch``, which has no delay line) use 0.
     """
 
-    def __init__(self, params: PAMParams) -> None:
+    def __init__(self, params: PAMParams, command_delay_periods: int = 0) -> None:
         self.p = params
+        self.delay = int(command_delay_periods)
         g = params.gamma
         self.rt = params.gas_constant * params.temperature
         self.choked = params.discharge_coefficient * math.sqrt(g / self.rt * (2 / (g + 1)) ** ((g + 1) / (g - 1)))
@@ -130,13 +130,10 @@ class ReferencePlant:
             funcs += [lambda y, e=e: y[3] - e for e in edges]
         return funcs
 
-    def delayed(self, commands, dt):
-        """The commands the valve receives: those applied ``command_delay`` earlier, 0 before."""
-        delay = round(self.p.command_delay / dt)
-        if abs(delay * dt - self.p.command_delay) > 1e-9:
-            raise ValueError(f"command_delay = {self.p.command_delay:g} s is not a whole number of periods {dt:g} s")
+    def delayed(self, commands):
+        """The commands the valve receives: those applied ``command_delay_periods`` earlier, 0 before."""
         commands = np.asarray(commands, dtype=float)
-        return np.concatenate([np.zeros(delay), commands])[: commands.size]
+        return np.concatenate([np.zeros(self.delay), commands])[: commands.size]
 
     def simulate(self, commands, dt, x0=0.0, v0=0.0, p0=None):
         """States (x, v, P, spool, air in) after each control period for the applied commands [m^2]."""
@@ -147,7 +144,7 @@ class ReferencePlant:
             mode, y[0], y[1] = -1, 0.0, 0.0
         elif x0 >= p.stroke and v0 >= 0:
             mode, y[0], y[1] = 1, p.stroke, 0.0
-        commands = self.delayed(commands, dt)
+        commands = self.delayed(commands)
         out = np.empty((len(commands), 5))
         kinks = self._kink_functions()
         # thresholds below which a kink function counts as "on its surface" at a segment start

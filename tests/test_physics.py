@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 import pam_gym  # noqa: F401
 from pam_gym import PAMParams
-from pam_gym.task import OBSERVATION
+from pam_gym.task import OBSERVATION, Sensing
 from pam_gym.physics.plant import PlantBatch, advance, advance_parallel
 from pam_gym.signals.references import Trapezoid
 from reference_solver import ReferencePlant
@@ -67,25 +67,28 @@ FREE_MOTION_REFERENCE = Trapezoid(low=0.010, high=0.080, rise_time=0.8, high_dwe
 FREE_MOTION_SECONDS = 5.0
 FREE_MARGIN = 1e-3  # [m]: a sample counts as free motion this far from both stops
 
-# name: (params, tol_x [m], tol_p [Pa]) with the measured maxima (1 ms step, 5 s)
+# name: (params, command delay [control periods], tol_x [m], tol_p [Pa]) with the measured maxima (1 ms step, 5 s)
 FREE_MOTION_CASES = {
     # measured 3.9e-10 m, 3.8e-4 Pa
-    "default": (PAMParams(), 2e-9, 2e-3),
+    "default": (PAMParams(), 0, 2e-9, 2e-3),
     # measured 3.7e-7 m, 0.18 Pa: the undamped model rings and, venting near Patm,
     # crosses the singular point of the flow law (sqrt(|P - Patm|)) again and again
-    "paper": (PAMParams.paper(), 2e-6, 1.0),
+    "paper": (PAMParams.paper(), 0, 2e-6, 1.0),
     # bench without its sensor noise (the solver has none): spool lag, dead band,
     # Coulomb friction and one period of command delay. Measured 2.4e-7 m, 0.25 Pa
-    "bench_without_noise": (PAMParams.bench(position_noise=0.0, pressure_noise=0.0), 1.2e-6, 1.2),
+    "bench_without_noise": (PAMParams.bench(), 1, 1.2e-6, 1.2),
     # unequal exponents: adiabatic filling, isothermal venting, polytropic volume term.
     # Measured 3.3e-10 m, 2.7e-4 Pa
-    "unequal_exponents": (PAMParams(inflow_exponent=1.4, outflow_exponent=1.0, volume_exponent=1.2), 2e-9, 2e-3),
+    "unequal_exponents": (PAMParams(inflow_exponent=1.4, outflow_exponent=1.0, volume_exponent=1.2), 0, 2e-9,
+                          2e-3),
 }
 
 
-def pd_closed_loop(params, seconds=FREE_MOTION_SECONDS, reference=FREE_MOTION_REFERENCE):
-    """A PD loop on the environment's observation: (applied commands [m^2], true x [m], true P [Pa])."""
-    env = gym.make("PAMPosition-v0", params=params, reference=reference, episode_seconds=seconds)
+def pd_closed_loop(params, delay_periods=0, seconds=FREE_MOTION_SECONDS, reference=FREE_MOTION_REFERENCE):
+    """A PD loop on the environment's observation (its command delayed by ``delay_periods``, no sensor
+    noise): (applied commands [m^2], true x [m], true P [Pa])."""
+    env = gym.make("PAMPosition-v0", params=params, reference=reference, episode_seconds=seconds,
+                   sensing=Sensing(command_delay_periods=delay_periods))
     obs, _ = env.reset(seed=0)
     ie, iv = OBSERVATION.index("error"), OBSERVATION.index("velocity")
     applied, xs, ps = [], [], []
@@ -112,11 +115,11 @@ def test_free_motion_across_the_stroke_matches_tight_solver(case):
     itself) position and pressure equal the tight solution within about 5 times the
     core's measured RK4 error. Replayed without the bench's one period of delay the
     position differs by 2e-4 m, so the delay line is checked too."""
-    params, tol_x, tol_p = FREE_MOTION_CASES[case]
-    cmds, xs, ps = pd_closed_loop(params)
+    params, delay, tol_x, tol_p = FREE_MOTION_CASES[case]
+    cmds, xs, ps = pd_closed_loop(params, delay)
     free, span = free_motion_coverage(xs, params.stroke)
     assert free > 0.7 and span > 0.6, f"only {free:.0%} of samples free, range {span:.0%} of the stroke"
-    truth = ReferencePlant(params).simulate(cmds, 1e-3)
+    truth = ReferencePlant(params, delay).simulate(cmds, 1e-3)
     assert_matches(np.column_stack([xs, np.zeros_like(xs), ps]), truth, tol_x, tol_p)
 
 

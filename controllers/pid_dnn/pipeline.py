@@ -92,13 +92,13 @@ def record(output_dir: str | Path = RESULTS / "data", *, preset: str = "bench", 
     from controllers.pid_dnn.data import record_excitation
     from pam_gym import PAMPositionEnv
 
-    params = _preset_params(preset, mass, dt)
+    params, sensing = _preset(preset, mass)
     output_dir = Path(output_dir)
     paths = []
     for name, excitation, seed in _excitation_jobs(seeds, duration, eq21):
         start = time.perf_counter()
         env = PAMPositionEnv(params=params, dt=dt, reference="constant", episode_seconds=duration,
-                             compensate_deadband=compensate_deadband)
+                             compensate_deadband=compensate_deadband, sensing=sensing)
         path = output_dir / f"{name}.npz"
         record_excitation(excitation, env, seed=seed, path=path,
                           metadata={"name": name, "preset": preset, "mass_kg": mass, "seed": seed,
@@ -109,11 +109,13 @@ def record(output_dir: str | Path = RESULTS / "data", *, preset: str = "bench", 
 
 
 
-def _preset_params(preset: str, mass: float, dt: float):
-    from pam_gym import PAMParams
+def _preset(preset: str, mass: float):
+    """The plant and the loop's sensing of ``preset`` at ``mass`` [kg]."""
+    from pam_gym import PAMParams, Sensing
 
-    presets = {"bench": lambda: PAMParams.bench(control_period=dt, mass=mass),
-               "default": lambda: PAMParams(mass=mass), "paper": lambda: PAMParams.paper().replace(mass=mass)}
+    presets = {"bench": lambda: (PAMParams.bench(mass=mass), Sensing.bench()),
+               "default": lambda: (PAMParams(mass=mass), Sensing.ideal()),
+               "paper": lambda: (PAMParams.paper().replace(mass=mass), Sensing.ideal())}
     if preset not in presets:
         raise ValueError(f"preset = {preset!r}; allowed: {list(presets)}")
     return presets[preset]()
@@ -146,12 +148,17 @@ def _record_on_bench(output_dir: Path, hardware: str, *, preset: str, mass: floa
     if hardware != "emulated" and calibration is None:
         raise ValueError(f"hardware = {hardware!r} needs a calibration file (pam-gym calibrate --backend {hardware} "
                          "--out FILE, then --calibration FILE)")
-    params = _preset_params(preset, mass, dt)
+    from pam_gym import Sensing
+
+    params, sensing = _preset(preset, mass)
+    if hardware != "emulated":  # a real bench's sensors bring their own noise
+        sensing = Sensing(command_delay_periods=sensing.command_delay_periods)
     options: dict[str, Any] = {"port": port} if hardware == "remote" else {}
     if hardware == "nidaqmx":
         options["config"] = config
     episodes = output_dir / "episodes"
-    env = gym.make("PAMPositionHardware-v0", backend=hardware, dt=dt, params=params, calibration=calibration,
+    env = gym.make("PAMPositionHardware-v0", backend=hardware, dt=dt, params=params, sensing=sensing,
+                   calibration=calibration,
                    episode_seconds=duration, reference="constant", recording_dir=episodes,
                    safety=SafetyConfig(neutral_shift_threshold=neutral_shift_threshold),
                    realtime_priority=realtime_priority, compensate_deadband=compensate_deadband, **options)
@@ -268,15 +275,15 @@ def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json"
 def evaluation_scenarios(masses: Sequence[float] = (3.0, 5.0, 7.0), duration: float = 48.0,
                          warmup: float = 2.0, sine=None, compensate_deadband: bool = False) -> list:
     """The sine (default 5-95 mm, 0.04 Hz; or ``sine``, a ``Sine``) and the 90 % trapezoid on
-    ``PAMParams.bench(mass=m)`` (with the dead band jumped: ``compensate_deadband``)."""
-    from pam_gym import PAMParams
+    ``PAMParams.bench(mass=m)`` with ``Sensing.bench()`` (with the dead band jumped: ``compensate_deadband``)."""
+    from pam_gym import PAMParams, Sensing
     from pam_gym.evaluation import Scenario
     from pam_gym.signals.references import Sine, Trapezoid
 
     sine = Sine(amplitude=0.045, frequency=0.04, offset=0.05) if sine is None else sine
     trapezoid = Trapezoid(low=0.005, high=0.095, rise_time=4.0, high_dwell=3.0, fall_time=12.0, low_dwell=5.0)
     return [Scenario(f"{name} {m:g} kg", ref, PAMParams.bench(mass=float(m)), duration=duration, warmup=warmup,
-                     compensate_deadband=compensate_deadband)
+                     compensate_deadband=compensate_deadband, sensing=Sensing.bench())
             for name, ref in (("sine", sine), ("trapezoid", trapezoid)) for m in masses]
 
 

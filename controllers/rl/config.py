@@ -5,11 +5,9 @@ so that a run can be read, repeated and resumed from its folder alone.
 
 Choices (measured on this plant, see ``docs/rl.md``):
 
-* **Control period 1 ms** (physics at the same 1 ms RK4 step). The bench preset
-  delays the command by one DAQ period of 1 ms, which is a whole number of
-  control periods only for dt <= 1 ms, and the harness, the PSO-PID and the
-  bench all run at 1 ms; a 10 ms agent could not run on ``PAMParams.bench()``
-  at all. Credit assignment over the valve -> pressure -> force -> position
+* **Control period 1 ms** (physics at the same 1 ms RK4 step), the period of the
+  harness, the PSO-PID and the bench's loop (``Sensing.bench()`` delays the
+  command by one period). Credit assignment over the valve -> pressure -> force -> position
   chain (tens of ms) is handled by a discount of 0.995 (a horizon of about
   0.2 s) and, in the residual variant, by the PID, which already closes the loop.
 * **Plants**: the training environments alternate between the nominal plant
@@ -34,6 +32,7 @@ from pam_gym.evaluation import Scenario
 from pam_gym.physics.params import PAMParams
 from pam_gym.signals.named import random_reference
 from pam_gym.signals.references import MultiSine, Reference, Sine, Trapezoid
+from pam_gym.task import Sensing
 
 __all__ = ["ALGORITHMS", "CONTROL_PERIOD", "DEFAULT_HYPERPARAMETERS", "ENVIRONMENT", "RESIDUAL_PID_GAINS",
            "RESIDUAL_LIMIT", "training_plants", "judged_scenarios", "validation_scenarios", "unseen_scenarios", "hyperparameters",
@@ -89,9 +88,10 @@ def hyperparameters(algorithm: str, overrides: dict[str, Any] | None = None) -> 
     return values
 
 
-def training_plants() -> dict[str, PAMParams]:
-    """The plants the training environments alternate between (``ENVIRONMENT['plants']``)."""
-    return {"nominal": PAMParams(), "bench": PAMParams.bench()}
+def training_plants() -> dict[str, tuple[PAMParams, Sensing]]:
+    """The plants, each with its loop's sensing, the training environments alternate between
+    (``ENVIRONMENT['plants']``)."""
+    return {"nominal": (PAMParams(), Sensing.ideal()), "bench": (PAMParams.bench(), Sensing.bench())}
 
 
 def _random_signal(params: PAMParams, seed: int) -> MultiSine:
@@ -113,7 +113,7 @@ def judged_scenarios(duration: float = 20.0) -> list[Scenario]:
         scenarios.append(Scenario(f"{ref} nominal", ref, duration=duration, dt=CONTROL_PERIOD))
         for mass in (3.0, 5.0, 7.0):
             scenarios.append(Scenario(f"{ref} bench {mass:g} kg", ref, params=PAMParams.bench().replace(mass=mass),
-                                      duration=duration, dt=CONTROL_PERIOD))
+                                      duration=duration, dt=CONTROL_PERIOD, sensing=Sensing.bench()))
     return scenarios
 
 
@@ -122,10 +122,11 @@ def validation_scenarios(duration: float = 20.0) -> list[Scenario]:
     multisines (seeds 101, 102; never drawn in training, whose references come from the env's
     own seeds), starting at rest on their first value."""
     scenarios = judged_scenarios(duration)
-    for seed, params, label in ((101, PAMParams(), "nominal"), (102, PAMParams.bench(), "bench 5 kg")):
+    for seed, (params, sensing), label in ((101, training_plants()["nominal"], "nominal"),
+                                           (102, training_plants()["bench"], "bench 5 kg")):
         signal = _random_signal(params, seed)
         scenarios.append(Scenario(f"random {seed} {label}", signal, params=params, duration=duration,
-                                  dt=CONTROL_PERIOD, state=_at_rest_on(signal, params)))
+                                  dt=CONTROL_PERIOD, state=_at_rest_on(signal, params), sensing=sensing))
     return scenarios
 
 
@@ -141,11 +142,11 @@ def unseen_scenarios(duration: float = 30.0) -> list[Scenario]:
                                     low_dwell=3.0),
         "random 9001": _random_signal(PAMParams.bench(), 9001),
     }
-    plants = {"nominal": PAMParams(), "bench 3 kg": PAMParams.bench().replace(mass=3.0),
-              "bench 7 kg": PAMParams.bench().replace(mass=7.0)}
+    plants = {"nominal": (PAMParams(), Sensing.ideal()), "bench 3 kg": (PAMParams.bench(mass=3.0), Sensing.bench()),
+              "bench 7 kg": (PAMParams.bench(mass=7.0), Sensing.bench())}
     return [Scenario(f"{name} {label}", ref, params=params, duration=duration, dt=CONTROL_PERIOD,
-                     state=_at_rest_on(ref, params))
-            for name, ref in signals.items() for label, params in plants.items()]
+                     state=_at_rest_on(ref, params), sensing=sensing)
+            for name, ref in signals.items() for label, (params, sensing) in plants.items()]
 
 
 def write_json(path: str | Path, data: dict[str, Any]) -> None:

@@ -69,8 +69,8 @@ def make_training_env(*, residual: bool, seed: int, gamma: float, environment: d
 
     def factory(i: int) -> Callable[[], gym.Env]:
         def make() -> gym.Env:
-            params = plants[names[i % len(names)]]
-            env = PAMPositionEnv(params=params, dt=setup["dt"], physics_dt=setup["physics_dt"],
+            params, sensing = plants[names[i % len(names)]]
+            env = PAMPositionEnv(params=params, sensing=sensing, dt=setup["dt"], physics_dt=setup["physics_dt"],
                                  reference=random_reference(params), episode_seconds=setup["episode_seconds"],
                                  mass_range=tuple(setup["mass_range"]),
                                  start_position_range=(low * params.stroke, high * params.stroke))

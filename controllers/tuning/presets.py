@@ -20,6 +20,7 @@ from controllers.pid_dnn.model import DNN
 from controllers.tuning.problem import TuningProblem, TuningResult, tune
 from pam_gym.evaluation import Scenario
 from pam_gym.physics.params import PAMParams
+from pam_gym.task import Sensing
 
 __all__ = ["default_scenarios", "bench_scenarios", "pid_problem", "tune_pid", "piddnn_problem", "fair_pid_problem",
            "COST_WEIGHTS", "PID_BOUNDS"]
@@ -37,10 +38,10 @@ def default_scenarios(duration: float = 20.0) -> list[Scenario]:
 
 def bench_scenarios(duration: float = 20.0, masses: Sequence[float] = (3.0, 5.0, 7.0),
                     reference: str = "sine", compensate_deadband: bool = False) -> list[Scenario]:
-    """The built-in ``sine`` (0-80 mm at 0.05 Hz) on ``PAMParams.bench(mass=m)`` for each mass [kg]
-    (with the valve's dead band jumped: ``compensate_deadband``)."""
+    """The built-in ``sine`` (0-80 mm at 0.05 Hz) on ``PAMParams.bench(mass=m)`` with ``Sensing.bench()`` for
+    each mass [kg] (with the valve's dead band jumped: ``compensate_deadband``)."""
     return [Scenario(f"{reference} {m:g} kg", reference, PAMParams.bench(mass=float(m)), duration=duration,
-                     compensate_deadband=compensate_deadband) for m in masses]
+                     compensate_deadband=compensate_deadband, sensing=Sensing.bench()) for m in masses]
 
 
 def _pid_factory(x: np.ndarray) -> PID:

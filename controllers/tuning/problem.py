@@ -121,7 +121,8 @@ class SwarmCost:
     def _env_for(self, k: int):
         s = self.problem.scenarios
         if self._env is None or self._size != k:
-            self._env = s[0].make_env([sc.params for _ in range(k) for sc in s])
+            self._env = s[0].make_env([sc.params for _ in range(k) for sc in s],
+                                      sensing=[sc.sensing for _ in range(k) for sc in s])
             self._size = k
         return self._env
 

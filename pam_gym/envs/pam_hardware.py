@@ -22,7 +22,7 @@ from pam_gym.hardware.safety import EXIT_GUARD, BenchFault, SafetyConfig, Safety
 from pam_gym.physics.params import PAMParams
 from pam_gym.recording import Recording
 from pam_gym.signals.references import RandomReference, Reference
-from pam_gym.task import (OBSERVATION, TrackingReward, action_space, as_real, check_action, check_flag,
+from pam_gym.task import (OBSERVATION, Sensing, TrackingReward, action_space, as_real, check_action, check_flag,
                           check_reward, check_velocity_filter, episode_steps, observation_space, observe,
                           resolve_reference, short_repr, velocity_alpha)
 
@@ -45,6 +45,20 @@ _EXTRAS = {"wiper_v": (_WIPER, "V"), "excitation_v": (_EXCITATION, "V"), "pressu
            "slack": (_SLACK, "s")}
 
 
+def _check_bench_sensing(sensing, backend) -> Sensing:
+    """The hardware env's ``sensing`` (see its docstring): noise only on the emulated bench."""
+    emulated = isinstance(backend, str) and backend == "emulated"
+    if sensing is None:
+        bench = Sensing.bench()
+        return bench if emulated else Sensing(command_delay_periods=bench.command_delay_periods)
+    if not isinstance(sensing, Sensing):
+        raise TypeError(f"sensing = {short_repr(sensing)} must be a pam_gym.Sensing or None")
+    if not emulated and (sensing.position_noise or sensing.pressure_noise):
+        raise ValueError(f"sensing = {sensing!r}: on backend {short_repr(backend)} the sensor noise is the real "
+                         "sensors' own; give Sensing(command_delay_periods=k) (no noise)")
+    return sensing
+
+
 class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     """Position control of the pneumatic muscle on a bench (``PAMPositionHardware-v0``).
 
@@ -54,7 +68,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     played on a bench through a :class:`~pam_gym.hardware.backend.DaqBackend`, so
     a policy tuned in simulation runs on the bench by changing one line::
 
-        env = gym.make("PAMPosition-v0", params=PAMParams.bench(control_period=0.005), dt=0.005)
+        env = gym.make("PAMPosition-v0", params=PAMParams.bench(), sensing=Sensing.bench(), dt=0.005)
         env = gym.make("PAMPositionHardware-v0", backend="emulated")           # the emulated bench
         env = gym.make("PAMPositionHardware-v0", backend="nidaqmx", config="bench.json",
                        calibration="calibration.json")                          # the real one
@@ -104,8 +118,10 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     | episode_seconds      | 20.0               | episode length [s]                                          |
     | calibration          | None               | a ``Calibration`` or a path; None: measured on the emulated |
     |                      |                    | bench at construction (required for the other backends)    |
-    | params               | ``bench(dt)``      | the nominal plant (stroke, valve limit, bounds; the         |
+    | params               | ``bench()``        | the nominal plant (stroke, valve limit, bounds; the         |
     |                      |                    | emulated bench's plant; the valve check's model)            |
+    | sensing              | see below          | the loop's command delay [control periods] and, emulated    |
+    |                      |                    | only, the sensor noise                                      |
     | velocity_filter      | 0.0                | velocity estimate's time constant [s], in [0, 1]            |
     | reward               | ``TrackingReward()`` | reward weights                                            |
     | compensate_deadband  | False              | jump the valve's dead band (the paper's Section 6); False,  |
@@ -135,6 +151,12 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     other work holds them all. It holds from ``reset`` to the episode's end, on the real clock
     only; a process that may not use it is told so at construction.
 
+    ``sensing`` (a :class:`~pam_gym.task.Sensing`): its ``command_delay_periods`` is the valve
+    latency the safety check's model assumes and, on ``backend="emulated"``, the emulated bench's
+    (in periods of ``dt``); its noise is the emulated sensors'. On the other backends the sensors
+    are real and their noise their own: a sensing with noise raises ``ValueError``. Default:
+    ``Sensing.bench()`` on the emulated bench, its one period of delay alone elsewhere.
+
     The default clock of the emulated bench is virtual: tests and the judged
     comparisons with the simulation are then fast and reproducible bit for bit;
     ``clock="real"`` rehearses a bench run (pacing, the watchdog thread) in real time.
@@ -151,7 +173,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                  reference: str | Reference | RandomReference = "sine", episode_seconds: float = 20.0,
                  calibration: Calibration | str | os.PathLike | None = None, params: PAMParams | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
-                 compensate_deadband: bool = False, clock: Any = "virtual", seed: int | None = 0, truth: Any = None,
+                 compensate_deadband: bool = False, sensing: Sensing | None = None, clock: Any = "virtual",
+                 seed: int | None = 0, truth: Any = None,
                  host: str = "127.0.0.1", port: int | None = None, config: str | os.PathLike | None = None,
                  recording_dir: str | os.PathLike | None = None, watchdog_periods: float = 4.0,
                  late_tolerance: float | None = None, max_consecutive_late: int = 10,
@@ -177,7 +200,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise ValueError(f"{name} = {value!r} is outside the allowed range "
                                  + ("(0, inf)" if low == 0.0 else f"[{low:g}, inf)"))
         self.dt = dt
-        self.params = PAMParams.bench(control_period=dt) if params is None else params
+        self.params = PAMParams.bench() if params is None else params
+        self.sensing = _check_bench_sensing(sensing, backend)
         self.episode_seconds = self.episode_steps * dt
         self.compensate_deadband = check_flag("compensate_deadband", compensate_deadband)
         self.watchdog_timeout = checked["watchdog_periods"] * dt
@@ -221,7 +245,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
             raise
         self.clock = self.backend.clock
         self.pacer = Pacer(self.clock, dt, late_tolerance, max_consecutive_late, max_lateness)
-        self.monitor = SafetyMonitor(self.calibration, self.params, dt, self.safety_config)
+        self.monitor = SafetyMonitor(self.calibration, self.params, dt, self.safety_config,
+                                     command_delay_periods=self.sensing.command_delay_periods)
         # on the real clock: a watchdog thread, no full garbage collection inside an episode, and
         # the real-time scheduling asked for
         self._real_clock = isinstance(self.clock, MonotonicClock)
@@ -255,8 +280,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         if isinstance(backend, DaqBackend):
             return backend
         if backend == "emulated":
-            return EmulatedBench(self.params, truth, clock=clock, seed=seed,
-                                 watchdog_timeout=self.watchdog_timeout)
+            return EmulatedBench(self.params, truth, sensing=self.sensing, control_period=self.dt, clock=clock,
+                                 seed=seed, watchdog_timeout=self.watchdog_timeout)
         if backend == "remote":
             from pam_gym.hardware.remote import RemoteBackend
 
@@ -281,7 +306,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     def describe(self) -> dict[str, Any]:
         """The bench, its calibration and the options, JSON-serialisable (copied into every recording)."""
         return {"source": "hardware", "env": "PAMPositionHardware-v0", "backend": type(self.backend).__name__,
-                "backend_repr": repr(self.backend), "params": self.params.to_dict(),
+                "backend_repr": repr(self.backend), "params": self.params.to_dict(), "sensing": self.sensing.to_dict(),
                 "calibration": self.calibration.to_json(), "dt": self.dt, "episode_seconds": self.episode_seconds,
                 "velocity_filter": self.velocity_filter, "excitation_filter": EXCITATION_FILTER,
                 "reward": repr(self.tracking_reward), "compensate_deadband": self.compensate_deadband,

@@ -14,8 +14,8 @@ from gymnasium.vector.utils import batch_space
 from pam_gym.physics.params import PAMParams
 from pam_gym.signals.references import RandomReference, Reference
 from pam_gym.simulation import Simulation
-from pam_gym.task import (OBSERVATION, TrackingReward, action_error, action_space, check_action, episode_steps,
-                          observation_space, short_repr)
+from pam_gym.task import (OBSERVATION, Sensing, TrackingReward, action_error, action_space, check_action,
+                          episode_steps, observation_space, short_repr)
 
 __all__ = ["PAMPositionEnv", "PAMPositionVectorEnv"]
 
@@ -47,7 +47,7 @@ _COMMON_DOC = """
     ``env.unwrapped.observation_names``, decoding in
     ``pam_gym.task.OBSERVATION.si``). Every observation lies in the
     space: each channel saturates at its bound, as a sensor or a DAQ channel
-    does at the end of its range. Within the noise ``PAMParams`` allows, only
+    does at the end of its range. Within the noise ``Sensing`` allows, only
     the velocity estimate gets there (+-10 m/s), when the position noise is
     large against ``dt`` (its noise std is sqrt(2) position_noise / dt); so
     do the derivatives of a user's reference faster than 10 m/s or 1000 m/s^2:
@@ -64,7 +64,7 @@ _COMMON_DOC = """
     | 7   | previous_action        | last applied opening             | 6.28 mm^2    |
 
     Only what a bench can measure or a controller can know is observed: the
-    measured position and pressure (with the noise of ``params``), a
+    measured position and pressure (with the noise of ``sensing``), a
     velocity from differentiating the measured position, the reference and
     the last action. The true state is in ``info``.
 
@@ -93,6 +93,8 @@ _COMMON_DOC = """
     | keyword              | default            | meaning                                                    |
     |----------------------|--------------------|------------------------------------------------------------|
     | params               | ``PAMParams()``    | plant parameters (``PAMParams.paper()``: model as printed) |
+    | sensing              | ``Sensing.ideal()``| the loop's command delay [control periods] and sensor      |
+    |                      |                    | noise (``Sensing.bench()``: the paper's bench)             |
     | dt                   | 0.001              | control period [s], in (0, 1]                              |
     | physics_dt           | ``dt``             | RK4 step [s]; ``dt`` must be a whole multiple of it        |
     | reference            | ``"sine"``         | a name in ``pam_gym.signals.named.REFERENCE_NAMES``, a     |
@@ -109,9 +111,9 @@ _COMMON_DOC = """
     | render_mode          | None               | ``"human"`` or ``"rgb_array"``                             |
 
     Numbers may be numpy scalars. A bad argument raises ``TypeError`` (wrong
-    type) or ``ValueError`` (out of range) naming the value, unit and range;
-    ``params.command_delay`` must be a whole number of control periods, at
-    most ``pam_gym.simulation.MAX_DELAY_STEPS`` of them.
+    type) or ``ValueError`` (out of range) naming the value, unit and range.
+    The command delay counts control periods (``sensing.command_delay_periods``,
+    at most ``pam_gym.task.MAX_DELAY_STEPS``), so it follows ``dt``.
 
     ``reset`` options: ``"reference"``, ``"state"`` (x [m], v [m/s], P [Pa abs]), ``"mass"`` [kg].
 
@@ -127,7 +129,9 @@ _COMMON_DOC = """
 
 def _describe(sim: Simulation, env_id: str, episode_seconds: float) -> dict[str, Any]:
     params = [p.to_dict() for p in sim.member_params()]  # as drawn for this episode (mass_range)
+    sensing = [s.to_dict() for s in sim.nominal_sensing]
     return {"source": "simulation", "env": env_id, "params": params[0] if len(params) == 1 else params,
+            "sensing": sensing[0] if len(sensing) == 1 else sensing,
             "dt": sim.dt, "physics_dt": sim.physics_dt, "episode_seconds": episode_seconds,
             "mass_range": sim.mass_range, "start_position_range": sim.start_position_range,
             "velocity_filter": sim.velocity_filter, "reward": repr(sim.tracking_reward),
@@ -151,17 +155,21 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
                  render_mode: str | None = None, mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None, physics_dt: float | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
-                 compensate_deadband: bool = False) -> None:
+                 compensate_deadband: bool = False, sensing: Sensing | None = None) -> None:
         if params is not None and not isinstance(params, PAMParams):
             hint = {dict: " (from a dict: PAMParams.from_dict(...))",
                     list: " (a list of parameter sets is for PAMPositionVectorEnv)"}.get(type(params), "")
             raise TypeError(f"params = {short_repr(params)} must be a pam_gym.PAMParams or None, "
                             f"got {type(params).__name__}{hint}")
+        if isinstance(sensing, (list, tuple)):
+            raise TypeError(f"sensing = {short_repr(sensing)} must be a pam_gym.Sensing or None (a list of "
+                            "sensings is for PAMPositionVectorEnv)")
         self.params = PAMParams() if params is None else params
         self.sim = Simulation(self.params, 1, dt=dt, physics_dt=physics_dt, reference=reference,
                               mass_range=mass_range, start_position_range=start_position_range,
                               velocity_filter=velocity_filter, reward=reward,
-                              compensate_deadband=compensate_deadband)
+                              compensate_deadband=compensate_deadband, sensing=sensing)
+        self.sensing = self.sim.nominal_sensing[0]
         self.dt = self.sim.dt
         self.episode_steps = episode_steps(episode_seconds, self.dt)
         self.episode_seconds = self.episode_steps * self.dt
@@ -264,7 +272,8 @@ class PAMPositionVectorEnv(VectorEnv):
                "    apply to every sub-environment; ``options={\"per_env\": [dict, ...]}`` gives each its\n"
                "    own, and ``\"reset_mask\"`` resets only some. A reset is all or nothing: a bad option\n"
                "    or seed for any sub-environment raises before any is reset. With a list of\n"
-               "    ``params`` the observation space is the union of their bounds.\n" + _COMMON_DOC)
+               "    ``params`` the observation space is the union of their bounds; ``sensing`` may be a\n"
+               "    list of N too.\n" + _COMMON_DOC)
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
@@ -273,7 +282,7 @@ class PAMPositionVectorEnv(VectorEnv):
                  render_mode: str | None = None, mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None, physics_dt: float | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
-                 compensate_deadband: bool = False) -> None:
+                 compensate_deadband: bool = False, sensing: Sensing | list[Sensing] | None = None) -> None:
         if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer)):
             raise TypeError(f"num_envs = {num_envs!r} must be a positive integer, got {type(num_envs).__name__}")
         if num_envs < 1:
@@ -283,8 +292,9 @@ class PAMPositionVectorEnv(VectorEnv):
         self.sim = Simulation(params, self.num_envs, dt=dt, physics_dt=physics_dt, reference=reference,
                               mass_range=mass_range, start_position_range=start_position_range,
                               velocity_filter=velocity_filter, reward=reward,
-                              compensate_deadband=compensate_deadband)
+                              compensate_deadband=compensate_deadband, sensing=sensing)
         self.params = self.sim.nominal[0]
+        self.sensing = self.sim.nominal_sensing[0]
         self.dt = self.sim.dt
         self.episode_steps = episode_steps(episode_seconds, self.dt)
         self.episode_seconds = self.episode_steps * self.dt

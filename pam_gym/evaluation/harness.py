@@ -53,7 +53,9 @@ class Scenario:
     Args:
         name: label in result tables.
         reference: a built-in name or a ``Reference``.
-        params: the plant (mass uncertainty, noise, lag, dead band ...).
+        params: the plant (mass uncertainty, lag, dead band ...).
+        sensing: the loop's command delay [control periods] and sensor noise (``Sensing.bench()``:
+            the paper's bench); default ``Sensing.ideal()``.
         seed: reset seed (noise and any randomisation).
         duration: episode length [s].
         dt: control period [s].
@@ -77,12 +79,16 @@ class Scenario:
     state: tuple[float, float, float] | None = None
     settle_band: float = 0.001
     compensate_deadband: bool = False
+    sensing: task.Sensing = field(default_factory=task.Sensing.ideal)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str):
             raise TypeError(f"Scenario name = {task.short_repr(self.name)} must be a str")
         if not isinstance(self.params, PAMParams):
             raise TypeError(f"scenario {self.name!r}: params = {task.short_repr(self.params)} must be a PAMParams")
+        if not isinstance(self.sensing, task.Sensing):
+            raise TypeError(f"scenario {self.name!r}: sensing = {task.short_repr(self.sensing)} must be a "
+                            "pam_gym.Sensing")
         where = f"scenario {self.name!r}: "
         if isinstance(self.seed, (bool, np.bool_)) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise ValueError(f"{where}seed = {self.seed!r} is outside the allowed range [0, inf) (an integer)")
@@ -114,21 +120,26 @@ class Scenario:
             if not 0.0 <= x <= self.params.stroke:
                 raise ValueError(f"{where}state x = {x!r} m is outside the stroke [0, {self.params.stroke:g}] m")
 
-    def make_env(self, params: Sequence[PAMParams] | None = None, *, dt: float | None = None):
-        """The scenario's environment: its control period, duration, reference and dead-band compensation.
+    def make_env(self, params: Sequence[PAMParams] | None = None, *, dt: float | None = None,
+                 sensing: Sequence[task.Sensing] | None = None):
+        """The scenario's environment: its control period, duration, reference, dead-band compensation and sensing.
 
         ``params`` None: a scalar ``PAMPosition-v0`` on the scenario's plant; a sequence of plants: a
         native vector env of one member per plant (a batch of scenarios, a swarm's particles, a
-        sweep's variations; each reset may give a member its own reference). ``dt`` [s]: another
-        control period (a policy with its own, as an RL agent)."""
+        sweep's variations; each reset may give a member its own reference), with ``sensing`` one per
+        plant (None: the scenario's for all). ``dt`` [s]: another control period (a policy with its
+        own, as an RL agent); the command delay stays the same number of periods."""
         from pam_gym.envs import PAMPositionEnv, PAMPositionVectorEnv
 
         options = {"dt": self.dt if dt is None else dt, "episode_seconds": self.duration,
                    "reference": self.reference, "compensate_deadband": self.compensate_deadband}
         if params is None:
-            return PAMPositionEnv(params=self.params, **options)
+            if sensing is not None:
+                raise ValueError("sensing is given per plant: pass it with a sequence of params")
+            return PAMPositionEnv(params=self.params, sensing=self.sensing, **options)
         params = list(params)
-        return PAMPositionVectorEnv(num_envs=len(params), params=params, **options)
+        sensing = self.sensing if sensing is None else list(sensing)
+        return PAMPositionVectorEnv(num_envs=len(params), params=params, sensing=sensing, **options)
 
     def reset_options(self) -> dict[str, Any]:
         options: dict[str, Any] = {"reference": self.reference}
@@ -144,7 +155,8 @@ class Scenario:
                 "reference": self.reference if isinstance(self.reference, str) else repr(self.reference),
                 "params_changed": changed, "seed": self.seed, "duration": self.duration, "dt": self.dt,
                 "warmup": self.warmup, "state": None if self.state is None else list(self.state),
-                "settle_band": self.settle_band, "compensate_deadband": self.compensate_deadband}
+                "settle_band": self.settle_band, "compensate_deadband": self.compensate_deadband,
+                "sensing": self.sensing.to_dict()}
 
 
 @dataclass
@@ -382,7 +394,7 @@ def run_scenarios(policy, scenarios: Sequence[Scenario], *, name: str | None = N
         groups.setdefault(shared if batch else (*shared, s.name), []).append(s)
     for group in groups.values():
         if batch:
-            env = group[0].make_env([s.params for s in group])
+            env = group[0].make_env([s.params for s in group], sensing=[s.sensing for s in group])
             options = {"per_env": [s.reset_options() for s in group]}
             # metrics per scenario below (each has its own warm-up): none from the batch itself
             recording = evaluate(policy, env, seed=[s.seed for s in group], options=options, metrics=(),

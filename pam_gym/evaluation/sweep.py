@@ -1,7 +1,7 @@
 """Monte-Carlo robustness sweeps: many plant variations, several controllers, one scenario.
 
-:class:`PlantVariations` draws N plants around a base plant (default
-``PAMParams.bench()``) from stated ranges; :func:`run_sweep` runs every policy
+:class:`PlantVariations` draws N plants around a base plant and sensing (default
+``PAMParams.bench()`` and ``Sensing.bench()``) from stated ranges; :func:`run_sweep` runs every policy
 on every plant through :func:`pam_gym.evaluation.evaluate` and returns a
 :class:`SweepResult`: per variation and policy the metrics, with their mean,
 spread, worst case and quantiles, as a table, CSV, JSON and box plots.
@@ -22,9 +22,8 @@ function, a class or a ``functools.partial``), so that it can run in another
 process or on another machine. ``pam_gym`` never imports the controllers: the
 caller passes the factories (``pam-gym sweep`` passes the shipped controllers).
 A policy with its own control period (``policy.dt`` set, as an RL agent's) runs
-on an environment with that period; the others on the scenario's. The plants'
-command delay counts in control periods (the bench's is one period: the DAQ
-writes the command computed from the previous sample), so it is kept in periods.
+on an environment with that period; the others on the scenario's. The command
+delay counts control periods (``Sensing``), so it is the same number of periods on either.
 """
 
 from __future__ import annotations
@@ -46,12 +45,13 @@ from pam_gym.evaluation.harness import Scenario, evaluate, recording_metrics, st
 from pam_gym.evaluation.metrics import UNITS
 from pam_gym.physics.params import PAMParams
 from pam_gym.recording import CHANNELS, Recording
+from pam_gym.task import Sensing
 
-__all__ = ["RELATIVE_SPREAD", "PlantVariations", "default_ranges", "member_seed", "SweepJob", "run_job",
-           "rows_metrics", "auto_batch_size", "run_sweep", "SweepResult", "SUMMARY_METRICS", "QUANTILES"]
+__all__ = ["RELATIVE_SPREAD", "SENSING_FIELDS", "PlantVariations", "default_ranges", "member_seed", "SweepJob",
+           "run_job", "rows_metrics", "auto_batch_size", "run_sweep", "SweepResult", "SUMMARY_METRICS", "QUANTILES"]
 
-#: Half-widths of the default ranges, relative to the base plant's value (uniform draws in
-#: ``value * (1 - s, 1 + s)``), each with its reason:
+#: Half-widths of the default ranges, relative to the base plant's (or, for the noise, the base
+#: sensing's) value (uniform draws in ``value * (1 - s, 1 + s)``), each with its reason:
 #:
 #: * ``mass`` 40 %: 3 to 7 kg, the paper's mass uncertainty around its 5 kg;
 #: * ``damping`` 50 %: 100 to 300 N s/m; the 200 N s/m of the default plant is a
@@ -85,11 +85,17 @@ PLOT_LABELS = {"rms_error_mm": "RMS tracking error [mm]", "itae": "ITAE [mm s^2]
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 
 
-def default_ranges(base: PAMParams | None = None) -> dict[str, tuple[float, float]]:
-    """The ranges of :data:`RELATIVE_SPREAD` around ``base`` (default ``PAMParams.bench()``), SI units."""
+#: The ``Sensing`` fields a sweep can vary (the delay is a whole number of periods: not drawn).
+SENSING_FIELDS = ("position_noise", "pressure_noise")
+
+
+def default_ranges(base: PAMParams | None = None, sensing: Sensing | None = None) -> dict[str, tuple[float, float]]:
+    """The ranges of :data:`RELATIVE_SPREAD` around ``base`` and ``sensing`` (default ``PAMParams.bench()``
+    and ``Sensing.bench()``), SI units."""
     base = PAMParams.bench() if base is None else base
-    return {name: (getattr(base, name) * (1.0 - s), getattr(base, name) * (1.0 + s))
-            for name, s in RELATIVE_SPREAD.items()}
+    sensing = Sensing.bench() if sensing is None else sensing
+    centre = {name: getattr(sensing if name in SENSING_FIELDS else base, name) for name in RELATIVE_SPREAD}
+    return {name: (centre[name] * (1.0 - s), centre[name] * (1.0 + s)) for name, s in RELATIVE_SPREAD.items()}
 
 
 def member_seed(seed: int, index: int) -> int:
@@ -106,14 +112,17 @@ def _check_seed(seed: Any, what: str) -> int:
 
 @dataclass(frozen=True)
 class PlantVariations:
-    """``count`` plants drawn uniformly from ``ranges`` around ``base``: a sequence of ``PAMParams``.
+    """``count`` plants drawn uniformly from ``ranges`` around ``base``: a sequence of ``PAMParams``,
+    each with its sensing (:meth:`sensing_at`).
 
     Args:
         count: how many variations (>= 1).
         seed: seed of the draws (>= 0). Variation i depends only on ``seed``, i and the ranges.
-        ranges: ``{field: (low, high)}`` of ``PAMParams`` fields in SI units (low <= high);
-            fields not named keep ``base``'s value. Default: :func:`default_ranges` of ``base``.
+        ranges: ``{field: (low, high)}`` of ``PAMParams`` fields or of the ``Sensing`` noise fields
+            (:data:`SENSING_FIELDS`) in SI units (low <= high); fields not named keep ``base``'s or
+            ``sensing``'s value. Default: :func:`default_ranges` of ``base`` and ``sensing``.
         base: the centre plant (default ``PAMParams.bench()``).
+        sensing: the centre sensing (default ``Sensing.bench()``).
 
     Every corner of the ranges is checked against ``PAMParams``' validation when the
     object is made, so a bad range fails here, naming the field, not in a worker later.
@@ -123,6 +132,7 @@ class PlantVariations:
     seed: int = 0
     ranges: Mapping[str, tuple[float, float]] | None = None
     base: PAMParams = field(default_factory=PAMParams.bench)
+    sensing: Sensing = field(default_factory=Sensing.bench)
 
     def __post_init__(self) -> None:
         if isinstance(self.count, bool) or not isinstance(self.count, (int, np.integer)) or self.count < 1:
@@ -130,12 +140,15 @@ class PlantVariations:
         _check_seed(self.seed, "seed")
         if not isinstance(self.base, PAMParams):
             raise TypeError(f"base must be a PAMParams, got {self.base!r}")
-        ranges = default_ranges(self.base) if self.ranges is None else dict(self.ranges)
+        if not isinstance(self.sensing, Sensing):
+            raise TypeError(f"sensing must be a pam_gym.Sensing, got {self.sensing!r}")
+        ranges = default_ranges(self.base, self.sensing) if self.ranges is None else dict(self.ranges)
         fields = {f.name for f in dataclasses.fields(PAMParams)}
         checked: dict[str, tuple[float, float]] = {}
         for name, bounds in ranges.items():
-            if name not in fields:
-                raise ValueError(f"cannot vary {name!r}: not a PAMParams field; fields: {sorted(fields)}")
+            if name not in fields and name not in SENSING_FIELDS:
+                raise ValueError(f"cannot vary {name!r}: not a PAMParams field nor one of {list(SENSING_FIELDS)}; "
+                                 f"fields: {sorted(fields)}")
             try:
                 low, high = (float(b) for b in bounds)
             except (TypeError, ValueError):
@@ -144,7 +157,7 @@ class PlantVariations:
                 raise ValueError(f"range of {name} = ({low!r}, {high!r}) must be finite with low <= high")
             for corner in (low, high):
                 try:
-                    self.base.replace(**{name: corner})
+                    (self.sensing if name in SENSING_FIELDS else self.base).replace(**{name: corner})
                 except ValueError as exc:
                     raise ValueError(f"range of {name} = ({low:g}, {high:g}): {exc}") from None
             checked[name] = (low, high)
@@ -162,15 +175,21 @@ class PlantVariations:
         return {name: float(rng.uniform(low, high)) for name, (low, high) in self.ranges.items()}
 
     def __getitem__(self, index: int) -> PAMParams:
-        return self.base.replace(**self.values(index))
+        values = self.values(index)
+        return self.base.replace(**{k: v for k, v in values.items() if k not in SENSING_FIELDS})
+
+    def sensing_at(self, index: int) -> Sensing:
+        """The sensing of variation ``index`` (its drawn noise; the centre's delay)."""
+        values = self.values(index)
+        return self.sensing.replace(**{k: v for k, v in values.items() if k in SENSING_FIELDS})
 
     def __iter__(self) -> Iterator[PAMParams]:
         return (self[i] for i in range(self.count))
 
     def describe(self) -> dict[str, Any]:
-        """JSON-serialisable description: count, seed, ranges, base plant."""
+        """JSON-serialisable description: count, seed, ranges, base plant and sensing."""
         return {"count": self.count, "seed": self.seed, "ranges": {k: list(v) for k, v in self.ranges.items()},
-                "base": self.base.to_dict()}
+                "base": self.base.to_dict(), "sensing": self.sensing.to_dict()}
 
 
 # ------------------------------------------------------------------------- the jobs
@@ -184,6 +203,7 @@ class SweepJob:
     params: tuple[PAMParams, ...]
     seeds: tuple[int, ...]
     scenario: Scenario
+    sensing: tuple[Sensing, ...]
 
 
 def run_job(job: SweepJob) -> dict[str, np.ndarray]:
@@ -197,9 +217,7 @@ def run_job(job: SweepJob) -> dict[str, np.ndarray]:
     own_dt = getattr(policy, "dt", None)
     dt = s.dt if own_dt is None else float(own_dt)
     params = list(job.params)
-    if dt != s.dt:  # the command delay is the loop's (the bench's: one period of the DAQ): kept in periods
-        params = [p.replace(command_delay=round(p.command_delay / s.dt) * dt) for p in params]
-    env = s.make_env(params, dt=dt)
+    env = s.make_env(params, dt=dt, sensing=job.sensing)
     options = {"state": s.state} if s.state is not None else None
     recording = evaluate(policy, env, seed=list(job.seeds), options=options, warmup=s.warmup,
                          settle_band=s.settle_band, metrics=(), policy_name=job.label).recording
@@ -258,10 +276,11 @@ def run_sweep(policy_factories: Mapping[str, Callable[[], Any]], variations: Seq
     Args:
         policy_factories: ``{label: factory}``, a factory a picklable callable without arguments
             that returns a fresh policy (SB3's ``predict``, mm^2 out).
-        variations: the plants (a :class:`PlantVariations` or any sequence of ``PAMParams``).
+        variations: the plants (a :class:`PlantVariations`, each with its own sensing, or any
+            sequence of ``PAMParams``, each with the scenario's sensing).
         scenario: reference, duration [s], control period [s], warm-up [s], start state, dead-band
-            compensation and the seed the variations' reset seeds are drawn from (its ``params`` are
-            not used).
+            compensation, sensing and the seed the variations' reset seeds are drawn from (its
+            ``params`` are not used).
         executor: where the jobs run (default: :class:`InProcessExecutor`).
         batch_size: variations per vector environment (memory grows as batch x steps:
             about 0.2 MB a member-second at 1 ms); default :func:`auto_batch_size`.
@@ -282,12 +301,14 @@ def run_sweep(policy_factories: Mapping[str, Callable[[], Any]], variations: Seq
         raise TypeError(f"scenario must be a pam_gym.evaluation.Scenario, got {scenario!r}")
     seed = _check_seed(scenario.seed, "scenario.seed")
     seeds = [member_seed(seed, i) for i in range(len(plants))]
+    sensing = ([variations.sensing_at(i) for i in range(len(plants))] if isinstance(variations, PlantVariations)
+               else [scenario.sensing] * len(plants))
     executor = InProcessExecutor() if executor is None else executor
     if batch_size is None:
         batch_size = auto_batch_size(len(plants), executor.workers)
     batches = split(range(len(plants)), batch_size)
     jobs = [SweepJob(label, factory, batch.start, tuple(plants[batch.start:batch.stop]),
-                     tuple(seeds[batch.start:batch.stop]), scenario)
+                     tuple(seeds[batch.start:batch.stop]), scenario, tuple(sensing[batch.start:batch.stop]))
             for label, factory in policy_factories.items() for batch in batches]
     clock = time.perf_counter()
     outputs = executor.map(run_job, jobs, None if progress is None else (lambda done: progress(done, len(jobs))))
@@ -298,7 +319,7 @@ def run_sweep(policy_factories: Mapping[str, Callable[[], Any]], variations: Seq
         for name, values in out.items():
             parts.setdefault(name, []).append(values)
     metrics = {label: {name: np.concatenate(parts) for name, parts in m.items()} for label, m in metrics.items()}
-    return SweepResult(metrics=metrics, variations=plants, scenario=scenario, seeds=seeds,
+    return SweepResult(metrics=metrics, variations=plants, scenario=scenario, seeds=seeds, sensing=sensing,
                        description=variations.describe() if isinstance(variations, PlantVariations) else None,
                        run={**executor.describe(), "batch_size": batch_size, "jobs": len(jobs), "seconds": seconds})
 
@@ -307,7 +328,7 @@ def run_sweep(policy_factories: Mapping[str, Callable[[], Any]], variations: Seq
 class SweepResult:
     """The metrics of a sweep: ``metrics[label][metric]`` is an array over the variations.
 
-    ``variations`` (the plants), ``seeds`` (their reset seeds), ``scenario``,
+    ``variations`` (the plants), ``sensing`` (theirs), ``seeds`` (their reset seeds), ``scenario``,
     ``description`` (of the :class:`PlantVariations`, if they were one) and ``run``
     (executor, batch size, jobs, wall time [s]) say what produced them.
     """
@@ -316,6 +337,7 @@ class SweepResult:
     variations: list[PAMParams]
     scenario: Scenario
     seeds: list[int]
+    sensing: list[Sensing]
     description: dict[str, Any] | None = None
     run: dict[str, Any] = field(default_factory=dict)
 
@@ -323,10 +345,14 @@ class SweepResult:
     def labels(self) -> list[str]:
         return list(self.metrics)
 
+    def _fields(self, i: int) -> dict[str, Any]:
+        """Variation i's plant and sensing fields (SI; the delay in control periods)."""
+        return {**self.variations[i].to_dict(), **self.sensing[i].to_dict()}
+
     def varied_fields(self) -> list[str]:
-        """The PAMParams fields that differ between the variations."""
-        first = self.variations[0].to_dict()
-        return [k for k in first if any(p.to_dict()[k] != first[k] for p in self.variations[1:])]
+        """The PAMParams and Sensing fields that differ between the variations."""
+        first = self._fields(0)
+        return [k for k in first if any(self._fields(i)[k] != first[k] for i in range(1, len(self.variations)))]
 
     def summary(self, names: Sequence[str] = SUMMARY_METRICS) -> dict[str, dict[str, dict[str, float]]]:
         """``{label: {metric: {mean, std, worst, worst_variation, q05 .. q95}}}`` over the variations
@@ -372,9 +398,10 @@ class SweepResult:
         varied = self.varied_fields()
         out = []
         for label, m in self.metrics.items():
-            for i, plant in enumerate(self.variations):
+            for i in range(len(self.variations)):
                 row: dict[str, Any] = {"variation": i, "policy": label, "seed": self.seeds[i]}
-                row.update({name: getattr(plant, name) for name in varied})
+                fields = self._fields(i)
+                row.update({name: fields[name] for name in varied})
                 row.update({name: float(values[i]) for name, values in m.items()})
                 out.append(row)
         return out
@@ -395,8 +422,9 @@ class SweepResult:
     def to_json(self, path: str | Path | None = None) -> str:
         """Everything as JSON: scenario, variations, run, summary and the per-variation metrics."""
         data = {"format": "pam-gym sweep", "version": 1, "scenario": self.scenario.describe(),
-                "variations": self.description, "varied_fields": {k: [getattr(p, k) for p in self.variations]
-                                                                  for k in self.varied_fields()},
+                "variations": self.description,
+                "varied_fields": {k: [self._fields(i)[k] for i in range(len(self.variations))]
+                                  for k in self.varied_fields()},
                 "seeds": self.seeds, "run": self.run, "units": {k: UNITS.get(k, "") for k in SUMMARY_METRICS},
                 "summary": self.summary(),
                 "metrics": {label: {k: [None if not math.isfinite(x) else x for x in v.tolist()]

@@ -10,20 +10,20 @@ recover):
   neutral voltage, on the fill side for ``fill_polarity`` ``+1`` above it, with
   a dead band on each side and the full opening ``full_scale`` volts from
   neutral (0 V and 10 V are full flow each way); 16-bit DAC on 0-10 V;
-* the command latency: a host write reaches the valve ``params.command_delay``
-  seconds later (a queue);
+* the command latency: a host write reaches the valve
+  ``sensing.command_delay_periods`` control periods (of ``control_period``) later (a queue);
 * the sensors: the potentiometer's wiper (``position_zero + position_gain x``)
   and its excitation, the 4-20 mA pressure transmitter across its shunt, each
-  with Gaussian noise (``params.position_noise`` through the potentiometer gain,
-  ``params.pressure_noise`` through the transmitter gain; the excitation gets the
+  with Gaussian noise (``sensing.position_noise`` through the potentiometer gain,
+  ``sensing.pressure_noise`` through the transmitter gain; the excitation gets the
   wiper's noise in volts) and a 16-bit ADC on +-10 V;
 * a device-side watchdog with NI-DAQmx's rules and injectable faults (:data:`FAULTS`).
 
 With the default truth (:meth:`BenchTruth.for_params`) the volts-to-opening map
 is linear, ``opening = fill_polarity (V - neutral) / full_scale max_valve_area``,
-and the plant integrated is ``params`` itself with the command delay and the
-noise removed (modelled here instead), so the bench is the same plant as the
-simulation of ``params`` with that action. The dead band stays in the plant
+and the plant integrated is ``params`` itself (the latency and the noise are
+modelled here), so the bench is the same plant as the simulation of ``params``
+and ``sensing`` at ``dt = control_period`` with that action. The dead band stays in the plant
 core, which places it after the spool lag as the simulation does: a truth with
 other dead bands is mapped onto it by a piecewise-linear spool characteristic
 (exact without lag; with the 1.6 ms lag the asymmetric case lags in that warped
@@ -101,6 +101,7 @@ from pam_gym.hardware.backend import (Clock, DaqBackend, DaqDisconnectedError, D
 from pam_gym.physics import formulas, plant
 from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch
+from pam_gym.task import Sensing
 
 __all__ = ["BenchTruth", "EmulatedBench", "FAULTS", "SAFE_VENT_FRACTION"]
 
@@ -240,9 +241,12 @@ class EmulatedBench(DaqBackend):
     """The plant behind the voltage interface of a DAQ card (see the module docstring).
 
     Args:
-        params: the plant (default ``PAMParams.bench()``); its ``command_delay`` is the
-            command latency, its noise fields the sensor noise, its ``valve_deadband``
-            the default dead bands of the truth.
+        params: the plant (default ``PAMParams.bench()``); its ``valve_deadband`` gives the
+            default dead bands of the truth.
+        sensing: the loop (default ``Sensing.bench()``): its ``command_delay_periods`` of
+            ``control_period`` are the command latency, its noise the sensors' noise.
+        control_period: [s] the host loop's period the latency counts (default 1 ms; the
+            hardware environment passes its ``dt``).
         truth: the wiring and sensors (default ``BenchTruth.for_params(params)``).
         clock: ``"virtual"`` (a new :class:`VirtualClock`), ``"real"`` (a
             :class:`MonotonicClock`) or a clock object.
@@ -255,15 +259,20 @@ class EmulatedBench(DaqBackend):
     Attributes:
         command_history: list of (t [s], volts [V]) of every valve command received, the
             device's own safe commands included (read it, do not modify it).
-        truth, params, physics_dt, watchdog_timeout.
+        truth, params, sensing, physics_dt, watchdog_timeout.
     """
 
     def __init__(self, params: PAMParams | None = None, truth: BenchTruth | None = None, *,
+                 sensing: Sensing | None = None, control_period: float = 1e-3,
                  clock: str | Clock = "virtual", seed: int | None = 0, safe_voltage: float | None = None,
                  physics_dt: float = 1e-4, watchdog_timeout: float | None = None) -> None:
         params = PAMParams.bench() if params is None else params
         if not isinstance(params, PAMParams):
             raise TypeError(f"params = {params!r} must be a pam_gym.PAMParams or None")
+        sensing = Sensing.bench() if sensing is None else sensing
+        if not isinstance(sensing, Sensing):
+            raise TypeError(f"sensing = {sensing!r} must be a pam_gym.Sensing or None")
+        _check("control_period", control_period, 0.0, 1.0, "s", closed_low=False)
         truth = BenchTruth.for_params(params) if truth is None else truth
         if not isinstance(truth, BenchTruth):
             raise TypeError(f"truth = {truth!r} must be a BenchTruth or None")
@@ -281,17 +290,18 @@ class EmulatedBench(DaqBackend):
         elif not (callable(getattr(clock, "now", None)) and callable(getattr(clock, "sleep_until", None))):
             raise TypeError(f"clock = {clock!r} must be 'virtual', 'real' or have now() and sleep_until(deadline)")
         self.params = params
+        self.sensing = sensing
         self.truth = truth
         self.physics_dt = float(physics_dt)
         self.watchdog_timeout = None if watchdog_timeout is None else float(watchdog_timeout)
         super().__init__(truth.vent_voltage(SAFE_VENT_FRACTION) if safe_voltage is None else safe_voltage, clock)
         # the plant core integrates the valve lag and dead band; latency and noise are modelled here
-        self._plant_params = params.replace(command_delay=0.0, position_noise=0.0, pressure_noise=0.0)
+        self._plant_params = params
         self._plants = PlantBatch(self._plant_params, physics_dt=self.physics_dt)
         self._rng = np.random.default_rng(seed)
-        self._latency = params.command_delay
-        self._position_noise_v = params.position_noise * truth.position_gain
-        self._pressure_noise_v = params.pressure_noise * truth.pressure_gain
+        self._latency = sensing.delay_seconds(float(control_period))
+        self._position_noise_v = sensing.position_noise * truth.position_gain
+        self._pressure_noise_v = sensing.pressure_noise * truth.pressure_gain
         self._t0 = float(clock.now())
         self._steps = 0  # plant time = t0 + steps * physics_dt
         self._pending: deque[tuple[int, float]] = deque()  # (grid step it acts from, DAC volts)

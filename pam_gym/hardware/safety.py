@@ -141,20 +141,19 @@ class ValvePlausibility:
     is averaged out over 0.1 s too. Where the opening barely moves the pressure (``s`` small)
     the estimate holds still. A neutral shifted by dV volts moves every opening by about
     dV / (full_scale - dead band) A_max in the same direction, so ``|error| > threshold`` [mm^2]
-    is the fault. The valve's latency (``params.command_delay``, whole control periods) is
+    is the fault. The valve's latency (``command_delay_periods``, the loop's ``Sensing``) is
     respected: the command acting on a period is the one written that many ticks before.
     """
 
     def __init__(self, params: PAMParams, calibration: Calibration, dt: float, threshold_mm2: float,
-                 time_constant: float) -> None:
-        # the valve's lag and dead band stay in the model; latency and noise are handled here
-        plant_params = params.replace(command_delay=0.0, position_noise=0.0, pressure_noise=0.0)
+                 time_constant: float, *, command_delay_periods: int) -> None:
+        # the valve's lag and dead band stay in the model; the latency is handled here
         self.params, self.calibration, self.dt = params, calibration, dt
         n_sub = max(1, math.ceil(dt / 1e-3))
-        self._plants = PlantBatch(plant_params, num_plants=2, physics_dt=dt / n_sub)
+        self._plants = PlantBatch(params, num_plants=2, physics_dt=dt / n_sub)
         self._command = np.zeros(2)
         self._core_band = params.valve_deadband * params.max_valve_area  # [m^2] of spool travel
-        self.delay_ticks = int(round(params.command_delay / dt))
+        self.delay_ticks = int(command_delay_periods)
         self.threshold = threshold_mm2
         self.weight = min(1.0, dt / time_constant)
         self.smooth_weight = min(1.0, dt / SENSITIVITY_SMOOTHING)
@@ -239,10 +238,11 @@ class ValvePlausibility:
 class SafetyMonitor:
     """The per-sample checks (see the module docstring); :meth:`check` returns a fault name or None."""
 
-    def __init__(self, calibration: Calibration, params: PAMParams, dt: float, config: SafetyConfig) -> None:
+    def __init__(self, calibration: Calibration, params: PAMParams, dt: float, config: SafetyConfig, *,
+                 command_delay_periods: int) -> None:
         self.calibration, self.params, self.dt, self.config = calibration, params, dt, config
         self.valve = ValvePlausibility(params, calibration, dt, config.neutral_shift_threshold,
-                                       config.plausibility_time)
+                                       config.plausibility_time, command_delay_periods=command_delay_periods)
         self.reset()
 
     def reset(self, volts: float | None = None) -> None:

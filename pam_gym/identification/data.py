@@ -1,7 +1,8 @@
 """The recordings as identification reads them: checked, and cut into tracks and segments (SI: m, Pa gauge, m^2).
 
 A track is one member of one recording with the command that reached the valve (the recorded
-opening, past the dead band when the recording environment jumped it, through the command delay).
+opening, past the dead band when the recording environment jumped it, through the command delay
+of a whole number of its control periods).
 A segment is the stretch of a track one replay predicts, from the measured state at its start.
 """
 
@@ -16,11 +17,15 @@ import numpy as np
 from pam_gym.hardware.calibration import Calibration
 from pam_gym.physics import formulas
 from pam_gym.recording import Recording
+from pam_gym.task import Sensing
 
-#: Position noise [m] assumed when a recording does not state a positive one (the bench preset's).
-DEFAULT_POSITION_NOISE = 1.0e-5
-#: Pressure noise [Pa] assumed when a recording does not state a positive one (the bench preset's).
-DEFAULT_PRESSURE_NOISE = 500.0
+#: Position noise [m] assumed when a recording does not state a positive one (the bench's, ``Sensing.bench()``).
+DEFAULT_POSITION_NOISE = Sensing.bench().position_noise
+#: Pressure noise [Pa] assumed when a recording does not state a positive one (the bench's).
+DEFAULT_PRESSURE_NOISE = Sensing.bench().pressure_noise
+#: Command delay [control periods] replayed when none is given (the bench's: the DAQ writes the
+#: command computed from the previous sample).
+DEFAULT_DELAY_PERIODS = Sensing.bench().command_delay_periods
 #: Largest RK4 step [s] of a replay when the recording states no ``physics_dt`` (the simulation's default).
 MAX_REPLAY_STEP = 1e-3
 #: The channels a replay reads: the commands it plays and the sensors it is compared with.
@@ -46,12 +51,24 @@ def _environment(rec: Recording) -> dict:
     return env if isinstance(env, dict) else {}
 
 
-def _environment_params(rec: Recording) -> dict | None:
-    params = _environment(rec).get("params")
-    if isinstance(params, list):
+def _environment_member(rec: Recording, key: str) -> dict | None:
+    """The environment's ``key`` entry (``"params"``, ``"sensing"``) for the recording's member."""
+    value = _environment(rec).get(key)
+    if isinstance(value, list):
         member = rec.metadata.get("member", 0)
-        params = params[member] if isinstance(member, int) and 0 <= member < len(params) else None
-    return params if isinstance(params, dict) else None
+        value = value[member] if isinstance(member, int) and 0 <= member < len(value) else None
+    return value if isinstance(value, dict) else None
+
+
+def _environment_params(rec: Recording) -> dict | None:
+    return _environment_member(rec, "params")
+
+
+def stated_noise(rec: Recording) -> tuple[float, float]:
+    """The (position [m], pressure [Pa]) noise std the recording states, 0 where it states none: its
+    environment's ``sensing``, or the params of a recording made when the plant carried the noise."""
+    stated = _environment_member(rec, "sensing") or _environment_params(rec) or {}
+    return tuple(float(stated.get(name) or 0.0) for name in ("position_noise", "pressure_noise"))
 
 
 def _physics_dt(rec: Recording, dt: float) -> float:
@@ -103,8 +120,9 @@ def _check_finite(rec: Recording, what: str) -> None:
                              "replays finite recordings only")
 
 
-def read_tracks(recordings: Sequence[Recording], delay_s: float) -> list[Track]:
-    """Every member of ``recordings``, checked, with its commands delayed by ``delay_s`` [s]."""
+def read_tracks(recordings: Sequence[Recording], delay_periods: int) -> list[Track]:
+    """Every member of ``recordings``, checked, with its commands delayed by ``delay_periods`` of its control
+    periods."""
     if isinstance(recordings, Recording):
         recordings = [recordings]
     if len(recordings) == 0:
@@ -122,22 +140,26 @@ def read_tracks(recordings: Sequence[Recording], delay_s: float) -> list[Track]:
             if np.max(np.abs(steps - dt)) > 1e-6 * dt:
                 raise ValueError(f"recording {index}: the time step varies from {steps.min():g} to {steps.max():g} s; "
                                  "identification replays a fixed control period")
-            delay = round(delay_s / dt)
-            if abs(delay * dt - delay_s) > 1e-9:
-                raise ValueError(f"command_delay = {delay_s:g} s is not a whole number of control periods "
-                                 f"dt = {dt:g} s of recording {index}")
+            delay = delay_periods
             # [m^2]; entry k acts on [t_k, t_k+1)
             spool = _spool_command(one.action_applied[:-1] * 1e-6, _jumped_deadband(one, what))
             command = np.zeros_like(spool)
             if delay < spool.size:
                 command[delay:] = spool[:spool.size - delay]
-            stated = _environment_params(one) or {}
-            noise = tuple(float(stated.get(name) or 0.0) for name in ("position_noise", "pressure_noise"))
+            noise = stated_noise(one)
             sigma = (noise[0] if noise[0] > 0 else DEFAULT_POSITION_NOISE,
                      noise[1] if noise[1] > 0 else DEFAULT_PRESSURE_NOISE)
             tracks.append(Track(index, dt, _physics_dt(one, dt), one.position_measured.copy(),
                                 one.pressure_measured.copy(), command, sigma, noise))
     return tracks
+
+
+def check_delay(command_delay_periods) -> int:
+    """The command delay [control periods] to replay, by the rule of :class:`~pam_gym.task.Sensing`."""
+    try:
+        return Sensing(command_delay_periods=command_delay_periods).command_delay_periods
+    except (TypeError, ValueError) as exc:
+        raise type(exc)(str(exc).replace("Sensing.", "", 1)) from None
 
 
 def _local_fit(y: np.ndarray, k: int, half: int, dt: float) -> tuple[float, float]:

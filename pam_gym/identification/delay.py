@@ -1,7 +1,7 @@
 """The command delay's profile: the continuous fit repeated at whole-period delays, the best one kept.
 
 The delay is a whole number of control periods (the simulation's delay line), so it is not a
-least-squares variable. The search starts at ``initial.command_delay`` and steps one period at a
+least-squares variable. The search starts at the given delay and steps one period at a
 time towards a lower cost until the profile turns up (within ``delay_periods``). The delay of the
 lowest cost is the estimate; its 95 % interval is the set of delays whose profile likelihood ratio
 ``(sum r_k^2 - sum r_best^2) / s^2`` stays below chi-squared(1) at 95 % (3.84), the search extended
@@ -17,8 +17,8 @@ from typing import Callable
 
 import numpy as np
 
-from pam_gym.identification.result import Z95, IdentifiabilityError, IdentifiabilityWarning, IdentificationResult
-from pam_gym.physics.params import PAMParams
+from pam_gym.identification.result import (DELAY_FIELD, Z95, IdentifiabilityError, IdentifiabilityWarning,
+                                            IdentificationResult)
 
 #: 95 % quantile of chi-squared with one degree of freedom (Z95 squared): the command delay's profile threshold.
 CHI2_1_95 = Z95 ** 2
@@ -43,11 +43,12 @@ def check_delay_periods(delay_periods) -> tuple[int, int]:
 
 
 
-def profile_delay(fit_at_delay: Callable[[float], IdentificationResult], initial: PAMParams, dt: float, lowest: int,
+def profile_delay(fit_at_delay: Callable[[int], IdentificationResult], initial_periods: int, dt: float, lowest: int,
                   highest: int, *, unidentifiable: str,
                   progress: Callable[[str], None] | None) -> IdentificationResult:
-    """The fit ``fit_at_delay(delay [s])`` at each whole-period delay the search visits; the best one with the
-    delay added as a fitted field (its interval from the profile, its standard error NaN)."""
+    """The fit ``fit_at_delay(delay [control periods])`` at each delay the search visits, from ``initial_periods``;
+    the best one with the delay added as a fitted field (its interval from the profile, its standard error NaN).
+    ``dt`` [s] only names the delays in milliseconds in ``progress``."""
     fits: dict[int, IdentificationResult] = {}
 
     def fit_at(k: int) -> IdentificationResult:
@@ -57,11 +58,11 @@ def profile_delay(fit_at_delay: Callable[[float], IdentificationResult], initial
             with warnings.catch_warnings():
                 # each delay's fit warns on its own; only the chosen one's warnings are kept and re-issued
                 warnings.simplefilter("ignore", IdentifiabilityWarning)
-                fits[k] = fit_at_delay(k * dt)
+                fits[k] = fit_at_delay(k)
         return fits[k]
 
     # descend from the initial delay to the neighbouring minimum of the profile
-    best = min(max(round(initial.command_delay / dt), lowest), highest)
+    best = min(max(initial_periods, lowest), highest)
     while True:
         neighbours = [k for k in (best - 1, best + 1) if lowest <= k <= highest]
         better = min(neighbours, key=lambda k: fit_at(k).cost, default=best)
@@ -85,11 +86,11 @@ def profile_delay(fit_at_delay: Callable[[float], IdentificationResult], initial
     correlation = np.full((p + 1, p + 1), np.nan)
     correlation[:p, :p] = chosen.correlation
     correlation[p, p] = 1.0
-    delay = best * dt
     return dataclasses.replace(
-        chosen, initial=initial, fit=chosen.fit + ("command_delay",), values={**chosen.values, "command_delay": delay},
-        standard_errors={**chosen.standard_errors, "command_delay": math.nan},
-        intervals={**chosen.intervals, "command_delay": (min(inside) * dt, max(inside) * dt)},
-        correlation=correlation, delay_profile={k * dt: fits[k].cost for k in sorted(fits)},
+        chosen, initial_command_delay_periods=initial_periods, fit=chosen.fit + (DELAY_FIELD,),
+        values={**chosen.values, DELAY_FIELD: float(best)},
+        standard_errors={**chosen.standard_errors, DELAY_FIELD: math.nan},
+        intervals={**chosen.intervals, DELAY_FIELD: (float(min(inside)), float(max(inside)))},
+        correlation=correlation, delay_profile={k: fits[k].cost for k in sorted(fits)},
         nfev=sum(f.nfev for f in fits.values()), njev=sum(f.njev for f in fits.values()))
 

@@ -41,8 +41,8 @@ def check_fit(fit, initial: PAMParams) -> tuple[str, ...]:
         raise ValueError(f"fit names no field; fittable fields: {sorted(FIT_BOUNDS)}")
     for name in fit:
         if name not in FIT_BOUNDS:
-            raise ValueError(f"cannot fit {name!r}; fittable fields: {sorted(FIT_BOUNDS)}, and command_delay "
-                             "beside them")
+            raise ValueError(f"cannot fit {name!r}; fittable fields: {sorted(FIT_BOUNDS)}, and "
+                             "command_delay_periods beside them")
     if len(set(fit)) != len(fit):
         raise ValueError(f"fit = {list(fit)} names a field twice")
     for name in fit:

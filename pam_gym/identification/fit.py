@@ -11,7 +11,7 @@
   segment, profiled out of the fields' intervals): the muscle integrates its air flow, so the sensor
   noise on a start pressure would otherwise stay in the air mass for seconds and bias the fit.
 * **Weights.** Residuals are divided by each sensor's noise standard deviation, the recording's
-  stated ``position_noise`` [m] and ``pressure_noise`` [Pa] when positive, else
+  stated ``position_noise`` [m] and ``pressure_noise`` [Pa] (its ``Sensing``) when positive, else
   :data:`~pam_gym.identification.data.DEFAULT_POSITION_NOISE` and ``DEFAULT_PRESSURE_NOISE`` (the bench preset's).
   ``weights`` scales each channel on top (``{"pressure": 0.0}`` drops the pressure sensor).
 * **Optimiser.** ``scipy.optimize.least_squares``' bounded trust-region reflective method: every
@@ -40,12 +40,13 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 from scipy import optimize
 
-from pam_gym.identification.data import (check_segment_seconds, check_start_window, check_warmup_seconds,
-                                         cut_segments, read_tracks)
+from pam_gym.identification.data import (DEFAULT_DELAY_PERIODS, check_delay, check_segment_seconds,
+                                         check_start_window, check_warmup_seconds, cut_segments, read_tracks)
 from pam_gym.identification.delay import MAX_FITTED_DELAY_PERIODS, check_delay_periods, profile_delay
 from pam_gym.identification.fields import FIT_BOUNDS, FIT_SCALES, check_fit
 from pam_gym.identification.replay import BatchReplay, nrmse
-from pam_gym.identification.result import Z95, IdentifiabilityError, IdentifiabilityWarning, IdentificationResult
+from pam_gym.identification.result import (DELAY_FIELD, Z95, IdentifiabilityError, IdentifiabilityWarning,
+                                            IdentificationResult)
 from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import check_step_stability
 from pam_gym.recording import Recording
@@ -57,7 +58,8 @@ START_PRESSURE_RANGE = 2.0e4
 
 
 def identify(recordings: Recording | Sequence[Recording], fit: Sequence[str] | str,
-             initial: PAMParams | None = None, *, segment_seconds: float | None = None,
+             initial: PAMParams | None = None, *, command_delay_periods: int = DEFAULT_DELAY_PERIODS,
+             segment_seconds: float | None = None,
              warmup_seconds: float = 0.0,
              weights: Mapping[str, float] | None = None, start_window: float = 0.01, fd_step: float = 1e-4,
              max_iterations: int = 30, tolerance: float = 1e-8, correlation_limit: float = 0.99,
@@ -69,12 +71,13 @@ def identify(recordings: Recording | Sequence[Recording], fit: Sequence[str] | s
     Args:
         recordings: one ``Recording`` or several (vector recordings count member by member).
         fit: field names (a list, or one comma-separated string), each in :data:`FIT_BOUNDS`, or
-            ``command_delay`` beside at least one of them (a profile over whole control periods:
-            see :mod:`pam_gym.identification.delay`).
-        initial: the start of the fit and the value of every other field; its ``command_delay``
-            shifts the replayed commands (and starts the delay search when it is fitted). Default:
-            ``PAMParams.bench(control_period=dt)`` of the first recording (the bench preset: lag,
-            dead band, friction, one period of delay).
+            ``command_delay_periods`` beside at least one of them (a profile over whole control
+            periods: see :mod:`pam_gym.identification.delay`).
+        initial: the start of the fit and the value of every other field. Default:
+            ``PAMParams.bench()`` (the bench preset: lag, dead band, friction).
+        command_delay_periods: the command delay [control periods of the recordings] that shifts
+            the replayed commands (and starts the delay search when it is fitted); default the
+            bench's one period (``Sensing.bench()``).
         segment_seconds: length [s] of the segments each recording is cut into; None (the
             default): one free run per recording (see the module docstring for why).
         warmup_seconds: each segment's replay starts from the measured state this long [s] before
@@ -98,7 +101,7 @@ def identify(recordings: Recording | Sequence[Recording], fit: Sequence[str] | s
             sensor's noise on the start pressure (0.5 kPa on the bench) would stay in the air mass
             and bias the fit; its uncertainty is profiled out of the fields' intervals.
         delay_periods: (lowest, highest) command delay the search may reach, in whole control
-            periods (used when ``fit`` names ``command_delay``).
+            periods (used when ``fit`` names ``command_delay_periods``).
         progress: called with a line of text after every Jacobian evaluation.
 
     Returns:
@@ -114,7 +117,8 @@ def identify(recordings: Recording | Sequence[Recording], fit: Sequence[str] | s
     # the median step, to 12 digits (t = k dt carries rounding: 0.0009999999999998899 for 1 ms)
     dt = float(f"{first.dt:.12g}") if isinstance(first, Recording) else 1e-3
     if initial is None:
-        initial = PAMParams.bench(control_period=dt)
+        initial = PAMParams.bench()
+    command_delay_periods = check_delay(command_delay_periods)
     if not isinstance(initial, PAMParams):
         raise TypeError(f"initial must be a pam_gym.PAMParams or None, got {type(initial).__name__}")
     if unidentifiable not in ("warn", "raise"):
@@ -124,28 +128,27 @@ def identify(recordings: Recording | Sequence[Recording], fit: Sequence[str] | s
                    correlation_limit=correlation_limit, rank_tolerance=rank_tolerance, unidentifiable=unidentifiable,
                    fit_start_pressure=fit_start_pressure, progress=progress)
     names = [f.strip() for f in fit.split(",") if f.strip()] if isinstance(fit, str) else list(fit)
-    if "command_delay" not in names:
-        return _fit_fields(recordings, names, initial, **options)
-    continuous = [name for name in names if name != "command_delay"]
+    if DELAY_FIELD not in names:
+        return _fit_fields(recordings, names, initial, command_delay_periods, **options)
+    continuous = [name for name in names if name != DELAY_FIELD]
     if not continuous:
-        raise ValueError("command_delay is fitted as a profile beside the other fields: name at least one of "
+        raise ValueError(f"{DELAY_FIELD} is fitted as a profile beside the other fields: name at least one of "
                          f"{sorted(FIT_BOUNDS)} too")
     lowest, highest = check_delay_periods(delay_periods)
     check_fit(continuous, initial)  # errors about the other fields before any replay
 
-    def fit_at_delay(delay: float) -> IdentificationResult:
-        return _fit_fields(recordings, continuous, initial.replace(command_delay=delay),
-                           **{**options, "unidentifiable": "warn"})
+    def fit_at_delay(delay: int) -> IdentificationResult:
+        return _fit_fields(recordings, continuous, initial, delay, **{**options, "unidentifiable": "warn"})
 
-    result = profile_delay(fit_at_delay, initial, dt, lowest, highest, unidentifiable=unidentifiable,
+    result = profile_delay(fit_at_delay, command_delay_periods, dt, lowest, highest, unidentifiable=unidentifiable,
                            progress=progress)
     return dataclasses.replace(result, seconds=time.perf_counter() - started)
 
 
-def _fit_fields(recordings: list[Recording], fit, initial: PAMParams, *, segment_seconds, warmup_seconds, weights,
-                start_window, fd_step, max_iterations, tolerance, correlation_limit, rank_tolerance,
-                unidentifiable, fit_start_pressure, progress) -> IdentificationResult:
-    """:func:`identify` of continuous fields at the fixed ``initial.command_delay``."""
+def _fit_fields(recordings: list[Recording], fit, initial: PAMParams, delay_periods: int, *, segment_seconds,
+                warmup_seconds, weights, start_window, fd_step, max_iterations, tolerance, correlation_limit,
+                rank_tolerance, unidentifiable, fit_start_pressure, progress) -> IdentificationResult:
+    """:func:`identify` of continuous fields at the fixed command delay ``delay_periods`` [control periods]."""
     started = time.perf_counter()
     fit = check_fit(fit, initial)
     weights = _check_weights(weights)
@@ -157,7 +160,7 @@ def _fit_fields(recordings: list[Recording], fit, initial: PAMParams, *, segment
     if not (isinstance(max_iterations, int) and max_iterations >= 1):
         raise ValueError(f"max_iterations = {max_iterations!r} is outside the allowed range [1, inf)")
 
-    tracks = read_tracks(recordings, initial.command_delay)
+    tracks = read_tracks(recordings, delay_periods)
     segments = cut_segments(tracks, segment_seconds, start_window, initial.stroke, warmup_seconds)
     engine = BatchReplay(tracks, segments)
     n_p, n_s = len(fit), len(segments)
@@ -304,7 +307,8 @@ def _fit_fields(recordings: list[Recording], fit, initial: PAMParams, *, segment
         fit_quality.append({"position": nrmse(sim_x, np.concatenate([mx for mx, _ in meas])),
                             "pressure": nrmse(sim_p, np.concatenate([mp for _, mp in meas]))})
     return IdentificationResult(
-        params=fitted, initial=initial, fit=fit, values=values, standard_errors=ses, intervals=intervals,
+        params=fitted, initial=initial, command_delay_periods=delay_periods,
+        initial_command_delay_periods=delay_periods, fit=fit, values=values, standard_errors=ses, intervals=intervals,
         correlation=corr, singular_values=sv, rank=rank, fit_nrmse=fit_quality, residual_std=math.sqrt(s2),
         warnings=tuple(messages), segment_seconds=segment_seconds, start_window=start_window,
         warmup_seconds=warmup_seconds, weights=weights, start_pressure_offsets=offsets(z).copy(),

@@ -14,8 +14,8 @@ from typing import Sequence
 import numpy as np
 from scipy import signal
 
-from pam_gym.identification.data import (Segment, Track, check_segment_seconds, check_start_window,
-                                         check_warmup_seconds, cut_segments, read_tracks)
+from pam_gym.identification.data import (DEFAULT_DELAY_PERIODS, Segment, Track, check_delay, check_segment_seconds,
+                                         check_start_window, check_warmup_seconds, cut_segments, read_tracks)
 from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch, check_step_stability
 from pam_gym.recording import Recording
@@ -146,15 +146,18 @@ def nrmse(simulated: np.ndarray, measured: np.ndarray) -> float:
     return rms / span if span > 0 else (0.0 if rms == 0 else math.inf)
 
 
-def replay(recording: Recording, params: PAMParams, *, segment_seconds: float | None = None,
-           start_window: float = 0.01, warmup_seconds: float = 0.0) -> list[Prediction]:
+def replay(recording: Recording, params: PAMParams, *, command_delay_periods: int = DEFAULT_DELAY_PERIODS,
+           segment_seconds: float | None = None, start_window: float = 0.01,
+           warmup_seconds: float = 0.0) -> list[Prediction]:
     """Replay ``recording``'s applied commands through the plant ``params``, one :class:`Prediction` per member.
+
+    The commands reach the valve ``command_delay_periods`` control periods late (default: the bench's one).
 
     ``segment_seconds=None`` is one free run from the recording's start; a number restarts every
     ``segment_seconds`` from the measured state ``warmup_seconds`` before the segment, as
     :func:`identify` fits.
     """
-    tracks = read_tracks([recording], params.command_delay)
+    tracks = read_tracks([recording], check_delay(command_delay_periods))
     segments = cut_segments(tracks, check_segment_seconds(segment_seconds), check_start_window(start_window),
                             params.stroke, check_warmup_seconds(warmup_seconds))
     engine = BatchReplay(tracks, segments)

@@ -13,6 +13,8 @@ from pam_gym.physics.params import UNITS, PAMParams
 from pam_gym.recording import Recording
 
 
+#: The fitted name of the command delay (a ``Sensing`` field, in control periods).
+DELAY_FIELD = "command_delay_periods"
 #: 97.5 % quantile of the standard normal: the 95 % interval is value +- Z95 standard errors.
 Z95 = 1.959963984540054
 
@@ -32,6 +34,9 @@ class IdentificationResult:
     Attributes:
         params: the fitted ``PAMParams`` (the other fields as ``initial``).
         initial: the starting parameters.
+        command_delay_periods: the command delay [control periods] of the fit, fitted (when ``fit``
+            names ``command_delay_periods``) or as given.
+        initial_command_delay_periods: the delay given (the search's start when fitted).
         fit: the fitted fields, in order.
         values, standard_errors: per field [its unit]; a standard error is ``inf`` along a
             direction the data do not determine.
@@ -53,13 +58,15 @@ class IdentificationResult:
         cost, nfev, njev, status, message: from ``scipy.optimize.least_squares`` (of the chosen
             delay's fit; nfev and njev summed over the delays tried).
         seconds: wall time of the fit [s].
-        delay_profile: when ``command_delay`` is fitted, the least-squares cost at each delay [s]
-            the search fitted (empty otherwise). Its standard error is NaN and its correlations
+        delay_profile: when ``command_delay_periods`` is fitted, the least-squares cost at each delay
+            [control periods] the search fitted (empty otherwise). Its standard error is NaN and its correlations
             NaN: it is a profile over whole control periods, not a Jacobian estimate.
     """
 
     params: PAMParams
     initial: PAMParams
+    command_delay_periods: int
+    initial_command_delay_periods: int
     fit: tuple[str, ...]
     values: dict[str, float]
     standard_errors: dict[str, float]
@@ -82,21 +89,29 @@ class IdentificationResult:
     status: int
     message: str
     seconds: float
-    units: dict[str, str] = field(default_factory=lambda: {k: UNITS[k] for k in (*FIT_BOUNDS, "command_delay")})
-    delay_profile: dict[float, float] = field(default_factory=dict)
+    units: dict[str, str] = field(default_factory=lambda: {**{k: UNITS[k] for k in FIT_BOUNDS},
+                                                           DELAY_FIELD: "control periods"})
+    delay_profile: dict[int, float] = field(default_factory=dict)
 
     def predict(self, recording: Recording, *, segment_seconds: float | None = None) -> Prediction:
         """The fitted plant replaying ``recording`` (member 0 of a vector recording): one free run by default."""
-        return replay(recording, self.params, segment_seconds=segment_seconds, start_window=self.start_window)[0]
+        return replay(recording, self.params, command_delay_periods=self.command_delay_periods,
+                      segment_seconds=segment_seconds, start_window=self.start_window)[0]
 
     def nrmse(self, recording: Recording, *, segment_seconds: float | None = None) -> dict[str, float]:
         """NRMSE of position and pressure of :meth:`predict` on ``recording`` (a held-out one, say)."""
         return self.predict(recording, segment_seconds=segment_seconds).nrmse()
 
-    def contains(self, params: PAMParams) -> dict[str, bool]:
-        """Whether each fitted field of ``params`` (the truth, in a test) lies inside its 95 % interval."""
-        return {name: self.intervals[name][0] <= getattr(params, name) <= self.intervals[name][1]
-                for name in self.fit}
+    def contains(self, params: PAMParams, command_delay_periods: int | None = None) -> dict[str, bool]:
+        """Whether each fitted field of ``params`` (the truth, in a test) lies inside its 95 % interval; a fitted
+        delay is checked against ``command_delay_periods`` (its truth), and left out when that is None."""
+        truth = {name: getattr(params, name) for name in self.fit if name != DELAY_FIELD}
+        if DELAY_FIELD in self.fit and command_delay_periods is not None:
+            truth[DELAY_FIELD] = command_delay_periods
+        return {name: self.intervals[name][0] <= value <= self.intervals[name][1] for name, value in truth.items()}
+
+    def _initial(self, name: str) -> float:
+        return self.initial_command_delay_periods if name == DELAY_FIELD else getattr(self.initial, name)
 
     def table(self) -> str:
         """The fitted values with standard errors, 95 % intervals and the fit quality, as text."""
@@ -105,8 +120,8 @@ class IdentificationResult:
             lo, hi = self.intervals[name]
             se = self.standard_errors[name]
             se_text = "profile" if math.isnan(se) else f"{se:.3g}"  # the command delay's
-            rows.append(f"{name:<22} {getattr(self.initial, name):>12.6g} {self.values[name]:>12.6g} "
-                        f"{se_text:>11} [{lo:>12.6g}, {hi:>12.6g}]  {UNITS[name]}")
+            rows.append(f"{name:<22} {self._initial(name):>12.6g} {self.values[name]:>12.6g} "
+                        f"{se_text:>11} [{lo:>12.6g}, {hi:>12.6g}]  {self.units[name]}")
         pairs = [(abs(self.correlation[i, j]), self.fit[i], self.fit[j])
                  for i in range(len(self.fit)) for j in range(i + 1, len(self.fit))
                  if np.isfinite(self.correlation[i, j])]
@@ -114,8 +129,8 @@ class IdentificationResult:
             rho, a, b = max(pairs)
             rows.append(f"largest correlation: {a} / {b} {self.correlation[self.fit.index(a), self.fit.index(b)]:+.3f}")
         if self.delay_profile:
-            profile = ", ".join(f"{1e3 * d:g} ms: {c:.6g}" for d, c in self.delay_profile.items())
-            rows.append(f"command delay profile (least-squares cost): {profile}")
+            profile = ", ".join(f"{k}: {c:.6g}" for k, c in self.delay_profile.items())
+            rows.append(f"command delay profile (control periods: least-squares cost): {profile}")
         for i, q in enumerate(self.fit_nrmse):
             rows.append(f"fit NRMSE, recording {i}: position {100 * q['position']:.3f} %, "
                         f"pressure {100 * q['pressure']:.3f} %")

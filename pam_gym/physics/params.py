@@ -3,7 +3,8 @@
 The model is Section 2 of the seed paper with its typos corrected (``docs/model.md``):
 Chou-Hannaford geometry, Shen's force law, adiabatic pressure dynamics and the
 standard orifice law, with optional extensions (friction, valve lag, dead
-band, command delay, sensor noise).
+band). The command delay and the sensor noise belong to the control loop, not to the
+plant: :class:`pam_gym.task.Sensing`.
 """
 
 from __future__ import annotations
@@ -20,12 +21,9 @@ import numpy as np
 from pam_gym.jsonfile import check_header, read_json
 from pam_gym.physics import formulas
 
-__all__ = ["PAMParams", "PAPER_MAX_VALVE_AREA"]
+__all__ = ["PAMParams", "PAPER_MAX_VALVE_AREA", "LEGACY_SENSING_FIELDS"]
 
 _INF = math.inf
-MAX_COMMAND_DELAY = 1.0  # [s]
-MAX_POSITION_NOISE = 1.0e-3  # [m], 1 % of the default stroke
-MAX_PRESSURE_NOISE = 1.0e4  # [Pa], 0.1 bar
 #: The MPYE opening limit of the paper's Table 1 [m^2]: the default valve limit, and the fixed
 #: scale of the observation's previous action and of the reward's action change on every plant.
 PAPER_MAX_VALVE_AREA = 6.28e-6
@@ -39,9 +37,13 @@ UNITS = {
     "gas_constant": "J/(kg K)", "temperature": "K", "discharge_coefficient": "-", "critical_ratio": "-",
     "rest_length": "m", "thread_length": "m", "turns": "-", "max_valve_area": "m^2", "stroke": "m",
     "damping": "N s/m", "coulomb_friction": "N", "coulomb_velocity": "m/s", "valve_time_constant": "s",
-    "valve_deadband": "- (fraction of max_valve_area)", "command_delay": "s", "position_noise": "m",
-    "pressure_noise": "Pa", "inflow_exponent": "-", "outflow_exponent": "-", "volume_exponent": "-",
+    "valve_deadband": "- (fraction of max_valve_area)", "inflow_exponent": "-", "outflow_exponent": "-",
+    "volume_exponent": "-",
 }
+#: The loop's fields (with their units) that parameter dicts and files carried before
+#: :class:`pam_gym.task.Sensing` took them: :meth:`PAMParams.from_dict` and :meth:`PAMParams.load`
+#: skip them, :meth:`pam_gym.task.Sensing.from_legacy` reads them.
+LEGACY_SENSING_FIELDS = {"command_delay": "s", "position_noise": "m", "pressure_noise": "Pa"}
 
 
 def _fmt(value: float) -> str:
@@ -69,9 +71,10 @@ class PAMParams:
       stable without hiding the plant's character (``docs/model.md``).
     * ``PAMParams.paper()``: the model exactly as printed, every extension off
       (this preset matches the reference figures of ``docs/model.md``).
-    * ``PAMParams.bench()``: the default plant plus what a real bench adds
-      (valve lag and dead band, sensor noise, braid friction, one period of
-      command delay), each value with its source in the method's docstring.
+    * ``PAMParams.bench()``: the default plant plus what a real bench's plant adds
+      (valve lag and dead band, braid friction), each value with its source in
+      the method's docstring; the bench's loop (one period of command delay,
+      sensor noise) is ``pam_gym.Sensing.bench()``.
 
     Fields (units):
 
@@ -97,20 +100,10 @@ class PAMParams:
     coulomb_velocity        m/s      smoothing velocity v_c of tanh(v/v_c)
     valve_time_constant     s        first-order spool lag (0: none)
     valve_deadband          -        dead band as a fraction of max_valve_area
-    command_delay           s        transport delay of the command (a whole
-                                     number of control periods), at most 1 s
-    position_noise          m        std of the position sensor noise, at most 1 mm
-    pressure_noise          Pa       std of the pressure sensor noise, at most 10 kPa
     inflow_exponent         -        a_in of the pressure equation (None: gamma)
     outflow_exponent        -        a_out (None: gamma)
     volume_exponent         -        a_V (None: gamma)
     ======================  =======  ==========================================
-
-    The upper limits of ``command_delay``, ``position_noise`` and
-    ``pressure_noise`` lie far beyond this bench (1 ms, 0.01 mm, 0.5 kPa; see
-    :meth:`bench`): a larger value is almost surely a unit slip (mm for m, ms
-    for s); they also keep the delay line of the environments short and the noisy
-    measurements well inside the observation bounds.
     """
 
     mass: float = 5.0
@@ -132,9 +125,6 @@ class PAMParams:
     coulomb_velocity: float = 1.0e-3
     valve_time_constant: float = 0.0
     valve_deadband: float = 0.0
-    command_delay: float = 0.0
-    position_noise: float = 0.0
-    pressure_noise: float = 0.0
     inflow_exponent: float | None = field(default=None)
     outflow_exponent: float | None = field(default=None)
     volume_exponent: float | None = field(default=None)
@@ -148,8 +138,8 @@ class PAMParams:
         return cls(**{"damping": 0.0, **overrides})
 
     @classmethod
-    def bench(cls, control_period: float = 1e-3, **overrides: float) -> "PAMParams":
-        """The default plant plus what the paper's real bench adds (a sensed, lagging, imperfect loop).
+    def bench(cls, **overrides: float) -> "PAMParams":
+        """The default plant plus what the paper's real bench adds to it (a lagging, imperfect valve and braid).
 
         Each value and its basis:
 
@@ -161,31 +151,18 @@ class PAMParams:
           opening within +-0.4 V of the 5 V neutral, an effective dead band of about
           +-0.4-0.6 V of the +-5 V command span; we take the lower end, 0.4 V / 5 V.
           The paper compensates such a dead band in software (Section 6).
-        * ``position_noise = 0.01 mm``: the resolution of the paper's Opkon linear
-          potentiometer (Section 2). A 16-bit DAQ on +-10 V with a 10 V excitation
-          over the 100 mm stroke resolves 20 V / 2^16 = 0.31 mV = 3 um, a third of
-          that, so quantisation is not modelled separately here (the emulated bench
-          quantises at the voltage level).
-        * ``pressure_noise = 0.5 kPa``: the WIKA ECO-1 transmitter's 4-20 mA through
-          250 ohm gives 1-5 V for its span (0-10 bar); 2 mV rms of loop and DAQ
-          noise is 500 Pa. Its accuracy class (about 0.5 % of span) is a calibration
-          offset, not noise. The 16-bit step, 0.3 mV = 76 Pa, is far below.
         * ``coulomb_friction = 2 N`` (smoothed over 1 mm/s): measured force-contraction
           loops of Festo fluidic muscles (e.g. Sarosi, Tehnicki vjesnik 22(6), 2015;
           Capace et al., Actuators 8(2):49, 2019) show a hysteresis band of a few
           percent of the force; 2 N is 4 % of the 49 N load. No identification of the
           DMSP-40 at this load was found: treat it as an estimate.
-        * ``command_delay = control_period``: the DAQ writes the command computed from
-          the previous sample (one period of transport delay, default 1 ms).
 
         The damping and every Table 1 value stay those of ``PAMParams()``.
-        ``overrides`` change fields on top (``bench(mass=7.0)``).
+        ``overrides`` change fields on top (``bench(mass=7.0)``). The bench's command
+        delay and sensor noise are the loop's: ``pam_gym.Sensing.bench()``.
         """
-        if not (isinstance(control_period, (int, float)) and math.isfinite(control_period) and control_period > 0):
-            raise ValueError(f"control_period = {control_period!r} s must be positive and finite")
         values = {"valve_time_constant": 1.0 / (2.0 * math.pi * 100.0), "valve_deadband": 0.08,
-                  "position_noise": 1.0e-5, "pressure_noise": 500.0, "coulomb_friction": 2.0,
-                  "coulomb_velocity": 1.0e-3, "command_delay": float(control_period)}
+                  "coulomb_friction": 2.0, "coulomb_velocity": 1.0e-3}
         return cls(**{**values, **overrides})
 
     def to_dict(self) -> dict[str, float | None]:
@@ -195,14 +172,17 @@ class PAMParams:
 
     @classmethod
     def from_dict(cls, values: dict) -> "PAMParams":
-        """The inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
+        """The inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them.
+
+        The loop's keys of older dicts (:data:`LEGACY_SENSING_FIELDS`) are skipped: the physics
+        is returned, and ``pam_gym.Sensing.from_legacy(values, dt)`` reads the rest."""
         if not isinstance(values, dict):
             raise TypeError(f"PAMParams.from_dict expects a dict, got {type(values).__name__}")
         known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
+        unknown = sorted(set(values) - known - set(LEGACY_SENSING_FIELDS))
         if unknown:
             raise ValueError(f"unknown PAMParams fields {unknown}; the fields are {sorted(known)}")
-        return cls(**values)
+        return cls(**{name: value for name, value in values.items() if name in known})
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the parameters to ``path`` as readable JSON with the unit of every field; returns the Path.
@@ -224,7 +204,8 @@ class PAMParams:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "PAMParams":
-        """Read a file written by :meth:`save`. Fields it does not list take their defaults.
+        """Read a file written by :meth:`save`. Fields it does not list take their defaults; the loop's
+        fields of older files (:data:`LEGACY_SENSING_FIELDS`, unit-checked) are skipped, as by :meth:`from_dict`.
 
         Raises:
             FileNotFoundError: no file at ``path``.
@@ -239,17 +220,19 @@ class PAMParams:
         if not isinstance(fields, dict):
             raise ValueError(f"{path}: 'fields' must be an object of {{field: {{\"value\": ..., \"unit\": ...}}}}, "
                              f"got {fields!r}")
-        unknown = sorted(set(fields) - set(UNITS))
+        units = {**UNITS, **LEGACY_SENSING_FIELDS}
+        unknown = sorted(set(fields) - set(units))
         if unknown:
             raise ValueError(f"{path} lists unknown fields {unknown}; the fields are {sorted(UNITS)}")
         values = {}
         for name, entry in fields.items():
             if not isinstance(entry, dict) or set(entry) != {"value", "unit"}:
-                raise ValueError(f"{path}: field {name!r} must be {{\"value\": ..., \"unit\": {UNITS[name]!r}}}, "
+                raise ValueError(f"{path}: field {name!r} must be {{\"value\": ..., \"unit\": {units[name]!r}}}, "
                                  f"got {entry!r}")
-            if entry["unit"] != UNITS[name]:
-                raise ValueError(f"{path}: field {name!r} is in {entry['unit']!r}, expected {UNITS[name]!r}")
-            values[name] = entry["value"]
+            if entry["unit"] != units[name]:
+                raise ValueError(f"{path}: field {name!r} is in {entry['unit']!r}, expected {units[name]!r}")
+            if name in UNITS:
+                values[name] = entry["value"]
         try:
             return cls(**values)
         except (TypeError, ValueError) as exc:
@@ -290,9 +273,6 @@ class PAMParams:
         }
         for name, (lo, hi, closed_lo, unit) in checks.items():
             self._check(name, lo, hi, unit, closed_lo=closed_lo, closed_hi=(name == "discharge_coefficient"))
-        for name, hi, unit in (("command_delay", MAX_COMMAND_DELAY, "s"), ("position_noise", MAX_POSITION_NOISE, "m"),
-                               ("pressure_noise", MAX_PRESSURE_NOISE, "Pa")):
-            self._check(name, 0.0, hi, unit, closed_lo=True, closed_hi=True)
         self._check("valve_deadband", 0.0, 1.0, "- (fraction of max_valve_area)", closed_lo=True)
         self._check("supply_pressure", self.atmospheric_pressure, _INF, "Pa (above atmospheric_pressure)")
         # b must exceed L0 (positive volume) and stay below sqrt(3) L0 (positive

@@ -9,7 +9,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     parser = sub.add_parser("analyse", help="static and dynamic limits of a preset and feasibility of the references")
     parser.add_argument("--preset", choices=("default", "paper", "bench"), default="default",
                         help="plant: PAMParams(), PAMParams.paper() (as printed) or PAMParams.bench() "
-                             "(with the real bench's lag, dead band, noise and friction)")
+                             "(with the real bench's valve lag, dead band and friction)")
     return parser
 
 

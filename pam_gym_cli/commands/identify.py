@@ -9,14 +9,13 @@ from pam_gym_cli.options import existing_file, integer, output_file, plot_file, 
 
 
 def fit_fields(text: str) -> tuple[str, ...]:
-    """Comma-separated names of fittable PAMParams fields, each once."""
+    """Comma-separated names of fittable PAMParams fields (and the command delay), each once."""
     from pam_gym.identification import FIT_BOUNDS
 
+    fittable = sorted([*FIT_BOUNDS, "command_delay_periods"])
     names = tuple(part.strip() for part in text.split(",") if part.strip())
     if not names:
-        raise argparse.ArgumentTypeError(f"{text!r} names no field; fittable: "
-                                         f"{','.join(sorted([*FIT_BOUNDS, 'command_delay']))}")
-    fittable = sorted([*FIT_BOUNDS, "command_delay"])
+        raise argparse.ArgumentTypeError(f"{text!r} names no field; fittable: {','.join(fittable)}")
     unknown = [name for name in names if name not in fittable]
     if unknown:
         raise argparse.ArgumentTypeError(f"cannot fit {', '.join(unknown)}; fittable: {','.join(fittable)}")
@@ -36,6 +35,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     parser.add_argument("--initial", type=existing_file, default=None,
                         help="parameter file (JSON, PAMParams.save) to start from and to take the other fields "
                              "from (default: the bench preset)")
+    parser.add_argument("--command-delay-periods", type=integer(0, "the command delay"), default=1,
+                        help="command delay [control periods of the recordings] the replay applies, and the "
+                             "start of its search when --fit names command_delay_periods (default 1: the bench's)")
     parser.add_argument("--output", type=output_file, default="results/identified_params.json",
                         help="parameter file (JSON with units) to write the fitted plant to")
     parser.add_argument("--plot", type=plot_file, default=None,
@@ -75,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", IdentifiabilityWarning)  # the table lists them
         try:
-            result = identify(recordings, args.fit, initial, segment_seconds=args.segment_seconds,
+            result = identify(recordings, args.fit, initial, command_delay_periods=args.command_delay_periods,
+                              segment_seconds=args.segment_seconds,
                               weights={"pressure": 0.0} if args.no_pressure else None,
                               max_iterations=args.iterations, progress=lambda line: print(f"  {line}", flush=True))
         except ValueError as err:

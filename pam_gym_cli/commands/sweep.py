@@ -12,7 +12,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     parser = sub.add_parser("sweep", help="Monte-Carlo robustness sweep: the shipped controllers on many plant "
                                           "variations, in process, on local processes or on a Ray cluster")
     parser.add_argument("--variations", type=integer(1, "the plant variations"), default=1000,
-                        help="plant variations around PAMParams.bench() (>= 1)")
+                        help="plant variations around PAMParams.bench() and Sensing.bench() (>= 1)")
     parser.add_argument("--duration", type=duration, default=20.0, help="seconds per run (>= 0.001)")
     parser.add_argument("--reference", choices=("sine", "trapezoid"), default="sine", help="the reference signal")
     parser.add_argument("--seed", type=integer(0, "the seed"), default=0,
