@@ -17,8 +17,8 @@ from pam_gym.hardware.calibration import CALIBRATION_FIELDS, Calibration, calibr
 
 
 def recovered(truth: BenchTruth, seed: int = 0) -> Calibration:
-    params = PAMParams.bench(control_period=5e-3)
-    return calibrate(EmulatedBench(params, truth, seed=seed), stroke=params.stroke, params=params,
+    params = PAMParams.bench()
+    return calibrate(EmulatedBench(params, truth, control_period=5e-3, seed=seed), stroke=params.stroke, params=params,
                      pressure_span_pa=truth.pressure_span, pressure_shunt_ohm=truth.shunt_resistance,
                      full_scale_v=truth.full_scale)
 

@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import pam_gym
-from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
+from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv, Sensing
 from pam_gym.signals.named import random_reference
 from pam_gym.signals.references import Sine
 from pam_gym.task import OBSERVATION
@@ -198,7 +198,8 @@ def test_truncation_at_episode_seconds():
     ({"mass_range": (7.0, 3.0)}, r"mass_range = \(7.0, 3.0\)"),
     ({"start_position_range": (0.0, 0.3)}, "start_position_range"),
     ({"reference": 42}, "reference must be"),
-    ({"params": PAMParams(command_delay=0.0015)}, "whole number of control periods"),
+    ({"sensing": "bench"}, "sensing = .bench. must be a pam_gym.Sensing"),
+    ({"sensing": [Sensing.bench()]}, "a list of sensings is for PAMPositionVectorEnv"),
 ])
 def test_bad_constructor_arguments_raise(kwargs, match):
     with pytest.raises((ValueError, TypeError), match=match):
@@ -206,7 +207,7 @@ def test_bad_constructor_arguments_raise(kwargs, match):
 
 
 RANDOMISED = dict(reference="random", mass_range=(3.0, 7.0), start_position_range=(0.0, 0.08),
-                  params=PAMParams(position_noise=1e-5, pressure_noise=500.0, valve_time_constant=0.003))
+                  params=PAMParams(valve_time_constant=0.003), sensing=Sensing(0, 1e-5, 500.0))
 
 
 def rollout(env, seed, steps):
@@ -289,8 +290,8 @@ def test_mass_randomisation_is_within_range_and_seeded():
 
 
 def test_sensor_noise_has_the_configured_spread():
-    params = PAMParams(position_noise=1e-5, pressure_noise=500.0)
-    env = PAMPositionEnv(params=params, reference="constant")
+    params = PAMParams()
+    env = PAMPositionEnv(params=params, reference="constant", sensing=Sensing(0, 1e-5, 500.0))
     obs, info = env.reset(seed=0, options={"state": (0.05, 0.0, params.holding_pressure(0.05))})
     dx, dp = [], []
     for _ in range(4000):
@@ -302,8 +303,10 @@ def test_sensor_noise_has_the_configured_spread():
     assert abs(np.mean(dx)) < 1e-6
 
 
-def test_command_delay_holds_the_valve_closed_for_the_delay():
-    env = PAMPositionEnv(params=PAMParams(command_delay=0.005))
+@pytest.mark.parametrize("dt", [1e-3, 5e-3])
+def test_command_delay_holds_the_valve_closed_for_the_delay(dt):
+    """Five periods of delay are five periods at any control period: the delay follows dt."""
+    env = PAMPositionEnv(sensing=Sensing(command_delay_periods=5), dt=dt)
     env.reset(seed=0)
     pressures = []
     for _ in range(8):
@@ -549,8 +552,9 @@ def test_numpy_scalar_arguments_are_accepted(cls, kwargs, attribute, value):
     (PAMPositionEnv, {"render_mode": "rgb"}, ValueError, r"render_mode = 'rgb' is not one of \['human', 'rgb_array'\]"),
     (PAMPositionVectorEnv, {"render_mode": "human"}, ValueError, r"render_mode = 'human' is not one of \['rgb_array'\]"),
     (PAMPositionEnv, {"reward": "quadratic"}, TypeError, "reward = 'quadratic' must be a pam_gym.task.TrackingReward"),
-    (PAMPositionEnv, {"params": PAMParams(command_delay=1.0), "dt": 1e-5, "physics_dt": 1e-5}, ValueError,
-     r"command_delay = 1 s is 100000 control periods of dt = 1e-05 s; the delay line holds 0 to 10000 periods"),
+    (PAMPositionEnv, {"sensing": {"command_delay_periods": 1}}, TypeError,
+     r"sensing = \{'command_delay_periods': 1\} must be a pam_gym.Sensing .*Sensing.from_dict"),
+    (PAMPositionVectorEnv, {"num_envs": 2, "sensing": [Sensing()]}, ValueError, "1 sensings given for 2 members"),
 ])
 def test_bad_keyword_arguments_raise_naming_value_and_range(cls, kwargs, error, match):
     with pytest.raises(error, match=match):
@@ -558,14 +562,38 @@ def test_bad_keyword_arguments_raise_naming_value_and_range(cls, kwargs, error, 
 
 
 @pytest.mark.parametrize("field, value, largest, match", [
-    ("command_delay", 1e6, 1.0, r"PAMParams.command_delay = 1e\+06 is outside the allowed range \[0, 1\] s"),
-    ("position_noise", 5e-3, 1e-3, r"PAMParams.position_noise = 0.005 is outside the allowed range \[0, 0.001\] m"),
-    ("pressure_noise", 2e4, 1e4, r"PAMParams.pressure_noise = 20000 is outside the allowed range \[0, 10000\] Pa"),
+    ("command_delay_periods", 10001, 10000, r"Sensing.command_delay_periods = 10001 is outside the allowed range "
+                                           r"\[0, 10000\] control periods \(the delay line's length\)"),
+    ("position_noise", 5e-3, 1e-3, r"Sensing.position_noise = 0.005 is outside the allowed range \[0, 0.001\] m"),
+    ("pressure_noise", 2e4, 1e4, r"Sensing.pressure_noise = 20000 is outside the allowed range \[0, 10000\] Pa"),
 ])
-def test_delay_and_noise_are_bounded_in_the_parameters(field, value, largest, match):
-    with pytest.raises(ValueError, match=match):  # (a delay of 1e6 s used to allocate 7 GiB in the env)
-        PAMParams(**{field: value})
-    assert getattr(PAMParams(**{field: largest}), field) == largest
+def test_delay_and_noise_are_bounded_in_the_sensing(field, value, largest, match):
+    with pytest.raises(ValueError, match=match):  # (a delay of 1e6 periods used to allocate 7 GiB in the env)
+        Sensing(**{field: value})
+    assert getattr(Sensing(**{field: largest}), field) == largest
+
+
+@pytest.mark.parametrize("bad, error, match", [
+    (1.0, TypeError, "Sensing.command_delay_periods = 1.0 must be a whole number of control periods, got float"),
+    (True, TypeError, "Sensing.command_delay_periods = True must be a whole number"),
+    (-1, ValueError, r"Sensing.command_delay_periods = -1 is outside the allowed range \[0, 10000\]"),
+])
+def test_the_delay_is_a_whole_number_of_periods(bad, error, match):
+    with pytest.raises(error, match=match):
+        Sensing(command_delay_periods=bad)
+
+
+def test_sensing_presets_and_the_legacy_rule():
+    assert Sensing.ideal() == Sensing() == Sensing(0, 0.0, 0.0)
+    assert Sensing.bench() == Sensing(1, 1e-5, 500.0)
+    assert Sensing.from_dict(Sensing.bench().to_dict()) == Sensing.bench()
+    legacy = {**PAMParams.bench().to_dict(), "command_delay": 0.002, "position_noise": 1e-5, "pressure_noise": 500.0}
+    assert Sensing.from_legacy(legacy, 1e-3) == Sensing(2, 1e-5, 500.0)
+    assert Sensing.from_legacy(legacy, 2e-3) == Sensing(1, 1e-5, 500.0)
+    assert Sensing.from_legacy(PAMParams().to_dict(), 1e-3) == Sensing.ideal()  # none stated: none
+    with pytest.raises(ValueError, match=r"^command_delay = 0.002 s is not a whole number of control periods "
+                                         r"dt = 0.003 s$"):
+        Sensing.from_legacy(legacy, 3e-3)
 
 
 BAD_ACTIONS = ["1.5", True, np.array([True]), 1 + 2j, np.array([1.0 + 0j]), None, [None], [[1.0], [2.0, 3.0]]]
@@ -595,15 +623,14 @@ def test_vector_actions_that_are_no_real_numbers_raise(bad):
     assert np.array_equal(env.step(np.array([1, 2, 3]))[4]["t"], np.full(3, 0.001))
 
 
-NOISIEST = PAMParams.bench(position_noise=1e-3, pressure_noise=1e4)  # the largest noise PAMParams allows
+NOISIEST = Sensing(1, position_noise=1e-3, pressure_noise=1e4)  # the largest noise Sensing allows
 
 
 @pytest.mark.parametrize("dt, reference", [(1e-3, "random"), (1e-3, "fast_sine"), (1e-4, "random")])
 def test_observations_stay_in_the_space_under_the_largest_noise(dt, reference):
     """Every observation of a long random-action run (the velocity estimate of 1 mm noise
     differenced over 0.1 ms has an 14 m/s std) lies in the space, saturating at its bounds."""
-    params = NOISIEST.replace(command_delay=dt)
-    env = PAMPositionEnv(params=params, dt=dt, reference=reference, episode_seconds=2.0)
+    env = PAMPositionEnv(params=PAMParams.bench(), sensing=NOISIEST, dt=dt, reference=reference, episode_seconds=2.0)
     space = env.observation_space
     obs, _ = env.reset(seed=1)
     rng = np.random.default_rng(1)
@@ -628,10 +655,10 @@ def test_observations_stay_in_the_space_under_the_largest_noise(dt, reference):
 @pytest.mark.parametrize("reference", ["random", "fast_sine"])
 def test_vector_observations_stay_in_the_space_over_a_scenario_grid(reference):
     """Members with different stroke, valve and supply: the space is the union of theirs."""
-    grid = [NOISIEST, NOISIEST.replace(stroke=0.06, max_valve_area=8e-6, supply_pressure=8e5),
-            NOISIEST.replace(mass=3.0)] * 2
+    bench = PAMParams.bench()
+    grid = [bench, bench.replace(stroke=0.06, max_valve_area=8e-6, supply_pressure=8e5), bench.replace(mass=3.0)] * 2
     env = PAMPositionVectorEnv(num_envs=6, params=grid, dt=1e-4, physics_dt=1e-4, reference=reference,
-                               episode_seconds=0.5)
+                               episode_seconds=0.5, sensing=NOISIEST.replace(command_delay_periods=10))
     obs, _ = env.reset(seed=2)
     rng = np.random.default_rng(2)
     applied = []

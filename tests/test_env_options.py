@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import pam_gym  # noqa: F401  (registers PAMPosition-v0)
-from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
+from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv, Sensing
 from pam_gym.envs.interface import INFO_KEYS, INTERFACE_ATTRIBUTES, PAMEnvironment, pam_interface
 from pam_gym.task import OBSERVATION
 from pam_gym.physics import plant
@@ -20,6 +20,7 @@ from pam_gym.signals.named import random_reference
 from pam_gym.signals.references import Reference, Sine
 
 BENCH = PAMParams.bench()
+LOOP = Sensing.bench()  # the bench's loop: one period of command delay, sensor noise
 RANDOM = random_reference(BENCH)  # built once: a name would rebuild the speed limits per env
 
 
@@ -48,7 +49,7 @@ def scalar_trace(env, actions, truncated=False):
 
 # --------------------------------------------------------------- vector resets
 def test_reset_mask_resets_only_the_masked_members():
-    kwargs = dict(params=BENCH, reference=RANDOM, mass_range=(3.0, 7.0), episode_seconds=1.0)
+    kwargs = dict(params=BENCH, sensing=LOOP, reference=RANDOM, mass_range=(3.0, 7.0), episode_seconds=1.0)
     n, seed = 4, 21
     mask = np.array([False, True, False, True])
     per_env = [None, {"state": (0.03, 0.0, 1.3e5)}, None, {"mass": 4.0}]
@@ -76,7 +77,7 @@ def test_reset_mask_resets_only_the_masked_members():
 def test_autoreset_step_has_zero_reward_and_ignores_the_action():
     """NEXT_STEP: the step after a truncation resets the member, reward exactly 0,
     whatever its action; the member that did not truncate steps as usual."""
-    env = PAMPositionVectorEnv(num_envs=3, params=BENCH, reference=RANDOM, episode_seconds=0.05)
+    env = PAMPositionVectorEnv(num_envs=3, params=BENCH, sensing=LOOP, reference=RANDOM, episode_seconds=0.05)
     env.reset(seed=3)
     rng = np.random.default_rng(4)
     vector_trace(env, rng.uniform(-6.0, 6.0, (20, 3, 1)))
@@ -92,7 +93,7 @@ def test_autoreset_step_has_zero_reward_and_ignores_the_action():
     np.testing.assert_array_equal(truncated_a, [False, False, False])
     np.testing.assert_array_equal(info_a["t"], [0.0, 0.031, 0.0])
     for i in (0, 2):  # the reset observation of a scalar env that truncated at the same step
-        scalar = PAMPositionEnv(params=BENCH, reference=RANDOM, episode_seconds=0.05)
+        scalar = PAMPositionEnv(params=BENCH, sensing=LOOP, reference=RANDOM, episode_seconds=0.05)
         scalar.reset(seed=3 + i)
         for _ in range(50):
             scalar.step(np.zeros(1))  # (other actions: the reset draws only from the seeded generator)
@@ -103,7 +104,7 @@ def test_autoreset_step_has_zero_reward_and_ignores_the_action():
 
 # ------------------------------------------------------------------ sub-steps
 def test_physics_dt_sub_steps_equal_the_plant_core():
-    params = PAMParams.bench(command_delay=0.0, position_noise=0.0, pressure_noise=0.0)
+    params = PAMParams.bench()
     actions = np.repeat(np.random.default_rng(1).uniform(-6.28, 6.28, 40), 20).astype(np.float32)
 
     def env_states(physics_dt):
@@ -132,8 +133,8 @@ def test_physics_dt_sub_steps_equal_the_plant_core():
 def test_threaded_vector_step_equals_scalar_envs_member_by_member():
     n, seed, steps = 300, 40, 230
     assert n >= plant.PARALLEL_MIN_PLANTS  # the threaded kernel runs
-    kwargs = dict(params=BENCH, reference=RANDOM, mass_range=(3.0, 7.0), start_position_range=(0.0, 0.08),
-                  episode_seconds=0.1)
+    kwargs = dict(params=BENCH, sensing=LOOP, reference=RANDOM, mass_range=(3.0, 7.0),
+                  start_position_range=(0.0, 0.08), episode_seconds=0.1)
     actions = np.random.default_rng(7).uniform(-7.0, 7.0, (steps, n, 1)).astype(np.float32)
     env = PAMPositionVectorEnv(num_envs=n, **kwargs)
     env.reset(seed=seed)
@@ -147,7 +148,7 @@ def test_threaded_vector_step_equals_scalar_envs_member_by_member():
 # ------------------------------------------------------------- velocity filter
 def test_velocity_filter_is_the_documented_low_pass_of_the_measured_position():
     tau, dt = 0.004, 1e-3
-    env = PAMPositionEnv(params=PAMParams(position_noise=1e-5), velocity_filter=tau)
+    env = PAMPositionEnv(sensing=Sensing(position_noise=1e-5), velocity_filter=tau)
     obs, _ = env.reset(seed=0)
     positions, velocities = [OBSERVATION.si(obs, "position")], [OBSERVATION.si(obs, "velocity")]
     for a in np.repeat(np.random.default_rng(1).uniform(-6.28, 6.28, 40), 20):
@@ -330,12 +331,13 @@ def test_deadband_jump_inverts_the_valve_dead_band():
 def test_compensated_dead_band_moves_the_plant_as_one_without_a_dead_band():
     """Without the spool lag, the compensated valve is the valve with no dead band: the true
     trajectories under the same actions agree to rounding; uncompensated they differ by mm."""
-    no_lag = dict(valve_time_constant=0.0, position_noise=0.0, pressure_noise=0.0)
+    no_lag = dict(valve_time_constant=0.0)
     actions = 1.5 * np.sin(np.arange(3000) * 2e-3)[:, None] + 0.4  # crosses zero both ways
 
     def trajectory(deadband, compensate):
         env = PAMPositionEnv(params=BENCH.replace(valve_deadband=deadband, **no_lag), reference="constant",
-                             episode_seconds=3.0, compensate_deadband=compensate)
+                             episode_seconds=3.0, compensate_deadband=compensate, sensing=LOOP.replace(
+                                 position_noise=0.0, pressure_noise=0.0))
         env.reset(seed=0)
         out = [env.step(a)[4]["x"] for a in actions]
         assert env.describe()["compensate_deadband"] is compensate and env.compensate_deadband is compensate
@@ -347,7 +349,7 @@ def test_compensated_dead_band_moves_the_plant_as_one_without_a_dead_band():
     assert np.abs(compensated - ideal).max() < 1e-12
     assert np.abs(raw - ideal).max() > 5e-3
     # the applied action stays what the policy asked for; the valve gets it past the band
-    delayed = float(actions[-1 - round(BENCH.command_delay / 1e-3), 0])
+    delayed = float(actions[-1 - LOOP.command_delay_periods, 0])
     assert applied == pytest.approx(float(actions[-1, 0]))
     assert command == pytest.approx(math.copysign(1e-6 * (0.08 * 6.28 + abs(delayed) * 0.92), delayed), rel=1e-12)
 
@@ -358,13 +360,14 @@ def test_compensation_is_the_same_in_the_vector_env_and_the_harness():
     from pam_gym.evaluation import Scenario, run_scenarios
     from controllers import PID
 
-    vec = PAMPositionVectorEnv(num_envs=2, params=BENCH, reference="constant", episode_seconds=0.1,
+    vec = PAMPositionVectorEnv(num_envs=2, params=BENCH, sensing=LOOP, reference="constant", episode_seconds=0.1,
                                compensate_deadband=True)
     assert vec.compensate_deadband is True
     vec.reset(seed=0)
     vec.step(np.array([[1e-6], [-1e-6]]))
     assert np.allclose(vec.sim.fifo[:, vec.sim.head], [0.08 * 6.28e-6, -0.08 * 6.28e-6], rtol=1e-6)
-    scenarios = [Scenario(f"sine {c}", "sine", BENCH, duration=2.0, compensate_deadband=c) for c in (False, True)]
+    scenarios = [Scenario(f"sine {c}", "sine", BENCH, duration=2.0, compensate_deadband=c, sensing=LOOP)
+                 for c in (False, True)]
     batched = run_scenarios(PID(2.0, 6.0, 0.1), scenarios)[1]
     single = run_scenarios(PID(2.0, 6.0, 0.1), scenarios, batch=False)[1]
     for s in scenarios:

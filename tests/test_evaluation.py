@@ -8,13 +8,13 @@ import pytest
 import torch
 
 from controllers import PID, SMC
-from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
+from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv, Sensing
 from pam_gym.evaluation import ResultsTable, Scenario, evaluate, run_scenarios
 from pam_gym.signals.references import Step
 
 SCENARIOS = [
     Scenario("sine", "sine", duration=4.0),
-    Scenario("sine heavy noisy", "sine", params=PAMParams(mass=6.5, position_noise=1e-5, pressure_noise=300.0),
+    Scenario("sine heavy noisy", "sine", params=PAMParams(mass=6.5), sensing=Sensing(0, 1e-5, 300.0),
              duration=4.0, seed=3),
     Scenario("step lagged", Step(final=0.04, time=0.5), params=PAMParams(valve_time_constant=0.003,
                                                                           valve_deadband=0.03), duration=4.0),
@@ -140,23 +140,27 @@ def test_a_scenario_checks_its_fields_when_made(fields, message):
 
 
 def test_a_scenario_builds_its_env():
-    """The harness, the tuning and the sweep run the env the scenario makes: its plant, period,
+    """The harness, the tuning and the sweep run the env the scenario makes: its plant, sensing, period,
     duration, reference and dead-band compensation."""
     s = Scenario("s", "step", PAMParams(mass=4.0, valve_deadband=0.08), duration=0.3, dt=0.002,
-                 compensate_deadband=True)
+                 compensate_deadband=True, sensing=Sensing(2, 1e-5, 500.0))
     env = s.make_env()
     assert isinstance(env, PAMPositionEnv)
     described = env.describe()
     assert described["params"] == s.params.to_dict() and described["dt"] == 0.002
     assert described["episode_seconds"] == 0.3 and described["compensate_deadband"] is True
+    assert described["sensing"] == s.sensing.to_dict() == s.describe()["sensing"]
     assert described["default_references"][0].startswith("Step(")
     plants = [PAMParams(mass=3.0), PAMParams(mass=7.0)]
     vector = s.make_env(plants, dt=0.004)
     assert isinstance(vector, PAMPositionVectorEnv) and vector.num_envs == 2 and vector.dt == 0.004
     assert [p["mass"] for p in vector.describe()["params"]] == [3.0, 7.0] and vector.compensate_deadband
+    assert vector.describe()["sensing"] == [s.sensing.to_dict()] * 2  # the scenario's for every plant, in periods
+    with pytest.raises(TypeError, match="scenario 'x': sensing = 1 must be a pam_gym.Sensing"):
+        Scenario("x", sensing=1)
     # the same episode as the env written out by hand
     by_hand = PAMPositionEnv(params=s.params, dt=0.002, episode_seconds=0.3, reference="step",
-                             compensate_deadband=True)
+                             compensate_deadband=True, sensing=Sensing(2, 1e-5, 500.0))
     a = evaluate(PID(2.0, 1.0, 0.05), env, seed=2).recording
     b = evaluate(PID(2.0, 1.0, 0.05), by_hand, seed=2).recording
     assert np.array_equal(a.position, b.position) and np.array_equal(a.action_applied, b.action_applied)

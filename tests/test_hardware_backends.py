@@ -23,6 +23,7 @@ from pam_gym.hardware import (FAULTS, BenchTruth, DaqDisconnectedError, DaqNotFo
 from pam_gym.hardware.backend import DaqWatchdogError
 from pam_gym.hardware.remote import CLIENT_BUSY_POLL, EMULATOR_WATCHDOG
 from pam_gym.physics.params import PAMParams
+from pam_gym.task import Sensing
 from pam_gym.simulation import Simulation
 from pam_gym_cli.main import main as cli_main
 
@@ -77,11 +78,11 @@ def test_full_fill_lifts_the_mass_on_the_side_the_polarity_says(polarity):
 
 
 def test_the_trajectory_of_a_voltage_sequence_is_the_simulations():
-    params = PAMParams.bench(control_period=DT)
+    params = PAMParams.bench()
     truth = BenchTruth.for_params(params)
     # the simulation starts with the valve closed; the bench powers up at its safe voltage unless told
-    bench = EmulatedBench(params, truth, safe_voltage=truth.neutral_voltage)
-    sim = Simulation(params.replace(position_noise=0.0, pressure_noise=0.0), 1, dt=DT, physics_dt=1e-4)
+    bench = EmulatedBench(params, truth, control_period=DT, safe_voltage=truth.neutral_voltage)
+    sim = Simulation(params, 1, dt=DT, physics_dt=1e-4, sensing=Sensing(command_delay_periods=1))
     sim.reset_member(0, np.random.default_rng(0))
     rng = np.random.default_rng(3)
     codes = np.repeat(rng.integers(0, 2**16, 60), 25)  # DAC codes held for 25 ms
@@ -103,7 +104,7 @@ def test_the_trajectory_of_a_voltage_sequence_is_the_simulations():
 
 
 def test_a_command_acts_after_the_latency():
-    bench = EmulatedBench(PAMParams.bench(control_period=2e-3))
+    bench = EmulatedBench(PAMParams.bench(), sensing=Sensing(command_delay_periods=2), control_period=1e-3)
     bench.write_valve(7.0)
     bench.clock.sleep_until(2e-3 - 1e-4)
     assert bench.valve_voltage == pytest.approx(bench.safe_voltage, abs=DAC_STEP)
@@ -123,8 +124,8 @@ def test_every_input_is_quantised_to_20_volts_over_2_to_the_16():
         assert steps.min() == pytest.approx(ADC_STEP, rel=1e-9)
 
 
-def test_the_sensors_read_the_truths_scales_with_the_noise_of_params():
-    params = PAMParams.bench()
+def test_the_sensors_read_the_truths_scales_with_the_noise_of_the_sensing():
+    params, sensing = PAMParams.bench(), Sensing.bench()
     truth = BenchTruth.for_params(params)
     bench = EmulatedBench(params, truth)
     samples = [bench.read() for _ in range(4000)]  # at rest on the lower stop, at Patm
@@ -138,8 +139,8 @@ def test_the_sensors_read_the_truths_scales_with_the_noise_of_params():
     quantisation = ADC_STEP**2 / 12.0  # variance the ADC adds
     position_std = math.sqrt(position.var() - quantisation) / truth.position_gain
     pressure_std = math.sqrt(pressure.var() - quantisation) / (16e-3 / truth.pressure_span * truth.shunt_resistance)
-    assert position_std == pytest.approx(params.position_noise, rel=0.05)
-    assert pressure_std == pytest.approx(params.pressure_noise, rel=0.05)
+    assert position_std == pytest.approx(sensing.position_noise, rel=0.05)
+    assert pressure_std == pytest.approx(sensing.pressure_noise, rel=0.05)
 
 
 def test_the_same_seed_gives_the_same_bytes_and_another_seed_other_noise():

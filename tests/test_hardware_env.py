@@ -26,7 +26,7 @@ import pytest
 import pam_gym  # noqa: F401  (registers the environments)
 from controllers import PID, SMC
 from controllers.pid_dnn import PIDDNN
-from pam_gym import PAMParams
+from pam_gym import PAMParams, Sensing
 from pam_gym.envs.interface import INFO_KEYS, pam_interface
 from pam_gym.evaluation import evaluate
 from pam_gym.hardware import EmulatedBench
@@ -43,7 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def calibration():
     """One calibration of the default emulated bench, shared (the env would measure the same)."""
-    return calibrate(EmulatedBench(PAMParams.bench(control_period=DT), seed=0))
+    return calibrate(EmulatedBench(PAMParams.bench(), control_period=DT, seed=0))
 
 
 def make_env(calibration, **kwargs):
@@ -78,7 +78,7 @@ def run(env, policy, steps, inject=None, at=0, **options):
 def test_policies_track_as_in_simulation(calibration, name):
     """Each policy runs through evaluate unchanged and tracks as on the simulated bench.
 
-    The peer is PAMPosition-v0 with PAMParams.bench(control_period=dt) and the same
+    The peer is PAMPosition-v0 with PAMParams.bench() and Sensing.bench() at its dt and the same
     ``compensate_deadband`` (the paper's Section 6, on and off): the same plant, latency and
     noise, the controller's code unchanged. Measured over three noise seeds (10 s of the
     sine): the bench's RMS error and IAE within 2 % of the peer's for the PID, 8-12 % above
@@ -90,8 +90,8 @@ def test_policies_track_as_in_simulation(calibration, name):
         env = make_env(calibration, episode_seconds=seconds, compensate_deadband=compensate)
         bench = evaluate(make(), env, seed=0)
         env.close()
-        sim = gym.make("PAMPosition-v0", params=PAMParams.bench(control_period=DT), dt=DT, episode_seconds=seconds,
-                       compensate_deadband=compensate)
+        sim = gym.make("PAMPosition-v0", params=PAMParams.bench(), sensing=Sensing.bench(), dt=DT,
+                       episode_seconds=seconds, compensate_deadband=compensate)
         peer = evaluate(make(), sim, seed=0)
         for metric in ("rms_error_mm", "iae"):
             assert bench.metrics[metric] == pytest.approx(peer.metrics[metric], rel=0.2), (compensate, metric)
@@ -101,7 +101,7 @@ def test_policies_track_as_in_simulation(calibration, name):
 
 def test_interface_spaces_and_info(calibration):
     env = make_env(calibration, episode_seconds=0.5)
-    sim = gym.make("PAMPosition-v0", params=PAMParams.bench(control_period=DT), dt=DT)
+    sim = gym.make("PAMPosition-v0", params=PAMParams.bench(), sensing=Sensing.bench(), dt=DT)
     iface = pam_interface(env)
     assert iface.has_true_state is False and iface.dt == DT and iface.episode_steps == 100
     assert env.action_space == sim.action_space and env.observation_space == sim.observation_space
@@ -252,8 +252,8 @@ def test_valve_plausibility_starts_clean_after_its_warm_up(calibration):
     left must be gone: the estimates on a sequence match those after an explicit reset()."""
     from pam_gym.hardware.safety import ValvePlausibility
 
-    params = PAMParams.bench(control_period=DT)
-    valve = ValvePlausibility(params, calibration, DT, threshold_mm2=0.5, time_constant=0.5)
+    params = PAMParams.bench()
+    valve = ValvePlausibility(params, calibration, DT, threshold_mm2=0.5, time_constant=0.5, command_delay_periods=1)
     t = np.arange(400) * DT
     x = 0.03 + 0.01 * np.sin(2 * np.pi * t)
     openings = 1.5 * np.cos(2 * np.pi * t)
@@ -339,7 +339,7 @@ def test_reset_that_never_settles(calibration, tmp_path):
 def test_a_light_mass_on_the_upper_stop_is_waited_for_not_called_stuck(mass):
     """At 20 kPa a mass under about 5 kg still hangs on the upper stop, still: reset waits for the
     pressure to stop falling rather than calling it jammed."""
-    bench = EmulatedBench(PAMParams.bench(control_period=DT, mass=mass), seed=0)
+    bench = EmulatedBench(PAMParams.bench(mass=mass), control_period=DT, seed=0)
     env = gym.make("PAMPositionHardware-v0", backend=bench, calibration=calibrate(bench), episode_seconds=2.0)
     assert bench.true_state()["x"] > 0.09  # the calibration's full-stroke step leaves it on the upper stop
     env.reset(seed=0)
@@ -539,7 +539,7 @@ RELAXED = {"watchdog_periods": 100, "max_lateness": 1.0, "max_consecutive_late":
 def server():
     from pam_gym.hardware.remote import EmulatorServer
 
-    bench = EmulatedBench(PAMParams.bench(control_period=DT), clock="real", seed=0, watchdog_timeout=0.5)
+    bench = EmulatedBench(PAMParams.bench(), control_period=DT, clock="real", seed=0, watchdog_timeout=0.5)
     with EmulatorServer(bench).start() as served:
         yield served
 

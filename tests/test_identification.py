@@ -2,7 +2,8 @@
 
 The recordings are simulated through the harness (``record_excitation``) with parameters no preset has:
 discharge coefficient 0.33, damping 150 N s/m, mass 5.6 kg, valve lag 2 ms, dead band 5 %, friction 3 N,
-with and without the bench preset's sensor noise. The fits start from ``PAMParams.bench()``.
+with and without the bench's sensor noise (``Sensing.bench()``), one period of command delay. The fits start
+from ``PAMParams.bench()``.
 """
 
 from __future__ import annotations
@@ -20,18 +21,21 @@ from controllers.pid_dnn.data import record_excitation
 from pam_gym.identification import (IdentifiabilityError, IdentifiabilityWarning, IdentificationResult, identify,
                                     nrmse, replay)
 from pam_gym.physics.params import PAMParams
+from pam_gym.task import Sensing
 from pam_gym.signals.excitations import APRBS, Excitation
 
 SIX = ("discharge_coefficient", "damping", "coulomb_friction", "valve_time_constant", "valve_deadband", "mass")
 MOVED = {"discharge_coefficient": 0.33, "damping": 150.0, "mass": 5.6, "valve_time_constant": 2e-3,
          "valve_deadband": 0.05, "coulomb_friction": 3.0}
-TRUE_NOISY = PAMParams.bench(**MOVED)  # 0.01 mm and 0.5 kPa of sensor noise, one period of delay
-TRUE_CLEAN = TRUE_NOISY.replace(position_noise=0.0, pressure_noise=0.0)
+TRUE = PAMParams.bench(**MOVED)
+NOISY = Sensing.bench()  # 0.01 mm and 0.5 kPa of sensor noise, one period of delay
+CLEAN = Sensing(command_delay_periods=1)
 
 
 def simulate(params: PAMParams, seconds: float, seed: int, excitation: Excitation | None = None, *,
-             compensate_deadband: bool = False):
-    env = gym.make("PAMPosition-v0", params=params, episode_seconds=seconds, compensate_deadband=compensate_deadband)
+             sensing: Sensing = CLEAN, compensate_deadband: bool = False):
+    env = gym.make("PAMPosition-v0", params=params, episode_seconds=seconds, compensate_deadband=compensate_deadband,
+                   sensing=sensing)
     return record_excitation(excitation or APRBS(seconds, seed=seed), env, seed=seed)
 
 
@@ -39,12 +43,12 @@ def simulate(params: PAMParams, seconds: float, seed: int, excitation: Excitatio
 def clean_fit() -> IdentificationResult:
     with warnings.catch_warnings():
         warnings.simplefilter("error", IdentifiabilityWarning)  # six fields from an APRBS: all identifiable
-        return identify(simulate(TRUE_CLEAN, 15.0, seed=1), SIX)
+        return identify(simulate(TRUE, 15.0, seed=1), SIX)
 
 
 @pytest.fixture(scope="module")
 def noisy_recording():
-    return simulate(TRUE_NOISY, 30.0, seed=1)
+    return simulate(TRUE, 30.0, seed=1, sensing=NOISY)
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +69,7 @@ def test_noise_free_fit_recovers_every_field_to_1e_3(clean_fit):
 def test_a_plant_recorded_with_its_dead_band_jumped_is_identified_as_well():
     """The environment jumps the dead band (``compensate_deadband=True``, in the recording's description):
     the replay jumps it as the recording did, and the fit finds the plant's dead band behind it."""
-    rec = simulate(TRUE_CLEAN, 15.0, seed=1, compensate_deadband=True)
+    rec = simulate(TRUE, 15.0, seed=1, compensate_deadband=True)
     assert rec.metadata["environment"]["compensate_deadband"] is True
     with warnings.catch_warnings():
         warnings.simplefilter("error", IdentifiabilityWarning)
@@ -76,12 +80,12 @@ def test_a_plant_recorded_with_its_dead_band_jumped_is_identified_as_well():
     for name in SIX:
         assert result.values[name] == pytest.approx(MOVED[name], rel=1e-3), name  # as without the jump
     assert result.fit_nrmse[0]["position"] < 1e-4 and result.fit_nrmse[0]["pressure"] < 1e-4
-    pred = replay(rec, TRUE_CLEAN)[0]  # the truth replays the recording exactly
+    pred = replay(rec, TRUE)[0]  # the truth replays the recording exactly
     assert np.max(np.abs(pred.position - rec.position)) < 1e-6  # [m]
 
 
 def test_noisy_fit_holds_every_true_value_inside_its_95_percent_interval(noisy_fit):
-    assert noisy_fit.contains(TRUE_NOISY) == {name: True for name in SIX}
+    assert noisy_fit.contains(TRUE) == {name: True for name in SIX}
     for name in SIX:
         lo, hi = noisy_fit.intervals[name]
         se = noisy_fit.standard_errors[name]
@@ -97,14 +101,14 @@ def test_noisy_fit_holds_every_true_value_inside_its_95_percent_interval(noisy_f
 
 def test_segmented_fit_with_fitted_start_pressures_holds_the_truth_too(noisy_recording):
     result = identify(noisy_recording, SIX, segment_seconds=5.0)
-    assert result.contains(TRUE_NOISY) == {name: True for name in SIX}
+    assert result.contains(TRUE) == {name: True for name in SIX}
     assert result.start_pressure_offsets.shape == (6,)  # one per 5 s segment
     assert np.all(np.abs(result.start_pressure_offsets) < 3e3)  # [Pa]: a few sensor noise std
     assert 0.9 < result.residual_std < 1.1
 
 
 def test_fitted_plant_predicts_a_held_out_recording(noisy_fit):
-    held_out = simulate(TRUE_NOISY, 15.0, seed=2)  # another APRBS seed, another noise draw
+    held_out = simulate(TRUE, 15.0, seed=2, sensing=NOISY)  # another APRBS seed, another noise draw
     quality = noisy_fit.nrmse(held_out)
     assert quality["position"] < 0.05
     assert quality["position"] < 1e-3 and quality["pressure"] < 0.05  # what it actually achieves
@@ -129,7 +133,7 @@ def test_plot_writes_the_figure_and_leaves_the_callers_backend_alone(clean_fit, 
     try:
         matplotlib.use("svg")  # a caller's own choice, not the Agg canvas plot draws on
         mine = plt.figure()
-        path = clean_fit.plot(simulate(TRUE_CLEAN, 1.0, seed=2), tmp_path / "fit.png")
+        path = clean_fit.plot(simulate(TRUE, 1.0, seed=2), tmp_path / "fit.png")
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert matplotlib.get_backend() == "svg" and plt.get_fignums() == [mine.number]
     finally:
@@ -138,12 +142,12 @@ def test_plot_writes_the_figure_and_leaves_the_callers_backend_alone(clean_fit, 
 
 
 def test_segmented_replay_of_the_truth_is_exact_without_noise():
-    rec = simulate(TRUE_CLEAN, 4.0, seed=3)
+    rec = simulate(TRUE, 4.0, seed=3)
     for segment in (None, 1.0):
-        pred = replay(rec, TRUE_CLEAN, segment_seconds=segment, warmup_seconds=0.2)[0]
+        pred = replay(rec, TRUE, segment_seconds=segment, warmup_seconds=0.2)[0]
         assert np.max(np.abs(pred.position - rec.position)) < 1e-6  # [m]
-        assert np.max(np.abs(pred.pressure - (rec.pressure - TRUE_CLEAN.atmospheric_pressure))) < 50.0  # [Pa]
-    assert list(replay(rec, TRUE_CLEAN, segment_seconds=1.0, warmup_seconds=0.2)[0].segment_starts) == [0, 1000, 2000,
+        assert np.max(np.abs(pred.pressure - (rec.pressure - TRUE.atmospheric_pressure))) < 50.0  # [Pa]
+    assert list(replay(rec, TRUE, segment_seconds=1.0, warmup_seconds=0.2)[0].segment_starts) == [0, 1000, 2000,
                                                                                                        3000]
 
 
@@ -155,7 +159,7 @@ class Vent(Excitation):
 
 
 def test_unidentifiable_fields_warn_or_raise():
-    rec = simulate(TRUE_CLEAN, 0.5, seed=0, excitation=Vent())
+    rec = simulate(TRUE, 0.5, seed=0, excitation=Vent())
     with pytest.warns(IdentifiabilityWarning, match=r"rank 0 < 2 .*damping, mass"):
         result = identify(rec, ["damping", "mass"])
     assert result.rank == 0 and len(result.warnings) == 1
@@ -165,7 +169,7 @@ def test_unidentifiable_fields_warn_or_raise():
 
 
 def test_argument_errors_name_value_and_range():
-    rec = simulate(TRUE_CLEAN, 0.05, seed=0)
+    rec = simulate(TRUE, 0.05, seed=0)
     with pytest.raises(ValueError, match="cannot fit 'gravity'"):
         identify(rec, ["gravity"])
     with pytest.raises(ValueError, match=r"segment_seconds = -1 s is outside the allowed range \(0, inf\) s"):
@@ -178,7 +182,7 @@ def test_argument_errors_name_value_and_range():
 
 
 def test_a_recording_that_cannot_be_replayed_is_refused_naming_it_and_why():
-    rec = simulate(TRUE_CLEAN, 0.05, seed=0)
+    rec = simulate(TRUE, 0.05, seed=0)
     described = {k: v for k, v in rec.metadata["environment"].items() if k != "params"}
     jumped_unknown = dataclasses.replace(rec, metadata={**rec.metadata, "environment": {
         **described, "compensate_deadband": True}})
@@ -193,7 +197,7 @@ def test_a_recording_that_cannot_be_replayed_is_refused_naming_it_and_why():
                                              r"first nan at t = 0\.003 s \(sample 3\); identification replays finite"):
             identify([rec, broken], ["mass"])
         with pytest.raises(ValueError, match=rf"^recording 0: channel {channel} has 1 non-finite"):
-            replay(broken, TRUE_CLEAN)
+            replay(broken, TRUE)
 
 
 # ----------------------------------------------------------------------------- parameter files
@@ -238,28 +242,45 @@ def test_params_file_errors_name_the_file(tmp_path):
         PAMParams.load(tmp_path / "missing.json")
 
 
+DELAY = "command_delay_periods"
+
+
 def test_command_delay_is_found_by_its_profile_with_the_truth_inside_its_interval():
-    # three periods of delay where the fit starts from the bench preset's one
-    truth = PAMParams.bench(discharge_coefficient=0.33, mass=5.6, command_delay=3e-3)
-    result = identify(simulate(truth, 10.0, seed=3), ("discharge_coefficient", "mass", "command_delay"))
-    assert result.initial == PAMParams.bench()
-    assert result.values["command_delay"] == pytest.approx(3e-3)
-    assert result.params.command_delay == pytest.approx(3e-3)
-    assert result.contains(truth)["command_delay"]
-    lo, hi = result.intervals["command_delay"]
-    assert hi - lo <= 2e-3 + 1e-12  # at most one period either side
+    # three periods of delay where the fit starts from the bench's one
+    truth = PAMParams.bench(discharge_coefficient=0.33, mass=5.6)
+    result = identify(simulate(truth, 10.0, seed=3, sensing=Sensing(command_delay_periods=3)),
+                      ("discharge_coefficient", "mass", DELAY))
+    assert result.initial == PAMParams.bench() and result.initial_command_delay_periods == 1
+    assert result.values[DELAY] == 3.0 and result.command_delay_periods == 3
+    assert result.units[DELAY] == "control periods"
+    lo, hi = result.intervals[DELAY]
+    assert hi - lo <= 2.0  # at most one period either side
     profile = result.delay_profile
-    assert min(profile, key=profile.get) == pytest.approx(3e-3)
-    assert sorted(profile)[0] <= 2e-3 and sorted(profile)[-1] >= 4e-3  # both neighbours were fitted
-    assert result.contains(truth) == {"discharge_coefficient": True, "mass": True, "command_delay": True}
-    assert np.isnan(result.standard_errors["command_delay"]) and "profile" in result.table()
+    assert min(profile, key=profile.get) == 3
+    assert sorted(profile)[0] <= 2 and sorted(profile)[-1] >= 4  # both neighbours were fitted
+    assert result.contains(truth, 3) == {"discharge_coefficient": True, "mass": True, DELAY: True}
+    assert not result.contains(truth, 6)[DELAY]
+    assert np.isnan(result.standard_errors[DELAY]) and "profile" in result.table()
+    # the fitted plant predicts with the fitted delay
+    assert result.nrmse(simulate(truth, 2.0, seed=4, sensing=Sensing(command_delay_periods=3)))["position"] < 1e-3
+
+
+def test_the_replay_takes_the_delay_in_periods_of_the_recording():
+    """Two periods of a 2 ms recording replay as the truth; one does not."""
+    truth = PAMParams.bench(**MOVED)
+    env = gym.make("PAMPosition-v0", params=truth, dt=2e-3, episode_seconds=2.0, sensing=Sensing(2))
+    rec = record_excitation(APRBS(2.0, seed=5), env, seed=5)
+    assert replay(rec, truth, command_delay_periods=2)[0].nrmse()["position"] < 1e-6
+    assert replay(rec, truth, command_delay_periods=1)[0].nrmse()["position"] > 1e-4
+    with pytest.raises(TypeError, match="command_delay_periods = 0.002 must be a whole number of control periods"):
+        replay(rec, truth, command_delay_periods=0.002)
 
 
 def test_command_delay_needs_a_continuous_field_and_a_valid_range():
-    rec = simulate(TRUE_CLEAN, 1.0, seed=1)
+    rec = simulate(TRUE, 1.0, seed=1)
     with pytest.raises(ValueError, match="at least one"):
-        identify(rec, ("command_delay",))
+        identify(rec, (DELAY,))
     with pytest.raises(ValueError, match=r"delay_periods = \(3, 1\)"):
-        identify(rec, ("mass", "command_delay"), delay_periods=(3, 1))
+        identify(rec, ("mass", DELAY), delay_periods=(3, 1))
     with pytest.raises(ValueError, match=r"-1 is outside the allowed range"):
-        identify(rec, ("mass", "command_delay"), delay_periods=(-1, 4))
+        identify(rec, ("mass", DELAY), delay_periods=(-1, 4))

@@ -66,6 +66,7 @@ from pam_gym.identification import IdentifiabilityWarning, identify, replay
 from pam_gym.physics.params import PAMParams
 from pam_gym.recording import Recording
 from pam_gym.signals.excitations import APRBS
+from pam_gym.task import Sensing
 from controllers.pid_dnn.pipeline import HARDWARE_NEUTRAL_SHIFT_THRESHOLD
 
 DT = 0.005  # the hardware environment's default control period [s]
@@ -73,7 +74,9 @@ SECONDS = 20.0
 SIX = ("discharge_coefficient", "damping", "coulomb_friction", "valve_time_constant", "valve_deadband", "mass")
 MOVED = {"discharge_coefficient": 0.36, "damping": 245.0, "coulomb_friction": 2.45, "valve_time_constant": 1.95e-3,
          "valve_deadband": 0.095, "mass": 6.2}
-TRUE = PAMParams.bench(control_period=DT, command_delay=2 * DT, **MOVED)
+TRUE = PAMParams.bench(**MOVED)
+LOOP = Sensing.bench().replace(command_delay_periods=2)  # the bench's sensors, two periods of latency
+DELAY = "command_delay_periods"
 #: The issue's tolerances: 5 % for these, 15 % for the friction, the lag and the dead band.
 TIGHT = ("discharge_coefficient", "damping", "mass")
 RECORDING_SAFETY = SafetyConfig(neutral_shift_threshold=HARDWARE_NEUTRAL_SHIFT_THRESHOLD)
@@ -83,9 +86,10 @@ def record_on_bench(folder, *, compensate: bool, seeds: tuple[int, ...], seconds
     """Calibrate a fresh emulated bench of ``TRUE``, record one APRBS episode per seed.
 
     Returns the bench's ``BenchTruth``, the measured calibration and the recording files, reloaded."""
-    bench = EmulatedBench(TRUE, clock="virtual", seed=11)
+    bench = EmulatedBench(TRUE, sensing=LOOP, control_period=DT, clock="virtual", seed=11)
     calibration = calibrate(bench)
     env = gym.make("PAMPositionHardware-v0", backend=bench, calibration=calibration, dt=DT, episode_seconds=seconds,
+                   sensing=Sensing(command_delay_periods=LOOP.command_delay_periods),
                    reference="constant", compensate_deadband=compensate, recording_dir=folder,
                    safety=RECORDING_SAFETY)
     paths = []
@@ -109,7 +113,7 @@ def bench_fit(uncompensated):
     with warnings.catch_warnings():
         warnings.simplefilter("error", IdentifiabilityWarning)  # six fields and the delay: all identifiable
         # the DAQ writes the command computed from the previous sample: at least one period of latency
-        return identify(fitting, SIX + ("command_delay",), PAMParams.bench(control_period=DT), delay_periods=(1, 6))
+        return identify(fitting, SIX + (DELAY,), PAMParams.bench(), command_delay_periods=1, delay_periods=(1, 6))
 
 
 def test_recordings_are_the_hardware_environments_files_in_engineering_units(uncompensated):
@@ -135,8 +139,8 @@ def test_six_fields_and_the_delay_recovered_from_bench_recordings(bench_fit):
         error = abs(bench_fit.values[name] - MOVED[name]) / MOVED[name]
         assert error < tolerance[name], (name, bench_fit.values[name])
         assert error < achieved[name], (name, bench_fit.values[name])
-    assert bench_fit.values["command_delay"] == pytest.approx(2 * DT)  # two periods, from a start at one
-    assert bench_fit.contains(TRUE)["command_delay"]
+    assert bench_fit.values[DELAY] == 2 and bench_fit.command_delay_periods == 2  # two periods, from a start at one
+    assert bench_fit.contains(TRUE, LOOP.command_delay_periods)[DELAY]
     assert bench_fit.rank == len(SIX) and bench_fit.warnings == ()
 
 
@@ -145,7 +149,7 @@ def test_fitted_plant_predicts_the_held_out_bench_recording(bench_fit, uncompens
     quality = bench_fit.nrmse(held_out)  # another APRBS seed, another episode of the bench: a free run
     assert quality["position"] < 0.05  # the issue's bar
     assert quality["position"] < 1e-3 and quality["pressure"] < 0.05  # what it achieves (0.034 %, 2.6 %)
-    start = replay(held_out, PAMParams.bench(control_period=DT))[0].nrmse()
+    start = replay(held_out, PAMParams.bench(), command_delay_periods=1)[0].nrmse()
     assert start["position"] > 10 * quality["position"]  # the unfitted bench preset predicts far worse
 
 
@@ -157,7 +161,7 @@ def test_compensated_bench_is_identified_as_well(tmp_path):
     assert env["compensate_deadband"] is True and env["calibration"] == calibration.to_json()
     with warnings.catch_warnings():
         warnings.simplefilter("error", IdentifiabilityWarning)
-        result = identify(rec, SIX, PAMParams.bench(control_period=DT, command_delay=2 * DT))
+        result = identify(rec, SIX, PAMParams.bench(), command_delay_periods=2)
     for name in SIX:
         tolerance = 0.05 if name in TIGHT else 0.15  # the issue's
         assert result.values[name] == pytest.approx(MOVED[name], rel=tolerance), name
@@ -195,8 +199,8 @@ def test_with_the_calibration_error_removed_the_intervals_hold_the_truth(uncompe
     assert 2e-4 < abs(calibration.neutral_voltage - truth.neutral_voltage) < 5e-3  # [V]
     assert np.max(np.abs(exact.position_measured - fitting.position_measured)) < 2e-6  # [m]: 0.002 mm
     assert np.max(np.abs(exact.pressure_measured - fitting.pressure_measured)) < 50.0  # [Pa]
-    start = TRUE.replace(**{name: getattr(PAMParams.bench(), name) for name in SIX})  # the delay known: 2 periods
-    result = identify(exact, SIX, start)
+    start = TRUE.replace(**{name: getattr(PAMParams.bench(), name) for name in SIX})
+    result = identify(exact, SIX, start, command_delay_periods=2)  # the delay known
     assert 0.98 < result.residual_std < 1.03  # white sensor noise, nothing else
     for name in SIX:
         z = (result.values[name] - MOVED[name]) / result.standard_errors[name]
@@ -225,9 +229,9 @@ def test_record_cli_runs_a_bench_at_the_realtime_priority(tmp_path, capsys, real
     """Over loopback (the real clock) each episode runs at SCHED_FIFO and the recording says so."""
     from pam_gym.hardware import EmulatorServer, RemoteBackend
     from pam_gym_cli.main import main
-    bench = EmulatedBench(PAMParams.bench(control_period=DT), clock="real", seed=0)
+    bench = EmulatedBench(PAMParams.bench(), control_period=DT, clock="real", seed=0)
     with EmulatorServer(bench).start() as served:
-        twin = EmulatedBench(PAMParams.bench(control_period=DT), bench.truth, seed=1)
+        twin = EmulatedBench(PAMParams.bench(), bench.truth, control_period=DT, seed=1)
         calibrate(twin).save(tmp_path / "cal.json")
         assert main(["record", "--hardware", "remote", "--port", str(served.port), "--calibration",
                      str(tmp_path / "cal.json"), "--output-dir", str(tmp_path), "--seeds", "5", "--duration", "0.2",

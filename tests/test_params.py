@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pam_gym import PAMParams, PAMPositionEnv
+from pam_gym import PAMParams, PAMPositionEnv, Sensing
 
 FAST = settings(max_examples=50, deadline=None)
 
@@ -33,8 +33,7 @@ TABLE_1 = dict(
     thread_length=0.483, turns=1.25, max_valve_area=6.28e-6, stroke=0.1,
 )
 
-EXTENSIONS = ("damping", "coulomb_friction", "valve_time_constant", "valve_deadband",
-              "command_delay", "position_noise", "pressure_noise")
+EXTENSIONS = ("damping", "coulomb_friction", "valve_time_constant", "valve_deadband")
 
 
 def _numbers_in(message: str) -> list[float]:
@@ -214,8 +213,7 @@ def test_numpy_scalars_accepted():
 
 
 def test_valid_extensions_accepted():
-    p = PAMParams(coulomb_friction=5.0, valve_time_constant=3e-3, valve_deadband=0.03,
-                  position_noise=1e-5, pressure_noise=500.0, damping=0.0)
+    p = PAMParams(coulomb_friction=5.0, valve_time_constant=3e-3, valve_deadband=0.03, damping=0.0)
     assert p.valve_deadband == 0.03
 
 
@@ -332,24 +330,54 @@ def test_bench_preset_is_the_default_plant_plus_the_bench_effects():
     assert changed == pytest.approx({
         "valve_time_constant": 1.0 / (2.0 * math.pi * 100.0),  # 100 Hz critical frequency
         "valve_deadband": 0.4 / 5.0,  # +-0.4 V of the +-5 V span
+        "coulomb_friction": 2.0,
+    }, rel=1e-12)
+    for cited in ("MPYE", "100 Hz", "0.4 V", "Sarosi", "Capace"):
+        assert cited in PAMParams.bench.__doc__, cited
+    # the bench's loop: one period of delay, the sensors' noise
+    assert Sensing.bench().to_dict() == pytest.approx({
+        "command_delay_periods": 1,  # the DAQ writes the command computed from the previous sample
         "position_noise": 1e-5,  # 0.01 mm potentiometer resolution
         "pressure_noise": 500.0,  # 2 mV on the 4 V span of a 10 bar transmitter
-        "coulomb_friction": 2.0,
-        "command_delay": 1e-3,  # one control period
     }, rel=1e-12)
-    doc = PAMParams.bench.__doc__
-    for cited in ("MPYE", "100 Hz", "0.4 V", "Opkon", "WIKA ECO-1", "250 ohm", "Sarosi", "Capace"):
-        assert cited in doc, cited
+    for cited in ("Opkon", "WIKA ECO-1", "250 ohm"):
+        assert cited in Sensing.bench.__doc__, cited
 
 
-def test_bench_preset_follows_the_control_period_and_overrides():
-    slow = PAMParams.bench(control_period=2e-3, mass=7.0)
-    assert slow.command_delay == 2e-3 and slow.mass == 7.0
-    env = PAMPositionEnv(params=slow, dt=2e-3, episode_seconds=0.1)
+def test_the_bench_delay_follows_the_control_period_given_once():
+    """One period of delay at dt = 2 ms is 2 ms: the first command reaches the valve one step late."""
+    env = PAMPositionEnv(params=PAMParams.bench(mass=7.0), sensing=Sensing.bench(), dt=2e-3, episode_seconds=0.1)
     env.reset(seed=0)
     env.step(np.array([3.0], dtype=np.float32))
-    with pytest.raises(ValueError, match="control_period"):
-        PAMParams.bench(control_period=0.0)
+    assert env.sim.command[0] == 0.0
+    env.step(np.array([3.0], dtype=np.float32))
+    assert env.sim.command[0] == pytest.approx(3e-6)
+    with pytest.raises(TypeError, match="control_period"):
+        PAMParams.bench(control_period=2e-3)
+
+
+LEGACY = {"command_delay": 2e-3, "position_noise": 1e-5, "pressure_noise": 500.0}
+
+
+def test_a_dict_with_the_loop_fields_of_old_versions_loads_as_its_physics():
+    old = {**PAMParams.bench(mass=6.5).to_dict(), **LEGACY}
+    assert PAMParams.from_dict(old) == PAMParams.bench(mass=6.5)
+    assert Sensing.from_legacy(old, 1e-3) == Sensing(2, 1e-5, 500.0)
+
+
+def test_a_parameter_file_of_an_old_version_loads_as_its_physics(tmp_path):
+    import json
+
+    path = PAMParams.bench(mass=6.5).save(tmp_path / "old.json")
+    data = json.loads(path.read_text())
+    data["fields"].update({"command_delay": {"value": 2e-3, "unit": "s"}, "position_noise": {"value": 1e-5, "unit": "m"},
+                           "pressure_noise": {"value": 500.0, "unit": "Pa"}})
+    path.write_text(json.dumps(data))
+    assert PAMParams.load(path) == PAMParams.bench(mass=6.5)
+    data["fields"]["command_delay"]["unit"] = "ms"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=r"field 'command_delay' is in 'ms', expected 's'"):
+        PAMParams.load(path)
 
 
 def test_params_round_trip_through_a_dict():

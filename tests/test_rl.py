@@ -13,7 +13,7 @@ from controllers.rl.config import (CONTROL_PERIOD, ENVIRONMENT, RESIDUAL_LIMIT, 
                                    validation_scenarios)
 from controllers.rl.residual import ResidualPIDWrapper
 from controllers.rl.training import make_training_env, train
-from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
+from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv, Sensing
 from pam_gym.evaluation import Scenario, evaluate, run_scenarios
 from pam_gym.signals.references import Sine
 
@@ -214,13 +214,13 @@ def test_shipped_agent_runs_on_the_emulated_bench_as_in_simulation(shipped):
     from pam_gym.hardware import EmulatedBench
     from pam_gym.hardware.calibration import calibrate
 
-    bench = EmulatedBench(PAMParams.bench(control_period=CONTROL_PERIOD), seed=0)
+    bench = EmulatedBench(PAMParams.bench(), control_period=CONTROL_PERIOD, seed=0)
     hardware = gym.make("PAMPositionHardware-v0", backend=bench, calibration=calibrate(bench),
                         dt=CONTROL_PERIOD, episode_seconds=10.0)
     with pytest.raises(ValueError, match="dt"):
         shipped.attach(gym.make("PAMPositionHardware-v0", backend="emulated", episode_seconds=1.0))  # 5 ms
     on_bench = evaluate(shipped, hardware, seed=0).metrics["rms_error_mm"]
-    simulated = PAMPositionEnv(params=PAMParams.bench(control_period=CONTROL_PERIOD), dt=CONTROL_PERIOD,
+    simulated = PAMPositionEnv(params=PAMParams.bench(), sensing=Sensing.bench(), dt=CONTROL_PERIOD,
                                episode_seconds=10.0)
     in_simulation = evaluate(shipped, simulated, seed=0).metrics["rms_error_mm"]
     # measured: 0.083 mm on the bench against 0.096 in simulation (the bench compensates the dead band)

@@ -17,7 +17,7 @@ import pytest
 import pam_gym  # noqa: F401  (registers PAMPosition-v0)
 from controllers import HAND_TUNED_GAINS, PID, SMC
 from controllers.tuning import pid_problem, tune
-from pam_gym import PAMParams
+from pam_gym import PAMParams, Sensing
 from pam_gym.evaluation import Scenario, evaluate
 from pam_gym.evaluation.executors import InProcessExecutor, ProcessExecutor, make_executor, split
 from pam_gym.evaluation.sweep import (QUANTILES, PlantVariations, default_ranges, member_seed, run_sweep)
@@ -72,22 +72,23 @@ def test_variation_i_is_the_ith_spawned_generator_whatever_the_count():
 
 def test_draws_cover_the_ranges_and_only_the_varied_fields_change():
     variations = PlantVariations(400, seed=0)
-    bench = PAMParams.bench()
+    bench = {**PAMParams.bench().to_dict(), **Sensing.bench().to_dict()}
+    drawn = [{**variations[i].to_dict(), **variations.sensing_at(i).to_dict()} for i in range(len(variations))]
     for name, (lo, hi) in variations.ranges.items():
-        values = np.array([getattr(p, name) for p in variations])
+        values = np.array([d[name] for d in drawn])
         assert lo <= values.min() and values.max() <= hi
         assert values.min() < lo + 0.05 * (hi - lo) and values.max() > hi - 0.05 * (hi - lo)  # uniform over it
-    unchanged = {k: v for k, v in bench.to_dict().items() if k not in variations.ranges}
-    assert all({k: p.to_dict()[k] for k in unchanged} == unchanged for p in variations)
+    unchanged = {k: v for k, v in bench.items() if k not in variations.ranges}
+    assert all({k: d[k] for k in unchanged} == unchanged for d in drawn)
 
 
 def test_default_ranges_are_centred_on_the_bench_plant():
-    bench = PAMParams.bench()
+    bench = {**PAMParams.bench().to_dict(), **Sensing.bench().to_dict()}
     ranges = default_ranges()
     assert set(ranges) == {"mass", "damping", "coulomb_friction", "valve_time_constant", "valve_deadband",
                            "position_noise", "pressure_noise", "supply_pressure"}
     for name, (lo, hi) in ranges.items():
-        assert (lo + hi) / 2 == pytest.approx(getattr(bench, name), rel=1e-12) and lo < hi
+        assert (lo + hi) / 2 == pytest.approx(bench[name], rel=1e-12) and lo < hi
     assert ranges["mass"] == pytest.approx((3.0, 7.0))
 
 
@@ -95,7 +96,8 @@ def test_default_ranges_are_centred_on_the_bench_plant():
     ({"mass": (-1.0, 5.0)}, "PAMParams.mass = -1 is outside the allowed range"),
     ({"valve_deadband": (0.1, 1.5)}, "valve_deadband"),
     ({"mass": (6.0, 4.0)}, "low <= high"),
-    ({"colour": (0.0, 1.0)}, "not a PAMParams field"),
+    ({"colour": (0.0, 1.0)}, "not a PAMParams field nor one of"),
+    ({"position_noise": (0.0, 0.01)}, r"range of position_noise = \(0, 0.01\): Sensing.position_noise = 0.01 is outside"),
 ])
 def test_bad_ranges_are_refused_naming_the_field(ranges, message):
     with pytest.raises(ValueError, match=message):
@@ -116,7 +118,8 @@ def test_each_variation_equals_its_own_scalar_run(reference_sweep):
     """The independent truth: variation i on the scalar env, reset with its seed, gives the same numbers."""
     variations = PlantVariations(5, seed=3)
     for i in (0, 4):
-        env = gym.make("PAMPosition-v0", params=variations[i], episode_seconds=SCENARIO.duration, reference="sine")
+        env = gym.make("PAMPosition-v0", params=variations[i], sensing=variations.sensing_at(i),
+                       episode_seconds=SCENARIO.duration, reference="sine")
         alone = evaluate(PID(**HAND_TUNED_GAINS), env, seed=member_seed(SCENARIO.seed, i)).metrics
         for name, values in reference_sweep.metrics["PID"].items():
             assert values[i] == pytest.approx(alone[name], rel=1e-12, abs=1e-15), name
@@ -130,8 +133,8 @@ def test_the_scenario_s_dead_band_compensation_reaches_the_plants():
     for i in range(2):
         runs = {}
         for compensate in (True, False):
-            env = gym.make("PAMPosition-v0", params=variations[i], episode_seconds=scenario.duration,
-                           reference="sine", compensate_deadband=compensate)
+            env = gym.make("PAMPosition-v0", params=variations[i], sensing=variations.sensing_at(i),
+                           episode_seconds=scenario.duration, reference="sine", compensate_deadband=compensate)
             runs[compensate] = evaluate(PID(**HAND_TUNED_GAINS), env, seed=member_seed(scenario.seed, i)).metrics
         assert swept[i] == pytest.approx(runs[True]["itae"], rel=1e-12)
         assert runs[True]["itae"] != pytest.approx(runs[False]["itae"], rel=1e-5)
@@ -189,11 +192,14 @@ def test_a_policy_with_its_own_control_period_runs_at_that_period():
     """As an RL agent at 4 ms: its plant has the bench's delay of one period, now 4 ms."""
     variations = PlantVariations(2, seed=1)
     result = run_sweep({"hold": HoldValve}, variations, SCENARIO)
-    env = gym.make("PAMPosition-v0", params=variations[1].replace(command_delay=0.004), dt=0.004,
+    sensing = variations.sensing_at(1)
+    assert sensing.command_delay_periods == 1
+    env = gym.make("PAMPosition-v0", params=variations[1], sensing=sensing, dt=0.004,
                    episode_seconds=SCENARIO.duration, reference="sine")
     alone = evaluate(HoldValve(), env, seed=member_seed(SCENARIO.seed, 1)).metrics
     assert result.metrics["hold"]["itae"][1] == pytest.approx(alone["itae"], rel=1e-12)
-    fast = gym.make("PAMPosition-v0", params=variations[1], episode_seconds=SCENARIO.duration, reference="sine")
+    fast = gym.make("PAMPosition-v0", params=variations[1], sensing=sensing, episode_seconds=SCENARIO.duration,
+                    reference="sine")
     assert evaluate(HoldValve(), fast, seed=member_seed(SCENARIO.seed, 1)).metrics["itae"] != alone["itae"]
 
 

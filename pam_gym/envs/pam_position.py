@@ -161,9 +161,11 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
                     list: " (a list of parameter sets is for PAMPositionVectorEnv)"}.get(type(params), "")
             raise TypeError(f"params = {short_repr(params)} must be a pam_gym.PAMParams or None, "
                             f"got {type(params).__name__}{hint}")
-        if isinstance(sensing, (list, tuple)):
-            raise TypeError(f"sensing = {short_repr(sensing)} must be a pam_gym.Sensing or None (a list of "
-                            "sensings is for PAMPositionVectorEnv)")
+        if sensing is not None and not isinstance(sensing, Sensing):
+            hint = {dict: " (from a dict: Sensing.from_dict(...))",
+                    list: " (a list of sensings is for PAMPositionVectorEnv)"}.get(type(sensing), "")
+            raise TypeError(f"sensing = {short_repr(sensing)} must be a pam_gym.Sensing or None, "
+                            f"got {type(sensing).__name__}{hint}")
         self.params = PAMParams() if params is None else params
         self.sim = Simulation(self.params, 1, dt=dt, physics_dt=physics_dt, reference=reference,
                               mass_range=mass_range, start_position_range=start_position_range,
