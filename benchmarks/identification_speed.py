@@ -2,7 +2,8 @@
 
 Two cases, the same truth: the bench preset (``PAMParams.bench()``, with the bench's loop
 ``Sensing.bench()``: its sensor noise and one period of command delay) with the six fitted fields
-moved by up to 30 % (drawn from ``--seed``): discharge coefficient, damping, Coulomb friction, valve lag, dead band and mass.
+moved by up to 30 % (drawn from ``--seed``): discharge coefficient, damping, Coulomb friction, valve
+lag, dead band and mass.
 
 * **simulation**: ``PAMPosition-v0`` at 1 ms. One APRBS recording of ``--seconds`` (seed 1) is
   fitted by ``pam_gym.identification.identify`` from the unmoved bench preset; a second one

@@ -35,8 +35,8 @@ from pam_gym.signals.references import Reference, Sine, Trapezoid
 from pam_gym.task import Sensing
 
 __all__ = ["PLANTS", "SENSING", "SIGNALS", "FEASIBLE_SIGNALS", "DURATION", "WARMUP", "QUICK_DURATION",
-           "ROBUSTNESS_GROUPS", "PolicyEntry", "plant_params", "signal_feasibility", "main_scenarios", "robustness_scenarios",
-           "scenario_group", "policy_entries", "rl_entry"]
+           "ROBUSTNESS_GROUPS", "PolicyEntry", "plant_params", "signal_feasibility", "main_scenarios",
+           "robustness_scenarios", "scenario_group", "policy_entries", "rl_entry"]
 
 #: The plants, by the name used in scenario labels; the controllers' nominal model is each at 5 kg.
 PLANTS: dict[str, PAMParams] = {"default": PAMParams(), "bench": PAMParams.bench()}

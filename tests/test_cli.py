@@ -301,8 +301,10 @@ def excitation_files(tmp_path_factory):
     from pam_gym.signals.excitations import APRBS
 
     folder = tmp_path_factory.mktemp("identify")
+    from pam_gym import Sensing
+
     truth = PAMParams.bench(mass=5.6, damping=150.0)
-    env = gym.make("PAMPosition-v0", params=truth, episode_seconds=4.0)
+    env = gym.make("PAMPosition-v0", params=truth, sensing=Sensing.bench(), episode_seconds=4.0)
     paths = []
     for seed in (1, 2):
         path = folder / f"aprbs_{seed}.npz"

@@ -20,7 +20,7 @@ from gymnasium.wrappers import RescaleAction, TransformAction
 
 import pam_gym  # noqa: F401  (registers PAMPosition-v0)
 from controllers import PID, SMC
-from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
+from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv, Sensing
 from pam_gym.envs.interface import INFO_KEYS, PAMEnvironment, action_map, pam_interface
 from pam_gym.task import OBSERVATION, action_space, observation_space
 from pam_gym.evaluation import Scenario, evaluate, run_scenarios
@@ -179,7 +179,8 @@ def test_an_unknown_action_wrapper_is_refused():
 # --------------------------------------------------------------- recordings
 def test_a_saved_recording_reloads_bit_for_bit_and_gives_the_same_metrics(tmp_path):
     params = PAMParams.bench()
-    env = PAMPositionEnv(params=params, reference=Step(final=0.05, time=0.5), episode_seconds=3.0)
+    env = PAMPositionEnv(params=params, sensing=Sensing.bench(), reference=Step(final=0.05, time=0.5),
+                         episode_seconds=3.0)
     result = evaluate(SMC(PAMParams()), env, seed=7, warmup=0.2, policy_name="SMC")
     path = result.recording.save(tmp_path / "episode.npz")
     loaded = Recording.load(path)
@@ -212,7 +213,7 @@ def test_run_scenarios_records_each_scenario(tmp_path):
 
 def test_same_seed_same_recording_bytes(tmp_path):
     def once(name):
-        env = PAMPositionEnv(params=PAMParams.bench(), episode_seconds=0.5)
+        env = PAMPositionEnv(params=PAMParams.bench(), sensing=Sensing.bench(), episode_seconds=0.5)
         return evaluate(PID(2.0, 6.0, 0.1), env, seed=3).recording.save(tmp_path / name).read_bytes()
 
     assert once("a.npz") == once("b.npz")

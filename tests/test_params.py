@@ -370,7 +370,8 @@ def test_a_parameter_file_of_an_old_version_loads_as_its_physics(tmp_path):
 
     path = PAMParams.bench(mass=6.5).save(tmp_path / "old.json")
     data = json.loads(path.read_text())
-    data["fields"].update({"command_delay": {"value": 2e-3, "unit": "s"}, "position_noise": {"value": 1e-5, "unit": "m"},
+    data["fields"].update({"command_delay": {"value": 2e-3, "unit": "s"},
+                           "position_noise": {"value": 1e-5, "unit": "m"},
                            "pressure_noise": {"value": 500.0, "unit": "Pa"}})
     path.write_text(json.dumps(data))
     assert PAMParams.load(path) == PAMParams.bench(mass=6.5)

@@ -9,7 +9,7 @@ from controllers import HAND_TUNED_GAINS, PID, PIDDNN
 from controllers.pid_dnn.data import (ExcitationPolicy, interval_steps, lowpass_zero_phase, split_blocks,
                                       training_arrays, record_excitation)
 from controllers.pid_dnn.model import DNN, ModelFileError
-from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
+from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv, Sensing
 from pam_gym.evaluation import Scenario, evaluate, run_scenarios
 from pam_gym.signals.excitations import APRBS
 
@@ -18,7 +18,7 @@ INTERVAL = 0.02
 
 @pytest.fixture(scope="module")
 def recording():
-    env = PAMPositionEnv(params=PAMParams.bench(), reference="constant", episode_seconds=20.0)
+    env = PAMPositionEnv(params=PAMParams.bench(), sensing=Sensing.bench(), reference="constant", episode_seconds=20.0)
     return record_excitation(APRBS(20.0, seed=4), env, seed=4, metadata={"name": "test"})
 
 
@@ -125,7 +125,8 @@ def test_interval_must_be_a_multiple_of_dt():
 
 
 def test_zero_network_equals_the_pid_bit_for_bit():
-    scenarios = [Scenario(f"m{m}", "trapezoid", PAMParams.bench(mass=m), duration=3.0) for m in (3.0, 7.0)]
+    scenarios = [Scenario(f"m{m}", "trapezoid", PAMParams.bench(mass=m), duration=3.0, sensing=Sensing.bench())
+                 for m in (3.0, 7.0)]
     _, a = run_scenarios(PID(kp=[2.0, 9.0], ki=[6.0, 60.0], kd=[0.1, 0.3]), scenarios)
     _, b = run_scenarios(PIDDNN(DNN.zeros(INTERVAL), kp=[2.0, 9.0], ki=[6.0, 60.0], kd=[0.1, 0.3]), scenarios)
     for s in scenarios:
@@ -190,9 +191,11 @@ def test_short_training_reduces_the_validation_error(arrays):
 
 def test_pretrained_runs_on_scalar_and_vector_envs():
     policy = PIDDNN.pretrained()
-    scalar = evaluate(policy, PAMPositionEnv(params=PAMParams.bench(), reference="sine", episode_seconds=4.0), seed=0)
+    scalar = evaluate(policy, PAMPositionEnv(params=PAMParams.bench(), sensing=Sensing.bench(), reference="sine",
+                                             episode_seconds=4.0), seed=0)
     vector = evaluate(PIDDNN.pretrained(), PAMPositionVectorEnv(num_envs=3, params=PAMParams.bench(),
-                                                                reference="sine", episode_seconds=4.0), seed=0)
+                                                                sensing=Sensing.bench(), reference="sine",
+                                                                episode_seconds=4.0), seed=0)
     assert np.isfinite(scalar.metrics["itae"]) and scalar.metrics["max_error_mm"] < 10.0
     assert vector.recording.num_members == 3
     assert np.allclose(vector.recording.position[0], scalar.recording.position, atol=1e-12)
@@ -212,7 +215,8 @@ def test_a_short_regeneration_lands_near_the_shipped_network(variant, compensate
     from controllers.pid_dnn.training import errors, train_dnn
 
     shipped = PIDDNN.pretrained(variant).network
-    env = PAMPositionEnv(params=PAMParams.bench(), episode_seconds=60.0, compensate_deadband=compensate)
+    env = PAMPositionEnv(params=PAMParams.bench(), sensing=Sensing.bench(), episode_seconds=60.0,
+                         compensate_deadband=compensate)
     data = training_arrays([record_excitation(APRBS(60.0, seed=11), env, seed=11)], 0.1)
     short = train_dnn(data, epochs=2000, seed=0, progress=False).network
     inputs = np.concatenate([data.train()[0], data.valid()[0]])

@@ -23,7 +23,8 @@ torch.set_num_threads(1)
 TINY_ENV = {**ENVIRONMENT, "episode_seconds": 0.2, "n_envs": 2}
 TINY_SAC = {"learning_starts": 100, "batch_size": 32, "buffer_size": 2_000, "net_arch": [16, 16]}
 TINY_VALIDATION = [Scenario("sine", "sine", duration=0.4, dt=CONTROL_PERIOD),
-                   Scenario("bench", "sine", params=PAMParams.bench(), duration=0.4, dt=CONTROL_PERIOD)]
+                   Scenario("bench", "sine", params=PAMParams.bench(), duration=0.4, dt=CONTROL_PERIOD,
+                            sensing=Sensing.bench())]
 
 
 def _train_tiny(out, steps=300, **kwargs):
@@ -109,7 +110,8 @@ def test_save_load_gives_the_same_actions_bit_for_bit(tmp_path, residual):
     save_agent(tmp_path / "a", agent.model, agent.normaliser, meta)
     back = load_agent(tmp_path / "a")
     assert back.residual == residual and back.name == ("RL (SAC, residual)" if residual else "RL (SAC)")
-    env = PAMPositionVectorEnv(num_envs=3, reference="random", params=PAMParams.bench(), episode_seconds=1.0)
+    env = PAMPositionVectorEnv(num_envs=3, reference="random", params=PAMParams.bench(), sensing=Sensing.bench(),
+                               episode_seconds=1.0)
     first = evaluate(agent, env, seed=5).recording
     second = evaluate(back, env, seed=5).recording
     assert np.array_equal(first.action, second.action) and np.array_equal(first.position, second.position)

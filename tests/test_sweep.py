@@ -97,7 +97,8 @@ def test_default_ranges_are_centred_on_the_bench_plant():
     ({"valve_deadband": (0.1, 1.5)}, "valve_deadband"),
     ({"mass": (6.0, 4.0)}, "low <= high"),
     ({"colour": (0.0, 1.0)}, "not a PAMParams field nor one of"),
-    ({"position_noise": (0.0, 0.01)}, r"range of position_noise = \(0, 0.01\): Sensing.position_noise = 0.01 is outside"),
+    ({"position_noise": (0.0, 0.01)},
+     r"range of position_noise = \(0, 0.01\): Sensing.position_noise = 0.01 is outside"),
 ])
 def test_bad_ranges_are_refused_naming_the_field(ranges, message):
     with pytest.raises(ValueError, match=message):
