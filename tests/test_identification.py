@@ -248,7 +248,8 @@ DELAY = "command_delay_periods"
 def test_command_delay_is_found_by_its_profile_with_the_truth_inside_its_interval():
     # three periods of delay where the fit starts from the bench's one
     truth = PAMParams.bench(discharge_coefficient=0.33, mass=5.6)
-    result = identify(simulate(truth, 10.0, seed=3, sensing=Sensing(command_delay_periods=3)),
+    three = NOISY.replace(command_delay_periods=3)
+    result = identify(simulate(truth, 10.0, seed=3, sensing=three),
                       ("discharge_coefficient", "mass", DELAY))
     assert result.initial == PAMParams.bench() and result.initial_command_delay_periods == 1
     assert result.values[DELAY] == 3.0 and result.command_delay_periods == 3
@@ -262,7 +263,10 @@ def test_command_delay_is_found_by_its_profile_with_the_truth_inside_its_interva
     assert not result.contains(truth, 6)[DELAY]
     assert np.isnan(result.standard_errors[DELAY]) and "profile" in result.table()
     # the fitted plant predicts with the fitted delay
-    assert result.nrmse(simulate(truth, 2.0, seed=4, sensing=Sensing(command_delay_periods=3)))["position"] < 1e-3
+    held = simulate(truth, 2.0, seed=4, sensing=three)
+    assert np.array_equal(result.predict(held).position,
+                          replay(held, result.params, command_delay_periods=3)[0].position)
+    assert not np.array_equal(result.predict(held).position, replay(held, result.params)[0].position)
 
 
 def test_the_replay_takes_the_delay_in_periods_of_the_recording():
