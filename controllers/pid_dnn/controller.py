@@ -155,7 +155,8 @@ class PIDDNN(Policy):
         """The shipped network with its PSO-tuned gains (``pretrained/<name>.json`` and
         ``pretrained/<name>_gains.json``); keywords override constructor arguments.
 
-        ``"default"`` was trained and tuned on ``PAMParams.bench()`` with the valve's dead band in
+        ``"default"`` was trained and tuned on ``PAMParams.bench()`` in the bench's loop
+        (``Sensing.bench()``) with the valve's dead band in
         the loop (the environments' default); ``"compensated"`` on the same plant with
         ``compensate_deadband=True``, for an environment that jumps the dead band."""
         from pam_gym.jsonfile import check_header, read_json

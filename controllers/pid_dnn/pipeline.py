@@ -6,7 +6,7 @@ The pipeline with its defaults regenerates the shipped files in
 ``controllers/pid_dnn/pretrained/`` (``ship=True``):
 
 1. :func:`record`: open-loop APRBS recordings (seeds 1, 2, 3; 120 s each) and one
-   eq. 21 recording on ``PAMParams.bench()`` at the controllers' nominal 5 kg;
+   eq. 21 recording on ``PAMParams.bench()`` with ``Sensing.bench()`` at the controllers' nominal 5 kg;
 2. :func:`train`: the 5-7-1 inverse model from the APRBS recordings
    (10,000 epochs, seed 0) at the chosen interval;
 3. :func:`tune`: its PID gains by PSO (30 particles x 50 iterations, seed 0) on the
