@@ -101,14 +101,19 @@ def test_policies_track_as_in_simulation(calibration, name):
 
 def test_the_loop_s_delay_counts_periods_of_dt_and_the_noise_is_the_emulated_sensors(calibration):
     """The control period is given once: two periods of delay at 5 ms are a 10 ms latency on the
-    emulated bench and two ticks in the valve check; a real bench's noise cannot be set."""
+    emulated bench and two ticks in the valve check; a given emulated bench brings its own sensing."""
     env = make_env(calibration, sensing=Sensing(2, 2e-5, 0.0)).unwrapped
     assert env.backend._latency == pytest.approx(2 * DT) and env.monitor.valve.delay_ticks == 2
     assert env.backend.sensing.position_noise == 2e-5 and env.describe()["sensing"] == Sensing(2, 2e-5, 0.0).to_dict()
     assert make_env(calibration).unwrapped.sensing == Sensing.bench()  # the default: the paper's bench
     env.close()
-    with pytest.raises(ValueError, match="the sensor noise is the real sensors' own"):
-        gym.make("PAMPositionHardware-v0", backend="remote", port=1, calibration=calibration, sensing=Sensing.bench())
+    bench = EmulatedBench(PAMParams.bench(), sensing=Sensing(3), control_period=DT)
+    own = gym.make("PAMPositionHardware-v0", backend=bench, calibration=calibration).unwrapped
+    assert own.sensing == Sensing(3) and own.monitor.valve.delay_ticks == 3
+    own.close()
+    with pytest.raises(ValueError, match=r"is not the given EmulatedBench's own Sensing\(command_delay_periods=3"):
+        gym.make("PAMPositionHardware-v0", backend=EmulatedBench(sensing=Sensing(3), control_period=DT),
+                 calibration=calibration, sensing=Sensing.bench())
 
 
 def test_interface_spaces_and_info(calibration):

@@ -89,7 +89,6 @@ def record_on_bench(folder, *, compensate: bool, seeds: tuple[int, ...], seconds
     bench = EmulatedBench(TRUE, sensing=LOOP, control_period=DT, clock="virtual", seed=11)
     calibration = calibrate(bench)
     env = gym.make("PAMPositionHardware-v0", backend=bench, calibration=calibration, dt=DT, episode_seconds=seconds,
-                   sensing=Sensing(command_delay_periods=LOOP.command_delay_periods),
                    reference="constant", compensate_deadband=compensate, recording_dir=folder,
                    safety=RECORDING_SAFETY)
     paths = []

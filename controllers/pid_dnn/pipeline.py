@@ -148,11 +148,7 @@ def _record_on_bench(output_dir: Path, hardware: str, *, preset: str, mass: floa
     if hardware != "emulated" and calibration is None:
         raise ValueError(f"hardware = {hardware!r} needs a calibration file (pam-gym calibrate --backend {hardware} "
                          "--out FILE, then --calibration FILE)")
-    from pam_gym import Sensing
-
     params, sensing = _preset(preset, mass)
-    if hardware != "emulated":  # a real bench's sensors bring their own noise
-        sensing = Sensing(command_delay_periods=sensing.command_delay_periods)
     options: dict[str, Any] = {"port": port} if hardware == "remote" else {}
     if hardware == "nidaqmx":
         options["config"] = config

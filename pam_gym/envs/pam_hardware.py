@@ -46,16 +46,14 @@ _EXTRAS = {"wiper_v": (_WIPER, "V"), "excitation_v": (_EXCITATION, "V"), "pressu
 
 
 def _check_bench_sensing(sensing, backend) -> Sensing:
-    """The hardware env's ``sensing`` (see its docstring): noise only on the emulated bench."""
-    emulated = isinstance(backend, str) and backend == "emulated"
+    """The hardware env's ``sensing`` (see its docstring): a given emulated bench's own by default."""
     if sensing is None:
-        bench = Sensing.bench()
-        return bench if emulated else Sensing(command_delay_periods=bench.command_delay_periods)
+        return backend.sensing if isinstance(backend, EmulatedBench) else Sensing.bench()
     if not isinstance(sensing, Sensing):
         raise TypeError(f"sensing = {short_repr(sensing)} must be a pam_gym.Sensing or None")
-    if not emulated and (sensing.position_noise or sensing.pressure_noise):
-        raise ValueError(f"sensing = {sensing!r}: on backend {short_repr(backend)} the sensor noise is the real "
-                         "sensors' own; give Sensing(command_delay_periods=k) (no noise)")
+    if isinstance(backend, EmulatedBench) and sensing != backend.sensing:
+        raise ValueError(f"sensing = {sensing!r} is not the given EmulatedBench's own {backend.sensing!r}: pass "
+                         "sensing=None, or build the bench with EmulatedBench(..., sensing=...)")
     return sensing
 
 
@@ -120,8 +118,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     |                      |                    | bench at construction (required for the other backends)    |
     | params               | ``bench()``        | the nominal plant (stroke, valve limit, bounds; the         |
     |                      |                    | emulated bench's plant; the valve check's model)            |
-    | sensing              | see below          | the loop's command delay [control periods] and, emulated    |
-    |                      |                    | only, the sensor noise                                      |
+    | sensing              | ``Sensing.bench()``| the loop's command delay [control periods] and the sensor   |
+    |                      |                    | noise (set on the emulated bench, stated on a real one)     |
     | velocity_filter      | 0.0                | velocity estimate's time constant [s], in [0, 1]            |
     | reward               | ``TrackingReward()`` | reward weights                                            |
     | compensate_deadband  | False              | jump the valve's dead band (the paper's Section 6); False,  |
@@ -151,11 +149,12 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     other work holds them all. It holds from ``reset`` to the episode's end, on the real clock
     only; a process that may not use it is told so at construction.
 
-    ``sensing`` (a :class:`~pam_gym.task.Sensing`): its ``command_delay_periods`` is the valve
-    latency the safety check's model assumes and, on ``backend="emulated"``, the emulated bench's
-    (in periods of ``dt``); its noise is the emulated sensors'. On the other backends the sensors
-    are real and their noise their own: a sensing with noise raises ``ValueError``. Default:
-    ``Sensing.bench()`` on the emulated bench, its one period of delay alone elsewhere.
+    ``sensing`` (a :class:`~pam_gym.task.Sensing`, default ``Sensing.bench()``, or a given
+    ``EmulatedBench``'s own): its ``command_delay_periods`` is the valve latency the safety check's
+    model assumes and, on ``backend="emulated"``, the emulated bench's (in periods of ``dt``). Its
+    noise is the sensors': on ``backend="emulated"`` what the emulated sensors add; on a real bench
+    the sensors bring their own, which cannot be set: it is only stated, in ``describe()`` and so in
+    every recording (identification weighs the residuals by it).
 
     The default clock of the emulated bench is virtual: tests and the judged
     comparisons with the simulation are then fast and reproducible bit for bit;
