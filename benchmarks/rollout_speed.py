@@ -1,6 +1,6 @@
 """The PSO-PID tuning cost through the harness and through the compiled rollout, side by side.
 
-On the bench preset (``controllers.pid_dnn.tuning.fair_pid_problem``: the sine on
+On the bench preset (``controllers.tuning.fair_pid_problem``: the sine on
 ``PAMParams.bench`` at 3, 5 and 7 kg), 30 particles x 3 scenarios = 90 members at
 dt = 1 ms, in one run and interleaved (so that a loaded machine slows all alike):
 
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.pid_dnn.tuning import bench_scenarios, fair_pid_problem
+from controllers.tuning import bench_scenarios, fair_pid_problem
 from controllers.rollout import rollout
 
 

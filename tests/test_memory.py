@@ -23,7 +23,7 @@ from controllers.pid_dnn import DNN
 from controllers.rl import RLAgent
 from controllers.rl.residual import ResidualPIDWrapper
 from controllers.tuning import particle_metrics, pid_problem
-from pam_gym import PAMParams, PAMPositionEnv
+from pam_gym import PAMParams, PAMPositionEnv, Sensing
 from pam_gym.evaluation import Scenario, evaluate
 from pam_gym.physics import formulas
 
@@ -442,7 +442,7 @@ def test_command_delay_line_restarts_closed():
     """A delay of d periods is the undelayed plant fed the commands of d steps ago, and
     after a reset the commands of the last episode are gone (the valve starts closed)."""
     d = 3
-    delayed = PAMPositionEnv(params=PAMParams(command_delay=d * DT), episode_seconds=0.05)
+    delayed = PAMPositionEnv(sensing=Sensing(command_delay_periods=d), episode_seconds=0.05)
     plain = PAMPositionEnv(episode_seconds=0.05)
     rng = np.random.default_rng(14)
     for seed, options in ((0, {}), (1, {"state": (0.02, 0.0, 2.0e5)})):
@@ -460,9 +460,10 @@ def test_command_delay_line_restarts_closed():
 def test_particle_cost_does_not_depend_on_its_batch():
     """A particle's cost is its own: the same in any batch, at any position, after any other
     swarm, in a worker's share, and equal to its scenarios' costs evaluated one by one."""
-    noisy = PAMParams(position_noise=3e-4, pressure_noise=2e3)
-    scenarios = [Scenario("sine", "sine", noisy, seed=5, duration=0.06, warmup=0.01),
-                 Scenario("step 3 kg", "step", noisy.replace(mass=3.0), seed=9, duration=0.06, warmup=0.01)]
+    noisy = Sensing(command_delay_periods=0, position_noise=3e-4, pressure_noise=2e3)
+    scenarios = [Scenario("sine", "sine", PAMParams(), seed=5, duration=0.06, warmup=0.01, sensing=noisy),
+                 Scenario("step 3 kg", "step", PAMParams(mass=3.0), seed=9, duration=0.06, warmup=0.01,
+                          sensing=noisy)]
     problem = pid_problem(scenarios)
     cost = problem.cost_function()
     swarm = np.array([[2.0, 6.0, 0.1], [6.5, 5.7, 0.21], [1.0, 20.0, 0.02], [4.0, 1.0, 0.3]])

@@ -13,7 +13,7 @@ from controllers.rl.config import (CONTROL_PERIOD, ENVIRONMENT, RESIDUAL_LIMIT, 
                                    validation_scenarios)
 from controllers.rl.residual import ResidualPIDWrapper
 from controllers.rl.training import make_training_env, train
-from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv
+from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv, Sensing
 from pam_gym.evaluation import Scenario, evaluate, run_scenarios
 from pam_gym.signals.references import Sine
 
@@ -23,7 +23,8 @@ torch.set_num_threads(1)
 TINY_ENV = {**ENVIRONMENT, "episode_seconds": 0.2, "n_envs": 2}
 TINY_SAC = {"learning_starts": 100, "batch_size": 32, "buffer_size": 2_000, "net_arch": [16, 16]}
 TINY_VALIDATION = [Scenario("sine", "sine", duration=0.4, dt=CONTROL_PERIOD),
-                   Scenario("bench", "sine", params=PAMParams.bench(), duration=0.4, dt=CONTROL_PERIOD)]
+                   Scenario("bench", "sine", params=PAMParams.bench(), duration=0.4, dt=CONTROL_PERIOD,
+                            sensing=Sensing.bench())]
 
 
 def _train_tiny(out, steps=300, **kwargs):
@@ -109,7 +110,8 @@ def test_save_load_gives_the_same_actions_bit_for_bit(tmp_path, residual):
     save_agent(tmp_path / "a", agent.model, agent.normaliser, meta)
     back = load_agent(tmp_path / "a")
     assert back.residual == residual and back.name == ("RL (SAC, residual)" if residual else "RL (SAC)")
-    env = PAMPositionVectorEnv(num_envs=3, reference="random", params=PAMParams.bench(), episode_seconds=1.0)
+    env = PAMPositionVectorEnv(num_envs=3, reference="random", params=PAMParams.bench(), sensing=Sensing.bench(),
+                               episode_seconds=1.0)
     first = evaluate(agent, env, seed=5).recording
     second = evaluate(back, env, seed=5).recording
     assert np.array_equal(first.action, second.action) and np.array_equal(first.position, second.position)
@@ -214,13 +216,13 @@ def test_shipped_agent_runs_on_the_emulated_bench_as_in_simulation(shipped):
     from pam_gym.hardware import EmulatedBench
     from pam_gym.hardware.calibration import calibrate
 
-    bench = EmulatedBench(PAMParams.bench(control_period=CONTROL_PERIOD), seed=0)
+    bench = EmulatedBench(PAMParams.bench(), control_period=CONTROL_PERIOD, seed=0)
     hardware = gym.make("PAMPositionHardware-v0", backend=bench, calibration=calibrate(bench),
                         dt=CONTROL_PERIOD, episode_seconds=10.0)
     with pytest.raises(ValueError, match="dt"):
         shipped.attach(gym.make("PAMPositionHardware-v0", backend="emulated", episode_seconds=1.0))  # 5 ms
     on_bench = evaluate(shipped, hardware, seed=0).metrics["rms_error_mm"]
-    simulated = PAMPositionEnv(params=PAMParams.bench(control_period=CONTROL_PERIOD), dt=CONTROL_PERIOD,
+    simulated = PAMPositionEnv(params=PAMParams.bench(), sensing=Sensing.bench(), dt=CONTROL_PERIOD,
                                episode_seconds=10.0)
     in_simulation = evaluate(shipped, simulated, seed=0).metrics["rms_error_mm"]
     # measured: 0.083 mm on the bench against 0.096 in simulation (the bench compensates the dead band)

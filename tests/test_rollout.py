@@ -9,6 +9,7 @@ from controllers.pid_dnn.data import ExcitationPolicy
 from controllers.rollout import METRIC_NAMES, MODEL_RTOL, SUM_RTOL, rollout
 from pam_gym.evaluation import Scenario, evaluate, run_scenarios
 from pam_gym.physics.params import PAMParams
+from pam_gym.task import Sensing
 from pam_gym.signals.excitations import APRBS
 
 # bit for bit: the trajectory's metrics; to SUM_RTOL: the sums the harness adds pairwise
@@ -52,7 +53,8 @@ def _policies(kind):
 @pytest.mark.parametrize("kind", ["pid", "pid-back-calculation", "piddnn", "smc", "excitation"])
 def test_rollout_equals_the_harness(kind, preset, compensate):
     members = _members(preset)
-    scenario = Scenario("s", "sine", members[0], duration=DURATION, compensate_deadband=compensate)
+    scenario = Scenario("s", "sine", members[0], duration=DURATION, compensate_deadband=compensate,
+                        sensing=Sensing.bench() if preset == "bench" else Sensing.ideal())
     seeds = [11, 12, 13, 14]
     options = {"per_env": [{"reference": "sine"}, {"reference": "step"}, {"reference": "sine"},
                            {"reference": "sine", "state": (0.01, 0.0, 2e5)}]}
@@ -67,9 +69,10 @@ def test_rollout_equals_the_harness(kind, preset, compensate):
 
 def test_scenarios_take_their_own_seeds_warmups_and_start_states():
     bench = PAMParams.bench()
-    scenarios = [Scenario("a", "sine", bench.replace(mass=3.0), seed=4, duration=DURATION, warmup=0.25),
+    scenarios = [Scenario("a", "sine", bench.replace(mass=3.0), seed=4, duration=DURATION, warmup=0.25,
+                          sensing=Sensing.bench()),
                  Scenario("b", "step", bench.replace(mass=6.0), seed=9, duration=DURATION, warmup=0.0,
-                          state=(0.02, 0.0, 2.5e5)),
+                          state=(0.02, 0.0, 2.5e5), sensing=Sensing.bench()),
                  Scenario("c", "sine", PAMParams(mass=5.0), seed=1, duration=DURATION, warmup=1.0015)]
     _, results = run_scenarios(PID(kp=3.0, ki=8.0, kd=0.1), scenarios)
     got = rollout(PID(kp=3.0, ki=8.0, kd=0.1), scenarios)
@@ -78,7 +81,8 @@ def test_scenarios_take_their_own_seeds_warmups_and_start_states():
 
 
 def test_open_loop_array_is_the_env_stepped_by_hand():
-    env = Scenario("s", "sine", PAMParams.bench(), duration=0.6).make_env([PAMParams.bench()] * 2)
+    env = Scenario("s", "sine", PAMParams.bench(), duration=0.6, sensing=Sensing.bench()).make_env(
+        [PAMParams.bench()] * 2)
     steps = env.episode_steps
     commands = np.vstack([np.linspace(-7.0, 7.0, steps), 3.0 * np.sin(np.arange(steps) * 0.05)])
     got = rollout(commands, env, seed=5)
@@ -96,7 +100,7 @@ def test_open_loop_array_is_the_env_stepped_by_hand():
 
 
 def test_a_scalar_env_gives_the_harness_numbers():
-    env = Scenario("s", "sine", PAMParams.bench(), duration=DURATION).make_env()
+    env = Scenario("s", "sine", PAMParams.bench(), duration=DURATION, sensing=Sensing.bench()).make_env()
     want = _harness(PID(kp=2.0, ki=6.0, kd=0.1), env, 3, None, 0.0)
     got = rollout(PID(kp=2.0, ki=6.0, kd=0.1), env, seed=3)
     _compare({k: v[0] for k, v in got.items()}, want, SUM_RTOL)
