@@ -301,7 +301,7 @@ def _setup(target, seed, options, warmup) -> RolloutSetup:
         if len(timing) != 1:
             raise ValueError(f"the scenarios of one rollout must share dt, duration and compensate_deadband, "
                              f"got {sorted(timing)}")
-        env = target[0].make_env([s.params for s in target])
+        env = target[0].make_env([s.params for s in target], sensing=[s.sensing for s in target])
         w = np.array([float(s.warmup) for s in target]) if warmup is None else warmup
         return RolloutSetup(env, [s.seed for s in target], {"per_env": [s.reset_options() for s in target]}, w)
     if not isinstance(getattr(target, "sim", None), Simulation) or hasattr(target, "env"):

@@ -478,7 +478,7 @@ def test_particle_cost_does_not_depend_on_its_batch():
     for particle, value in zip(swarm, forward):
         alone = []
         for s in scenarios:
-            env = PAMPositionEnv(params=s.params, dt=s.dt, episode_seconds=s.duration, reference=s.reference)
+            env = s.make_env()
             result = evaluate(PID(*particle), env, seed=s.seed, options=s.reset_options(), warmup=s.warmup)
             alone.append(result.metrics["itae"])
         assert value == pytest.approx(np.mean(alone), rel=1e-9)

@@ -34,15 +34,17 @@ def _compare(got, want, rtol):
             np.testing.assert_allclose(got[name], want[name], rtol=rtol, atol=0.0, err_msg=name)
 
 
-def _policies(kind):
-    """Two copies of a policy with per-member parameters (one for each path)."""
+def _policies(kind, compensate=False):
+    """Two copies of a policy with per-member parameters (one for each path); the PID-DNN is the
+    shipped variant tuned on the valve the env drives."""
     kp, ki, kd = np.array([2.0, 6.0, 1.0, 12.0]), np.array([6.0, 20.0, 1.0, 60.0]), np.array([0.1, 0.02, 0.3, 0.05])
     if kind == "pid":
         return [PID(kp=kp, ki=ki, kd=kd) for _ in range(2)]
     if kind == "pid-back-calculation":
         return [PID(kp=kp, ki=ki, kd=kd, anti_windup="back-calculation", derivative_filter=0.0) for _ in range(2)]
     if kind == "piddnn":
-        return [PIDDNN.pretrained(kp=kp, ki=ki, kd=kd, dnn_gain=np.array([1.0, 0.5, 1.0, 2.0])) for _ in range(2)]
+        variant = "compensated" if compensate else "default"
+        return [PIDDNN.pretrained(variant, kp=kp, ki=ki, kd=kd, dnn_gain=np.array([1.0, 0.5, 1.0, 2.0])) for _ in range(2)]
     if kind == "smc":
         return [SMC(PAMParams.bench(mass=4.0), lam=20.0) for _ in range(2)]
     return [ExcitationPolicy(APRBS(DURATION, valve_limit=7.0, seed=3)) for _ in range(2)]
@@ -58,7 +60,7 @@ def test_rollout_equals_the_harness(kind, preset, compensate):
     seeds = [11, 12, 13, 14]
     options = {"per_env": [{"reference": "sine"}, {"reference": "step"}, {"reference": "sine"},
                            {"reference": "sine", "state": (0.01, 0.0, 2e5)}]}
-    harness_policy, compiled_policy = _policies(kind)
+    harness_policy, compiled_policy = _policies(kind, compensate)
     env = scenario.make_env(members)
     want = _harness(harness_policy, env, seeds, options, 0.3)
     got = rollout(compiled_policy, scenario.make_env(members), seed=seeds, options=options, warmup=0.3)
