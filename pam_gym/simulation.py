@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from pam_gym.physics import formulas, plant
+from pam_gym.physics import formulas, plant, threads
 from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch
 from pam_gym.signals.references import MultiSine, RandomReference, Reference
@@ -483,6 +483,9 @@ class Simulation:
                 self.ref[members] = out
         self._draw_noise()
         plants = self.plants
-        kernel = _control_step if self.num_members < plant.PARALLEL_MIN_PLANTS else _control_step_parallel
-        kernel(self.step_values, self.sensing, self.constants, plants.rows, self.fifo, self.delay_steps, self.head,
-               self.n_substeps, plants.state, plants.contact, self.obs)
+        arrays = (self.step_values, self.sensing, self.constants, plants.rows, self.fifo, self.delay_steps, self.head,
+                  self.n_substeps, plants.state, plants.contact, self.obs)
+        if self.num_members < plant.PARALLEL_MIN_PLANTS:
+            _control_step(*arrays)
+        else:  # serial or threaded, whichever the machine runs faster now (same bits)
+            threads.chooser("control_step", self.num_members).run(_control_step, _control_step_parallel, *arrays)

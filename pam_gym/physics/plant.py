@@ -34,7 +34,7 @@ import math
 import numba
 import numpy as np
 
-from pam_gym.physics import formulas
+from pam_gym.physics import formulas, threads
 from pam_gym.physics.params import PAMParams
 
 __all__ = ["PlantBatch", "pack_params", "physics_step", "advance", "advance_parallel", "advance_any", "set_contacts",
@@ -347,9 +347,13 @@ PARALLEL_MIN_PLANTS = 256  # below this, thread start-up costs more than it save
 
 
 def advance_any(state, contact, params, command, h, n_substeps):
-    """:func:`advance` or :func:`advance_parallel`, whichever is faster for N."""
-    kernel = advance_parallel if state.shape[0] >= PARALLEL_MIN_PLANTS else advance
-    kernel(state, contact, params, command, h, n_substeps)
+    """:func:`advance` or :func:`advance_parallel`, whichever is faster for N and on the machine now
+    (:mod:`pam_gym.physics.threads`)."""
+    if state.shape[0] < PARALLEL_MIN_PLANTS:
+        advance(state, contact, params, command, h, n_substeps)
+    else:
+        threads.chooser("advance", state.shape[0]).run(advance, advance_parallel, state, contact, params, command, h,
+                                                        n_substeps)
 
 
 @_jit
