@@ -7,18 +7,24 @@ on the same machine (``benchmarks/env_throughput.py``, ``pam-gym throughput``).
 from __future__ import annotations
 
 import json
+import os
 import statistics
+import subprocess
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import gymnasium as gym
+import numba
 import numpy as np
 from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
 
 import pam_gym  # noqa: F401  (registers PAMPosition-v0)
+from pam_gym.physics import threads
 
-__all__ = ["scalar_steps_per_second", "vector_steps_per_second", "throughput_report", "ThroughputRow"]
+__all__ = ["scalar_steps_per_second", "vector_steps_per_second", "throughput_report", "ThroughputRow",
+           "thread_report", "busy_process"]
 
 
 def scalar_steps_per_second(env_id: str, steps: int, seed: int = 0) -> float:
@@ -112,6 +118,77 @@ def throughput_report(scalar_steps: int = 20000, vector_seconds: float = 0.4, ro
 def _unpack_peer(name: str, measured: tuple[float, float, float]) -> tuple[float, str, float, float]:
     ours, peer, ratio = measured
     return ours, name, peer, ratio
+
+
+#: The kernels the thread report compares: the serial one, the threaded one on all of numba's
+#: threads, and the chooser's pick (pam_gym.physics.threads).
+THREAD_CASES = ("serial", "all threads", "chooser")
+
+
+def busy_process(seconds: float, cpu: int | None = None) -> subprocess.Popen:
+    """A Python process that spins on one core for ``seconds`` (then exits by itself), pinned to
+    ``cpu`` if given: the other engineer's job of the loaded case. Kill it when done."""
+    code = f"import time\nend = time.perf_counter() + {float(seconds)!r}\nwhile time.perf_counter() < end: pass\n"
+    process = subprocess.Popen([sys.executable, "-c", code])
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(process.pid, {cpu})
+    return process
+
+
+def _thread_rates(n: int, steps: int) -> dict[str, float]:
+    """Env-steps/s of the native vector env at N = n for each of :data:`THREAD_CASES`, in turn."""
+    rates = {}
+    for case in THREAD_CASES:
+        if case == "chooser":
+            rates[case] = vector_steps_per_second(_make_pam_vec, n, steps, _pam_actions)
+        else:
+            count = 1 if case == "serial" else threads.thread_options(numba.config.NUMBA_NUM_THREADS)[-1]
+            with threads.fixed_threads(count):
+                rates[case] = vector_steps_per_second(_make_pam_vec, n, steps, _pam_actions)
+    return rates
+
+
+def thread_report(n: int = 1024, vector_seconds: float = 1.0, rounds: int = 3,
+                  busy_cpu: int | None = None) -> dict[str, object]:
+    """The vector env at N = ``n`` on one thread, on all threads and as the chooser runs it, on the
+    machine as it is ("idle") and with one core kept busy by :func:`busy_process` ("loaded"),
+    the conditions interleaved ``rounds`` times; medians, their ratios to the serial rate, the
+    load averages (``os.getloadavg``: 1 min) seen at each measurement and numba's threading layer."""
+    probe = vector_steps_per_second(_make_pam_vec, n, 50, _pam_actions)
+    steps = max(50, int(vector_seconds * probe / n))
+    measured: dict[str, dict[str, list[float]]] = {"idle": {}, "loaded": {}}
+    load: dict[str, list[float]] = {"idle": [], "loaded": []}
+    for _ in range(rounds):
+        for condition in ("idle", "loaded"):
+            busy = busy_process(10.0 * vector_seconds + 30.0, busy_cpu) if condition == "loaded" else None
+            try:
+                if busy is not None:
+                    time.sleep(0.2)  # let it start spinning
+                load[condition].append(os.getloadavg()[0])
+                for case, rate in _thread_rates(n, steps).items():
+                    measured[condition].setdefault(case, []).append(rate)
+            finally:
+                if busy is not None:
+                    busy.kill()
+                    busy.wait()
+    medians = {c: {case: statistics.median(v) for case, v in m.items()} for c, m in measured.items()}
+    return {"num_envs": n, "cores": os.cpu_count(), "numba_threads": numba.config.NUMBA_NUM_THREADS,
+            "threading_layer": numba.threading_layer(), "steps_per_second": medians,
+            "ratio_to_serial": {c: {case: r / m["serial"] for case, r in m.items()} for c, m in medians.items()},
+            "load_average_1min": load, "rounds": rounds}
+
+
+def format_thread_report(report: dict[str, object]) -> str:
+    lines = [f"native vector env at N={report['num_envs']}: serial, threaded on all {report['numba_threads']} "
+             f"threads ({report['threading_layer']} layer) and the chooser's pick; loaded = one busy process"]
+    lines.append(f"{'condition':<10} {'load (1 min)':>12} " + "".join(f"{c + ' steps/s':>22}" for c in THREAD_CASES)
+                 + "".join(f"{c + ' / serial':>22}" for c in THREAD_CASES[1:]))
+    for condition, rates in report["steps_per_second"].items():
+        loads = report["load_average_1min"][condition]
+        lines.append(f"{condition:<10} {min(loads):>5.2f}-{max(loads):<6.2f} "
+                     + "".join(f"{rates[c]:>22,.0f}" for c in THREAD_CASES)
+                     + "".join(f"{report['ratio_to_serial'][condition][c]:>22.2f}" for c in THREAD_CASES[1:]))
+    return "\n".join(lines)
 
 
 def format_report(rows: list[ThroughputRow]) -> str:

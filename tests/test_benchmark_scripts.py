@@ -53,11 +53,18 @@ def test_every_script_is_covered():
 
 def test_env_throughput(tmp_path):
     done = run_quick(tmp_path, "env_throughput.py", "--output", "throughput.json")
-    rows = json.loads((tmp_path / "throughput.json").read_text())
+    report = json.loads((tmp_path / "throughput.json").read_text())
+    rows = report["peers"]
     assert [r["case"] for r in rows] == ["scalar gym.make", "vector N=1", "vector N=16", "vector N=256",
                                          "vector N=1024"]
     assert all(r["pam_gym"] > 0 and r["peer_rate"] > 0 and r["ratio"] > 0 for r in rows)
     assert "Pendulum-v1" in done.stdout and "CartPoleVectorEnv" in done.stdout
+    threads = report["threads"]
+    for condition in ("idle", "loaded"):
+        assert set(threads["ratio_to_serial"][condition]) == {"serial", "all threads", "chooser"}
+        assert threads["ratio_to_serial"][condition]["serial"] == 1.0
+        assert len(threads["load_average_1min"][condition]) == 1
+    assert "chooser / serial" in done.stdout
 
 
 def test_plant_accuracy(tmp_path):
