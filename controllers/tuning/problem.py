@@ -4,13 +4,15 @@ A :class:`TuningProblem` says which controller parameters to tune (names,
 bounds, scale), how to build one batched policy from a whole swarm of
 parameter vectors, and on which scenarios to judge it. Its cost evaluates
 every particle on every scenario in ONE rollout of the native vector
-environment (N = particles x scenarios members) through
-:func:`pam_gym.evaluation.evaluate`, and averages over the scenarios:
+environment (N = particles x scenarios members), and averages over the scenarios:
 
     cost = mean_scenarios( objective + saturation_weight * saturation_fraction
                            + chattering_weight * action_variation_per_second )
 
-with the objective ITAE [mm s^2] by default, as in the paper. Any controller
+with the objective ITAE [mm s^2] by default, as in the paper. The rollout is the compiled
+:func:`controllers.rollout.rollout` for the controllers it compiles (PID, SMC, PID-DNN without
+online learning): the harness's metrics at the plant's speed (the same trajectory; sums in time
+order, see its docstring); any other policy runs through :func:`pam_gym.evaluation.evaluate`. Any controller
 whose parameters are a vector fits: give a ``factory`` that maps an array of
 shape (K, D) to a policy holding K parameter sets (the PID does this with its
 per-member gains). The concrete problems are in :mod:`~controllers.tuning.presets`.
@@ -34,6 +36,7 @@ from typing import Any, Callable
 import numpy as np
 
 from controllers.pid import PID
+from controllers.rollout import rollout
 from controllers.tuning.pso import ProgressPrinter, PSOHistory, minimize
 from pam_gym.evaluation import Scenario, evaluate
 from pam_gym.jsonfile import check_header, read_json
@@ -143,10 +146,13 @@ class SwarmCost:
         p = self.problem
         names = [p.objective] + [name for name, w in (("saturation_fraction", p.saturation_weight),
                                                       ("action_variation_per_second", p.chattering_weight)) if w > 0]
-        result = evaluate(policy, env, seed=seeds, options=options, warmup=warmup, metrics=names)
+        try:
+            metrics = rollout(policy, env, seed=seeds, options=options, warmup=warmup)
+        except TypeError:  # a policy the rollout does not compile: the harness runs it
+            metrics = evaluate(policy, env, seed=seeds, options=options, warmup=warmup, metrics=names).metrics
         self.evaluations += k
         self.plant_steps += env.num_members * env.episode_steps
-        return {key: np.asarray(v).reshape(k, len(scen)) for key, v in result.metrics.items() if np.ndim(v) == 1}
+        return {key: np.asarray(metrics[key]).reshape(k, len(scen)) for key in names}
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         m = self.metrics(x)
