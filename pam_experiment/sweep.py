@@ -10,6 +10,10 @@ The controllers (each built in the worker from a picklable factory):
   own control period), when one is shipped: its files are read once, at the start, and
   travel with the jobs (:class:`AgentSnapshot`).
 
+The controllers that :func:`controllers.rollout.rollout` compiles (all but the RL agent) run
+in its compiled closed loop, the others through the harness; every one reports the metrics
+``pam_gym.evaluation.harness.METRICS_ALONE``.
+
 The plants are :class:`pam_gym.evaluation.sweep.PlantVariations` around
 ``PAMParams.bench()`` (mass, damping, friction, valve lag, dead band, sensor
 noise, supply pressure); see docs/sweep.md.
@@ -24,6 +28,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+from controllers.rollout import rollout
 from pam_gym.evaluation import Scenario
 from pam_gym.evaluation.executors import make_executor
 from pam_gym.evaluation.sweep import PlantVariations, SweepResult, auto_batch_size, run_sweep
@@ -125,7 +130,8 @@ def sweep(*, variations: int = 1000, duration: float = 20.0, reference: str = "s
         batch_size = auto_batch_size(variations, ex.workers) if batch_size is None else batch_size
         print(f"{len(factories)} controllers ({', '.join(factories)}), {duration:g} s of {reference!r} each, "
               f"batches of {batch_size}, executor {executor} with {ex.workers} worker(s)")
-        result = run_sweep(factories, plants, scenario, executor=ex, batch_size=batch_size, progress=_ProgressLine())
+        result = run_sweep(factories, plants, scenario, executor=ex, batch_size=batch_size, progress=_ProgressLine(),
+                           evaluator=rollout)
     seconds = result.run["seconds"]
     print(f"{len(factories) * variations} runs of {duration:g} s in {seconds:.1f} s")
     print(result.format())

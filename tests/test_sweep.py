@@ -143,6 +143,29 @@ def test_results_are_identical_for_any_batch_size(reference_sweep):
                                                     batch_size=batch_size))
 
 
+def test_an_injected_evaluator_gives_the_harness_metrics_for_any_batch_size(reference_sweep, processes):
+    """The compiled rollout as the sweep's evaluator: the lean metrics of the harness (PID: the same
+    trajectory, sums in time order; SMC: its compiled law), the same bits for any split, and the
+    harness's lean metrics for a policy it refuses."""
+    from controllers.rollout import MODEL_RTOL, SUM_RTOL, rollout
+    from pam_gym.evaluation.harness import METRICS_ALONE
+
+    factories = {**FACTORIES, "hold": functools.partial(HoldValve, dt=SCENARIO.dt)}
+    fast = run_sweep(factories, PlantVariations(5, seed=3), SCENARIO, batch_size=5, evaluator=rollout)
+    harness = run_sweep({"hold": factories["hold"]}, PlantVariations(5, seed=3), SCENARIO, batch_size=5)
+    for label, rtol in (("PID", SUM_RTOL), ("SMC", MODEL_RTOL)):
+        assert set(fast.metrics[label]) == set(METRICS_ALONE)
+        for name in METRICS_ALONE:
+            np.testing.assert_allclose(fast.metrics[label][name], reference_sweep.metrics[label][name], rtol=rtol,
+                                       atol=0, err_msg=f"{label} {name}")
+    assert set(fast.metrics["hold"]) == set(METRICS_ALONE)
+    for name in METRICS_ALONE:
+        assert np.array_equal(fast.metrics["hold"][name], harness.metrics["hold"][name])
+    for batch_size, executor in ((1, None), (2, processes)):
+        assert_identical(fast, run_sweep(factories, PlantVariations(5, seed=3), SCENARIO, batch_size=batch_size,
+                                         executor=executor, evaluator=rollout))
+
+
 def test_local_processes_give_identical_results(reference_sweep, processes):
     done = []
     result = run_sweep(FACTORIES, PlantVariations(5, seed=3), SCENARIO, executor=processes, batch_size=2,

@@ -20,7 +20,11 @@ The jobs sent to an executor are (policy, batch of variations): each builds its
 policy from a *factory*, a picklable callable without arguments (a module-level
 function, a class or a ``functools.partial``), so that it can run in another
 process or on another machine. ``pam_gym`` never imports the controllers: the
-caller passes the factories (``pam-gym sweep`` passes the shipped controllers).
+caller passes the factories (``pam-gym sweep`` passes the shipped controllers), and may pass
+an ``evaluator`` that runs a policy faster than the harness (``pam-gym sweep`` passes
+:func:`controllers.rollout.rollout`, the compiled closed loop); the sweep then reports the
+metrics :data:`~pam_gym.evaluation.harness.METRICS_ALONE` for every policy, the harness's for the
+policies the evaluator refuses.
 A policy with its own control period (``policy.dt`` set, as an RL agent's) runs
 on an environment with that period; the others on the scenario's. The plants'
 command delay counts in control periods (the bench's is one period: the DAQ
@@ -42,7 +46,7 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 import numpy as np
 
 from pam_gym.evaluation.executors import Executor, InProcessExecutor, split
-from pam_gym.evaluation.harness import Scenario, evaluate, recording_metrics, step_transition
+from pam_gym.evaluation.harness import METRICS_ALONE, Scenario, evaluate, recording_metrics, step_transition
 from pam_gym.evaluation.metrics import UNITS
 from pam_gym.physics.params import PAMParams
 from pam_gym.recording import CHANNELS, Recording
@@ -184,12 +188,15 @@ class SweepJob:
     params: tuple[PAMParams, ...]
     seeds: tuple[int, ...]
     scenario: Scenario
+    evaluator: Callable[..., Mapping[str, Any]] | None = None
 
 
 def run_job(job: SweepJob) -> dict[str, np.ndarray]:
     """Run one :class:`SweepJob` on a native vector environment: ``{metric: (len(params),) array}``.
 
-    Module-level (picklable): the executors call it in their workers."""
+    With the job's ``evaluator``: its metrics :data:`~pam_gym.evaluation.harness.METRICS_ALONE`, or the
+    harness's same metrics for a policy it refuses (``TypeError``). Module-level (picklable):
+    the executors call it in their workers."""
     from pam_gym.envs.interface import pam_interface
 
     s = job.scenario
@@ -201,6 +208,14 @@ def run_job(job: SweepJob) -> dict[str, np.ndarray]:
         params = [p.replace(command_delay=round(p.command_delay / s.dt) * dt) for p in params]
     env = s.make_env(params, dt=dt)
     options = {"state": s.state} if s.state is not None else None
+    if job.evaluator is not None:
+        try:
+            fast = job.evaluator(policy, env, seed=list(job.seeds), options=options, warmup=s.warmup)
+        except TypeError:  # not a policy it runs: the harness below
+            fast = None
+        if fast is not None:
+            env.close()
+            return {name: np.asarray(fast[name], dtype=float) for name in METRICS_ALONE}
     recording = evaluate(policy, env, seed=list(job.seeds), options=options, warmup=s.warmup,
                          settle_band=s.settle_band, metrics=(), policy_name=job.label).recording
     iface = pam_interface(env)
@@ -220,7 +235,7 @@ def run_job(job: SweepJob) -> dict[str, np.ndarray]:
                     "transition": transitions[i]}
         for name, values in rows_metrics(recording, rows, metadata).items():
             out.setdefault(name, np.full(n, np.nan))[rows] = values  # NaN: not defined for that member
-    return out
+    return out if job.evaluator is None else {name: out[name] for name in METRICS_ALONE}
 
 
 def rows_metrics(recording: Recording, rows: Sequence[int], metadata: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -252,7 +267,8 @@ def auto_batch_size(variations: int, workers: int, largest: int = LARGEST_AUTO_B
 
 def run_sweep(policy_factories: Mapping[str, Callable[[], Any]], variations: Sequence[PAMParams],
               scenario: Scenario, *, executor: Executor | None = None, batch_size: int | None = None,
-              progress: Callable[[int, int], None] | None = None) -> "SweepResult":
+              progress: Callable[[int, int], None] | None = None,
+              evaluator: Callable[..., Mapping[str, Any]] | None = None) -> "SweepResult":
     """Every policy on every plant variation; the per-variation metrics and their statistics.
 
     Args:
@@ -266,6 +282,11 @@ def run_sweep(policy_factories: Mapping[str, Callable[[], Any]], variations: Seq
         batch_size: variations per vector environment (memory grows as batch x steps:
             about 0.2 MB a member-second at 1 ms); default :func:`auto_batch_size`.
         progress: ``progress(done, total)`` after each finished job.
+        evaluator: ``evaluator(policy, env, seed=, options=, warmup=) -> {metric: (N,) array}``
+            (picklable), run instead of the harness where it does not raise ``TypeError``, as
+            :func:`controllers.rollout.rollout`; the sweep then reports
+            :data:`~pam_gym.evaluation.harness.METRICS_ALONE` for every policy. Default: the harness
+            for all, with all its metrics.
     """
     if not policy_factories:
         raise ValueError("run_sweep needs at least one policy factory")
@@ -287,7 +308,7 @@ def run_sweep(policy_factories: Mapping[str, Callable[[], Any]], variations: Seq
         batch_size = auto_batch_size(len(plants), executor.workers)
     batches = split(range(len(plants)), batch_size)
     jobs = [SweepJob(label, factory, batch.start, tuple(plants[batch.start:batch.stop]),
-                     tuple(seeds[batch.start:batch.stop]), scenario)
+                     tuple(seeds[batch.start:batch.stop]), scenario, evaluator)
             for label, factory in policy_factories.items() for batch in batches]
     clock = time.perf_counter()
     outputs = executor.map(run_job, jobs, None if progress is None else (lambda done: progress(done, len(jobs))))
