@@ -29,8 +29,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from controllers import HAND_TUNED_GAINS, PID, pso
-    from controllers.tuning import default_scenarios, save_tuned, tune_pid
+    from controllers import HAND_TUNED_GAINS, PID
+    from controllers.tuning import CheckpointError, default_scenarios, plot_convergence, save_tuned, tune_pid
     from pam_gym.evaluation import ResultsTable, run_scenarios
 
     torch.set_num_threads(1)
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
         result = tune_pid(scenarios, swarm_size=args.swarm, iterations=args.iterations, seed=args.seed,
                           progress=max(1, args.iterations // 10), checkpoint=args.checkpoint,
                           resume=args.checkpoint is not None)
-    except pso.CheckpointError as err:  # checked before the first simulation
+    except CheckpointError as err:  # checked before the first simulation
         print(f"pam-gym tune: error: {err}", file=sys.stderr)
         return 2
     gains = ", ".join(f"{k} = {v:.4g}" for k, v in result.parameters.items())
@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     save_tuned(result, args.output)
     print(f"saved {args.output}")
     if args.plot is not None:
-        pso.plot_convergence(result.history(), path=args.plot)
+        plot_convergence(result.history(), path=args.plot)
         print(f"saved {args.plot}")
     table = ResultsTable()
     for name, policy in (("PID PSO-tuned", PID(**result.parameters)), ("PID hand-tuned", PID(**HAND_TUNED_GAINS))):
