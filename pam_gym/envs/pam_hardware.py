@@ -13,8 +13,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError, DaqSample, DaqTimeoutError,
-                                      MonotonicClock)
+from pam_gym.hardware.backend import DaqBackend, DaqError, DaqSample, MonotonicClock
 from pam_gym.hardware.calibration import Calibration, calibrate
 from pam_gym.hardware.emulated import EmulatedBench
 from pam_gym.hardware.realtime import Pacer, RealtimeThreads, freeze_heap, thaw_heap
@@ -36,7 +35,6 @@ EXCITATION_FILTER = 0.2
 #: below SETTLED_PRESSURE of it, and its trend below SETTLED_PRESSURE_RATE of it per second.
 SETTLED_PRESSURE = 0.02
 SETTLED_PRESSURE_RATE = 0.005
-_DAQ_FAULTS = ((DaqTimeoutError, "daq_timeout"), (DaqDisconnectedError, "disconnect"))
 # Recorded channels, one row each in the episode buffer
 (_T, _REF, _X, _V, _P, _ACTION, _APPLIED, _WIPER, _EXCITATION, _PRESSURE_V, _VALVE_V, _PERIOD, _LATENESS,
  _SLACK, _ROWS) = range(15)
@@ -216,11 +214,20 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
             self.calibration = calibration
             self.backend.safe_voltage = calibration.safe_voltage
             self.backend.safe_state()
+            check_power_up_state = getattr(self.backend, "check_power_up_state", None)
+            if check_power_up_state is not None:  # (NI: a device reset's 0 V may fill)
+                check_power_up_state(calibration)
         except BaseException:
             self.close()
             raise
         self.clock = self.backend.clock
-        self.pacer = Pacer(self.clock, dt, late_tolerance, max_consecutive_late, max_lateness)
+        rate = getattr(getattr(self.backend, "config", None), "sample_clock_rate", None)
+        if rate is not None and not math.isclose(dt, 1.0 / rate, rel_tol=1e-9):
+            self.close()
+            raise ValueError(f"dt = {dt!r} s must be the card's sample clock period 1 / {rate:g} Hz = {1.0 / rate:g} s "
+                             "(sample_clock_rate_Hz in the configuration)")
+        self.pacer = Pacer(self.clock, dt, late_tolerance, max_consecutive_late, max_lateness,
+                           hardware_paced=self.backend.hardware_paced)
         self.monitor = SafetyMonitor(self.calibration, self.params, dt, self.safety_config)
         # on the real clock: a watchdog thread, no full garbage collection inside an episode, and
         # the real-time scheduling asked for
@@ -379,7 +386,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                 with self._device():
                     sample = self.backend.read()
             except DaqError as exc:
-                return self._fault_step(self._daq_fault(exc), str(exc))
+                return self._fault_step(exc.fault, str(exc))
             if self._fault is not None:  # the watchdog thread tripped while this step was held up
                 return self._fault_step(self._fault, self._fault_message)
             tick = self.pacer.complete(deadline, sample.t)
@@ -405,6 +412,9 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def emergency_stop(self) -> None:
         """Go to the safe state now and latch the fault ``emergency_stop`` (callable from any thread)."""
+        if self._fault is None:
+            self._fault, self._fault_message = "emergency_stop", "env.emergency_stop() was called"
+        self._trip()
         self._latch("emergency_stop", "env.emergency_stop() was called")
 
     def close(self) -> None:
@@ -498,6 +508,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         try:
             with self._device():
                 self.backend.safe_state()
+                if self.backend.watchdog_expired:  # a step hit the device watchdog's lock: the valve is safe now
+                    self.backend.clear_expiration()
             start = deadline = self.clock.now()
             while True:
                 deadline += dt
@@ -539,18 +551,11 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
             raise
         except DaqError as exc:
             self._go_safe()
-            name = self._daq_fault(exc)
+            name = exc.fault
             self._fault, self._fault_message, self._fault_reported = name, str(exc), True
             raise BenchFault(name, f"during reset: {exc}") from exc
 
     # ------------------------------------------------------------------ faults
-    @staticmethod
-    def _daq_fault(exc: DaqError) -> str:
-        for kind, name in _DAQ_FAULTS:
-            if isinstance(exc, kind):
-                return name
-        return "exception"
-
     def _go_safe(self) -> None:
         """The safe voltage, as far as the device can be reached (a lost device goes safe by itself)."""
         with self._device():
@@ -582,19 +587,30 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         if isinstance(exc, (KeyboardInterrupt, SystemExit)):
             name = "interrupted"
         elif isinstance(exc, DaqError):
-            name = self._daq_fault(exc)
+            name = exc.fault
         else:
             name = "exception"
         self._latch(name, f"{type(exc).__name__}: {exc}")
         self._fault_reported = True  # the caller sees the exception itself
 
     def _watchdog_trip(self) -> None:
-        """From the watchdog thread: the agent stalled; go safe now, latch on the next step."""
-        with self._device():
-            self._go_safe()
-            if self._fault is None and self._running:
-                self._fault, self._fault_message = "watchdog", (
-                    f"step not called within {self.watchdog_timeout * 1e3:g} ms (watchdog thread)")
+        """From the watchdog thread: the agent stalled; latch, then the safe voltage now (the next step reports)."""
+        if self._fault is None and self._running:
+            self._fault, self._fault_message = "watchdog", (
+                f"step not called within {self.watchdog_timeout * 1e3:g} ms (watchdog thread)")
+        self._trip()
+
+    def _trip(self) -> None:
+        """``backend.trip()``: without the device lock where the backend allows it (a stalled read
+        holds that lock), under it elsewhere; reset clears the expiration it leaves."""
+        try:
+            if self.backend.concurrent_trip:
+                self.backend.trip()
+            else:
+                with self._device():
+                    self.backend.trip()
+        except DaqError:
+            pass
 
     def _exit_safe(self, fault: str) -> None:
         """From the exit guard (SIGTERM, interpreter exit): go safe and save what was recorded."""
@@ -630,8 +646,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self._running = False
         if self._watchdog is not None:
             self._watchdog.disarm()
-        if ended == "truncated":
-            self._go_safe()
+        self._go_safe()  # for every ending, before the recording's I/O
         if not self._saved:
             self._saved = True
             recording = self.episode_recording(ended)
