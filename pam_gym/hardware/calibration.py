@@ -492,3 +492,17 @@ def open_backend(name: str, *, port: int = 5555, config: str | Path | None = Non
 
         return NidaqBackend.from_config(config)
     raise ValueError(f"backend = {name!r}; allowed: 'emulated', 'remote', 'nidaqmx'")
+
+
+def check_safe_voltage(calibration: Calibration, safe_voltage: float) -> float:
+    """``safe_voltage`` [V] if it vents for ``calibration`` (beyond the vent dead band, on the side
+    its neutral and fill polarity give), else ``ValueError``: a safe state that fills drives the
+    muscle to supply pressure."""
+    volts = float(safe_voltage)
+    edge = calibration.vent_edge_v
+    if not (math.isfinite(volts) and calibration.fill_polarity * (volts - edge) < 0.0):
+        side = "below" if calibration.fill_polarity > 0 else "above"
+        raise ValueError(f"safe_voltage = {safe_voltage!r} V does not vent: with neutral "
+                         f"{calibration.neutral_voltage:g} V and fill polarity {calibration.fill_polarity:+d} the "
+                         f"vent side begins {side} {edge:g} V (recalibrate, or fix the configured safe voltage)")
+    return volts
