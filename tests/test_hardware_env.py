@@ -333,7 +333,9 @@ def test_reset_that_never_settles(calibration, tmp_path):
     with pytest.raises(BenchFault, match="stuck_mass"):
         env.step(np.array([0.0]))
     bench.clear("stuck_mass")
-    env.reset(seed=0)  # comes down once freed
+    with pytest.raises(BenchFault, match=r"reset\(options=\{'acknowledge': 'stuck_mass'\}\)"):
+        env.reset(seed=0)  # a hardware fault: reset waits for its acknowledgement
+    env.reset(seed=0, options={"acknowledge": "stuck_mass"})  # comes down once freed
     assert abs(bench.true_state()["x"]) < 1e-3
     env.close()
 
@@ -491,7 +493,7 @@ def test_the_episode_runs_at_the_realtime_priority_on_the_real_clock(calibration
     here = threading.get_native_id()
     before = scheduling(here)
     env = make_env(calibration, clock="real", episode_seconds=0.05, realtime_priority=10, **RELAXED)
-    watchdog = env.unwrapped._watchdog.native_id
+    watchdog = env.unwrapped.loop.watchdog.native_id
     seen = []
     try:
         policy = pid().attach(env)

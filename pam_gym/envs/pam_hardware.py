@@ -6,18 +6,19 @@ import math
 import os
 import threading
 import warnings
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from pam_gym.hardware.backend import DaqBackend, DaqError, DaqSample, MonotonicClock
-from pam_gym.hardware.calibration import Calibration, calibrate
+from pam_gym.hardware.backend import DaqBackend, DaqError, DaqSample
+from pam_gym.hardware.bench import EXCITATION_FILTER, CalibratedBench
+from pam_gym.hardware.calibration import Calibration
 from pam_gym.hardware.emulated import EmulatedBench
-from pam_gym.hardware.realtime import Pacer, RealtimeThreads, freeze_heap, thaw_heap
-from pam_gym.hardware.safety import EXIT_GUARD, BenchFault, SafetyConfig, SafetyMonitor, Watchdog
+from pam_gym.hardware.episode import EpisodeBuffer
+from pam_gym.hardware.loop import TickLoop
+from pam_gym.hardware.safety import EXIT_GUARD, FAULT_NAMES, SOFTWARE_FAULTS, BenchFault, SafetyConfig, SafetyMonitor
 from pam_gym.physics.params import PAMParams
 from pam_gym.recording import Recording
 from pam_gym.signals.references import RandomReference, Reference
@@ -28,20 +29,10 @@ from pam_gym.task import (OBSERVATION, TrackingReward, action_space, as_real, ch
 __all__ = ["PAMPositionHardwareEnv", "BACKENDS", "EXCITATION_FILTER"]
 
 BACKENDS = ("emulated", "remote", "nidaqmx")
-#: [s] time constant of the low-pass on the potentiometer excitation: a supply drifts slowly, and
-#: its raw noise would add to the position's through the ratiometric division.
-EXCITATION_FILTER = 0.2
 #: A reset's settle test, as fractions of the transmitter's span: every gauge pressure of the window
 #: below SETTLED_PRESSURE of it, and its trend below SETTLED_PRESSURE_RATE of it per second.
 SETTLED_PRESSURE = 0.02
 SETTLED_PRESSURE_RATE = 0.005
-# Recorded channels, one row each in the episode buffer
-(_T, _REF, _X, _V, _P, _ACTION, _APPLIED, _WIPER, _EXCITATION, _PRESSURE_V, _VALVE_V, _PERIOD, _LATENESS,
- _SLACK, _ROWS) = range(15)
-_EXTRAS = {"wiper_v": (_WIPER, "V"), "excitation_v": (_EXCITATION, "V"), "pressure_v": (_PRESSURE_V, "V"),
-           "valve_v": (_VALVE_V, "V"), "period": (_PERIOD, "s"), "lateness": (_LATENESS, "s"),
-           "slack": (_SLACK, "s")}
-
 
 class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     """Position control of the pneumatic muscle on a bench (``PAMPositionHardware-v0``).
@@ -80,9 +71,18 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
 
     :mod:`pam_gym.hardware.safety`: checked every tick; a fault is latched, puts the valve
     at the safe voltage, terminates the episode with ``info["fault"]`` naming it, and the
-    next ``step`` raises ``BenchFault`` until ``reset``. The episode's end (truncation)
-    puts the valve safe too: between episodes the mass comes down. ``close()``, any
-    exception in ``step``/``reset``, Ctrl-C, SIGTERM and interpreter exit go safe.
+    next ``step`` raises ``BenchFault`` until ``reset``. Every end of an episode (truncation,
+    a fault, ``close()``, a new ``reset``) puts the valve safe first: between episodes the mass
+    comes down. Any exception in ``step``/``reset``, Ctrl-C, SIGTERM and interpreter exit go safe.
+
+    Faults of the program driving the env (``watchdog``, ``interrupted``, ``exception``) clear
+    on ``reset``; every fault the bench or the machine reported needs an acknowledgement by
+    name, ``reset(options={"acknowledge": "neutral_shift"})``, once its cause has been seen to
+    (until then ``reset`` raises ``BenchFault`` saying so). ``fault`` is the latched fault.
+
+    A recording that cannot be written is kept (``unsaved_recordings``, and
+    ``episode_recording()`` until the next reset) with a warning. The env cannot be copied or
+    pickled (it holds a device), and a closed env says so on ``step``/``reset``.
 
     ## Starting state
 
@@ -90,7 +90,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     (still for ``settle_seconds`` with the muscle vented; ``stuck_mass`` after
     ``settle_timeout``), checks the zero against the calibration (a warning beyond
     0.5 mm, ``stuck_mass`` beyond ``zero_tolerance``), then starts the episode. Reset
-    options: ``"reference"``; ``"state"`` and ``"mass"`` cannot be set on a bench.
+    options: ``"reference"``, ``"acknowledge"`` (above); ``"state"`` and ``"mass"`` cannot be
+    set on a bench. An over-pressure while settling is ``over_pressure``.
 
     ## Arguments
 
@@ -117,6 +118,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     | config               | None               | nidaqmx only: the card's configuration file                 |
     | recording_dir        | None               | folder for one recording per episode (None: none written)   |
     | watchdog_periods     | 4                  | ``step`` later than this many periods: fault ``watchdog``   |
+    | first_action_timeout | 1.0                | [s] allowed for the first ``step`` after ``reset`` (the      |
+    |                      |                    | valve is safe meanwhile): a slow first policy call          |
     | late_tolerance       | 0.2 dt             | lateness [s] that counts a tick as late                     |
     | max_consecutive_late | 10                 | late ticks in a row before fault ``latency_spike``          |
     | max_lateness         | 4 dt               | one tick later than this [s]: ``latency_spike``             |
@@ -152,10 +155,13 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                  compensate_deadband: bool = False, clock: Any = "virtual", seed: int | None = 0, truth: Any = None,
                  host: str = "127.0.0.1", port: int | None = None, config: str | os.PathLike | None = None,
                  recording_dir: str | os.PathLike | None = None, watchdog_periods: float = 4.0,
-                 late_tolerance: float | None = None, max_consecutive_late: int = 10,
-                 max_lateness: float | None = None, settle_timeout: float = 30.0, settle_seconds: float = 0.5,
-                 settle_speed: float = 5e-4, zero_tolerance: float = 2e-3, safety: SafetyConfig | None = None,
-                 realtime_priority: int | None = None, render_mode: str | None = None) -> None:
+                 first_action_timeout: float = 1.0, late_tolerance: float | None = None,
+                 max_consecutive_late: int = 10, max_lateness: float | None = None, settle_timeout: float = 30.0,
+                 settle_seconds: float = 0.5, settle_speed: float = 5e-4, zero_tolerance: float = 2e-3,
+                 safety: SafetyConfig | None = None, realtime_priority: int | None = None,
+                 render_mode: str | None = None) -> None:
+        self._closed = True  # until the bench exists
+        self._running = False
         if render_mode is not None:
             raise ValueError(f"render_mode = {render_mode!r}: the hardware environment does not render (None)")
         dt = as_real("dt", dt, "s")
@@ -169,7 +175,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         checked = {}
         for name, value, low in (("watchdog_periods", watchdog_periods, 1.0), ("settle_timeout", settle_timeout, 0.0),
                                  ("settle_seconds", settle_seconds, 0.0), ("settle_speed", settle_speed, 0.0),
-                                 ("zero_tolerance", zero_tolerance, 0.0)):
+                                 ("zero_tolerance", zero_tolerance, 0.0),
+                                 ("first_action_timeout", first_action_timeout, 0.0)):
             checked[name] = as_real(name, value, "SI units")
             if not (math.isfinite(checked[name]) and checked[name] >= low and checked[name] > 0.0):
                 raise ValueError(f"{name} = {value!r} is outside the allowed range "
@@ -179,12 +186,14 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self.episode_seconds = self.episode_steps * dt
         self.compensate_deadband = check_flag("compensate_deadband", compensate_deadband)
         self.watchdog_timeout = checked["watchdog_periods"] * dt
+        self.first_action_timeout = max(checked["first_action_timeout"], self.watchdog_timeout)
         self.settle_timeout, self.settle_seconds = checked["settle_timeout"], checked["settle_seconds"]
         self.settle_speed, self.zero_tolerance = checked["settle_speed"], checked["zero_tolerance"]
         self.safety_config = SafetyConfig() if safety is None else safety
         if not isinstance(self.safety_config, SafetyConfig):
             raise TypeError(f"safety = {short_repr(safety)} must be a pam_gym.hardware.safety.SafetyConfig or None")
-        self.recording_dir = None if recording_dir is None else Path(recording_dir)
+        self.episode = EpisodeBuffer(self.episode_steps, recording_dir)
+        self.recording_dir = self.episode.recording_dir
         self.default_reference = resolve_reference(reference, self.params)
 
         self.action_space = action_space(self.params.max_valve_area)
@@ -198,62 +207,38 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         if calibration is None and backend != "emulated":
             raise ValueError("calibration = None is only for backend='emulated'; measure the bench with "
                              "`pam-gym calibrate` and pass calibration=PATH")
-        self._lock = threading.RLock()  # the backend is shared with the watchdog thread and signal handlers
-        self._busy = 0  # backend calls in progress (a signal handler must not interleave with one)
-        self._closed = True  # until the backend exists
-        self._running = self._realtime_held = False
         self.backend = self._make_backend(backend, clock, seed, truth, host, port, config)
         self._closed = False
         EXIT_GUARD.register(self)
+        self.loop: TickLoop | None = None
         try:
-            self.backend.safe_state()
-            if calibration is None:
-                calibration = calibrate(self.backend, stroke=self.params.stroke, params=self.params)
-            elif not isinstance(calibration, Calibration):
-                calibration = Calibration.load(calibration)
-            self.calibration = calibration
-            self.backend.safe_voltage = calibration.safe_voltage
-            self.backend.safe_state()
-            check_power_up_state = getattr(self.backend, "check_power_up_state", None)
-            if check_power_up_state is not None:  # (NI: a device reset's 0 V may fill)
-                check_power_up_state(calibration)
+            self.bench = CalibratedBench(self.backend, calibration, self.params)
+            self.calibration = self.bench.calibration
+            self.clock = self.backend.clock
+            rate = getattr(getattr(self.backend, "config", None), "sample_clock_rate", None)
+            if rate is not None and not math.isclose(dt, 1.0 / rate, rel_tol=1e-9):
+                raise ValueError(f"dt = {dt!r} s must be the card's sample clock period 1 / {rate:g} Hz = "
+                                 f"{1.0 / rate:g} s (sample_clock_rate_Hz in the configuration)")
+            self.loop = TickLoop(self.clock, dt, watchdog_timeout=self.watchdog_timeout,
+                                 first_action_timeout=self.first_action_timeout, late_tolerance=late_tolerance,
+                                 max_consecutive_late=max_consecutive_late, max_lateness=max_lateness,
+                                 hardware_paced=self.backend.hardware_paced, realtime_priority=realtime_priority,
+                                 trip=self._watchdog_trip)
         except BaseException:
             self.close()
             raise
-        self.clock = self.backend.clock
-        rate = getattr(getattr(self.backend, "config", None), "sample_clock_rate", None)
-        if rate is not None and not math.isclose(dt, 1.0 / rate, rel_tol=1e-9):
-            self.close()
-            raise ValueError(f"dt = {dt!r} s must be the card's sample clock period 1 / {rate:g} Hz = {1.0 / rate:g} s "
-                             "(sample_clock_rate_Hz in the configuration)")
-        self.pacer = Pacer(self.clock, dt, late_tolerance, max_consecutive_late, max_lateness,
-                           hardware_paced=self.backend.hardware_paced)
+        self.pacer = self.loop.pacer
         self.monitor = SafetyMonitor(self.calibration, self.params, dt, self.safety_config)
-        # on the real clock: a watchdog thread, no full garbage collection inside an episode, and
-        # the real-time scheduling asked for
-        self._real_clock = isinstance(self.clock, MonotonicClock)
-        self._watchdog = Watchdog(self.watchdog_timeout, self._watchdog_trip) if self._real_clock else None
-        self._realtime = None
-        if realtime_priority is not None:
-            try:
-                realtime = RealtimeThreads(realtime_priority)
-            except BaseException:
-                self.close()
-                raise
-            self._realtime = realtime if self._real_clock else None
         self._alpha = velocity_alpha(self.velocity_filter, dt)
         self._ref_out = np.zeros((1, 3))
         self._ref_t = np.zeros(1)
-        self._buffer = np.zeros((_ROWS, self.episode_steps + 1))
-        self._samples = 0
-        self._running = False
         self._saved = True
         self._fault: str | None = None
         self._fault_message = ""
         self._fault_reported = False
+        self._acknowledged: str | None = None
         self._episode = 0
         self.reference: Reference | None = None
-        self.last_recording_path: Path | None = None
         self._obs = np.zeros(8, dtype=np.float32)
         self._info: dict[str, Any] = {}
 
@@ -278,6 +263,13 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
             return NidaqBackend.from_config(config)
         raise ValueError(f"backend = {short_repr(backend)} must be one of {list(BACKENDS)} or a DaqBackend")
 
+    def __reduce_ex__(self, protocol):
+        raise TypeError(f"PAMPositionHardwareEnv on {type(self.backend).__name__} cannot be copied or pickled: "
+                        "it holds a bench (a device, its lock and threads); make another env instead")
+
+    def __deepcopy__(self, memo):
+        self.__reduce_ex__(2)
+
     # ------------------------------------------------------------------ the interface
     def current_references(self) -> tuple[Reference]:
         """The reference of the current episode, as a tuple of one (the PAM interface)."""
@@ -287,16 +279,18 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def describe(self) -> dict[str, Any]:
         """The bench, its calibration and the options, JSON-serialisable (copied into every recording)."""
+        pacer = self.loop.pacer
         return {"source": "hardware", "env": "PAMPositionHardware-v0", "backend": type(self.backend).__name__,
                 "backend_repr": repr(self.backend), "params": self.params.to_dict(),
                 "calibration": self.calibration.to_json(), "dt": self.dt, "episode_seconds": self.episode_seconds,
                 "velocity_filter": self.velocity_filter, "excitation_filter": EXCITATION_FILTER,
                 "reward": repr(self.tracking_reward), "compensate_deadband": self.compensate_deadband,
                 "default_reference": repr(self.default_reference),
-                "timing": {"late_tolerance": self.pacer.tolerance, "max_lateness": self.pacer.max_lateness,
-                           "max_consecutive_late": self.pacer.max_consecutive_late,
-                           "watchdog_timeout": self.watchdog_timeout, "clock": type(self.clock).__name__,
-                           "realtime_priority": None if self._realtime is None else self._realtime.priority},
+                "timing": {"late_tolerance": pacer.tolerance, "max_lateness": pacer.max_lateness,
+                           "max_consecutive_late": pacer.max_consecutive_late,
+                           "watchdog_timeout": self.watchdog_timeout,
+                           "first_action_timeout": self.first_action_timeout, "clock": type(self.clock).__name__,
+                           "realtime_priority": None if self.loop.realtime is None else self.loop.realtime.priority},
                 "reset": {"settle_timeout": self.settle_timeout, "settle_seconds": self.settle_seconds,
                           "settle_speed": self.settle_speed, "zero_tolerance": self.zero_tolerance},
                 "safety": {k: getattr(self.safety_config, k) for k in self.safety_config.__dataclass_fields__}}
@@ -306,33 +300,41 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         """The latched fault's name, or None."""
         return self._fault
 
+    @property
+    def last_recording_path(self) -> Path | None:
+        """The file of the last episode written (None before one)."""
+        return self.episode.last_path
+
+    @property
+    def unsaved_recordings(self) -> list[Recording]:
+        """Recordings whose save failed, kept in memory (oldest first)."""
+        return self.episode.unsaved
+
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        reference = self._check_options(options)
+        self._check_open()
+        reference, acknowledged = self._check_options(options)
         super().reset(seed=seed)
-        if self._closed:
-            raise RuntimeError("the environment is closed")
         self._end_episode("reset")
-        self._fault, self._fault_message, self._fault_reported = None, "", False
+        self._clear_fault(acknowledged)
         if isinstance(reference, RandomReference):
             reference = reference.sample(self.np_random)
         if seed is not None and isinstance(self.backend, EmulatedBench):  # its noise is the episode's
             self.backend.reseed(int(self.np_random.integers(0, 2**63 - 1)))
         try:
-            if self._real_clock and not self._realtime_held:
-                self._hold_realtime()
+            self.loop.hold()
             sample = self._settle()
-            with self._device():
-                self.backend.kick_watchdog()
+            self.bench.kick()
             self.reference = reference
-            self.monitor.reset(self.backend.safe_voltage)
+            self.monitor.reset(self.bench.safe_voltage)
             self._t_start = sample.t
-            self.pacer.start(self.clock.now(), sample.t)
-            self._samples = 0
+            self.loop.start(sample.t)
+            self.episode.start()
+            self.bench.restart(sample)
             self._v = 0.0
             self._x_prev = None
             self._last_applied = 0.0
-            self._valve_volts = self.backend.safe_voltage
+            self._valve_volts = self.bench.safe_voltage
             self._saved = False
             self._running = True
             self._episode += 1
@@ -346,12 +348,10 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         except BaseException as exc:
             self._fail_unexpected(exc)
             raise
-        self._last_return = self.clock.now()
-        if self._watchdog is not None:
-            self._watchdog.arm()
         return self._obs.copy(), dict(self._info)
 
     def step(self, action):
+        self._check_open()
         if self._fault is not None:
             if not self._fault_reported:  # latched between steps (watchdog thread, emergency stop, signal)
                 return self._fault_step(self._fault, self._fault_message)
@@ -362,59 +362,55 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
             raise RuntimeError("the episode is over (truncated); call reset() before step()")
         try:
             a = check_action(action, self.valve_limit)
-            now = self.clock.now()
-            gap = now - self._last_return
-            if gap > self.watchdog_timeout:  # (the watchdog thread's trip latches a fault, seen above)
-                return self._fault_step("watchdog", f"step came {gap * 1e3:.1f} ms after the previous one "
-                                                    f"(watchdog {self.watchdog_timeout * 1e3:g} ms)")
-            limit = self.valve_limit
-            applied = min(max(a, -limit), limit)
-            volts = self.calibration.opening_to_volts(applied, self.compensate_deadband, self.backend.output_range)
-            k = self._samples - 1
-            buf = self._buffer
-            buf[_ACTION, k], buf[_APPLIED, k], buf[_VALVE_V, k] = a, applied, volts
+            stalled = self.loop.stalled()
+            if stalled is not None:  # (the watchdog thread's trip latches a fault, seen above)
+                return self._fault_step("watchdog", stalled)
+            applied = min(max(a, -self.valve_limit), self.valve_limit)
+            volts = self.bench.volts(applied, self.compensate_deadband)
+            self.episode.add_command(a, applied, volts)
             try:
-                with self._device():
+                with self.bench.device():
                     if self._fault is not None:  # the watchdog thread or a signal got there first
                         return self._fault_step(self._fault, self._fault_message)
                     self.backend.command(volts)
-                if self._watchdog is not None:
-                    self._watchdog.kick()
+                self.loop.commanded()
                 self.monitor.valve.written(volts)
                 self._valve_volts = volts
-                deadline = self.pacer.wait()
-                with self._device():
-                    sample = self.backend.read()
+                deadline = self.loop.wait()
+                sample = self.bench.read()
             except DaqError as exc:
                 return self._fault_step(exc.fault, str(exc))
             if self._fault is not None:  # the watchdog thread tripped while this step was held up
                 return self._fault_step(self._fault, self._fault_message)
-            tick = self.pacer.complete(deadline, sample.t)
+            tick = self.loop.complete(deadline, sample.t)
             fault = self._measure(sample, tick.period, tick.lateness, applied, tick.slack)
             if fault is None and tick.spike:
-                fault = "latency_spike"
-                self.monitor.message = (f"tick {tick.lateness * 1e3:.2f} ms late after {self.pacer.consecutive_late} "
-                                        f"late ticks in a row (tolerance {self.pacer.tolerance * 1e3:.2f} ms, limits "
-                                        f"{self.pacer.max_consecutive_late} in a row or "
-                                        f"{self.pacer.max_lateness * 1e3:.2f} ms)")
+                fault, self.monitor.message = "latency_spike", self._spike_message(tick)
             if fault is not None:
                 return self._fault_step(fault, self.monitor.message)
             reward = self.tracking_reward(self._info["reference"] - self._info["x"], applied - self._last_applied)
             self._last_applied = applied
-            truncated = self._samples - 1 >= self.episode_steps
+            truncated = self.episode.samples - 1 >= self.episode_steps
             if truncated:
                 self._end_episode("truncated")
-            self._last_return = self.clock.now()
+            self.loop.returned()
             return self._obs.copy(), float(reward), False, truncated, dict(self._info)
         except BaseException as exc:
             self._fail_unexpected(exc)
             raise
 
+    def acknowledge(self, fault: str) -> None:
+        """Acknowledge the latched fault ``fault`` (by name) once its cause has been seen to: the next
+        ``reset`` then starts (as ``reset(options={"acknowledge": fault})`` does)."""
+        self._check_acknowledgement(fault)
+        self._acknowledged = fault
+
     def emergency_stop(self) -> None:
-        """Go to the safe state now and latch the fault ``emergency_stop`` (callable from any thread)."""
+        """Go to the safe state now and latch the fault ``emergency_stop`` (callable from any thread;
+        ``reset`` needs it acknowledged)."""
         if self._fault is None:
             self._fault, self._fault_message = "emergency_stop", "env.emergency_stop() was called"
-        self._trip()
+        self.bench.trip()
         self._latch("emergency_stop", "env.emergency_stop() was called")
 
     def close(self) -> None:
@@ -422,53 +418,75 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         if self._closed:
             return
         self._closed = True
-        if getattr(self, "_watchdog", None) is not None:
-            self._watchdog.stop()
-        self._end_episode("closed")
-        with self._device():
+        loop = getattr(self, "loop", None)
+        if loop is not None:
+            loop.stop()
+        if getattr(self, "bench", None) is not None:
+            if loop is not None:
+                self._end_episode("closed")
+            self.bench.close()
+        else:  # the bench was never set up (a construction that failed)
             try:
                 self.backend.close()
             except DaqError:
                 pass
+        if loop is not None:
+            loop.close()
         EXIT_GUARD.unregister(self)
 
-    @contextmanager
-    def _device(self):
-        """Exclusive use of the backend (the watchdog thread and the exit guard use it too)."""
-        with self._lock:
-            self._busy += 1
-            try:
-                yield self.backend
-            finally:
-                self._busy -= 1
-
     # ------------------------------------------------------------------ the tick's parts
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("the environment is closed (close() was called): make a new one")
+
     def _check_options(self, options):
         if options is None:
-            return self.default_reference
+            return self.default_reference, None
         if not isinstance(options, dict):
             raise TypeError(f"reset options = {short_repr(options)} must be a dict or None")
-        unknown = set(options) - {"reference", "state", "mass"}
+        unknown = set(options) - {"reference", "state", "mass", "acknowledge"}
         if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: 'reference'")
+            raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: 'reference', 'acknowledge'")
         for name in ("state", "mass"):
             if name in options:
                 raise ValueError(f"reset option {name!r} cannot be set on a bench: the mass starts at rest on "
                                  "the lower stop with the muscle vented, and its mass is what hangs there")
-        return resolve_reference(options.get("reference", self.default_reference), self.params)
+        acknowledged = options.get("acknowledge")
+        if acknowledged is not None and acknowledged not in FAULT_NAMES:
+            raise ValueError(f"reset option acknowledge = {short_repr(acknowledged)} must be a fault name, one of "
+                             f"{list(FAULT_NAMES)}")
+        return resolve_reference(options.get("reference", self.default_reference), self.params), acknowledged
+
+    def _check_acknowledgement(self, acknowledged: str) -> None:
+        if acknowledged != self._fault:
+            raise ValueError(f"acknowledge = {acknowledged!r} does not name the latched fault "
+                             f"({'none is latched' if self._fault is None else repr(self._fault)})")
+
+    def _clear_fault(self, acknowledged: str | None) -> None:
+        """The latched fault cleared for a new episode: software faults at once, the others only when
+        acknowledged by name (``safety`` module docstring)."""
+        if acknowledged is not None:
+            self._check_acknowledgement(acknowledged)
+        acknowledged = acknowledged or self._acknowledged
+        fault = self._fault
+        if fault is not None and fault not in SOFTWARE_FAULTS and acknowledged != fault:
+            raise BenchFault(fault, f"{self._fault_message}; its cause may still be there: once it is seen to, "
+                                    f"reset(options={{'acknowledge': {fault!r}}}) or env.acknowledge({fault!r})")
+        self._fault, self._fault_message, self._fault_reported = None, "", False
+        self._acknowledged = None
+
+    def _spike_message(self, tick) -> str:
+        pacer = self.loop.pacer
+        return (f"tick {tick.lateness * 1e3:.2f} ms late after {pacer.consecutive_late} late ticks in a row "
+                f"(tolerance {pacer.tolerance * 1e3:.2f} ms, limits {pacer.max_consecutive_late} in a row or "
+                f"{pacer.max_lateness * 1e3:.2f} ms)")
 
     def _measure(self, sample: DaqSample, period: float, lateness: float, applied: float = 0.0,
                  slack: float = 0.0) -> str | None:
         """Convert, check and record one sample; sets the observation and info. The fault or None."""
-        cal = self.calibration
         fault = self.monitor.check_raw(sample.position, sample.excitation, sample.pressure)
-        if self._samples == 0:
-            self._excitation = sample.excitation
-        else:
-            self._excitation += min(1.0, period / EXCITATION_FILTER) * (sample.excitation - self._excitation)
         t = sample.t - self._t_start
-        x = cal.position(sample.position, self._excitation)
-        p = cal.pressure(sample.pressure)
+        x, p = self.bench.measure(sample, period)
         if self._x_prev is not None and period > 0.0:
             self._v = self._alpha * self._v + (1.0 - self._alpha) * (x - self._x_prev) / period
         self._x_prev = x
@@ -480,48 +498,41 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         params = self.params
         observe(self._obs, x, self._v, p, r, dr, ddr, applied, params.stroke, params.atmospheric_pressure,
                 params.supply_pressure, params.max_valve_area)
-        k = self._samples
-        if k < self._buffer.shape[1]:
-            buf = self._buffer
-            buf[_T, k], buf[_REF, k], buf[_X, k], buf[_V, k], buf[_P, k] = t, r, x, self._v, p
-            buf[_WIPER, k], buf[_EXCITATION, k] = sample.position, sample.excitation
-            buf[_PRESSURE_V, k] = sample.pressure
-            buf[_PERIOD, k], buf[_LATENESS, k], buf[_SLACK, k] = period, lateness, slack
-            self._samples = k + 1
+        self.episode.add_sample(t, r, x, self._v, p, sample, period, lateness, slack)
         band = self.safety_config.stop_band
+        pacer = self.loop.pacer
         self._info = {"x": x, "v": self._v, "p": p + self.params.atmospheric_pressure, "reference": r,
                       "action_applied": applied, "t": t,
                       "contact": -1 if x < band else (1 if x > self.stroke - band else 0),
-                      "period": period, "lateness": lateness, "slack": slack, "overruns": self.pacer.overruns,
-                      "missed_deadlines": self.pacer.missed, "fault": None,
+                      "period": period, "lateness": lateness, "slack": slack, "overruns": pacer.overruns,
+                      "missed_deadlines": pacer.missed, "fault": None,
                       "valve_volts": self._valve_volts}
         return fault
 
     # ------------------------------------------------------------------ reset's settling
     def _settle(self) -> DaqSample:
-        """Safe state, then wait for the mass to settle on the lower stop; the last sample."""
+        """Safe state (a device watchdog's lock cleared), then wait for the mass to settle on the
+        lower stop, the sensors and the pressure trip checked every tick; the last sample."""
         cal, dt = self.calibration, self.dt
         window = max(3, round(self.settle_seconds / dt))
         xs: list[float] = []
         ps: list[float] = []
         ts: list[float] = []
         try:
-            with self._device():
-                self.backend.safe_state()
-                if self.backend.watchdog_expired:  # a step hit the device watchdog's lock: the valve is safe now
-                    self.backend.clear_expiration()
+            self.bench.settle_safe()
             start = deadline = self.clock.now()
             while True:
                 deadline += dt
                 self.clock.sleep_until(deadline)
-                with self._device():
-                    self.backend.kick_watchdog()
-                    sample = self.backend.read()
-                raw = self.monitor.check_raw(sample.position, sample.excitation, sample.pressure)
-                if raw is not None:
-                    raise BenchFault(raw, f"during reset: {self.monitor.message}")
+                self.bench.kick()
+                sample = self.bench.read()
+                p = cal.pressure(sample.pressure)
+                fault = self.monitor.check_raw(sample.position, sample.excitation, sample.pressure) \
+                    or self.monitor.check_settling(p)
+                if fault is not None:
+                    raise BenchFault(fault, f"during reset: {self.monitor.message}")
                 xs.append(cal.position(sample.position, sample.excitation))
-                ps.append(cal.pressure(sample.pressure))
+                ps.append(p)
                 ts.append(sample.t)
                 if len(xs) >= window:
                     x, p = np.array(xs[-window:]), np.array(ps[-window:])
@@ -546,32 +557,23 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
                     raise BenchFault("stuck_mass", f"the mass did not settle on the lower stop within "
                                      f"{self.settle_timeout:g} s of venting (at {xs[-1] * 1e3:.3g} mm)")
         except BenchFault as exc:
-            self._go_safe()
-            self._fault, self._fault_message, self._fault_reported = exc.fault, str(exc), True
+            self.bench.go_safe()
+            self.loop.release()
+            self._fault, self._fault_message, self._fault_reported = exc.fault, exc.message, True
             raise
         except DaqError as exc:
-            self._go_safe()
-            name = exc.fault
-            self._fault, self._fault_message, self._fault_reported = name, str(exc), True
-            raise BenchFault(name, f"during reset: {exc}") from exc
+            self.bench.go_safe()
+            self.loop.release()
+            self._fault, self._fault_message, self._fault_reported = exc.fault, str(exc), True
+            raise BenchFault(exc.fault, f"during reset: {exc}") from exc
 
     # ------------------------------------------------------------------ faults
-    def _go_safe(self) -> None:
-        """The safe voltage, as far as the device can be reached (a lost device goes safe by itself)."""
-        with self._device():
-            try:
-                self.backend.safe_state()
-            except DaqError:
-                pass
-
     def _latch(self, fault: str, message: str) -> None:
         """Go safe, latch ``fault``, write the episode's recording (idempotent for one episode)."""
-        with self._device():
-            self._go_safe()
+        with self.bench.device():
+            self.bench.go_safe()
             if self._fault is None:
                 self._fault, self._fault_message = fault, message
-        if self._watchdog is not None:
-            self._watchdog.disarm()
         self._end_episode("fault")
 
     def _fault_step(self, fault: str, message: str):
@@ -579,8 +581,8 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self._fault_reported = True
         info = dict(self._info)
         info["fault"] = self._fault
-        info["overruns"] = self.pacer.overruns
-        info["missed_deadlines"] = self.pacer.missed
+        info["overruns"] = self.loop.pacer.overruns
+        info["missed_deadlines"] = self.loop.pacer.missed
         return self._obs.copy(), 0.0, True, False, info
 
     def _fail_unexpected(self, exc: BaseException) -> None:
@@ -590,6 +592,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
             name = exc.fault
         else:
             name = "exception"
+        self.loop.release()
         self._latch(name, f"{type(exc).__name__}: {exc}")
         self._fault_reported = True  # the caller sees the exception itself
 
@@ -597,26 +600,14 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         """From the watchdog thread: the agent stalled; latch, then the safe voltage now (the next step reports)."""
         if self._fault is None and self._running:
             self._fault, self._fault_message = "watchdog", (
-                f"step not called within {self.watchdog_timeout * 1e3:g} ms (watchdog thread)")
-        self._trip()
-
-    def _trip(self) -> None:
-        """``backend.trip()``: without the device lock where the backend allows it (a stalled read
-        holds that lock), under it elsewhere; reset clears the expiration it leaves."""
-        try:
-            if self.backend.concurrent_trip:
-                self.backend.trip()
-            else:
-                with self._device():
-                    self.backend.trip()
-        except DaqError:
-            pass
+                f"step not called within {self.loop.step_timeout * 1e3:g} ms (watchdog thread)")
+        self.bench.trip()
 
     def _exit_safe(self, fault: str) -> None:
         """From the exit guard (SIGTERM, interpreter exit): go safe and save what was recorded."""
         if self._closed:
             return
-        if self._busy and threading.current_thread() is threading.main_thread():
+        if self.bench.busy and threading.current_thread() is threading.main_thread():
             # a signal arrived inside a backend call: the exception it raises unwinds the call,
             # and step's handler goes safe and saves once the device is free again
             return
@@ -624,60 +615,28 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
             self._latch(fault, "the process is being terminated")
         self.close()
 
-    # ------------------------------------------------------------------ recording
-    def _hold_realtime(self) -> None:
-        """From ``reset`` on the real clock: the heap frozen, the real-time scheduling asked for (the
-        watchdog one above the episode's thread, so that a runaway loop cannot starve it)."""
-        self._realtime_held = True
-        freeze_heap()
-        if self._realtime is not None:
-            self._realtime.raise_thread(threading.get_native_id())
-            self._realtime.raise_thread(self._watchdog.native_id, self._realtime.priority + 1)
-
+    # ------------------------------------------------------------------ the episode's end
     def _end_episode(self, ended: str) -> None:
-        """Stop the episode: the valve safe, its recording written once (no I/O inside a tick)."""
-        if self._realtime_held:  # (also after a reset that failed before its episode began)
-            self._realtime_held = False
-            thaw_heap()
-            if self._realtime is not None:
-                self._realtime.restore()
+        """Stop the episode: the valve safe first, then its recording written once (no I/O inside a tick)."""
+        self.loop.release()  # (also after a reset that failed before its episode began)
         if not self._running:
             return
         self._running = False
-        if self._watchdog is not None:
-            self._watchdog.disarm()
-        self._go_safe()  # for every ending, before the recording's I/O
+        self.loop.stop()
+        self.bench.go_safe()  # for every ending, before the recording's I/O
         if not self._saved:
             self._saved = True
-            recording = self.episode_recording(ended)
-            if recording is not None and self.recording_dir is not None:
-                self.last_recording_path = recording.save(self._next_path())
-        self.pacer.warn_overruns()  # with the valve safe and the recording on disk
+            self.episode.save(self.episode_recording(ended))
+        self.loop.pacer.warn_overruns()  # with the valve safe and the recording on disk
 
     def episode_recording(self, ended: str = "running") -> Recording | None:
         """The current (or last) episode as a :class:`~pam_gym.recording.Recording` (None before two samples)."""
-        n = self._samples
-        if n < 2:
-            return None
-        buf = self._buffer[:, :n].copy()
-        for row in (_ACTION, _APPLIED, _VALVE_V):  # the last sample's command: held (the harness's convention)
-            buf[row, n - 1] = buf[row, n - 2]
-        return Recording(
-            t=buf[_T], reference=buf[_REF], position_measured=buf[_X], velocity_measured=buf[_V],
-            pressure_measured=buf[_P], action=buf[_ACTION], action_applied=buf[_APPLIED],
-            extras={name: buf[row] for name, (row, _) in _EXTRAS.items()},
-            extra_units={name: unit for name, (_, unit) in _EXTRAS.items()},
-            metadata={"environment": self.describe(), "episode": self._episode, "ended": ended,
-                      "fault": self._fault, "fault_message": self._fault_message or None,
-                      "overruns": self.pacer.overruns, "missed_deadlines": self.pacer.missed,
-                      "reference": repr(self.reference),
-                      "samples": n, "episode_steps": self.episode_steps})
-
-    def _next_path(self) -> Path:
-        folder = self.recording_dir
-        existing = [int(p.stem.split("_")[1]) for p in folder.glob("episode_*.npz")
-                    if p.stem.split("_")[1].isdigit()] if folder.exists() else []
-        return folder / f"episode_{max(existing, default=0) + 1:04d}.npz"
+        pacer = self.loop.pacer
+        return self.episode.recording(
+            {"environment": self.describe(), "episode": self._episode, "ended": ended,
+             "fault": self._fault, "fault_message": self._fault_message or None,
+             "overruns": pacer.overruns, "missed_deadlines": pacer.missed, "reference": repr(self.reference),
+             "episode_steps": self.episode_steps})
 
     def __del__(self) -> None:
         try:

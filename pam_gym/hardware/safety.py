@@ -14,11 +14,16 @@ conditions they cause):
 ``wire_break``          the wiper reads within 1 % of 0 V or of the excitation, or the excitation
                         is below half its calibrated value (a broken wiper, wire or supply)
 ``pressure_loop_open``  the 4-20 mA loop current is below 3.6 mA (NAMUR NE 43: a loop or device fault)
-``over_pressure``       the gauge pressure is above the calibration's trip, the loop current above
-                        21 mA (NAMUR NE 43's high fault band lies far above any trip), or the
-                        pressure runs away towards the supply while the valve is commanded to vent
-                        (a stuck spool or a failed regulator), before it reaches the trip
-``position_limit``      the measured position is outside the calibration's soft limits
+``over_pressure``       the gauge pressure is above the calibration's trip (also while ``reset``
+                        settles), the loop current above 21 mA (NAMUR NE 43's high fault band lies
+                        far above any trip), the pressure runs away towards the supply while the
+                        valve is commanded to vent, or the valve delivers more fill than any neutral
+                        drift explains (over half its full opening beyond the command): a stuck
+                        spool or a failed regulator, before the pressure reaches the trip
+``position_limit``      the measured position is above the soft upper limit, ``soft_limit_margin``
+                        below the upper stop (the lower stop is where the mass rests, vented)
+``position_implausible`` the measured position is outside the calibration's limits beyond the
+                        stops (a sensor or calibration fault: the mass cannot be there)
 ``implausible_speed``   the position moved faster than ``max_speed`` between two samples
 ``stuck_mass``          during an episode: the mass stays put while the pressure is far from the one
                         that holds it there (on a stop: on the side that should move it off); in
@@ -33,6 +38,13 @@ conditions they cause):
 ``interrupted``         KeyboardInterrupt (Ctrl-C) or SIGTERM during the episode
 ``exception``           any other exception inside ``step`` or ``reset`` (re-raised after going safe)
 ======================  ==============================================================================
+
+Clearing a fault: the faults of the program driving the environment (:data:`SOFTWARE_FAULTS`:
+``watchdog``, ``interrupted``, ``exception``: a slow or failed policy call, Ctrl-C) clear on the
+next ``reset``, whose settling checks the bench afresh. Every other fault was reported by the bench
+or the machine, and its cause may still be there (a shifted neutral, a failed regulator, a loaded
+machine, an operator's emergency stop): ``reset`` refuses to start until it is acknowledged by
+name, ``reset(options={"acknowledge": "neutral_shift"})``, once the cause has been seen to.
 """
 
 from __future__ import annotations
@@ -54,12 +66,18 @@ from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch
 from pam_gym.physics.valve import deadband_jump
 
-__all__ = ["BenchFault", "FAULT_NAMES", "SafetyConfig", "SafetyMonitor", "ValvePlausibility", "Watchdog",
-           "ExitGuard", "EXIT_GUARD"]
+__all__ = ["BenchFault", "FAULT_NAMES", "SOFTWARE_FAULTS", "SafetyConfig", "SafetyMonitor", "ValvePlausibility",
+           "Watchdog", "ExitGuard", "EXIT_GUARD"]
 
-FAULT_NAMES = ("wire_break", "pressure_loop_open", "over_pressure", "position_limit", "implausible_speed",
-               "stuck_mass", "neutral_shift", "latency_spike", "daq_timeout", "disconnect", "watchdog",
-               "emergency_stop", "interrupted", "exception")
+FAULT_NAMES = ("wire_break", "pressure_loop_open", "over_pressure", "position_limit", "position_implausible",
+               "implausible_speed", "stuck_mass", "neutral_shift", "latency_spike", "daq_timeout", "disconnect",
+               "watchdog", "emergency_stop", "interrupted", "exception")
+#: Faults of the program driving the environment: the next ``reset`` clears them (module docstring).
+SOFTWARE_FAULTS = frozenset({"watchdog", "interrupted", "exception"})
+#: A valve that delivers more fill than this fraction of its full opening beyond the command is no
+#: drifted neutral (the safe state is laid out for drifts up to half the span): a stuck spool or a
+#: failed regulator, ``over_pressure``.
+RUNAWAY_OPENING_FRACTION = 0.5
 
 
 #: [s] time constant of the smoothed sensitivity in :class:`ValvePlausibility`.
@@ -73,7 +91,7 @@ class BenchFault(RuntimeError):
 
     def __init__(self, fault: str, message: str) -> None:
         super().__init__(f"bench fault {fault!r}: {message}")
-        self.fault = fault
+        self.fault, self.message = fault, message
 
 
 @dataclass(frozen=True)
@@ -102,6 +120,8 @@ class SafetyConfig:
             valve is commanded to vent at half its opening or more is a runaway towards the supply
             (a stuck spool or a failed regulator): ``over_pressure`` before the trip is reached.
         runaway_seconds: [s] how long the runaway must last.
+        soft_limit_margin: [m] the soft upper limit lies this far below the upper stop (the
+            references stay 15 mm or more below it); above it the episode ends (``position_limit``).
     """
 
     wiper_margin: float = 0.01
@@ -115,6 +135,7 @@ class SafetyConfig:
     plausibility_persistence: float = 0.3
     runaway_rate: float = 2e4
     runaway_seconds: float = 0.1
+    soft_limit_margin: float = 5e-3
 
     def __post_init__(self) -> None:
         for name, low, high in (("wiper_margin", 0.0, 0.2), ("max_speed", 0.01, 100.0),
@@ -122,7 +143,7 @@ class SafetyConfig:
                                 ("stuck_force", 0.0, 1e4), ("stop_band", 0.0, 0.05),
                                 ("neutral_shift_threshold", 0.01, 100.0), ("plausibility_time", 0.01, 60.0),
                                 ("plausibility_persistence", 0.0, 60.0), ("runaway_rate", 1e3, 1e8),
-                                ("runaway_seconds", 0.0, 10.0)):
+                                ("runaway_seconds", 0.0, 10.0), ("soft_limit_margin", 0.0, 0.05)):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and low <= value <= high):
                 raise ValueError(f"SafetyConfig.{name} = {value!r} is outside the allowed range [{low:g}, {high:g}]")
@@ -255,6 +276,20 @@ class SafetyMonitor:
         self._p_rate = 0.0
         self.message = ""
 
+    @property
+    def soft_limit(self) -> float:
+        """[m] the soft upper position limit."""
+        return self.params.stroke - self.config.soft_limit_margin
+
+    def check_settling(self, p_gauge: float) -> str | None:
+        """The pressure trip while ``reset`` vents and waits (after :meth:`check_raw`)."""
+        trip = self.calibration.pressure_limit_pa
+        if p_gauge > trip:
+            self.message = (f"pressure {p_gauge:.4g} Pa gauge is above the trip {trip:.4g} Pa with the valve venting: "
+                            "a stuck spool or a failed supply regulator")
+            return "over_pressure"
+        return None
+
     def check_raw(self, wiper: float, excitation: float, pressure_v: float) -> str | None:
         """The checks on the raw volts: wire break, the 4-20 mA loop."""
         cal, margin = self.calibration, self.config.wiper_margin
@@ -278,8 +313,13 @@ class SafetyMonitor:
             self.message = f"pressure {p_gauge:.4g} Pa gauge is above the trip {cal.pressure_limit_pa:.4g} Pa"
             return "over_pressure"
         if not cal.position_low_m <= x <= cal.position_high_m:
-            self.message = (f"position {x * 1e3:.4g} mm is outside the soft limits "
-                            f"[{cal.position_low_m * 1e3:g}, {cal.position_high_m * 1e3:g}] mm")
+            self.message = (f"position {x * 1e3:.4g} mm is outside the plausible range "
+                            f"[{cal.position_low_m * 1e3:g}, {cal.position_high_m * 1e3:g}] mm beyond the stops: "
+                            "a sensor or calibration fault")
+            return "position_implausible"
+        if x > self.soft_limit:
+            self.message = (f"position {x * 1e3:.4g} mm is above the soft limit {self.soft_limit * 1e3:g} mm "
+                            f"({cfg.soft_limit_margin * 1e3:g} mm below the upper stop)")
             return "position_limit"
         if self._last_x is not None and period > 0.0 and abs(x - self._last_x) / period > cfg.max_speed:
             self.message = (f"position moved {abs(x - self._last_x) * 1e3:.4g} mm in {period * 1e3:.3g} ms, "
@@ -302,6 +342,12 @@ class SafetyMonitor:
             if self._implausible_since is None:
                 self._implausible_since = t
             if t - self._implausible_since >= cfg.plausibility_persistence:
+                if self.valve.error_mm2 > RUNAWAY_OPENING_FRACTION * self.calibration.valve_limit_mm2:
+                    self.message = (f"the valve delivers {self.valve.error_mm2:+.3g} mm^2 more fill than commanded, "
+                                    f"over {RUNAWAY_OPENING_FRACTION:g} of its full opening "
+                                    f"{self.calibration.valve_limit_mm2:.3g} mm^2 (no neutral drift explains it): a "
+                                    "stuck spool or a failed supply regulator")
+                    return "over_pressure"
                 self.message = (f"the valve delivers {self.valve.error_mm2:+.3g} mm^2 against its calibrated "
                                 f"model (threshold {cfg.neutral_shift_threshold:g} mm^2) for "
                                 f"{cfg.plausibility_persistence:g} s: its neutral has moved")
@@ -355,6 +401,7 @@ class Watchdog:
     def __init__(self, timeout: float, trip: Callable[[], None]) -> None:
         self.timeout, self._trip = float(timeout), trip
         self._last_kick = time.monotonic()
+        self._limit = self.timeout
         self._armed = threading.Event()
         self._wake = threading.Event()  # set by disarm and stop: sleep no longer
         self._stop = False
@@ -367,8 +414,10 @@ class Watchdog:
         """The thread's id in the operating system (to raise its scheduling priority)."""
         return self._thread.native_id
 
-    def arm(self) -> None:
+    def arm(self, first_timeout: float | None = None) -> None:
+        """Start watching; ``first_timeout`` [s]: the limit until the first kick (default ``timeout``)."""
         self.tripped = False
+        self._limit = self.timeout if first_timeout is None else float(first_timeout)
         self._last_kick = time.monotonic()
         self._armed.set()
 
@@ -377,6 +426,7 @@ class Watchdog:
         self._wake.set()
 
     def kick(self) -> None:
+        self._limit = self.timeout
         self._last_kick = time.monotonic()
 
     def stop(self) -> None:
@@ -392,7 +442,7 @@ class Watchdog:
                 self._wake.clear()  # before the checks: a disarm from now on ends the sleep below
                 if self._stop or not self._armed.is_set():
                     break
-                left = self._last_kick + self.timeout - time.monotonic()
+                left = self._last_kick + self._limit - time.monotonic()
                 if left > 0.0:
                     self._wake.wait(left)
                     continue
