@@ -31,7 +31,7 @@ from pam_gym import PAMParams
 from pam_gym.envs.interface import INFO_KEYS, pam_interface
 from pam_gym.evaluation import evaluate
 from pam_gym.hardware import EmulatedBench
-from pam_gym.hardware.calibration import calibrate
+from pam_gym.hardware.calibration import Calibration, calibrate
 from pam_gym.hardware.backend import VirtualClock
 from pam_gym.hardware.realtime import LatencyWarning, Pacer, RealtimeThreads, freeze_heap, thaw_heap
 from pam_gym.hardware.safety import BenchFault, Watchdog
@@ -647,3 +647,215 @@ def test_interpreter_exit_mid_episode_goes_safe_and_saves(calibration, tmp_path)
     assert last["last"] == last["safe"]
     recording = Recording.load(tmp_path / "episode_0001.npz")
     assert recording.num_samples == 101 and recording.metadata["fault"] == "interrupted"
+
+
+# ---------------------------------------------------------------------------------------- faults, resets, bad input
+
+
+def last_command_is_safe(bench) -> bool:
+    return bench.command_history[-1][1] == pytest.approx(bench.safe_voltage, abs=1e-12)
+
+
+def test_a_hardware_fault_needs_its_acknowledgement(calibration):
+    env = make_env(calibration, episode_seconds=5.0).unwrapped
+    steps, info, terminated = run(env, pid(), 2000, inject="neutral_shift", at=500)
+    assert terminated and info["fault"] == "neutral_shift"
+    env.backend.clear("neutral_shift")
+    with pytest.raises(BenchFault, match="acknowledge"):
+        env.reset(seed=0)
+    with pytest.raises(ValueError, match="does not name the latched fault"):
+        env.reset(seed=0, options={"acknowledge": "wire_break"})
+    with pytest.raises(ValueError, match="must be a fault name"):
+        env.reset(seed=0, options={"acknowledge": "oops"})
+    assert last_command_is_safe(env.backend)
+    env.acknowledge("neutral_shift")
+    env.reset(seed=0)
+    assert env.fault is None
+    env.emergency_stop()  # an operator's stop is acknowledged too
+    with pytest.raises(BenchFault, match="acknowledge"):
+        env.reset(seed=0)
+    env.reset(seed=0, options={"acknowledge": "emergency_stop"})
+    env.close()
+
+
+def test_a_software_fault_clears_on_reset(calibration):
+    env = make_env(calibration, episode_seconds=5.0).unwrapped
+    run(env, pid(), 50)
+    env.backend.clock.advance(0.1)
+    assert env.step(np.zeros(1, dtype=np.float32))[4]["fault"] == "watchdog"
+    env.reset(seed=0)  # a slow policy: no acknowledgement
+    env.close()
+
+
+def test_an_over_pressure_while_settling_is_named_at_once(calibration):
+    env = make_env(calibration, episode_seconds=5.0, settle_timeout=30.0).unwrapped
+    run(env, pid(), 300)
+    env.backend.inject("over_pressure")
+    start = env.clock.now()
+    with pytest.raises(BenchFault) as raised:
+        env.reset(seed=0)
+    assert raised.value.fault == "over_pressure" and env.clock.now() - start < 10.0  # not stuck_mass at 30 s
+    assert last_command_is_safe(env.backend)
+    env.close()
+
+
+@pytest.mark.parametrize("action", [0.0, 1.0, -2.0])
+def test_a_failed_regulator_is_over_pressure_whatever_the_command(calibration, action):
+    env = make_env(calibration, episode_seconds=10.0).unwrapped
+    env.reset(seed=0)
+    for k in range(1000):
+        if k == 500:
+            env.backend.inject("over_pressure")
+        info = env.step(np.array([action if k >= 500 else 0.3], dtype=np.float32))[4]
+        if info["fault"] is not None:
+            break
+    assert info["fault"] == "over_pressure" and last_command_is_safe(env.backend), env.monitor.message
+    env.close()
+
+
+def test_the_first_action_has_its_own_timeout(calibration):
+    env = make_env(calibration, episode_seconds=1.0, first_action_timeout=0.5).unwrapped
+    env.reset(seed=0)
+    env.backend.clock.advance(0.45)  # a slow first policy call: tolerated
+    assert env.step(np.zeros(1, dtype=np.float32))[4]["fault"] is None
+    env.backend.clock.advance(0.021)  # later ones: watchdog_periods (4 dt)
+    assert env.step(np.zeros(1, dtype=np.float32))[4]["fault"] == "watchdog"
+    env.reset(seed=0)
+    env.backend.clock.advance(0.51)
+    assert env.step(np.zeros(1, dtype=np.float32))[4]["fault"] == "watchdog"
+    env.close()
+
+
+def test_a_1s_device_watchdog_survives_pauses_between_episodes(calibration):
+    bench = EmulatedBench(PAMParams.bench(control_period=DT), seed=0, watchdog_timeout=1.0)
+    env = gym.make("PAMPositionHardware-v0", backend=bench, calibration=calibration, episode_seconds=1.0).unwrapped
+    steps, info, terminated = run(env, pid(), 400)
+    assert steps == 200 and not terminated and info["fault"] is None
+    bench.clock.advance(1.5)
+    for _ in range(2):
+        env.reset(seed=0)
+        assert env.step(np.array([1.0], dtype=np.float32))[4]["fault"] is None
+    # a stall inside an episode expires the device watchdog: latched, then cleared by reset once safe
+    bench.clock.advance(1.5)
+    assert bench.watchdog_expired and last_command_is_safe(bench)
+    assert env.step(np.zeros(1, dtype=np.float32))[4]["fault"] == "watchdog"
+    env.reset(seed=0)
+    assert not bench.watchdog_expired and env.step(np.array([1.0], dtype=np.float32))[4]["fault"] is None
+    env.close()
+
+
+@pytest.mark.parametrize("ending", ["truncation", "close", "calibration", "reset"])
+def test_every_ending_leaves_the_safe_voltage_last(calibration, ending):
+    if ending == "calibration":  # measured by the env itself on the emulated bench
+        env = make_env(None, episode_seconds=0.5).unwrapped
+        assert last_command_is_safe(env.backend)
+        env.close()
+        return
+    env = make_env(calibration, episode_seconds=0.5).unwrapped
+    bench = env.backend
+    env.reset(seed=0)
+    for _ in range(100 if ending == "truncation" else 50):
+        _, _, _, truncated, _ = env.step(np.array([3.0], dtype=np.float32))
+    assert truncated == (ending == "truncation")
+    if ending == "close":
+        env.close()
+    elif ending == "reset":
+        env.reset(seed=0)
+    assert last_command_is_safe(bench)
+    env.close()
+
+
+def test_reset_forgets_the_last_applied_action(calibration):
+    env = make_env(calibration, episode_seconds=0.5).unwrapped
+    env.reset(seed=0)
+    for _ in range(10):
+        env.step(np.array([5.0], dtype=np.float32))
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step(np.zeros(1, dtype=np.float32))
+    assert reward == pytest.approx(env.tracking_reward(info["reference"] - info["x"], 0.0), rel=1e-12, abs=1e-15)
+    env.close()
+
+
+def test_a_bad_recording_dir_is_refused_when_made(calibration, tmp_path):
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ValueError, match="is a file, not a folder"):
+        make_env(calibration, recording_dir=tmp_path / "file")
+    with pytest.raises(ValueError, match="cannot be created"):
+        make_env(calibration, recording_dir=tmp_path / "file" / "sub")
+
+
+def test_a_failed_save_keeps_the_episode(calibration, tmp_path):
+    env = make_env(calibration, episode_seconds=0.5, recording_dir=tmp_path / "out").unwrapped
+    env.reset(seed=0)
+    (tmp_path / "out").rmdir()
+    (tmp_path / "out").write_text("")  # the folder replaced by a file mid-episode
+    with pytest.warns(RuntimeWarning, match="kept in memory"):
+        for _ in range(100):
+            env.step(np.zeros(1, dtype=np.float32))
+    assert len(env.unsaved_recordings) == 1 and env.unsaved_recordings[0].num_samples == 101
+    assert env.episode_recording().num_samples == 101 and last_command_is_safe(env.backend)
+    env.close()
+
+
+def test_copy_pickle_and_closed_are_refused_clearly(calibration):
+    import copy
+    import pickle
+
+    env = make_env(calibration, episode_seconds=0.5).unwrapped
+    for duplicate in (copy.deepcopy, pickle.dumps, copy.copy):
+        with pytest.raises(TypeError, match="EmulatedBench cannot be copied or pickled"):
+            duplicate(env)
+    env.reset(seed=0)
+    env.close()
+    for call in (lambda: env.step(np.zeros(1, dtype=np.float32)), lambda: env.reset(seed=0)):
+        with pytest.raises(RuntimeError, match="the environment is closed"):
+            call()
+
+
+def test_a_safe_voltage_on_the_fill_side_is_refused(calibration):
+    filling = calibration.replace(safe_voltage=calibration.neutral_voltage + calibration.fill_polarity * 2.0)
+    with pytest.raises(ValueError, match="does not vent"):
+        make_env(filling)
+
+
+def test_on_a_fake_ni_card_a_stalled_read_is_made_safe_by_the_envs_watchdog(monkeypatch):
+    """The env on the NI backend over the fake DAQmx driver (tests/fake_daqmx.py), with a 1 s device
+    watchdog: resets, an episode and a 1.5 s pause run with no fault; then a read stalled for 3 s
+    (the env's device lock held through it) gets the safe voltage from the env's software
+    watchdog within 0.25 s."""
+    pytest.importorskip("nidaqmx", reason="the nidaqmx package is not installed (pip install pam-gym[dev])")
+    from fake_daqmx import FakeCard, install
+    from pam_gym.hardware.nidaq import NidaqBackend, NidaqConfig
+
+    cal = Calibration.nominal(position_zero_v=0.5)  # the card's static inputs read x = 0, 0 Pa gauge
+    card = install(monkeypatch, FakeCard())
+    card.inputs.update({"Dev1/ai0": 0.5, "Dev1/ai1": 10.0, "Dev1/ai2": 1.0})
+    daq = NidaqBackend(NidaqConfig(safe_voltage=cal.safe_voltage, watchdog_timeout=1.0, io_timeout=5.0))
+    env = gym.make("PAMPositionHardware-v0", backend=daq, calibration=cal, episode_seconds=0.2,
+                   settle_seconds=0.02, **RELAXED | {"watchdog_periods": 10}).unwrapped
+    try:
+        for pause in (0.0, 1.5, 0.0):
+            time.sleep(pause)
+            env.reset(seed=0)
+            for _ in range(40):
+                _, _, terminated, truncated, info = env.step(np.zeros(1, dtype=np.float32))
+                assert not terminated and info["fault"] is None, env.fault
+            assert truncated and card.valve == cal.safe_voltage
+        env.reset(seed=0)
+        env.step(np.array([3.0], dtype=np.float32))
+        assert card.valve != cal.safe_voltage
+        card.read_stall = 3.0
+        stepped = threading.Thread(target=env.step, args=(np.array([3.0], dtype=np.float32),))
+        stepped.start()
+        time.sleep(0.01)  # inside the stalled read
+        start = time.perf_counter()
+        while card.valve != cal.safe_voltage and time.perf_counter() - start < 2.0:
+            time.sleep(1e-3)
+        assert time.perf_counter() - start < 0.25
+        stepped.join()
+        assert env.fault == "watchdog"
+        card.read_stall = 0.0
+        env.reset(seed=0)  # the software fault clears, the card's lock with it
+        assert env.step(np.array([1.0], dtype=np.float32))[4]["fault"] is None
+    finally:
+        env.close()

@@ -229,6 +229,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
             raise
         self.pacer = self.loop.pacer
         self.monitor = SafetyMonitor(self.calibration, self.params, dt, self.safety_config)
+        self.tracking_reward(0.0, 0.0)  # loads its compiled code now: inside the first tick it tripped the watchdog
         self._alpha = velocity_alpha(self.velocity_filter, dt)
         self._ref_out = np.zeros((1, 3))
         self._ref_t = np.zeros(1)

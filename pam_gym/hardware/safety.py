@@ -426,8 +426,10 @@ class Watchdog:
         self._wake.set()
 
     def kick(self) -> None:
-        self._limit = self.timeout
         self._last_kick = time.monotonic()
+        if self._limit != self.timeout:  # the first kick after arm(first_timeout): the thread sleeps on that
+            self._limit = self.timeout
+            self._wake.set()
 
     def stop(self) -> None:
         self._stop = True
