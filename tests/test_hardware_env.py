@@ -859,3 +859,21 @@ def test_on_a_fake_ni_card_a_stalled_read_is_made_safe_by_the_envs_watchdog(monk
         assert env.step(np.array([1.0], dtype=np.float32))[4]["fault"] is None
     finally:
         env.close()
+
+
+def test_a_client_that_only_commands_is_in_control_and_its_drop_goes_safe():
+    """A bench driven by one-way ``command`` messages only (the env's steps): when its connection
+    drops without a close, the server puts the valve safe (no device watchdog here to do it)."""
+    from pam_gym.hardware.remote import EmulatorServer, RemoteBackend
+
+    bench = EmulatedBench(PAMParams.bench(control_period=DT), clock="real", seed=0, watchdog_timeout=None)
+    with EmulatorServer(bench).start() as served:
+        client = RemoteBackend(port=served.port)
+        client.command(8.0)
+        client.read()  # the command has arrived
+        assert bench.command_history[-1][1] == 8.0
+        client._sock.close()  # the process dies: no close message
+        deadline = time.monotonic() + 5.0
+        while bench.command_history[-1][1] != bench.safe_voltage and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert bench.command_history[-1][1] == bench.safe_voltage
