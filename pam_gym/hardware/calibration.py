@@ -34,6 +34,13 @@ air, the band is not left to the controller's integrator) or linearly
 (``compensate=False``: the dead band stays in the loop, as an uncompensated bench
 has it). :meth:`Calibration.volts_to_opening` is the inverse (0 inside the dead band).
 
+The safe state must vent: ``safe_voltage`` lies beyond the vent dead band on the calibration's own
+vent side (below ``neutral - deadband_vent_v`` for ``fill_polarity`` +1, above ``neutral +
+deadband_vent_v`` for -1). A calibration that breaks this (a hand-edited file) is refused when it
+is made or loaded, and :func:`check_safe_voltage` holds a configured safe voltage (an environment's,
+a backend configuration's) to the same rule for its calibration: a safe state on the fill side
+filled the muscle to the supply pressure.
+
 Version 1 files, which named ``valve_limit_mm2`` ``valve_max_area_mm2``, still load.
 """
 
@@ -45,7 +52,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -55,8 +62,12 @@ from pam_gym.physics import formulas
 from pam_gym.physics.params import PAPER_MAX_VALVE_AREA, PAMParams
 from pam_gym.physics.valve import CommandVoltage
 
+if TYPE_CHECKING:
+    from pam_gym.hardware.safety import SafetyConfig
+
 __all__ = ["Calibration", "CALIBRATION_FORMAT", "CALIBRATION_VERSION", "CALIBRATION_FIELDS", "calibrate",
-           "open_backend", "NAMUR_LOW_A", "NAMUR_HIGH_A", "SAFE_VENT_FRACTION", "LOOP_SPAN_A", "LOOP_ZERO_A"]
+           "check_safe_voltage", "CalibrationFault", "open_backend", "NAMUR_LOW_A", "NAMUR_HIGH_A",
+           "SAFE_VENT_FRACTION", "LOOP_SPAN_A", "LOOP_ZERO_A"]
 
 CALIBRATION_FORMAT = "pam-gym bench calibration"
 CALIBRATION_VERSION = 2
@@ -153,6 +164,11 @@ class Calibration:
         self._check("pressure_limit_pa", 1e3, self.pressure_span_pa * 1.05,
                     why="positive, within the transmitter's range")
         self._check("safe_voltage", 0.0, 10.0)
+        if not self.vents(self.safe_voltage):
+            raise ValueError(f"safe_voltage = {self.safe_voltage!r} V does not vent: with neutral_voltage = "
+                             f"{self.neutral_voltage:.6g} V, fill_polarity = {self.fill_polarity:+d} and "
+                             f"deadband_vent_v = {self.deadband_vent_v:.6g} V the safe state must lie beyond the "
+                             f"vent dead band, in {self.safe_range_text}")
         object.__setattr__(self, "_voltage", CommandVoltage(self.neutral_voltage, self.fill_polarity,
                                                            self.deadband_fill_v, self.deadband_vent_v,
                                                            self.full_scale_v))
@@ -236,6 +252,16 @@ class Calibration:
         """Command [V] where venting starts."""
         return self.neutral_voltage - self.fill_polarity * self.deadband_vent_v
 
+    def vents(self, volts: float) -> bool:
+        """Whether a command [V] within 0-10 V lies beyond the vent dead band (air leaves the muscle)."""
+        return 0.0 <= volts <= 10.0 and self.fill_polarity * (volts - self.vent_edge_v) < 0.0
+
+    @property
+    def safe_range_text(self) -> str:
+        """The commands that vent beyond the dead band, as an interval [V] (its edge excluded)."""
+        edge = self.vent_edge_v
+        return f"[0, {edge:.6g}) V" if self.fill_polarity == 1 else f"({edge:.6g}, 10] V"
+
     def vent_voltage(self, fraction: float = SAFE_VENT_FRACTION,
                      output_range: tuple[float, float] = (0.0, 10.0)) -> float:
         """The command [V] that vents at ``fraction`` (0-1) of the valve's travel beyond the vent dead band."""
@@ -299,14 +325,97 @@ class Calibration:
         return "\n".join([f"{'field':<24} {'value':>12} {'unit':<5} meaning"] + rows)
 
 
+def check_safe_voltage(calibration: Calibration, safe_voltage: float) -> float:
+    """``safe_voltage`` [V] (an environment's or a backend configuration's) as a float, or a one-line
+    ``ValueError`` when it does not vent beyond the dead band for ``calibration`` (its neutral and fill
+    polarity): the safe state would fill the muscle, or hold it charged."""
+    if not isinstance(calibration, Calibration):
+        raise TypeError(f"calibration = {calibration!r} must be a Calibration")
+    if isinstance(safe_voltage, (bool, np.bool_)) or not isinstance(safe_voltage, (int, float, np.integer,
+                                                                                  np.floating)):
+        raise TypeError(f"safe voltage = {safe_voltage!r} must be a number of volts")
+    volts = float(safe_voltage)
+    if not calibration.vents(volts):
+        raise ValueError(f"safe voltage {safe_voltage!r} V disagrees with the calibration (its safe_voltage "
+                         f"{calibration.safe_voltage:.6g} V, neutral {calibration.neutral_voltage:.6g} V, fill "
+                         f"polarity {calibration.fill_polarity:+d}): a safe voltage must vent beyond the dead band, "
+                         f"in {calibration.safe_range_text}")
+    return volts
+
+
 # ------------------------------------------------------------------------- measuring it on a bench
 
 
-class _Sampler:
-    """Reads the backend every ``period`` seconds on absolute deadlines of its clock."""
+class CalibrationFault(DaqError):
+    """A sensor check or the pressure trip fired during :func:`calibrate`; ``fault`` names it as the
+    environment's safety layer does (``wire_break``, ``pressure_loop_open``, ``over_pressure``,
+    ``position_limit``, ``implausible_speed``)."""
 
-    def __init__(self, backend: DaqBackend, period: float) -> None:
-        self.backend, self.period = backend, period
+    def __init__(self, fault: str, message: str) -> None:
+        super().__init__(f"calibration stopped, fault {fault!r}: {message}")
+        self.fault = fault
+
+
+class _SensorChecks:
+    """The environment's per-sample checks, from what the calibration has measured so far: a pinned
+    wiper or a lost excitation, the 4-20 mA loop outside NAMUR NE 43, the pressure above the trip
+    (gauge, from the nominal 4 mA zero until the zero is measured), and once both stops are measured
+    the position within them (``margin`` [m] beyond) and its speed. Raises :class:`CalibrationFault`."""
+
+    def __init__(self, shunt_ohm: float, volts_per_pa: float, trip_pa: float, wiper_margin: float,
+                 max_speed: float) -> None:
+        self.shunt_ohm, self.volts_per_pa, self.trip_pa = shunt_ohm, volts_per_pa, trip_pa
+        self.wiper_margin, self.max_speed = wiper_margin, max_speed
+        self.pressure_zero_v = shunt_ohm * LOOP_ZERO_A
+        self.min_excitation_v = 0.5  # [V] the lowest a calibration takes; half the measured one once known
+        self.stops: tuple[float, float, float, float] | None = None  # zero ratio, V/m, excitation, margin [m]
+        self._last: tuple[float, float] | None = None  # (t, x) of the previous sample
+
+    def measured(self, pressure_zero_v: float, excitation_v: float) -> None:
+        """The zero pressure voltage and the excitation, once measured on the lower stop [V]."""
+        self.pressure_zero_v, self.min_excitation_v = pressure_zero_v, 0.5 * excitation_v
+
+    def stroke(self, zero_ratio: float, gain_v_per_m: float, excitation_v: float, margin_m: float) -> None:
+        """The position scale, once both stops are measured."""
+        self.stops = (zero_ratio, gain_v_per_m, excitation_v, margin_m)
+
+    def __call__(self, sample: DaqSample, stroke_m: float) -> None:
+        wiper, excitation, margin = sample.position, sample.excitation, self.wiper_margin
+        if not (excitation > self.min_excitation_v) or not margin < wiper / excitation < 1.0 - margin:
+            raise CalibrationFault("wire_break", f"position wiper {wiper:.4g} V at excitation {excitation:.4g} V "
+                                                 "is pinned, or the excitation is below "
+                                                 f"{self.min_excitation_v:.3g} V: a broken wiper, wire or supply")
+        current = sample.pressure / self.shunt_ohm
+        if current < NAMUR_LOW_A:
+            raise CalibrationFault("pressure_loop_open", f"pressure loop current {current * 1e3:.3g} mA is below "
+                                                         "NAMUR NE 43's 3.6 mA")
+        if current > NAMUR_HIGH_A:
+            raise CalibrationFault("over_pressure", f"pressure loop current {current * 1e3:.3g} mA is above "
+                                                    "NAMUR NE 43's 21 mA")
+        gauge = (sample.pressure - self.pressure_zero_v) / self.volts_per_pa
+        if gauge > self.trip_pa:
+            raise CalibrationFault("over_pressure", f"pressure {gauge:.4g} Pa gauge is above the calibration's trip "
+                                                    f"{self.trip_pa:.4g} Pa")
+        if self.stops is None:
+            return
+        zero_ratio, gain, excitation_v, margin_m = self.stops
+        x = (wiper / excitation - zero_ratio) * excitation_v / gain
+        if not -margin_m <= x <= stroke_m + margin_m:
+            raise CalibrationFault("position_limit", f"position {x * 1e3:.4g} mm is outside the measured stroke "
+                                                     f"[{-margin_m * 1e3:g}, {(stroke_m + margin_m) * 1e3:g}] mm")
+        if self._last is not None and sample.t > self._last[0] \
+                and abs(x - self._last[1]) > self.max_speed * (sample.t - self._last[0]):
+            raise CalibrationFault("implausible_speed", f"position moved {abs(x - self._last[1]) * 1e3:.4g} mm in "
+                                                        f"{(sample.t - self._last[0]) * 1e3:.3g} ms, faster than "
+                                                        f"{self.max_speed:g} m/s")
+        self._last = (sample.t, x)
+
+
+class _Sampler:
+    """Reads the backend every ``period`` seconds on absolute deadlines of its clock, each sample checked."""
+
+    def __init__(self, backend: DaqBackend, period: float, checks: _SensorChecks, stroke: float) -> None:
+        self.backend, self.period, self.checks, self.stroke = backend, period, checks, stroke
         self.deadline = backend.clock.now()
 
     def hold(self, volts: float, seconds: float) -> list[DaqSample]:
@@ -317,7 +426,9 @@ class _Sampler:
             self.deadline += self.period
             self.backend.clock.sleep_until(self.deadline)
             self.backend.kick_watchdog()
-            samples.append(self.backend.read())
+            sample = self.backend.read()
+            self.checks(sample, self.stroke)
+            samples.append(sample)
         return samples
 
 
@@ -359,7 +470,8 @@ def calibrate(backend: DaqBackend, *, stroke: float = 0.1, pressure_span_pa: flo
               valve_limit_mm2: float = PAPER_MAX_VALVE_AREA * 1e6,
               params: PAMParams | None = None, sample_period: float = 1e-3, probe_seconds: float = 1.0,
               probe_pressure_pa: float = 2e5, settle_timeout: float = 60.0,
-              limit_margin_m: float = 0.003) -> Calibration:
+              limit_margin_m: float = 0.003, pressure_trip_pa: float | None = None,
+              safety: SafetyConfig | None = None) -> Calibration:
     """Measure a :class:`Calibration` on a bench (or the emulated bench) through ``backend``.
 
     The steps (the muscle hangs free; the supply must be on):
@@ -382,14 +494,33 @@ def calibrate(backend: DaqBackend, *, stroke: float = 0.1, pressure_span_pa: flo
 
     ``pressure_span_pa``, ``pressure_shunt_ohm``, ``full_scale_v`` and ``valve_limit_mm2``
     come from the data sheets; ``params`` (default ``PAMParams.bench()``) gives the supply and
-    atmospheric pressures and the gas for the orifice flux. Ends with the valve at the safe
-    (full vent) voltage. Raises ``DaqError`` when the bench does not respond as a muscle would.
+    atmospheric pressures and the gas for the orifice flux.
+
+    Safety, as the environment's (the run holds full fill for up to ``settle_timeout``): every
+    sample is checked for a pinned wiper or a lost excitation, the 4-20 mA loop outside NAMUR NE 43,
+    the gauge pressure above ``pressure_trip_pa`` (default: the supply of ``params`` + 10 %, at most
+    the span) and, once both stops are measured, the position beyond them by ``limit_margin_m`` and
+    its speed (``safety``: the thresholds, default ``SafetyConfig()``); a check that fires raises
+    :class:`CalibrationFault` at once. The backend's safe voltage (its device watchdog's expiration
+    state, what its ``close`` writes) follows what is known: 5 V (closed: no side is known to vent)
+    until the polarity is measured, then full vent, and at the end the calibration's safe voltage.
+    Every exit, an exception included, ends with that safe voltage on the valve, the last command.
+    Raises ``DaqError`` when the bench does not respond as a muscle would.
     """
+    from pam_gym.hardware.safety import SafetyConfig  # the environment's thresholds (it imports this module)
+
     params = PAMParams.bench() if params is None else params
+    safety = SafetyConfig() if safety is None else safety
+    if pressure_trip_pa is None:
+        pressure_trip_pa = min(1.1 * (params.supply_pressure - params.atmospheric_pressure), pressure_span_pa)
+    if not (math.isfinite(pressure_trip_pa) and 1e3 <= pressure_trip_pa <= 1.05 * pressure_span_pa):
+        raise ValueError(f"pressure_trip_pa = {pressure_trip_pa!r} Pa is outside the allowed range "
+                         f"[1e3, {1.05 * pressure_span_pa:g}] Pa (positive, within the transmitter's range)")
     gain_loop = pressure_shunt_ohm * LOOP_SPAN_A / pressure_span_pa  # [V/Pa]
-    sampler = _Sampler(backend, sample_period)
+    checks = _SensorChecks(pressure_shunt_ohm, gain_loop, pressure_trip_pa, safety.wiper_margin, safety.max_speed)
+    sampler = _Sampler(backend, sample_period, checks, stroke)
     window = 0.5
-    safe = 5.0  # until the polarity is known: inside any MPYE dead band
+    backend.safe_voltage = 5.0  # until the polarity is known: inside any MPYE dead band, closed
     try:
         # 1. polarity: the fill side raises the pressure (lifting the mass, or towards the supply
         # on the upper stop); the vent side lowers it or, vented already, leaves it
@@ -403,7 +534,7 @@ def calibrate(backend: DaqBackend, *, stroke: float = 0.1, pressure_span_pa: flo
                            "and the transmitter wired?")
         polarity = 1 if rise_high > rise_low else -1
         full_vent, full_fill = 5.0 - 5.0 * polarity, 5.0 + 5.0 * polarity
-        safe = full_vent
+        backend.safe_voltage = full_vent
         # 2. zero: vented, on the lower stop
         rest = _settle(sampler, full_vent, window, 2e-4, settle_timeout, "vented, lower stop")
         sampler.hold(full_vent, 1.0)  # the last few pascals out
@@ -411,6 +542,7 @@ def calibrate(backend: DaqBackend, *, stroke: float = 0.1, pressure_span_pa: flo
         excitation = float(np.mean([s.excitation for s in rest]))
         zero_ratio = float(_ratio(rest).mean())
         pressure_zero = float(np.mean([s.pressure for s in rest]))
+        checks.measured(pressure_zero, excitation)
         # 3. full stroke: filled, on the upper stop
         _settle(sampler, full_fill, window, 2e-4, settle_timeout, "filled, upper stop")
         top = sampler.hold(full_fill, window)
@@ -423,6 +555,11 @@ def calibrate(backend: DaqBackend, *, stroke: float = 0.1, pressure_span_pa: flo
         full_ratio = float(_ratio(top).mean())
         full_pressure = (float(np.mean([s.pressure for s in top])) - pressure_zero) / gain_loop
         gain = (full_ratio - zero_ratio) * excitation / stroke
+        if abs(gain) < 1.0:
+            raise DaqError(f"calibration: the wiper moved {(full_ratio - zero_ratio) * excitation:.3g} V between the "
+                           f"vented and the filled stop, {gain:.3g} V/m over the {stroke:g} m stroke (at least 1 V/m): "
+                           "is the potentiometer coupled to the mass, and the mass free to move?")
+        checks.stroke(zero_ratio, gain, excitation, limit_margin_m)
         # 4. dead band on each side, at the upper stop around probe_pressure_pa
         target_v = pressure_zero + probe_pressure_pa * gain_loop
         k_choked, k_sub = params.orifice_constants
@@ -461,17 +598,23 @@ def calibrate(backend: DaqBackend, *, stroke: float = 0.1, pressure_span_pa: flo
             edges[filling] = 5.0 + sign * (-fit_intercept / fit_slope)
         neutral = 0.5 * (edges[True] + edges[False])
         band = 0.5 * abs(edges[True] - edges[False])
+        try:
+            measured = Calibration(
+                excitation_v=excitation, position_zero_v=zero_ratio * excitation, position_gain_v_per_m=gain,
+                pressure_zero_v=pressure_zero, pressure_span_pa=pressure_span_pa,
+                pressure_shunt_ohm=pressure_shunt_ohm, neutral_voltage=neutral, fill_polarity=polarity,
+                deadband_fill_v=band, deadband_vent_v=band, full_scale_v=full_scale_v,
+                valve_limit_mm2=valve_limit_mm2, position_low_m=-limit_margin_m,
+                position_high_m=stroke + limit_margin_m,
+                pressure_limit_pa=min(1.1 * full_pressure, pressure_span_pa), safe_voltage=full_vent)
+            calibration = measured.replace(safe_voltage=measured.vent_voltage(SAFE_VENT_FRACTION,
+                                                                              backend.output_range))
+        except ValueError as exc:
+            raise DaqError(f"calibration: the bench's measurements make no valid calibration: {exc}") from None
+        backend.safe_voltage = calibration.safe_voltage
     finally:
-        backend.write_valve(safe)
-    x_low = -limit_margin_m
-    calibration = Calibration(
-        excitation_v=excitation, position_zero_v=zero_ratio * excitation, position_gain_v_per_m=gain,
-        pressure_zero_v=pressure_zero, pressure_span_pa=pressure_span_pa, pressure_shunt_ohm=pressure_shunt_ohm,
-        neutral_voltage=neutral, fill_polarity=polarity, deadband_fill_v=band, deadband_vent_v=band,
-        full_scale_v=full_scale_v, valve_limit_mm2=valve_limit_mm2, position_low_m=x_low,
-        position_high_m=stroke + limit_margin_m, pressure_limit_pa=min(1.1 * full_pressure, pressure_span_pa),
-        safe_voltage=0.0)
-    return calibration.replace(safe_voltage=calibration.vent_voltage(SAFE_VENT_FRACTION, backend.output_range))
+        backend.safe_state()  # the last command: the safe voltage of what has been measured
+    return calibration
 
 
 def open_backend(name: str, *, port: int = 5555, config: str | Path | None = None, host: str = "127.0.0.1",
