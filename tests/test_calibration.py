@@ -13,14 +13,22 @@ import pytest
 
 from pam_gym import PAMParams
 from pam_gym.hardware import BenchTruth, EmulatedBench
-from pam_gym.hardware.calibration import CALIBRATION_FIELDS, Calibration, calibrate
+from pam_gym.hardware.backend import DaqSample
+from pam_gym.hardware.calibration import (CALIBRATION_FIELDS, Calibration, CalibrationFault, _SensorChecks, calibrate,
+                                          check_safe_voltage)
+
+PARAMS = PAMParams.bench(control_period=5e-3)
+CONFIGURED_SAFE = 2.35  # [V] a configuration's safe voltage: venting on the default wiring, filling when reversed
+
+
+def measure(bench: EmulatedBench) -> Calibration:
+    truth = bench.truth
+    return calibrate(bench, stroke=PARAMS.stroke, params=PARAMS, pressure_span_pa=truth.pressure_span,
+                     pressure_shunt_ohm=truth.shunt_resistance, full_scale_v=truth.full_scale)
 
 
 def recovered(truth: BenchTruth, seed: int = 0) -> Calibration:
-    params = PAMParams.bench(control_period=5e-3)
-    return calibrate(EmulatedBench(params, truth, seed=seed), stroke=params.stroke, params=params,
-                     pressure_span_pa=truth.pressure_span, pressure_shunt_ohm=truth.shunt_resistance,
-                     full_scale_v=truth.full_scale)
+    return measure(EmulatedBench(PARAMS, truth, seed=seed))
 
 
 TRUTHS = {
@@ -44,7 +52,10 @@ def test_calibrate_recovers_the_bench_truth(case):
       the dead bands are the edges' midpoint and half-distance.
     """
     truth = TRUTHS[case]
-    cal = recovered(truth)
+    bench = EmulatedBench(PARAMS, truth, seed=0)
+    cal = measure(bench)
+    # the run ends with the calibration's safe voltage, the backend's and the valve's last command
+    assert bench.safe_voltage == cal.safe_voltage and bench.command_history[-1][1] == cal.safe_voltage
     assert cal.fill_polarity == truth.fill_polarity
     assert cal.excitation_v == pytest.approx(truth.excitation, abs=3e-4)
     assert cal.position_zero_v == pytest.approx(truth.position_zero, abs=3e-4)
@@ -156,3 +167,165 @@ def test_pam_gym_calibrate_writes_the_file(tmp_path, capsys):
     assert cal.neutral_voltage == pytest.approx(truth.neutral_voltage, abs=0.025)
     assert main(["calibrate", "--backend", "nidaqmx", "--out", str(out)]) == 2  # no --config
     assert "--config" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ the safe voltage must vent
+@pytest.mark.parametrize("polarity", [1, -1])
+def test_a_safe_voltage_must_vent_beyond_the_dead_band(polarity):
+    """The vent edge is neutral - polarity deadband_vent (5.05 -+ 0.5 V): a safe voltage just beyond it
+    vents; at it, inside the dead band or on the fill side it is refused, when made and when loaded."""
+    cal = Calibration.nominal(fill_polarity=polarity, neutral_voltage=5.05, deadband_vent_v=0.5)
+    edge = 5.05 - polarity * 0.5
+    assert cal.vent_edge_v == edge
+    inside, outside = edge + polarity * 1e-9, edge - polarity * 1e-9
+    assert cal.replace(safe_voltage=outside).safe_voltage == outside
+    allowed = r"\[0, 4\.55\) V" if polarity == 1 else r"\(5\.55, 10\] V"
+    for volts in (inside, edge, 5.05, 5.05 + polarity * 2.7):
+        with pytest.raises(ValueError, match=rf"safe_voltage = {volts!r} V does not vent: with neutral_voltage = 5.05 "
+                                             rf"V, fill_polarity = \{polarity:+d} and deadband_vent_v = 0.5 V .*"
+                                             rf"in {allowed}$"):
+            cal.replace(safe_voltage=volts)
+
+
+def test_a_hand_edited_file_with_a_filling_safe_voltage_is_refused(tmp_path):
+    path = Calibration.nominal().save(tmp_path / "cal.json")
+    data = json.loads(path.read_text())
+    data["fields"]["safe_voltage"]["value"] = 7.75  # the fill side of a +1 bench: its safe state filled to 6 bar
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=rf"{path}: safe_voltage = 7.75 V does not vent"):
+        Calibration.load(path)
+
+
+@pytest.mark.parametrize("polarity", [1, -1])
+def test_check_safe_voltage_holds_a_configured_one_to_its_calibration(polarity):
+    cal = Calibration.nominal(fill_polarity=polarity, neutral_voltage=5.05, deadband_vent_v=0.5)
+    edge = 5.05 - polarity * 0.5
+    assert check_safe_voltage(cal, edge - polarity * 1e-9) == edge - polarity * 1e-9
+    assert check_safe_voltage(cal, cal.safe_voltage) == cal.safe_voltage
+    allowed = r"\[0, 4\.55\) V" if polarity == 1 else r"\(5\.55, 10\] V"
+    fill_side = 5.05 + polarity * 2.7
+    for volts in (edge + polarity * 1e-9, fill_side, 10.5 if polarity == -1 else -0.5, float("nan")):
+        with pytest.raises(ValueError, match=rf"^safe voltage {volts!r} V disagrees with the calibration \(its "
+                                             rf"safe_voltage {cal.safe_voltage:.6g} V, neutral 5.05 V, fill polarity "
+                                             rf"\{polarity:+d}\): a safe voltage must vent beyond the dead band, in "
+                                             rf"{allowed}$"):
+            check_safe_voltage(cal, volts)
+    with pytest.raises(TypeError, match="safe voltage = '2.35' must be a number of volts"):
+        check_safe_voltage(cal, "2.35")
+
+
+# ------------------------------------------------------------------ calibrating leaves the bench safe
+class FaultDuringFill(EmulatedBench):
+    """An emulated bench that breaks (``inject(fault, **options)``) once the calibration has held full fill
+    (``fill_volts``) for ``after`` reads (2 s: the mass on its upper stop, the muscle filling at 2.3 bar)."""
+
+    def __init__(self, *args, fault: str, options: dict, fill_volts: float, after: int = 2000, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.fault, self.options, self.fill_volts, self.after = fault, options, fill_volts, after
+        self.filling_reads, self.broke_at = 0, None
+
+    def read(self) -> DaqSample:
+        filling = self.command_history and self.command_history[-1][1] == self.fill_volts
+        self.filling_reads = self.filling_reads + 1 if filling else 0
+        if self.broke_at is None and self.filling_reads > self.after:
+            self.inject(self.fault, **self.options)
+            self.broke_at = self.true_state()
+        return super().read()
+
+
+def test_calibrating_a_bench_plumbed_the_other_way_leaves_it_venting(monkeypatch, tmp_path):
+    """`pam-gym calibrate` on a bench whose configuration's safe voltage (2.35 V) fills it: the backend is
+    closed with the measured safe voltage, and the pressure falls (it rose by 2 bar in 3 s before)."""
+    from pam_gym.hardware import calibration as calibration_module
+    from pam_gym_cli.main import main
+
+    truth = TRUTHS["reversed"]
+    bench = EmulatedBench(PARAMS, truth, seed=0, safe_voltage=CONFIGURED_SAFE)
+    assert truth.command_voltage.travel(CONFIGURED_SAFE) > 0.4  # the configured "safe" voltage fills this bench
+    monkeypatch.setattr(calibration_module, "open_backend", lambda *args, **kwargs: bench)
+    out = tmp_path / "calibration.json"
+    assert main(["calibrate", "--backend", "emulated", "--out", str(out)]) == 0
+    cal = Calibration.load(out)
+    assert cal.fill_polarity == -1 and truth.command_voltage.travel(cal.safe_voltage) < -0.4
+    assert bench.command_history[-1][1] == cal.safe_voltage == bench.safe_voltage  # the close's, and the last
+    pressures = []
+    for _ in range(6):
+        pressures.append(bench.true_state()["p"])
+        bench.clock.advance(0.5)
+    assert np.all(np.diff(pressures) < 0.0) and pressures[-1] < pressures[0] - 5e4, pressures  # 73 kPa measured
+
+
+@pytest.mark.parametrize("fault, options, named", [
+    ("wire_break", {"pinned": "low"}, "wire_break"),
+    ("wire_break", {"pinned": "high"}, "wire_break"),
+    ("pressure_loop_open", {}, "pressure_loop_open"),
+    ("over_pressure", {"supply": 9e5}, "over_pressure"),
+])
+def test_a_fault_while_filling_stops_the_calibration_at_the_vent_side(fault, options, named):
+    """The reversed bench (0 V fills, 10 V vents) breaks 2 s into the full-fill hold: the calibration stops
+    at the first sample that shows it, naming the fault, with full vent as the backend's safe voltage and the
+    valve's last command; the muscle empties (with a failed regulator, whose spool sticks open, the trip
+    acted at once: the pressure is within one sample's rise of it)."""
+    truth = TRUTHS["reversed"]
+    bench = FaultDuringFill(PARAMS, truth, seed=0, safe_voltage=CONFIGURED_SAFE, fault=fault, options=options,
+                            fill_volts=0.0)
+    with pytest.raises(CalibrationFault, match=f"fault '{named}'") as raised:
+        measure(bench)
+    assert raised.value.fault == named and bench.broke_at is not None
+    assert bench.safe_voltage == 10.0 and bench.command_history[-1][1] == 10.0
+    stopped = bench.true_state()
+    if fault == "over_pressure":  # the pressure climbs towards 9 bar: tripped as it passed the supply + 10 %
+        trip = 1.1 * (PARAMS.supply_pressure - PARAMS.atmospheric_pressure)
+        assert stopped["p"] - PARAMS.atmospheric_pressure == pytest.approx(trip, abs=3e3)  # 6 sigma of the noise
+        return
+    assert stopped["t"] - bench.broke_at["t"] <= 0.0011  # at the first sample after the fault
+    bench.clock.advance(1.0)
+    assert bench.true_state()["p"] < stopped["p"] - 0.5e5  # 68 kPa measured
+
+
+def check(samples: list[tuple[float, float, float]], stops: bool = True, t0: float = 0.0) -> str | None:
+    """The fault the calibration's sensor checks name for (wiper, excitation, pressure) samples 1 ms apart
+    (None: none); a shunt of 250 ohm on a 0-10 bar span, a 650 kPa trip, the stops of an 80 V/m wiper at
+    9.8 V (zero ratio 0.05) with a 3 mm margin, 2 m/s."""
+    checks = _SensorChecks(250.0, 4e-6, 6.5e5, 0.01, 2.0)
+    checks.measured(1.0, 9.8)
+    if stops:
+        checks.stroke(0.05, 80.0, 9.8, 0.003)
+    try:
+        for k, (wiper, excitation, pressure) in enumerate(samples):
+            checks(DaqSample(t=t0 + 1e-3 * k, position=wiper, excitation=excitation, pressure=pressure), 0.1)
+    except CalibrationFault as fault:
+        return fault.fault
+    return None
+
+
+def test_the_calibrations_sensor_checks_at_their_thresholds():
+    """Each check just short of and just past its threshold (independent truth: the thresholds' definitions)."""
+    ok_wiper, exc, ok_p = 0.49 + 2.0, 9.8, 2.0  # 22 mm, 1 bar gauge
+    assert check([(ok_wiper, exc, ok_p)]) is None
+    # a pinned wiper: within 1 % of 0 V or of the excitation
+    assert check([(0.0101 * exc, exc, ok_p)], stops=False) is None
+    assert check([(0.0099 * exc, exc, ok_p)], stops=False) == "wire_break"
+    assert check([(0.9899 * exc, exc, ok_p)], stops=False) is None
+    assert check([(0.9901 * exc, exc, ok_p)], stops=False) == "wire_break"
+    # the excitation lost: below half the measured 9.8 V
+    assert check([(2.5, 4.91, ok_p)], stops=False) is None and check([(2.4, 4.89, ok_p)], stops=False) == "wire_break"
+    # NAMUR NE 43: 3.6 mA and 21 mA across 250 ohm (0.9 V, 5.25 V); the trip raised above 21 mA to see that band
+    assert check([(ok_wiper, exc, 0.9001)]) is None and check([(ok_wiper, exc, 0.8999)]) == "pressure_loop_open"
+    high = _SensorChecks(250.0, 4e-6, 2e6, 0.01, 2.0)
+    high.measured(1.0, 9.8)
+    high(DaqSample(0.0, ok_wiper, exc, 5.2499), 0.1)
+    with pytest.raises(CalibrationFault, match="above NAMUR NE 43's 21 mA") as raised:
+        high(DaqSample(0.0, ok_wiper, exc, 5.2501), 0.1)
+    assert raised.value.fault == "over_pressure"
+    # the pressure trip, 650 kPa gauge = 2.6 V above the measured 1.0 V zero
+    assert check([(ok_wiper, exc, 3.5999)]) is None and check([(ok_wiper, exc, 3.6001)]) == "over_pressure"
+    # the stops: 0.05 ratio at 0 m, 80 V/m; -3 mm and 103 mm are the limits
+    at = lambda x: (0.05 + 80.0 * x / 9.8) * exc  # noqa: E731 - the wiper voltage at x [m]
+    assert check([(at(-0.00299), exc, ok_p)]) is None and check([(at(-0.00301), exc, ok_p)]) == "position_limit"
+    assert check([(at(0.10299), exc, ok_p)]) is None and check([(at(0.10301), exc, ok_p)]) == "position_limit"
+    assert check([(at(-0.004), exc, ok_p)], stops=False) is None  # before both stops are measured: no limit yet
+    # the speed: 2 m/s is 2 mm in the 1 ms between samples
+    assert check([(at(0.05), exc, ok_p), (at(0.05199), exc, ok_p)]) is None
+    assert check([(at(0.05), exc, ok_p), (at(0.05201), exc, ok_p)]) == "implausible_speed"
+    assert check([(at(0.05), exc, ok_p), (at(0.05201), exc, ok_p)], stops=False) is None

@@ -1,4 +1,9 @@
-"""pam-gym calibrate: measure a bench's calibration through a DAQ backend and write the file."""
+"""pam-gym calibrate: measure a bench's calibration through a DAQ backend and write the file.
+
+The run ends, on success and on every failure, with the valve at the safe voltage of what it has
+measured (the calibration's, or full vent once the fill polarity is known), and the backend is
+closed with it: never with the configuration's, which vents only if the bench is plumbed as assumed.
+"""
 
 from __future__ import annotations
 
@@ -40,11 +45,14 @@ def run(args: argparse.Namespace) -> int:
               "stroke; about a minute on a bench)", flush=True)
         calibration = calibrate(daq)
     except DaqError as exc:
-        print(f"pam-gym calibrate: {exc}", file=sys.stderr)
+        print(f"pam-gym calibrate: {exc}; the valve was left at {daq.safe_voltage:.4g} V", file=sys.stderr)
         return 1
     finally:
-        daq.close()
+        daq.close()  # with the measured safe voltage: calibrate made it the backend's
     print(calibration.table())
     calibration.save(args.out)
     print(f"pam-gym calibrate: wrote {args.out}")
+    if args.backend == "nidaqmx":
+        print(f"pam-gym calibrate: once per bench, make its safe voltage the card's power-up state: pam-gym power-up "
+              f"--calibration {args.out} --config {args.config}")
     return 0
