@@ -7,6 +7,7 @@ recover); the closed-form inverses of the conversions; files written and read ba
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -329,3 +330,70 @@ def test_the_calibrations_sensor_checks_at_their_thresholds():
     assert check([(at(0.05), exc, ok_p), (at(0.05199), exc, ok_p)]) is None
     assert check([(at(0.05), exc, ok_p), (at(0.05201), exc, ok_p)]) == "implausible_speed"
     assert check([(at(0.05), exc, ok_p), (at(0.05201), exc, ok_p)], stops=False) is None
+
+
+# ------------------------------------------------------------------ pam-gym power-up, on the fake NI card
+def bench_files(tmp_path, polarity: int = 1) -> tuple[Calibration, str, str]:
+    """A calibration of the given fill polarity and a card configuration (Dev1/ao0) on disk."""
+    from pam_gym.hardware.nidaq import NidaqConfig
+
+    cal = Calibration.nominal(fill_polarity=polarity, neutral_voltage=5.05)
+    cal_path = cal.save(tmp_path / "calibration.json")
+    config_path = NidaqConfig(safe_voltage=cal.safe_voltage).save(tmp_path / "card.json")
+    return cal, str(cal_path), str(config_path)
+
+
+@pytest.mark.parametrize("polarity", [1, -1])
+def test_pam_gym_power_up_writes_the_safe_voltage_once_and_reads_it_back(monkeypatch, tmp_path, capsys, polarity):
+    """Through the real nidaqmx over the fake driver: one EEPROM write of the calibration's safe voltage as a
+    voltage power-up state (PowerUpChannelType.CHANNEL_VOLTAGE, 0); a warning where 0 V (NI's reset state)
+    fills, i.e. fill polarity -1."""
+    pytest.importorskip("nidaqmx", reason="the nidaqmx package is not installed (pip install pam-gym[dev])")
+    from fake_daqmx import FakeCard, install
+    from pam_gym_cli.main import main
+
+    card = install(monkeypatch, FakeCard())
+    cal, cal_path, config_path = bench_files(tmp_path, polarity)
+    assert main(["power-up", "--calibration", cal_path, "--config", config_path]) == 0
+    assert card.power_up["Dev1/ao0"] == (cal.safe_voltage, 0) and card.eeprom_writes == 1
+    out, err = capsys.readouterr()
+    assert f"Dev1/ao0 reads back {cal.safe_voltage:.6g} V" in out
+    assert ("0 V fills the muscle on this bench" in err) == (polarity == -1)
+    assert card.valve == 0.0  # the output itself is not touched: only its power-up state
+
+
+def test_pam_gym_power_up_refuses_without_a_calibration_and_names_a_driver_without_the_call(monkeypatch, tmp_path,
+                                                                                            capsys):
+    pytest.importorskip("nidaqmx", reason="the nidaqmx package is not installed (pip install pam-gym[dev])")
+    from fake_daqmx import FakeCard, install
+    from pam_gym_cli.main import main
+
+    card = install(monkeypatch, FakeCard(platform="linux", power_up_call=False))
+    cal, cal_path, config_path = bench_files(tmp_path)
+    with pytest.raises(SystemExit) as usage:
+        main(["power-up", "--config", config_path])
+    assert usage.value.code == 2 and "--calibration" in capsys.readouterr().err
+    filling = json.loads(Path(cal_path).read_text())
+    filling["fields"]["safe_voltage"]["value"] = 7.75  # a hand-edited safe state on the fill side
+    Path(cal_path).write_text(json.dumps(filling))
+    assert main(["power-up", "--calibration", cal_path, "--config", config_path]) == 2
+    assert "safe_voltage = 7.75 V does not vent" in capsys.readouterr().err
+    cal.save(cal_path)
+    assert main(["power-up", "--calibration", cal_path, "--config", config_path]) == 1
+    assert "lacks the call" in capsys.readouterr().err and card.eeprom_writes == 0
+
+
+def test_calibrating_on_an_ni_card_never_writes_its_power_up_state(monkeypatch, tmp_path, capsys):
+    """`pam-gym calibrate --backend nidaqmx` on the fake card (constant inputs: no muscle, so it stops after
+    the polarity step): no EEPROM write, and the valve left closed at 5 V, the polarity being unknown."""
+    pytest.importorskip("nidaqmx", reason="the nidaqmx package is not installed (pip install pam-gym[dev])")
+    from fake_daqmx import FakeCard, install
+    from pam_gym_cli.main import main
+
+    card = install(monkeypatch, FakeCard())
+    _, _, config_path = bench_files(tmp_path)
+    assert main(["calibrate", "--backend", "nidaqmx", "--config", config_path, "--out",
+                 str(tmp_path / "new.json")]) == 1
+    assert "the pressure hardly changed" in capsys.readouterr().err
+    assert card.eeprom_writes == 0 and not any(call.startswith("set_analog_power_up") for call in card.calls)
+    assert card.history[-1][2] == 5.0 and card.valve == 5.0
