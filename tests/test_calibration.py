@@ -168,6 +168,13 @@ def test_pam_gym_calibrate_writes_the_file(tmp_path, capsys):
     assert cal.neutral_voltage == pytest.approx(truth.neutral_voltage, abs=0.025)
     assert main(["calibrate", "--backend", "nidaqmx", "--out", str(out)]) == 2  # no --config
     assert "--config" in capsys.readouterr().err
+    assert main(["calibrate", "--pressure-trip", "2e6", "--out", str(out)]) == 2  # beyond the 10 bar span
+    assert "pressure_trip_pa = 2000000.0 Pa is outside the allowed range [1e3, 1.05e+06] Pa" in capsys.readouterr().err
+    # a trip below the full-fill pressure (5 bar gauge) stops the run on the vent side (0 V on this bench)
+    assert main(["calibrate", "--pressure-trip", "3e5", "--out", str(tmp_path / "tripped.json")]) == 1
+    err = capsys.readouterr().err
+    assert "fault 'over_pressure'" in err and "above the calibration's trip 3e+05 Pa" in err
+    assert "the valve was left at 0 V" in err and not (tmp_path / "tripped.json").exists()
 
 
 # ------------------------------------------------------------------ the safe voltage must vent

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pam_gym_cli.options import existing_file, integer, output_file
+from pam_gym_cli.options import existing_file, integer, output_file, positive
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -23,6 +23,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
                         help="port of pam-gym emulator on 127.0.0.1 (--backend remote)")
     parser.add_argument("--config", type=existing_file, default=None,
                         help="the card's configuration file (--backend nidaqmx)")
+    parser.add_argument("--pressure-trip", type=positive("the pressure trip", "Pa"), default=None,
+                        help="[Pa gauge] stop the run, venting, above this pressure (default: the bench preset's "
+                             "supply, 5 bar gauge, + 10 %%; raise it for a higher supply, within the transmitter's "
+                             "span of 10 bar)")
     parser.add_argument("--out", type=output_file, required=True, help="calibration file (JSON) to write")
     return parser
 
@@ -43,7 +47,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         print(f"pam-gym calibrate: measuring through {type(daq).__name__} (the mass moves over the whole "
               "stroke; about a minute on a bench)", flush=True)
-        calibration = calibrate(daq)
+        calibration = calibrate(daq, pressure_trip_pa=args.pressure_trip)
+    except ValueError as exc:  # an option out of range for this bench, refused before any command
+        print(f"pam-gym calibrate: error: {exc}", file=sys.stderr)
+        return 2
     except DaqError as exc:
         print(f"pam-gym calibrate: {exc}; the valve was left at {daq.safe_voltage:.4g} V", file=sys.stderr)
         return 1
