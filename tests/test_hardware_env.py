@@ -744,7 +744,7 @@ def test_the_first_action_has_its_own_timeout(calibration):
 
 
 def test_a_1s_device_watchdog_survives_pauses_between_episodes(calibration):
-    bench = EmulatedBench(PAMParams.bench(control_period=DT), seed=0, watchdog_timeout=1.0)
+    bench = EmulatedBench(PAMParams.bench(), control_period=DT, seed=0, watchdog_timeout=1.0)
     env = gym.make("PAMPositionHardware-v0", backend=bench, calibration=calibration, episode_seconds=1.0).unwrapped
     steps, info, terminated = run(env, pid(), 400)
     assert steps == 200 and not terminated and info["fault"] is None
@@ -883,7 +883,7 @@ def test_a_client_that_only_commands_is_in_control_and_its_drop_goes_safe():
     drops without a close, the server puts the valve safe (no device watchdog here to do it)."""
     from pam_gym.hardware.remote import EmulatorServer, RemoteBackend
 
-    bench = EmulatedBench(PAMParams.bench(control_period=DT), clock="real", seed=0, watchdog_timeout=None)
+    bench = EmulatedBench(PAMParams.bench(), control_period=DT, clock="real", seed=0, watchdog_timeout=None)
     with EmulatorServer(bench).start() as served:
         client = RemoteBackend(port=served.port)
         client.command(8.0)

@@ -17,12 +17,13 @@ from pam_gym.hardware.safety import SafetyConfig, SafetyMonitor
 
 DT = 5e-3
 EPS = 1e-6
-PARAMS = PAMParams.bench(control_period=DT)
+PARAMS = PAMParams.bench()
+DELAY_PERIODS = 2  # the loop's command delay [control periods]
 CAL = Calibration.nominal(stroke=PARAMS.stroke)
 
 
 def monitor(**config) -> SafetyMonitor:
-    return SafetyMonitor(CAL, PARAMS, DT, SafetyConfig(**config))
+    return SafetyMonitor(CAL, PARAMS, DT, SafetyConfig(**config), command_delay_periods=DELAY_PERIODS)
 
 
 def balanced(x: float) -> float:
@@ -111,7 +112,7 @@ def test_a_new_episode_forgets_the_filtered_speed():
 def test_the_valve_check_waits_the_commands_latency():
     m = monitor()
     delay = m.valve.delay_ticks
-    assert delay == round(PARAMS.command_delay / DT) >= 1
+    assert delay == DELAY_PERIODS
     m.reset(CAL.neutral_voltage)
     m.valve.written(CAL.opening_to_volts(2.0))
     for _ in range(delay - 1):
