@@ -831,7 +831,7 @@ def test_copy_pickle_and_closed_are_refused_clearly(calibration):
 
 def test_a_safe_voltage_on_the_fill_side_is_refused(calibration):
     filling = calibration.replace(safe_voltage=calibration.neutral_voltage + calibration.fill_polarity * 2.0)
-    with pytest.raises(ValueError, match="does not vent"):
+    with pytest.raises(ValueError, match="must vent beyond the dead band"):
         make_env(filling)
 
 

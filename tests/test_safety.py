@@ -148,7 +148,7 @@ def test_the_nominal_safe_voltage_vents(polarity):
     cal = Calibration.nominal(fill_polarity=polarity)
     assert polarity * (cal.safe_voltage - cal.neutral_voltage) < -cal.deadband_vent_v
     assert check_safe_voltage(cal, cal.safe_voltage) == cal.safe_voltage
-    with pytest.raises(ValueError, match="does not vent"):
+    with pytest.raises(ValueError, match="must vent beyond the dead band"):
         check_safe_voltage(cal, cal.neutral_voltage + polarity * 2.0)
 
 
