@@ -32,6 +32,7 @@ def load_script(script: str):
     """The module of ``benchmarks/script``, imported without running its main()."""
     spec = importlib.util.spec_from_file_location(Path(script).stem, BENCHMARKS / script)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # a dataclass of the script looks its module up there
     spec.loader.exec_module(module)
     return module
 
@@ -70,16 +71,39 @@ def test_plant_accuracy(tmp_path):
 
 def test_pso_vs_libraries_skips_missing_peers(tmp_path):
     done = run_quick(tmp_path, "pso_vs_libraries.py", "--output", "pso.json")
-    table = json.loads((tmp_path / "pso.json").read_text())
-    assert table["seeds"] == 3 and set(table["results"]) == {"rastrigin", "rosenbrock", "ackley"}
-    expected = {"ours", "ours-sched"}
+    report = json.loads((tmp_path / "pso.json").read_text())
+    functions = {"sphere", "rosenbrock", "rastrigin", "ackley", "griewank", "schwefel", "levy", "styblinski_tang",
+                 "zakharov"}
+    cases = {f"{name} {dim}" for name in functions for dim in (10, 30)}
+    assert set(report["choosing"]["medians"]["constriction"]) == cases
+    assert report["choosing"]["chosen"] in report["candidates"]
+    assert report["judging"]["seeds"] == {"10": [0, 1], "30": [0, 1]}
+    expected = {"ours", "ours-constriction"}
     for name, module in (("pyswarms", "pyswarms"), ("nevergrad", "nevergrad"), ("ng-ident", "nevergrad")):
         if installed(module):
             expected.add(name)
         else:
             assert f"skipping {name}: cannot import {module}" in done.stderr
             assert f"pip install {module}" in done.stderr
-    assert all(set(rows) == expected for rows in table["results"].values())
+    assert set(report["judging"]["cases"]) == cases
+    for case in report["judging"]["cases"].values():
+        assert set(case["optimisers"]) == expected
+        assert all(len(row["errors"]) == 2 and min(row["errors"]) >= report["error_floor"]
+                   for row in case["optimisers"].values())
+        if expected > {"ours", "ours-constriction"}:
+            assert case["verdict"] in ("win", "tie", "loss") and case["best_peer"] in expected
+
+
+def test_pso_test_functions_reach_their_minimum_at_their_argmin():
+    """Each function's value at x* is f* (to rounding), and every point of a random swarm in the box lies above it."""
+    module = load_script("pso_vs_libraries.py")
+    rng = np.random.default_rng(0)
+    for name, test in module.FUNCTIONS.items():
+        for dim in (2, 10, 30):
+            at_argmin = test.function(np.full((1, dim), test.argmin))[0]
+            assert at_argmin == pytest.approx(test.minimum(dim), abs=1e-9 * dim), name
+            swarm = rng.uniform(test.lower, test.upper, (200, dim))
+            assert np.all(test.function(swarm) > test.minimum(dim) + 1e-6), name
 
 
 def test_tuning_speed_skips_the_naive_time_without_pyswarms(tmp_path):
