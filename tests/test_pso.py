@@ -14,7 +14,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controllers.tuning import CheckpointError, PSOHistory, PSOState, ProgressPrinter, minimize, plot_convergence
+from controllers.tuning import (CONSTRICTION, W_CONSTRICTION, CheckpointError, PSOHistory, PSOState, ProgressPrinter,
+                                minimize, plot_convergence)
 
 
 def sphere(x: np.ndarray) -> np.ndarray:
@@ -206,13 +207,23 @@ def test_killed_run_resumed_equals_uninterrupted(tmp_path):
 
 
 def test_resume_of_a_finished_run_extends_it(tmp_path):
+    """With a constant inertia: a schedule spans the iterations, so its runs are not extended (next test)."""
+    path = tmp_path / "pso.json"
+    lo, hi = np.full(3, -5.0), np.full(3, 5.0)
+    minimize(sphere, lo, hi, iterations=10, seed=9, inertia=W_CONSTRICTION, checkpoint=path)
+    longer = minimize(sphere, lo, hi, iterations=25, seed=9, inertia=W_CONSTRICTION, checkpoint=path, resume=True)
+    assert_same(longer, minimize(sphere, lo, hi, iterations=25, seed=9, inertia=W_CONSTRICTION))
+    again = minimize(sphere, lo, hi, iterations=25, inertia=W_CONSTRICTION, checkpoint=path,
+                     resume=True)  # seed taken from the file
+    assert_same(again, longer)
+
+
+def test_a_finished_run_of_the_default_inertia_schedule_is_not_extended(tmp_path):
     path = tmp_path / "pso.json"
     lo, hi = np.full(3, -5.0), np.full(3, 5.0)
     minimize(sphere, lo, hi, iterations=10, seed=9, checkpoint=path)
-    longer = minimize(sphere, lo, hi, iterations=25, seed=9, checkpoint=path, resume=True)
-    assert_same(longer, minimize(sphere, lo, hi, iterations=25, seed=9))
-    again = minimize(sphere, lo, hi, iterations=25, checkpoint=path, resume=True)  # seed taken from the file
-    assert_same(again, longer)
+    with pytest.raises(CheckpointError, match="other options.*iterations: checkpoint 10, this call 25"):
+        minimize(sphere, lo, hi, iterations=25, seed=9, checkpoint=path, resume=True)
 
 
 @pytest.mark.parametrize("change, name", [
@@ -233,7 +244,8 @@ def test_resume_with_other_options_is_refused(tmp_path, change, name):
 
 def test_resume_for_another_problem_is_refused(tmp_path):
     path = tmp_path / "pso.json"
-    base = dict(lower=np.full(2, -5.0), upper=np.full(2, 5.0), iterations=3, seed=7, checkpoint=path)
+    base = dict(lower=np.full(2, -5.0), upper=np.full(2, 5.0), iterations=3, seed=7, inertia=W_CONSTRICTION,
+                checkpoint=path)
     written = {"scenarios": [{"name": "a", "duration": 0.3}], "objective": "itae"}
     minimize(sphere, **base, problem=written)
     other = {"scenarios": [{"name": "a", "duration": 0.5}], "objective": "itae"}
@@ -257,20 +269,21 @@ def test_problem_must_be_json_data():
 def test_unclamped_velocity_is_checkpointed_and_resumed(tmp_path):
     path = tmp_path / "pso.json"
     lo, hi = np.full(2, -5.0), np.full(2, 5.0)
-    minimize(sphere, lo, hi, iterations=3, seed=1, max_velocity=np.inf, checkpoint=path)
+    options = dict(seed=1, max_velocity=np.inf, inertia=W_CONSTRICTION)
+    minimize(sphere, lo, hi, iterations=3, **options, checkpoint=path)
     assert json.loads(path.read_text())["options"]["max_velocity"] == ["inf", "inf"]
-    resumed = minimize(sphere, lo, hi, iterations=6, seed=1, max_velocity=np.inf, checkpoint=path, resume=True)
-    assert_same(resumed, minimize(sphere, lo, hi, iterations=6, seed=1, max_velocity=np.inf))
+    resumed = minimize(sphere, lo, hi, iterations=6, **options, checkpoint=path, resume=True)
+    assert_same(resumed, minimize(sphere, lo, hi, iterations=6, **options))
 
 
 def test_wall_time_accumulates_over_resumed_runs(tmp_path):
     path = tmp_path / "pso.json"
     lo, hi = np.full(3, -5.0), np.full(3, 5.0)
-    first = minimize(sphere, lo, hi, iterations=5, seed=2, checkpoint=path)
+    first = minimize(sphere, lo, hi, iterations=5, seed=2, inertia=W_CONSTRICTION, checkpoint=path)
     assert first.total_elapsed == first.elapsed > 0
     stored = json.loads(path.read_text())["seconds"]
     assert 0 < stored <= first.elapsed
-    second = minimize(sphere, lo, hi, iterations=10, seed=2, checkpoint=path, resume=True)
+    second = minimize(sphere, lo, hi, iterations=10, seed=2, inertia=W_CONSTRICTION, checkpoint=path, resume=True)
     assert second.total_elapsed == pytest.approx(stored + second.elapsed, rel=1e-12)
     assert stored < json.loads(path.read_text())["seconds"] <= second.total_elapsed
 
@@ -286,9 +299,10 @@ def test_resume_needs_a_file(tmp_path):
 
 # --------------------------------------------------------------------------- corrupt checkpoints
 
-#: The run whose checkpoint the corruption tests edit: 3 particles in 2 dimensions (one on a log scale).
-CORRUPT_RUN = dict(lower=[1e-2, -5.0], upper=[10.0, 5.0], scale=["log", "linear"], swarm_size=3, iterations=4,
-                   seed=3)
+#: The run whose checkpoint the corruption tests edit: 3 particles in 2 dimensions (one on a log scale), the
+#: constriction setting (a constant inertia, so that a resume may ask for more iterations; velocity clamp 0.5).
+CORRUPT_RUN = {**CONSTRICTION, **dict(lower=[1e-2, -5.0], upper=[10.0, 5.0], scale=["log", "linear"], swarm_size=3,
+                                      iterations=4, seed=3)}
 
 
 @pytest.fixture(scope="module")
@@ -411,9 +425,10 @@ def test_the_written_checkpoint_resumes(tmp_path, written_checkpoint):
 
 
 #: A checkpoint written before the optimiser moved into controllers.tuning (format version 2),
-#: at iteration 4 of this run:
-SHIPPED_RUN = dict(lower=[-1.0, -1.0, 0.01], upper=[1.0, 1.0, 10.0], scale=["linear", "linear", "log"], swarm_size=6,
-                   seed=3, topology="ring", problem={"cost": "shifted sphere"})
+#: at iteration 4 of this run (under the constriction defaults of the time):
+SHIPPED_RUN = {**CONSTRICTION, **dict(lower=[-1.0, -1.0, 0.01], upper=[1.0, 1.0, 10.0],
+                                      scale=["linear", "linear", "log"], swarm_size=6, seed=3, topology="ring",
+                                      problem={"cost": "shifted sphere"})}
 
 
 def shifted_sphere(x: np.ndarray) -> np.ndarray:

@@ -34,7 +34,7 @@ from typing import Any, Callable
 import numpy as np
 
 from controllers.pid import PID
-from controllers.tuning.pso import ProgressPrinter, PSOHistory, minimize
+from controllers.tuning.pso import CONSTRICTION, ProgressPrinter, PSOHistory, minimize
 from pam_gym.evaluation import Scenario, evaluate
 from pam_gym.jsonfile import check_header, read_json
 
@@ -219,6 +219,8 @@ def tune(problem: TuningProblem, *, swarm_size: int = 30, iterations: int = 50, 
     A checkpoint carries :meth:`TuningProblem.describe`: resuming it under other scenarios,
     objective or penalty weights raises :class:`~controllers.tuning.checkpoint.CheckpointError`.
     ``executor``: split each swarm's rollout over its workers (same result, bit for bit).
+    The swarm's options default to :data:`~controllers.tuning.pso.CONSTRICTION` rather than
+    ``minimize``'s: the setting every shipped tuned file was made with, so that each reproduces.
     """
     cost = problem.cost_function(executor)
     callback = pso_options.pop("callback", None)
@@ -226,7 +228,7 @@ def tune(problem: TuningProblem, *, swarm_size: int = 30, iterations: int = 50, 
         callback = ProgressPrinter(every=5 if progress is True else int(progress))
     res = minimize(cost, problem.lower, problem.upper, swarm_size=swarm_size, iterations=iterations, seed=seed,
                    scale=problem.scale, callback=callback, checkpoint=checkpoint, problem=problem.describe(),
-                   **pso_options)
+                   **{**CONSTRICTION, **pso_options})
     return TuningResult(controller=problem.name, parameters=dict(zip(problem.names, map(float, res.x))),
                         cost=float(res.cost), objective=problem.objective,
                         scenarios=[s.describe() for s in problem.scenarios], seed=res.seed, swarm_size=swarm_size,

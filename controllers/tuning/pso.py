@@ -23,10 +23,14 @@ dimension, at iteration k = 1, 2, ...::
 neighbourhood: the whole swarm (``topology="global"``, the default) or the
 particle and its two neighbours on a ring of particle indices
 (``topology="ring"``, the lbest variant: slower to converge, harder to trap).
-Defaults: ``w = 0.7298``, ``c1 = c2 = 1.49618`` (the constriction coefficient
-chi = 0.7298 for phi = 4.1 folded into the weights), ``max_velocity = 0.5``.
-``inertia=(w_start, w_end)`` instead decreases w linearly from ``w_start`` at
-iteration 1 to ``w_end`` at iteration ``iterations``.
+``inertia=(w_start, w_end)`` decreases w linearly from ``w_start`` at iteration 1
+to ``w_end`` at iteration ``iterations``. Defaults: w from 0.7298 to 0.4,
+``c1 = c2 = 1.49618``, ``max_velocity = 0.1``, global best: of a grid of settings
+the best by mean rank over nine standard functions at 10 and 30 dimensions
+(``benchmarks/pso_vs_libraries.py``, docs/tuning.md). :data:`CONSTRICTION` is the
+constant-weight form (Clerc & Kennedy's chi = 0.7298 for phi = 4.1 folded into the
+weights, ``max_velocity = 0.5``): the setting the tuning problems run, which every
+shipped tuned file was made with.
 
 Initial swarm (iteration 0): positions uniform in the scaled box (the first
 rows may be given by ``initial``), velocities ``(u - z) / 2`` with ``u``
@@ -64,19 +68,25 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence, TextIO
+from types import MappingProxyType
+from typing import Any, Callable, Mapping, Sequence, TextIO
 
 import numpy as np
 
 from controllers.tuning.checkpoint import read_checkpoint, restore_swarm, save_checkpoint, stored_seed
 from controllers.tuning.swarm import Options, Swarm
 
-__all__ = ["minimize", "PSOResult", "PSOHistory", "PSOState", "ProgressPrinter", "W_CONSTRICTION", "C_CONSTRICTION"]
+__all__ = ["minimize", "PSOResult", "PSOHistory", "PSOState", "ProgressPrinter", "W_CONSTRICTION", "C_CONSTRICTION",
+           "CONSTRICTION"]
 
 #: Clerc & Kennedy's constriction coefficient chi for phi = c1 + c2 = 4.1.
 W_CONSTRICTION = 0.7298
 #: chi * 2.05: the cognitive and social weights of the constriction form.
 C_CONSTRICTION = 1.49618
+#: The constriction form's options of :func:`minimize` (global best, velocity clamp 0.5 of the range): what the
+#: tuning problems run (:func:`~controllers.tuning.problem.tune`), the setting of every shipped tuned file.
+CONSTRICTION: Mapping[str, Any] = MappingProxyType({"inertia": W_CONSTRICTION, "c1": C_CONSTRICTION,
+                                                   "c2": C_CONSTRICTION, "max_velocity": 0.5, "topology": "global"})
 
 Cost = Callable[[np.ndarray], np.ndarray]
 
@@ -452,8 +462,8 @@ def _after_iteration(swarm: Swarm, opts: Options, target: Path | None,
 
 def minimize(cost: Cost, lower: Sequence[float] | np.ndarray, upper: Sequence[float] | np.ndarray, *,
              swarm_size: int = 30, iterations: int = 100, seed: int | None = None,
-             scale: str | Sequence[str] = "linear", inertia: float | tuple[float, float] = W_CONSTRICTION,
-             c1: float = C_CONSTRICTION, c2: float = C_CONSTRICTION, max_velocity: float | np.ndarray = 0.5,
+             scale: str | Sequence[str] = "linear", inertia: float | tuple[float, float] = (W_CONSTRICTION, 0.4),
+             c1: float = C_CONSTRICTION, c2: float = C_CONSTRICTION, max_velocity: float | np.ndarray = 0.1,
              topology: str = "global", initial: np.ndarray | None = None, max_evaluations: int | None = None,
              stall_iterations: int | None = None, stall_tolerance: float = 0.0,
              callback: Callable[[PSOState], bool | None] | None = None,
