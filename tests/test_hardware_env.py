@@ -830,9 +830,9 @@ def test_copy_pickle_and_closed_are_refused_clearly(calibration):
 
 
 def test_a_safe_voltage_on_the_fill_side_is_refused(calibration):
-    filling = calibration.replace(safe_voltage=calibration.neutral_voltage + calibration.fill_polarity * 2.0)
-    with pytest.raises(ValueError, match="must vent beyond the dead band"):
-        make_env(filling)
+    """Refused when the calibration is made (a hand-edited file, a re-plumbed bench), before any env."""
+    with pytest.raises(ValueError, match="does not vent"):
+        calibration.replace(safe_voltage=calibration.neutral_voltage + calibration.fill_polarity * 2.0)
 
 
 def test_on_a_fake_ni_card_a_stalled_read_is_made_safe_by_the_envs_watchdog(monkeypatch):
