@@ -346,7 +346,8 @@ def _smc_model(policy: SMC) -> tuple:
     a_in, a_out, a_v = p.exponents
     return (p.atmospheric_pressure, p.supply_pressure, p.rest_length, *policy._braid, p.damping, p.coulomb_friction,
             p.coulomb_velocity, p.mass, p.gravity, a_in, a_out, a_v, policy._rt, *policy._orifice, p.max_valve_area,
-            p.valve_deadband, policy.reaching_rate, policy.gain, policy.boundary_layer)
+            p.valve_deadband if policy.invert_deadband else 0.0, policy.reaching_rate, policy.gain,
+            policy.boundary_layer)
 
 
 def _check_policy(policy) -> None:
