@@ -89,6 +89,13 @@ class Policy(ABC):
             return
         self._reset_members(np.ones(self._batch, dtype=bool) if mask is None else np.asarray(mask, dtype=bool))
 
+    def start_batch(self, num_members: int) -> None:
+        """Fresh memory for a batch of ``num_members``, cleared: what the first ``predict`` on such a
+        batch starts from (a compiled loop that steps the memory itself starts here)."""
+        self._allocate(num_members)
+        self._batch = num_members
+        self._reset_members(np.ones(num_members, dtype=bool))
+
     @abstractmethod
     def _allocate(self, n: int) -> None:
         """Create the memory for a batch of n members."""

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 
 from controllers.base import Policy, gains_array
 from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 
-__all__ = ["PID", "TABLE2_GAINS", "HAND_TUNED_GAINS", "ANTI_WINDUP_MODES", "pid_step", "check_pid_options",
-           "show_gains"]
+__all__ = ["PID", "PIDLaw", "TABLE2_GAINS", "HAND_TUNED_GAINS", "ANTI_WINDUP_MODES", "pid_step",
+           "pid_law", "check_pid_options", "show_gains"]
 
 #: The paper's Table 2 gains (no units printed; read as error in mm -> opening in mm^2).
 TABLE2_GAINS = {"kp": 6.490, "ki": 5.653, "kd": 0.2146}
@@ -23,14 +25,36 @@ HAND_TUNED_GAINS = {"kp": 2.0, "ki": 6.0, "kd": 0.1}
 ANTI_WINDUP_MODES = {"none": 0, "clamping": 1, "back-calculation": 2}
 
 
+class PIDLaw(NamedTuple):
+    """What :func:`pid_step` reads and writes for a batch of N members: the law's constants and the
+    members' memory (the policy's own arrays, so a compiled loop that steps them leaves the policy
+    as ``predict`` would)."""
+
+    kp: np.ndarray  # [mm^2/mm], (1,) or (N,)
+    ki: np.ndarray  # [mm^2/(mm s)], (1,) or (N,)
+    kd: np.ndarray  # [mm^2 s/mm], (1,) or (N,)
+    dt: float  # control period [s]
+    derivative_filter: float  # tf [s]
+    valve_limit: float  # [mm^2]
+    anti_windup: int  # a value of ANTI_WINDUP_MODES
+    tracking_time: float  # Tt of back-calculation [s]
+    integral: np.ndarray  # (N,) [mm^2]
+    derivative: np.ndarray  # (N,) filtered derivative term [mm^2]
+    last_error: np.ndarray  # (N,) [mm]
+    fresh: np.ndarray  # (N,) bool: no sample since the reset
+    pid_out: np.ndarray  # (N,) the PID part of the last output [mm^2]
+
+
 @numba.njit(cache=True, nogil=True)
-def pid_step(error_mm, feedforward, kp, ki, kd, dt, tf, limit, mode, tracking_time, integral, derivative,
-             last_error, fresh, out, pid_out):
+def pid_step(law, error_mm, feedforward, out):
     """One PID sample for every member, in place (compiled: tuning runs it for whole swarms).
 
-    ``out`` = PID output + ``feedforward`` [mm^2] (the PID-DNN's network; zeros for the
-    plain PID), with the anti-windup acting on that total; ``pid_out`` the PID part alone.
-    ``mode``: a value of :data:`ANTI_WINDUP_MODES`."""
+    ``law``: a :class:`PIDLaw`. ``out`` = PID output + ``feedforward`` [mm^2] (the PID-DNN's
+    network; zeros for the plain PID), with the anti-windup acting on that total;
+    ``law.pid_out`` the PID part alone."""
+    kp, ki, kd, dt, tf, limit = law.kp, law.ki, law.kd, law.dt, law.derivative_filter, law.valve_limit
+    mode, tracking_time = law.anti_windup, law.tracking_time
+    integral, derivative, last_error, fresh = law.integral, law.derivative, law.last_error, law.fresh
     for i in range(error_mm.shape[0]):
         # each gain is one value for all members or one per member
         p_gain = kp[i if kp.shape[0] > 1 else 0]
@@ -51,8 +75,17 @@ def pid_step(error_mm, feedforward, kp, ki, kd, dt, tf, limit, mode, tracking_ti
             step += dt / tracking_time * (u_sat - u)
         integral[i] += step
         last_error[i] = e
-        pid_out[i] = u_pid
+        law.pid_out[i] = u_pid
         out[i] = u
+
+
+def pid_law(policy, pid_out: np.ndarray) -> PIDLaw:
+    """The :class:`PIDLaw` of a policy that holds PID's gains, options and memory (``PID``, the
+    PID-DNN), with ``pid_out`` (N,) to receive the PID part."""
+    tt = policy.tracking_time if policy.tracking_time is not None else 10.0 * policy.dt
+    return PIDLaw(policy.kp, policy.ki, policy.kd, float(policy.dt), policy.derivative_filter, policy.valve_limit,
+                  ANTI_WINDUP_MODES[policy.anti_windup], float(tt), policy.integral, policy.derivative,
+                  policy.last_error, policy.fresh, pid_out)
 
 
 def check_pid_options(derivative_filter: float, anti_windup: str,
@@ -136,6 +169,18 @@ class PID(Policy):
         self._no_feedforward = np.zeros(n)
         self._pid_part = np.empty(n)  # equal to the output: there is no feedforward
 
+    def kernel(self) -> PIDLaw:
+        """The gains, options and memory of the current batch as :func:`pid_step` takes them: the one
+        law that ``predict`` and a compiled loop both step."""
+        return pid_law(self, self._pid_part)
+
+    def kernel_state(self, num_members: int) -> PIDLaw:
+        """:meth:`kernel` of a fresh batch of ``num_members`` (memory allocated and cleared as the first
+        ``predict`` on that batch has it), for a compiled loop that runs :func:`pid_step` itself on the
+        observation's ``"error"`` in mm."""
+        self.start_batch(num_members)
+        return self.kernel()
+
     def _reset_members(self, mask: np.ndarray) -> None:
         self.integral[mask] = 0.0
         self.derivative[mask] = 0.0
@@ -144,8 +189,5 @@ class PID(Policy):
     def _act(self, obs: np.ndarray) -> np.ndarray:
         e = self._si(obs, "error") * 1e3  # mm
         out = np.empty(e.shape[0])
-        tt = self.tracking_time if self.tracking_time is not None else 10.0 * self.dt
-        pid_step(e, self._no_feedforward, self.kp, self.ki, self.kd, self.dt, self.derivative_filter,
-                 self.valve_limit, ANTI_WINDUP_MODES[self.anti_windup], tt, self.integral, self.derivative,
-                 self.last_error, self.fresh, out, self._pid_part)
+        pid_step(self.kernel(), e, self._no_feedforward, out)
         return out

@@ -39,14 +39,12 @@ import numba
 import numpy as np
 
 from controllers.base import Policy
-from controllers.pid import ANTI_WINDUP_MODES, PID, pid_step
-from controllers.pid_dnn.controller import PIDDNN, gather_inputs, push_history
+from controllers.pid import PID, pid_step
+from controllers.pid_dnn.controller import PIDDNN, piddnn_step
 from controllers.pid_dnn.data import ExcitationPolicy
-from controllers.smc import SMC
-from pam_gym import simulation
+from controllers.smc import SMC, smc_opening
 from pam_gym.envs.interface import pam_interface
 from pam_gym.evaluation import Scenario
-from pam_gym.physics import formulas
 from pam_gym.simulation import APPLIED, ACTION, NOISE_P, NOISE_X, REF, REF_A, REF_V, SHARED_REF, \
     Simulation, member_step
 
@@ -60,7 +58,7 @@ SUM_RTOL = 1e-12
 #: Relative agreement of every metric with the harness for the PID-DNN and the SMC.
 MODEL_RTOL = 1e-6
 
-_CHUNK = simulation._NOISE_BLOCK  # control periods per compiled call: one block of sensor noise
+_CHUNK = 256  # control periods per compiled call (the sensor noise and the references are fetched per chunk)
 
 # Columns of the accumulator (per member)
 (ITAE, ISE, IAE, MAX_ABS, LAST_E, NODE_T, NODE_E, STARTED, SAT, COUNT, VARIATION, SQUARES,
@@ -155,125 +153,44 @@ def _open_loop_chunk(k0, k1, head, commands, step_values, sensing, constants, ro
 
 
 @numba.njit(cache=True, nogil=True)
-def _pid_chunk(k0, k1, head, i_err, s_err, kp, ki, kd, dt, tf, limit, mode, tt, integral, derivative, last_error,
-               fresh, error_mm, zeros, out, pid_out, step_values, sensing, constants, rows, fifo, delay_steps, n_sub,
-               state, contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
+def _pid_chunk(k0, k1, head, law, i_err, s_err, error_mm, zeros, out, step_values, sensing, constants, rows, fifo,
+               delay_steps, n_sub, state, contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
     period = fifo.shape[1]
     n = state.shape[0]
     for k in range(k0, k1):
         for i in range(n):
             error_mm[i] = np.float64(obs[i, i_err]) * s_err * 1e3
-        pid_step(error_mm, zeros, kp, ki, kd, dt, tf, limit, mode, tt, integral, derivative, last_error, fresh, out,
-                 pid_out)
+        pid_step(law, error_mm, zeros, out)
         for i in range(n):
-            _send(step_values, i, out[i], limit)
+            _send(step_values, i, out[i], law.valve_limit)
         head = (head + 1) % period
         _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
                  obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
     return head
 
 
-@numba.njit(cache=True, nogil=True, fastmath={"contract"})
-def _network(x, w1h_t, c1h, w2h, c2h, out):
-    """The DNN's ``forward_batch`` (tanh form) over the rows of x (N, 5) -> out (N,) [mm^2]."""
-    for i in range(x.shape[0]):
-        total = 0.0
-        for h in range(w1h_t.shape[1]):
-            a = 0.0
-            for j in range(x.shape[1]):
-                a += x[i, j] * w1h_t[j, h]
-            total += math.tanh(a + c1h[h]) * w2h[h]
-        out[i] = total + c2h
-
-
 @numba.njit(cache=True, nogil=True)
-def _piddnn_chunk(k0, k1, head, columns, scales, lookahead, ts, m, pointer, u_line, y_line, u_sum1, u_sum2, started,
-                  x_in, error_mm, w1h_t, c1h, w2h, c2h, gains, gain, history_is_command, kp, ki, kd, dt, tf, limit,
-                  mode, tt, integral, derivative, last_error, fresh, ff, out, pid_out, step_values, sensing,
-                  constants, rows, fifo, delay_steps, n_sub, state, contact, obs, noise, refs, ref_index, acc, steps,
-                  tau, window_k, window_x):
+def _piddnn_chunk(k0, k1, head, kernel, step_values, sensing, constants, rows, fifo, delay_steps, n_sub, state,
+                  contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
     period = fifo.shape[1]
-    n = state.shape[0]
+    limit = kernel.law.valve_limit
     for k in range(k0, k1):
-        gather_inputs(obs, columns[0], scales[0], columns[1], scales[1], columns[2], scales[2], columns[3], scales[3],
-                columns[4], scales[4], lookahead, ts, m, pointer, u_line, y_line, u_sum1, u_sum2, started, x_in,
-                error_mm)
-        _network(x_in, w1h_t, c1h, w2h, c2h, ff)
-        if gains.shape[0] > 0:
-            for i in range(n):
-                ff[i] = ff[i] * gains[i]
-        elif gain != 1.0:
-            for i in range(n):
-                ff[i] = ff[i] * gain
-        pid_step(error_mm, ff, kp, ki, kd, dt, tf, limit, mode, tt, integral, derivative, last_error, fresh, out,
-                 pid_out)
-        push_history(out if history_is_command else ff, limit, m, pointer, u_line, u_sum1, u_sum2)
-        pointer = (pointer + 1) % (2 * m * (m + 1))
-        for i in range(n):
-            _send(step_values, i, out[i], limit)
+        piddnn_step(kernel, obs)
+        for i in range(state.shape[0]):
+            _send(step_values, i, kernel.out[i], limit)
         head = (head + 1) % period
         _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
                  obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
-    return head, pointer
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _smc_opening(obs, i, columns, scales, model, coefficients, sigma, last_ref_accel, fresh, integral, dt):
-    """:meth:`SMC._act` for member i [mm^2] (``model``: the nominal plant's numbers, see _smc_model)."""
-    (patm, supply, rest_length, b2, braid_k, damping, coulomb, coulomb_velocity, mass, gravity, a_in, a_out, a_v, rt,
-     k_choked, k_sub, critical_ratio, inv_gamma, a_max, deadband, lam_rate, gain, boundary_layer) = model
-    x = np.float64(obs[i, columns[0]]) * scales[0]
-    v = np.float64(obs[i, columns[1]]) * scales[1]
-    pressure = np.float64(obs[i, columns[2]]) * scales[2] + patm
-    r = np.float64(obs[i, columns[3]]) * scales[3]
-    dr = np.float64(obs[i, columns[4]]) * scales[4]
-    ddr = np.float64(obs[i, columns[5]]) * scales[5]
-    dddr = 0.0 if fresh[i] else (ddr - last_ref_accel[i]) / dt
-    last_ref_accel[i] = ddr
-    fresh[i] = False
-    length = rest_length - x
-    area = formulas.effective_area(length, b2, braid_k)
-    darea = formulas.effective_area_slope(length, braid_k)
-    volume = formulas.volume(length, b2, braid_k)
-    friction = damping * v + coulomb * math.tanh(v / coulomb_velocity)
-    accel = (formulas.muscle_force(area, pressure, patm) - mass * gravity - friction) / mass
-    e, de, dde = x - r, v - dr, accel - ddr
-    k1, k2, k3 = coefficients
-    s = dde + k1 * de + k2 * e + k3 * sigma[i]
-    f = (darea * v * (pressure - patm) - area * a_v * pressure * area * v / volume - damping * accel) / mass
-    g_per_exponent = area * rt / (volume * mass)
-    jerk = dddr - k1 * dde - k2 * de - k3 * e - lam_rate * s - gain * min(max(s / boundary_layer, -1.0), 1.0)
-    needed = jerk - f
-    mdot = needed / (g_per_exponent * (a_in if needed >= 0.0 else a_out))
-    if mdot >= 0.0:
-        fill = formulas.orifice_flux(supply, min(pressure, supply), k_choked, k_sub, critical_ratio, inv_gamma)
-        opening = mdot / fill if pressure < supply else 0.0
-    else:
-        vent = formulas.orifice_flux(max(pressure, patm), patm, k_choked, k_sub, critical_ratio, inv_gamma)
-        opening = mdot / vent if pressure > patm else 0.0
-    if deadband > 0.0 and opening != 0.0:
-        d = deadband * a_max
-        magnitude = abs(opening) * (a_max - d) / a_max + d
-        opening = magnitude if opening > 0.0 else -magnitude
-    if math.isnan(opening):
-        opening = 0.0
-    opening = min(max(opening, -a_max), a_max)
-    if integral:
-        saturated = abs(opening) >= a_max
-        if not (saturated and np.sign(e) == -np.sign(opening)):
-            sigma[i] = sigma[i] + e * dt
-    return opening * 1e6
+    return head
 
 
 @numba.njit(cache=True, nogil=True)
-def _smc_chunk(k0, k1, head, columns, scales, model, coefficients, sigma, last_ref_accel, fresh, integral, dt, limit,
-               step_values, sensing, constants, rows, fifo, delay_steps, n_sub, state, contact, obs, noise, refs,
-               ref_index, acc, steps, tau, window_k, window_x):
+def _smc_chunk(k0, k1, head, kernel, limit, step_values, sensing, constants, rows, fifo, delay_steps, n_sub, state,
+               contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
     period = fifo.shape[1]
     for k in range(k0, k1):
         for i in range(state.shape[0]):
-            u = _smc_opening(obs, i, columns, scales, model, coefficients, sigma, last_ref_accel, fresh, integral, dt)
-            _send(step_values, i, u, limit)
+            _send(step_values, i, smc_opening(kernel, obs, i), limit)
         head = (head + 1) % period
         _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
                  obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
@@ -341,14 +258,6 @@ def _metrics(acc: np.ndarray, tau: np.ndarray, warmup: np.ndarray, window_k: np.
             "rms_action": np.sqrt(acc[:, SQUARES] / acc[:, COUNT])}
 
 
-def _smc_model(policy: SMC) -> tuple:
-    p = policy.params
-    a_in, a_out, a_v = p.exponents
-    return (p.atmospheric_pressure, p.supply_pressure, p.rest_length, *policy._braid, p.damping, p.coulomb_friction,
-            p.coulomb_velocity, p.mass, p.gravity, a_in, a_out, a_v, policy._rt, *policy._orifice, p.max_valve_area,
-            p.valve_deadband, policy.reaching_rate, policy.gain, policy.boundary_layer)
-
-
 def _check_policy(policy) -> None:
     if isinstance(policy, np.ndarray):
         return
@@ -403,8 +312,6 @@ def rollout(policy, target, *, seed: int | list[int] | None = None, options: dic
     step_values, sensing, _, rows, fifo, delay_steps = sim.kernel_arrays()
     arrays = (step_values, sensing, constants, rows, fifo, delay_steps, sim.n_substeps, sim.plants.state,
               sim.plants.contact, sim.obs)
-    if sim.noisy and not np.all(sim._noise_cursor == 1):
-        raise RuntimeError("the env's sensor noise is not at the start of an episode after its reset")
     noise = np.zeros((n, _CHUNK, 2))
     refs = np.empty((len(distinct), _CHUNK, 3))
     head = sim.head
@@ -412,11 +319,7 @@ def rollout(policy, target, *, seed: int | list[int] | None = None, options: dic
         first = max(k0, 1)
         k1 = min(k0 + _CHUNK, steps + 1)
         c0 = first - k0  # the first chunk starts at step 1: its column 0 is the reset's draw
-        if sim.noisy:
-            for i in range(n):
-                if k0 > 0:
-                    sim._noise_block[i] = sim.noise_rngs[i].standard_normal((_CHUNK, 2))
-                np.multiply(sim._noise_block[i], sim.noise_std[i], out=noise[i])
+        sim.take_noise(noise[:, c0:k1 - k0])  # the env's generators: step k gets the env's draw k
         times = np.arange(k0, k0 + _CHUNK) * dt
         for j, ref in enumerate(distinct):
             ref.evaluate_into(times, refs[j])
@@ -424,7 +327,6 @@ def rollout(policy, target, *, seed: int | list[int] | None = None, options: dic
                       ref_index, acc, steps, tau, window_k, window_x)
     sim.head = head
     sim.steps[:] = steps
-    sim._noise_cursor[:] = steps % _CHUNK + 1
     return _metrics(acc, tau, warmups, window_k)
 
 
@@ -436,8 +338,7 @@ def _kernel(policy, sim: Simulation, n: int, steps: int, dt: float):
             limit = policy.valve_limit  # saturated and sent as float32, as predict does
             commands = np.clip(np.broadcast_to(u, (steps,)), -limit, limit).astype(np.float32).astype(np.float64)
             commands = commands[None, :]
-            policy._allocate(n)
-            policy._batch = n
+            policy.start_batch(n)
             policy.steps[:] = steps
         else:
             commands = np.asarray(policy, dtype=np.float64)
@@ -447,41 +348,15 @@ def _kernel(policy, sim: Simulation, n: int, steps: int, dt: float):
                                  f"({steps},) or ({n}, {steps}) [mm^2]")
         commands = np.ascontiguousarray(commands)
         return lambda k0, k1, head, *rest: _open_loop_chunk(k0, k1, head, commands, *rest)
-    policy._allocate(n)
-    policy._batch = n
-    policy._reset_members(np.ones(n, dtype=bool))
     layout = policy.layout
     if isinstance(policy, PID):
+        law = policy.kernel_state(n)
         i_err = layout.index("error")
-        tt = policy.tracking_time if policy.tracking_time is not None else 10.0 * policy.dt
-        pid_args = (policy.kp, policy.ki, policy.kd, policy.dt, policy.derivative_filter, policy.valve_limit,
-                    ANTI_WINDUP_MODES[policy.anti_windup], tt, policy.integral, policy.derivative, policy.last_error,
-                    policy.fresh, np.zeros(n), policy._no_feedforward, np.empty(n), policy._pid_part)
-        return lambda k0, k1, head, *rest: _pid_chunk(k0, k1, head, i_err, float(layout.scales[i_err]), *pid_args,
-                                                      *rest)
+        buffers = (np.empty(n), np.zeros(n), np.empty(n))  # error [mm], no feedforward, output [mm^2]
+        return lambda k0, k1, head, *rest: _pid_chunk(k0, k1, head, law, i_err, float(layout.scales[i_err]),
+                                                      *buffers, *rest)
     if isinstance(policy, PIDDNN):
-        idx, sc = policy._columns
-        net = policy.network
-        tt = policy.tracking_time if policy.tracking_time is not None else 10.0 * policy.dt
-        gains = policy._gain if policy._gain is not None else np.zeros(0)
-        state = {"pointer": policy._pointer}
-
-        def run(k0, k1, head, *rest):
-            head, state["pointer"] = _piddnn_chunk(
-                k0, k1, head, np.array(idx, dtype=np.int64), np.array(sc), policy.reference_lookahead,
-                net.interval, policy._m, state["pointer"], policy.u_line, policy.y_line, policy._u_sum1,
-                policy._u_sum2, policy._started, policy._inputs, policy._error, net._W1hT, net._c1h, net._w2h,
-                net._c2h, gains, float(policy.dnn_gain[0]), policy.u_history == "command", policy.kp, policy.ki,
-                policy.kd, policy.dt, policy.derivative_filter, policy.valve_limit,
-                ANTI_WINDUP_MODES[policy.anti_windup], tt, policy.integral, policy.derivative, policy.last_error,
-                policy.fresh, np.empty(n), policy._out, policy._pid, *rest)
-            policy._pointer = state["pointer"]
-            return head
-        return run
-    names = ("position", "velocity", "pressure", "reference", "reference_velocity", "reference_acceleration")
-    columns = np.array([layout.index(name) for name in names], dtype=np.int64)
-    scales = np.array([layout.scales[c] for c in columns])
-    model, coefficients = _smc_model(policy), tuple(float(c) for c in policy.coefficients)
-    return lambda k0, k1, head, *rest: _smc_chunk(k0, k1, head, columns, scales, model, coefficients, policy.sigma,
-                                                  policy.last_ref_accel, policy.fresh, policy.integral, policy.dt,
-                                                  policy.valve_limit, *rest)
+        kernel = policy.kernel_state(n)
+        return lambda k0, k1, head, *rest: _piddnn_chunk(k0, k1, head, kernel, *rest)
+    kernel = policy.kernel_state(n)
+    return lambda k0, k1, head, *rest: _smc_chunk(k0, k1, head, kernel, policy.valve_limit, *rest)

@@ -3,17 +3,115 @@
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
+import numba
 import numpy as np
 
 from controllers.base import Policy
 from pam_gym.envs.interface import pam_interface
 from pam_gym.physics import formulas
 from pam_gym.physics.params import PAMParams
-from pam_gym.physics.valve import deadband_jump_array
+from pam_gym.physics.valve import deadband_jump, deadband_jump_array
 
-__all__ = ["SMC"]
+__all__ = ["SMC", "SMCModel", "SMCKernel", "smc_opening"]
+
+#: The observation entries the SMC reads, in the order of ``SMCKernel.columns``.
+KERNEL_INPUTS = ("position", "velocity", "pressure", "reference", "reference_velocity", "reference_acceleration")
+
+
+class SMCModel(NamedTuple):
+    """The nominal plant's numbers and the law's constants of an :class:`SMC` (SI units; see ``PAMParams``)."""
+
+    atmospheric_pressure: float  # [Pa]
+    supply_pressure: float  # [Pa]
+    rest_length: float  # [m]
+    braid_b2: float  # braid constant b^2 [m^2]
+    braid_k: float  # braid constant [m]
+    damping: float  # [N s/m]
+    coulomb_friction: float  # [N]
+    coulomb_velocity: float  # [m/s]
+    mass: float  # [kg]
+    gravity: float  # [m/s^2]
+    exponent_in: float
+    exponent_out: float
+    exponent_volume: float
+    rt: float  # R T [J/kg]
+    k_choked: float  # orifice constants
+    k_sub: float
+    critical_ratio: float
+    inverse_gamma: float
+    max_valve_area: float  # [m^2]
+    deadband: float  # the dead band inverted [fraction of max_valve_area]: 0 where the env jumps it itself
+    reaching_rate: float  # eta [1/s]
+    gain: float  # K [m/s^3]
+    boundary_layer: float  # phi [m/s^2]
+    k1: float  # the surface's coefficients
+    k2: float
+    k3: float
+
+
+class SMCKernel(NamedTuple):
+    """What the SMC's compiled step reads and writes for a batch of N members (the policy's own
+    memory arrays, so a compiled loop that steps them leaves the policy as ``predict`` would)."""
+
+    columns: np.ndarray  # (6,) int64: the observation columns of KERNEL_INPUTS
+    scales: np.ndarray  # (6,) their scales to SI
+    model: SMCModel
+    sigma: np.ndarray  # (N,) integral of the error [m s]
+    last_ref_accel: np.ndarray  # (N,) [m/s^2]
+    fresh: np.ndarray  # (N,) bool: no sample since the reset
+    integral: bool  # the surface has the integral term
+    dt: float  # [s]
+
+
+@numba.njit(cache=True, nogil=True)
+def smc_opening(k, obs, i):
+    """:meth:`SMC.predict`'s law for member i of observations obs, compiled, before the saturation
+    to the valve limit [mm^2] (``k``: an :class:`SMCKernel`, its memory updated). It rounds
+    differently from ``predict``'s numpy (``np.tanh``) in the last bits."""
+    c, sc, md = k.columns, k.scales, k.model
+    patm, supply, a_max = md.atmospheric_pressure, md.supply_pressure, md.max_valve_area
+    x = np.float64(obs[i, c[0]]) * sc[0]
+    v = np.float64(obs[i, c[1]]) * sc[1]
+    pressure = np.float64(obs[i, c[2]]) * sc[2] + patm
+    r = np.float64(obs[i, c[3]]) * sc[3]
+    dr = np.float64(obs[i, c[4]]) * sc[4]
+    ddr = np.float64(obs[i, c[5]]) * sc[5]
+    dddr = 0.0 if k.fresh[i] else (ddr - k.last_ref_accel[i]) / k.dt
+    k.last_ref_accel[i] = ddr
+    k.fresh[i] = False
+    length = md.rest_length - x
+    area = formulas.effective_area(length, md.braid_b2, md.braid_k)
+    darea = formulas.effective_area_slope(length, md.braid_k)
+    volume = formulas.volume(length, md.braid_b2, md.braid_k)
+    friction = md.damping * v + md.coulomb_friction * math.tanh(v / md.coulomb_velocity)
+    accel = (formulas.muscle_force(area, pressure, patm) - md.mass * md.gravity - friction) / md.mass
+    e, de, dde = x - r, v - dr, accel - ddr
+    s = dde + md.k1 * de + md.k2 * e + md.k3 * k.sigma[i]
+    f = (darea * v * (pressure - patm) - area * md.exponent_volume * pressure * area * v / volume
+         - md.damping * accel) / md.mass
+    g_per_exponent = area * md.rt / (volume * md.mass)
+    jerk = (dddr - md.k1 * dde - md.k2 * de - md.k3 * e - md.reaching_rate * s
+            - md.gain * min(max(s / md.boundary_layer, -1.0), 1.0))
+    needed = jerk - f
+    mdot = needed / (g_per_exponent * (md.exponent_in if needed >= 0.0 else md.exponent_out))
+    k_choked, k_sub, critical, inv_gamma = md.k_choked, md.k_sub, md.critical_ratio, md.inverse_gamma
+    if mdot >= 0.0:
+        fill = formulas.orifice_flux(supply, min(pressure, supply), k_choked, k_sub, critical, inv_gamma)
+        opening = mdot / fill if pressure < supply else 0.0
+    else:
+        vent = formulas.orifice_flux(max(pressure, patm), patm, k_choked, k_sub, critical, inv_gamma)
+        opening = mdot / vent if pressure > patm else 0.0
+    opening = deadband_jump(opening, md.deadband * a_max, a_max)
+    if math.isnan(opening):
+        opening = 0.0
+    opening = min(max(opening, -a_max), a_max)
+    if k.integral:  # integrate unless saturated and the error pushes further
+        saturated = abs(opening) >= a_max
+        if not (saturated and np.sign(e) == -np.sign(opening)):
+            k.sigma[i] = k.sigma[i] + e * k.dt
+    return opening * 1e6
 
 
 class SMC(Policy):
@@ -107,6 +205,28 @@ class SMC(Policy):
     def _reset_members(self, mask: np.ndarray) -> None:
         self.sigma[mask] = 0.0
         self.fresh[mask] = True
+
+    def model(self) -> SMCModel:
+        """The nominal plant's numbers and the law's constants as :func:`smc_opening` takes them (the
+        dead band only where :meth:`attach` found the environment leaving it in the loop)."""
+        p = self.params
+        return SMCModel(p.atmospheric_pressure, p.supply_pressure, p.rest_length, *self._braid, p.damping,
+                        p.coulomb_friction, p.coulomb_velocity, p.mass, p.gravity, *p.exponents, self._rt,
+                        *self._orifice, p.max_valve_area, p.valve_deadband if self.invert_deadband else 0.0,
+                        self.reaching_rate, self.gain, self.boundary_layer, *(float(c) for c in self.coefficients))
+
+    def kernel(self) -> SMCKernel:
+        """The current batch's memory with the law's numbers, as :func:`smc_opening` takes them."""
+        lay = self.layout
+        columns = np.array([lay.index(name) for name in KERNEL_INPUTS], dtype=np.int64)
+        return SMCKernel(columns, np.array([lay.scales[i] for i in columns], dtype=np.float64), self.model(),
+                         self.sigma, self.last_ref_accel, self.fresh, self.integral, float(self.dt))
+
+    def kernel_state(self, num_members: int) -> SMCKernel:
+        """:meth:`kernel` of a fresh batch of ``num_members`` (memory allocated and cleared as the first
+        ``predict`` on that batch has it), for a compiled loop that runs :func:`smc_opening`."""
+        self.start_batch(num_members)
+        return self.kernel()
 
     # ------------------------------------------------------------------- model
     def _flux(self, pu: np.ndarray, pd: np.ndarray) -> np.ndarray:

@@ -429,10 +429,34 @@ class Simulation:
                 return
             members = np.arange(self.num_members)
         for i in members[self._noise_cursor[members] >= _NOISE_BLOCK]:
-            self._noise_block[i] = self.noise_rngs[i].standard_normal((_NOISE_BLOCK, 2))
-            self._noise_cursor[i] = 0
+            self._next_noise_block(i)
         self.noise[members] = self._noise_block[members, self._noise_cursor[members]] * self.noise_std[members]
         self._noise_cursor[members] += 1
+        self._noise_aligned = None
+
+    def _next_noise_block(self, i: int) -> None:
+        """Member i's next block of standard normal sensor-noise draws from its generator."""
+        self._noise_block[i] = self.noise_rngs[i].standard_normal((_NOISE_BLOCK, 2))
+        self._noise_cursor[i] = 0
+
+    def take_noise(self, out: np.ndarray) -> None:
+        """The sensor noise (x [m], P [Pa]) of every member's next ``out.shape[1]`` steps into ``out``
+        (N, steps, 2), taken from the members' generators as :meth:`step` takes it, so that stepping
+        on after it draws what stepping through those steps would have left: for a compiled loop
+        that steps the members itself (zeros where the sensors are noiseless)."""
+        if not self.noisy:
+            out[:] = 0.0
+            return
+        for i in range(self.num_members):
+            done = 0
+            while done < out.shape[1]:
+                if self._noise_cursor[i] >= _NOISE_BLOCK:
+                    self._next_noise_block(i)
+                c = int(self._noise_cursor[i])
+                take = min(out.shape[1] - done, _NOISE_BLOCK - c)
+                np.multiply(self._noise_block[i, c:c + take], self.noise_std[i], out=out[i, done:done + take])
+                self._noise_cursor[i] += take
+                done += take
         self._noise_aligned = None
 
     def _evaluation_plan(self) -> list[tuple[np.ndarray, Reference, bool]]:

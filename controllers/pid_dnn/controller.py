@@ -45,55 +45,97 @@ of the weights, reset to the trained ones at ``episode_start``.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
 
 from controllers.base import Policy, gains_array
-from controllers.pid import ANTI_WINDUP_MODES, check_pid_options, pid_step, show_gains
+from controllers.pid import PIDLaw, check_pid_options, pid_law, pid_step, show_gains
 from controllers.pid_dnn.data import interval_steps
-from controllers.pid_dnn.model import DNN
+from controllers.pid_dnn.model import DNN, PackedDNN, forward_packed
 from pam_gym.envs.interface import pam_interface
 from pam_gym.jsonfile import check_header, read_json
 from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 
-__all__ = ["PIDDNN", "PRETRAINED_DIR", "gather_inputs", "push_history"]
+__all__ = ["PIDDNN", "PIDDNNKernel", "PRETRAINED_DIR", "gather_inputs", "finish_step", "piddnn_step"]
 
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 
 
+#: The observation entries the PID-DNN reads, in the order of ``PIDDNNKernel.columns``.
+KERNEL_INPUTS = ("position", "reference", "reference_velocity", "reference_acceleration", "error")
+
+
+class PIDDNNKernel(NamedTuple):
+    """What a PID-DNN step reads and writes for a batch of N members (module docstring): the
+    observation's columns, the delay lines, the network, the PID and their buffers (the policy's
+    own arrays, so a compiled loop that steps them leaves the policy as ``predict`` would)."""
+
+    columns: np.ndarray  # (5,) int64: the observation columns of KERNEL_INPUTS
+    scales: np.ndarray  # (5,) their scales to SI
+    lookahead: bool  # feed r(t + Ts) as r(k)
+    interval: float  # the network's Ts [s]
+    m: int  # Ts / dt
+    pointer: np.ndarray  # (1,) int64: the ring pointer all members share
+    u_line: np.ndarray  # (N, 2 m) commands [mm^2], ring, 2 Ts
+    y_line: np.ndarray  # (N, m + 1) measured positions [mm], ring, Ts + dt
+    u_sum1: np.ndarray  # (N,) sum over the last m commands [mm^2]
+    u_sum2: np.ndarray  # (N,) sum over the m before [mm^2]
+    started: np.ndarray  # (N,) bool: the delay lines hold this episode's values
+    inputs: np.ndarray  # (N, 5) the network's inputs, rewritten every step
+    error_mm: np.ndarray  # (N,) [mm]
+    feedforward: np.ndarray  # (N,) the network's output [mm^2] (buffer of piddnn_step)
+    out: np.ndarray  # (N,) the total u_DNN + u_PID [mm^2], before the saturation
+    dnn_gain: np.ndarray  # (1,) or (N,)
+    history_is_command: bool  # u_history == "command"
+    network: PackedDNN
+    law: PIDLaw
+
+
 @numba.njit(cache=True, nogil=True)
-def gather_inputs(obs, i_pos, s_pos, i_ref, s_ref, i_vel, s_vel, i_acc, s_acc, i_err, s_err, lookahead, ts, m, p,
-            u_line, y_line, u_sum1, u_sum2, started, x, error_mm):
-    """Network inputs x (N, 5) from the observations and the delay lines; writes y(t) into its line."""
+def gather_inputs(k, obs):
+    """The network's inputs ``k.inputs`` (N, 5) and the error ``k.error_mm`` from the observations
+    and the delay lines (``k``: a :class:`PIDDNNKernel`); writes y(t) into its line."""
+    m, p, c, s = k.m, k.pointer[0], k.columns, k.scales
+    u_line, y_line, u_sum1, u_sum2, started, x = k.u_line, k.y_line, k.u_sum1, k.u_sum2, k.started, k.inputs
+    ts = k.interval
     ly = m + 1
     for i in range(obs.shape[0]):
-        y = obs[i, i_pos] * s_pos * 1e3
+        y = obs[i, c[0]] * s[0] * 1e3
         if not started[i]:  # after a reset: at rest at the first measurement, valve closed
-            for k in range(ly):
-                y_line[i, k] = y
-            for k in range(2 * m):
-                u_line[i, k] = 0.0
+            for j in range(ly):
+                y_line[i, j] = y
+            for j in range(2 * m):
+                u_line[i, j] = 0.0
             u_sum1[i] = 0.0
             u_sum2[i] = 0.0
             started[i] = True
         y_line[i, p % ly] = y
-        r = obs[i, i_ref] * s_ref * 1e3
-        if lookahead:
-            r = r + ts * 1e3 * (obs[i, i_vel] * s_vel) + 0.5 * ts * ts * 1e3 * (obs[i, i_acc] * s_acc)
+        r = obs[i, c[1]] * s[1] * 1e3
+        if k.lookahead:
+            r = r + ts * 1e3 * (obs[i, c[2]] * s[2]) + 0.5 * ts * ts * 1e3 * (obs[i, c[3]] * s[3])
         x[i, 0] = u_sum1[i] * (1.0 / m)
         x[i, 1] = u_sum2[i] * (1.0 / m)
         x[i, 2] = r
         x[i, 3] = y
         x[i, 4] = y_line[i, (p + 1) % ly]  # y(t - Ts), written m steps ago
-        error_mm[i] = obs[i, i_err] * s_err * 1e3
+        k.error_mm[i] = obs[i, c[4]] * s[4] * 1e3
 
 
 @numba.njit(cache=True, nogil=True)
-def push_history(values, limit, m, p, u_line, u_sum1, u_sum2):
-    """Put the saturated values into the u delay line (ring of 2 m) and update the window sums."""
+def finish_step(k, ff):
+    """The step after the network's output ff (N,) [mm^2]: ff times dnn_gain (in place), the PID
+    (``k.out`` the total), the saturated command or network output into the u delay line (ring of
+    2 m, with its window sums) and the ring pointer on."""
+    gain = k.dnn_gain
+    for i in range(ff.shape[0]):
+        ff[i] = ff[i] * gain[i if gain.shape[0] > 1 else 0]
+    pid_step(k.law, k.error_mm, ff, k.out)
+    values = k.out if k.history_is_command else ff
+    m, p, limit = k.m, k.pointer[0], k.law.valve_limit
     L = 2 * m
+    u_line, u_sum1, u_sum2 = k.u_line, k.u_sum1, k.u_sum2
     for i in range(values.shape[0]):
         sent = min(max(values[i], -limit), limit)
         leaving1 = u_line[i, (p - m) % L]  # leaves window 1, enters window 2
@@ -101,6 +143,17 @@ def push_history(values, limit, m, p, u_line, u_sum1, u_sum2):
         u_sum2[i] += leaving1 - leaving2
         u_sum1[i] += sent - leaving1
         u_line[i, p % L] = sent
+    k.pointer[0] = (p + 1) % (2 * m * (m + 1))
+
+
+@numba.njit(cache=True, nogil=True)
+def piddnn_step(k, obs):
+    """One step of every member without online learning, compiled (the network by
+    :func:`forward_packed`, which rounds differently from ``predict``'s BLAS in the last bits):
+    ``k.out`` the commands [mm^2], not yet saturated."""
+    gather_inputs(k, obs)
+    forward_packed(k.network, k.inputs, k.feedforward)
+    finish_step(k, k.feedforward)
 
 
 class PIDDNN(Policy):
@@ -151,7 +204,8 @@ class PIDDNN(Policy):
         self.adaptive = bool(np.any(self.eta > 0))
         self._steps: int | None = None
         #: the shipped variant (``pretrained``'s name) and the valve its gains were tuned on (the
-        #: environments' ``compensate_deadband``); None for a PIDDNN built from its parts
+        #: environments' ``compensate_deadband``); None for a PIDDNN built from its parts or with
+        #: every tuned value overridden
         self.variant: str | None = None
         self.tuned_compensate_deadband: bool | None = None
 
@@ -165,7 +219,8 @@ class PIDDNN(Policy):
         the loop (the environments' default); ``"compensated"`` on the same plant with
         ``compensate_deadband=True``, for an environment that jumps the dead band. The gains file
         names that valve (its tuning scenarios' ``compensate_deadband``), and :meth:`attach`
-        refuses an environment with the other one."""
+        refuses an environment with the other one, unless the keywords override every tuned value
+        (then none of them is in use, as for a PIDDNN built from its parts)."""
         net_path = PRETRAINED_DIR / f"{name}.json"
         gains_path = PRETRAINED_DIR / f"{name}_gains.json"
         if not net_path.exists() or not gains_path.exists():
@@ -174,7 +229,9 @@ class PIDDNN(Policy):
         tuned = _read_gains(gains_path)
         kwargs = {**tuned["parameters"], **tuned.get("fixed", {}), **overrides}
         policy = cls(network, **kwargs)
-        policy.variant, policy.tuned_compensate_deadband = name, _tuned_valve(tuned, gains_path)
+        in_use = (set(tuned["parameters"]) | set(tuned.get("fixed", {}))) - set(overrides)
+        policy.variant = name
+        policy.tuned_compensate_deadband = _tuned_valve(tuned, gains_path) if in_use else None
         return policy
 
     @property
@@ -212,9 +269,8 @@ class PIDDNN(Policy):
             raise ValueError(f"this PIDDNN holds {self.size} parameter sets but the batch has {n} observations")
         m = self._steps = self.interval_steps
         lay = self.layout
-        idx = [lay.index(k) for k in ("position", "reference", "reference_velocity", "reference_acceleration",
-                                      "error")]
-        self._columns = (idx, [float(lay.scales[i]) for i in idx])
+        self._columns = np.array([lay.index(name) for name in KERNEL_INPUTS], dtype=np.int64)
+        self._scales = np.array([lay.scales[i] for i in self._columns], dtype=np.float64)
         self._m = m
         self.integral = np.zeros(n)
         self.derivative = np.zeros(n)
@@ -224,14 +280,13 @@ class PIDDNN(Policy):
         self.y_line = np.zeros((n, m + 1))  # measured positions [mm], ring, Ts + dt
         self._u_sum1 = np.zeros(n)  # sum over the last m commands, sum over the m before
         self._u_sum2 = np.zeros(n)
-        self._pointer = 0  # global ring pointer: all members step together
+        self._pointer = np.zeros(1, dtype=np.int64)  # global ring pointer: all members step together
         self._started = np.zeros(n, dtype=bool)
-        self._ff = np.zeros(n)
+        self._ff = np.zeros(n)  # the compiled step's network output
         self._inputs = np.zeros((n, 5))  # the network's inputs, rewritten every step
         self._error = np.zeros(n)  # [mm]
         self._out = np.zeros(n)
         self._pid = np.zeros(n)
-        self._gain = np.broadcast_to(self.dnn_gain, (n,)).copy() if self.dnn_gain.size > 1 else None
         if self.adaptive:
             net = self.network
             self.W1 = np.repeat(net.W1[None], n, axis=0)
@@ -252,34 +307,35 @@ class PIDDNN(Policy):
             self.W2[mask] = net.W2[0]
             self.b2[mask] = net.b2[0]
 
+    def kernel(self) -> PIDDNNKernel:
+        """The current batch's memory, buffers and parameters as the compiled step functions take
+        them: the one state that ``predict`` and a compiled loop both step."""
+        return PIDDNNKernel(self._columns, self._scales, self.reference_lookahead, self.network.interval, self._m,
+                            self._pointer, self.u_line, self.y_line, self._u_sum1, self._u_sum2, self._started,
+                            self._inputs, self._error, self._ff, self._out, self.dnn_gain,
+                            self.u_history == "command", self.network.packed, pid_law(self, self._pid))
+
+    def kernel_state(self, num_members: int) -> PIDDNNKernel:
+        """:meth:`kernel` of a fresh batch of ``num_members`` (memory allocated and cleared as the first
+        ``predict`` on that batch has it), for a compiled loop that runs :func:`piddnn_step`; refuses
+        online learning (eta > 0), which only ``predict`` runs."""
+        if self.adaptive:
+            raise TypeError("the PID-DNN's online learning (eta > 0) runs in predict only: it has no compiled step")
+        self.start_batch(num_members)
+        return self.kernel()
+
     # ------------------------------------------------------------------ step
     def _act(self, obs: np.ndarray) -> np.ndarray:
-        m, p = self._m, self._pointer
-        idx, sc = self._columns
-        x, e = self._inputs, self._error
-        gather_inputs(obs, idx[0], sc[0], idx[1], sc[1], idx[2], sc[2], idx[3], sc[3], idx[4], sc[4],
-                self.reference_lookahead, self.network.interval, m, p, self.u_line, self.y_line, self._u_sum1,
-                self._u_sum2, self._started, x, e)
+        k = self.kernel()
+        gather_inputs(k, obs)
         if self.adaptive:
-            ff, h, z = self._adaptive_forward(x)
+            ff, h, z = self._adaptive_forward(k.inputs)
         else:
-            ff = self.network.forward_batch(x)
-        if self._gain is not None:
-            ff = ff * self._gain
-        elif self.dnn_gain[0] != 1.0:
-            ff = ff * self.dnn_gain[0]
-        tt = self.tracking_time if self.tracking_time is not None else 10.0 * self.dt
-        pid_step(e, ff, self.kp, self.ki, self.kd, self.dt, self.derivative_filter, self.valve_limit,
-                 ANTI_WINDUP_MODES[self.anti_windup], tt, self.integral, self.derivative, self.last_error, self.fresh,
-                 self._out, self._pid)
-        u = self._out  # (predict copies what it returns)
+            ff = self.network.forward_batch(k.inputs)
+        finish_step(k, ff)
         if self.adaptive:
             self._adapt(h, z, self._pid)
-        # the command as the valve gets it (saturated), or the network's own output, into the u line
-        push_history(u if self.u_history == "command" else ff, self.valve_limit, m, p, self.u_line, self._u_sum1,
-              self._u_sum2)
-        self._pointer = (p + 1) % (2 * m * (m + 1))
-        return u
+        return k.out  # (predict copies what it returns)
 
     def _adaptive_forward(self, x: np.ndarray):
         net = self.network

@@ -31,14 +31,15 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
+import numba
 import numpy as np
 
 from controllers.pid_dnn.data import INPUT_NAMES
 from pam_gym.jsonfile import check_header, read_json
 
-__all__ = ["DNN", "ModelFileError", "FORMAT", "VERSION"]
+__all__ = ["DNN", "PackedDNN", "forward_packed", "ModelFileError", "FORMAT", "VERSION"]
 
 FORMAT = "pam-gym dynamic neural network"
 VERSION = 1
@@ -55,6 +56,31 @@ def _array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} holds non-finite values: {arr.ravel()[~np.isfinite(arr.ravel())][:3].tolist()}")
     return arr
+
+
+class PackedDNN(NamedTuple):
+    """A network's weights folded for inference, with the scaling, in the tanh form
+    ``u = w2h . tanh(x @ w1h_t + c1h) + c2h`` [mm^2] (sigmoid(a) = (1 + tanh(a / 2)) / 2)."""
+
+    w1h_t: np.ndarray  # (5, H)
+    c1h: np.ndarray  # (H,)
+    w2h: np.ndarray  # (H,) [mm^2]
+    c2h: float  # [mm^2]
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"contract"})
+def forward_packed(packed, x, out):
+    """:meth:`DNN.forward_batch` compiled, over the rows of x (N, 5) -> out (N,) [mm^2]: for a
+    compiled loop; it rounds differently from numpy's BLAS in the last bits."""
+    w1h_t, c1h, w2h = packed.w1h_t, packed.c1h, packed.w2h
+    for i in range(x.shape[0]):
+        total = 0.0
+        for h in range(w1h_t.shape[1]):
+            a = 0.0
+            for j in range(x.shape[1]):
+                a += x[i, j] * w1h_t[j, h]
+            total += math.tanh(a + c1h[h]) * w2h[h]
+        out[i] = total + packed.c2h
 
 
 @dataclass(eq=False)
@@ -114,11 +140,15 @@ class DNN:
         w1s = self.W1 / self.input_scale
         c1 = self.b1 - w1s @ self.input_offset
         # the same halved for tanh(a / 2): halving is exact, so the hidden sums keep their bits
-        self._W1hT, self._c1h = 0.5 * np.ascontiguousarray(w1s.T), 0.5 * c1
         w2 = self.W2[0] * self.output_scale
         # sigmoid(a) = (1 + tanh(a / 2)) / 2: out = (w2 / 2) . tanh(a / 2) + c2 + sum(w2) / 2
-        self._w2h = 0.5 * w2
-        self._c2h = self.output_offset + self.output_scale * self.b2[0] + 0.5 * float(w2.sum())
+        self._packed = PackedDNN(0.5 * np.ascontiguousarray(w1s.T), 0.5 * c1, 0.5 * w2,
+                                 self.output_offset + self.output_scale * self.b2[0] + 0.5 * float(w2.sum()))
+
+    @property
+    def packed(self) -> PackedDNN:
+        """The folded weights both :meth:`forward_batch` and :func:`forward_packed` compute with."""
+        return self._packed
 
     # ------------------------------------------------------------------ shape
     @property
@@ -168,9 +198,10 @@ class DNN:
 
     def forward_batch(self, x: np.ndarray) -> np.ndarray:
         """:meth:`forward` without the checks, for the control loop: x float64 (N, 5) -> (N,) [mm^2]."""
-        a = x @ self._W1hT
-        a += self._c1h
-        return np.tanh(a, out=a) @ self._w2h + self._c2h
+        w1h_t, c1h, w2h, c2h = self._packed
+        a = x @ w1h_t
+        a += c1h
+        return np.tanh(a, out=a) @ w2h + c2h
 
     __call__ = forward
 
