@@ -8,7 +8,8 @@ metrics inside the loop, so a swarm's evaluation is one call. It is the harness 
 (:func:`pam_gym.evaluation.evaluate` with ``metrics=``, or :func:`run_scenarios`) without the
 per-period Python: the env is reset by its own ``reset`` (same seeds, same draws), each period
 is :func:`pam_gym.simulation.member_step` (the env's step), the sensor noise comes from the
-env's generators in its blocks, and the policy's observation, saturation and float32 action
+env's generators (:meth:`Simulation.take_noise`), each policy steps its own memory with its
+own compiled step (its ``kernel_state``), and the observation, saturation and float32 action
 are those of ``Policy.predict``. Any other policy (an SB3 model, a user's class) raises
 ``TypeError``: run it through the harness.
 
@@ -348,15 +349,12 @@ def _kernel(policy, sim: Simulation, n: int, steps: int, dt: float):
                                  f"({steps},) or ({n}, {steps}) [mm^2]")
         commands = np.ascontiguousarray(commands)
         return lambda k0, k1, head, *rest: _open_loop_chunk(k0, k1, head, commands, *rest)
-    layout = policy.layout
+    kernel = policy.kernel_state(n)  # the policy's own memory, fresh as for a first predict
     if isinstance(policy, PID):
-        law = policy.kernel_state(n)
-        i_err = layout.index("error")
+        i_err = policy.layout.index("error")
         buffers = (np.empty(n), np.zeros(n), np.empty(n))  # error [mm], no feedforward, output [mm^2]
-        return lambda k0, k1, head, *rest: _pid_chunk(k0, k1, head, law, i_err, float(layout.scales[i_err]),
-                                                      *buffers, *rest)
+        return lambda k0, k1, head, *rest: _pid_chunk(k0, k1, head, kernel, i_err,
+                                                      float(policy.layout.scales[i_err]), *buffers, *rest)
     if isinstance(policy, PIDDNN):
-        kernel = policy.kernel_state(n)
         return lambda k0, k1, head, *rest: _piddnn_chunk(k0, k1, head, kernel, *rest)
-    kernel = policy.kernel_state(n)
     return lambda k0, k1, head, *rest: _smc_chunk(k0, k1, head, kernel, policy.valve_limit, *rest)

@@ -143,7 +143,7 @@ class DNN:
         w2 = self.W2[0] * self.output_scale
         # sigmoid(a) = (1 + tanh(a / 2)) / 2: out = (w2 / 2) . tanh(a / 2) + c2 + sum(w2) / 2
         self._packed = PackedDNN(0.5 * np.ascontiguousarray(w1s.T), 0.5 * c1, 0.5 * w2,
-                                 self.output_offset + self.output_scale * self.b2[0] + 0.5 * float(w2.sum()))
+                                 float(self.output_offset + self.output_scale * self.b2[0] + 0.5 * float(w2.sum())))
 
     @property
     def packed(self) -> PackedDNN:
