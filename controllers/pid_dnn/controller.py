@@ -204,8 +204,7 @@ class PIDDNN(Policy):
         self.adaptive = bool(np.any(self.eta > 0))
         self._steps: int | None = None
         #: the shipped variant (``pretrained``'s name) and the valve its gains were tuned on (the
-        #: environments' ``compensate_deadband``); None for a PIDDNN built from its parts or with
-        #: every tuned value overridden
+        #: environments' ``compensate_deadband``); None for a PIDDNN built from its parts
         self.variant: str | None = None
         self.tuned_compensate_deadband: bool | None = None
 
@@ -219,8 +218,7 @@ class PIDDNN(Policy):
         the loop (the environments' default); ``"compensated"`` on the same plant with
         ``compensate_deadband=True``, for an environment that jumps the dead band. The gains file
         names that valve (its tuning scenarios' ``compensate_deadband``), and :meth:`attach`
-        refuses an environment with the other one, unless the keywords override every tuned value
-        (then none of them is in use, as for a PIDDNN built from its parts)."""
+        refuses an environment with the other one."""
         net_path = PRETRAINED_DIR / f"{name}.json"
         gains_path = PRETRAINED_DIR / f"{name}_gains.json"
         if not net_path.exists() or not gains_path.exists():
@@ -229,9 +227,7 @@ class PIDDNN(Policy):
         tuned = _read_gains(gains_path)
         kwargs = {**tuned["parameters"], **tuned.get("fixed", {}), **overrides}
         policy = cls(network, **kwargs)
-        in_use = (set(tuned["parameters"]) | set(tuned.get("fixed", {}))) - set(overrides)
-        policy.variant = name
-        policy.tuned_compensate_deadband = _tuned_valve(tuned, gains_path) if in_use else None
+        policy.variant, policy.tuned_compensate_deadband = name, _tuned_valve(tuned, gains_path)
         return policy
 
     @property
