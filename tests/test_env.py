@@ -550,7 +550,8 @@ def test_numpy_scalar_arguments_are_accepted(cls, kwargs, attribute, value):
     (PAMPositionEnv, {"episode_seconds": "10"}, TypeError, "episode_seconds = '10' must be a real number in s"),
     (PAMPositionEnv, {"episode_seconds": -1.0}, ValueError, r"episode_seconds = -1.0 s is outside .*\(0, inf\) s"),
     (PAMPositionEnv, {"render_mode": "rgb"}, ValueError, r"render_mode = 'rgb' is not one of \['human', 'rgb_array'\]"),
-    (PAMPositionVectorEnv, {"render_mode": "human"}, ValueError, r"render_mode = 'human' is not one of \['rgb_array'\]"),
+    (PAMPositionVectorEnv, {"render_mode": "human"}, ValueError,
+     r"render_mode = 'human' is not one of \['rgb_array'\]"),
     (PAMPositionEnv, {"reward": "quadratic"}, TypeError, "reward = 'quadratic' must be a pam_gym.task.TrackingReward"),
     (PAMPositionEnv, {"sensing": {"command_delay_periods": 1}}, TypeError,
      r"sensing = \{'command_delay_periods': 1\} must be a pam_gym.Sensing .*Sensing.from_dict"),
@@ -613,7 +614,8 @@ def test_an_action_that_is_no_real_number_raises_and_loses_nothing(make, bad):
     assert env.step(3)[4]["action_applied"] == 3.0  # integers are real numbers
 
 
-@pytest.mark.parametrize("bad", [["1", "2", "3"], [True, False, True], np.full(3, 1j), None, [None, 1.0, 2.0]], ids=repr)
+@pytest.mark.parametrize("bad", [["1", "2", "3"], [True, False, True], np.full(3, 1j), None, [None, 1.0, 2.0]],
+                         ids=repr)
 def test_vector_actions_that_are_no_real_numbers_raise(bad):
     env = PAMPositionVectorEnv(num_envs=3)
     env.reset(seed=0)

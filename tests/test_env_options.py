@@ -187,7 +187,8 @@ def _pressures(params, start, action, steps):
 
 def _geometry(params, x):
     """Volume [m^3] of the muscle at contraction x, and the choked orifice constant [s/m]
-    (docs/model.md: V = L (b^2 - L^2) / (4 pi n^2), mdot = C_f A P_u sqrt(g / (R T) (2 / (g + 1))^((g + 1) / (g - 1))))."""
+    (docs/model.md: V = L (b^2 - L^2) / (4 pi n^2),
+    mdot = C_f A P_u sqrt(g / (R T) (2 / (g + 1))^((g + 1) / (g - 1))))."""
     length = params.rest_length - x
     volume = length * (params.thread_length**2 - length**2) / (4.0 * math.pi * params.turns**2)
     g, rt = params.gamma, params.gas_constant * params.temperature
@@ -292,7 +293,7 @@ def test_info_keys_and_the_pam_interface(kind):
     assert description["dt"] == 2e-3 and description["params"] == (params if vector else params[0])
 
     action = np.array([[8.0], [-3.0]]) if vector else np.array([8.0])
-    for k in range(1, 4):
+    for _ in range(1, 4):
         _, _, _, _, info = env.step(action)
     assert set(info) >= set(INFO_KEYS) | {"contact"}
     expected = {"t": 3 * 2e-3, "action_applied": np.clip(action.reshape(n), -limits, limits),

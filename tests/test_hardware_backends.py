@@ -677,7 +677,7 @@ def test_without_the_nidaqmx_package_the_backend_says_how_to_install_it(monkeypa
 def test_with_nidaqmx_but_without_the_driver_the_backend_names_the_device():
     nidaqmx = pytest.importorskip("nidaqmx", reason="the nidaqmx package is not installed (pam-gym[hardware])")
     try:
-        nidaqmx.system.System.local().driver_version
+        _ = nidaqmx.system.System.local().driver_version
     except nidaqmx.errors.DaqNotFoundError:
         pass
     else:

@@ -44,7 +44,8 @@ def _policies(kind, compensate=False):
         return [PID(kp=kp, ki=ki, kd=kd, anti_windup="back-calculation", derivative_filter=0.0) for _ in range(2)]
     if kind == "piddnn":
         variant = "compensated" if compensate else "default"
-        return [PIDDNN.pretrained(variant, kp=kp, ki=ki, kd=kd, dnn_gain=np.array([1.0, 0.5, 1.0, 2.0])) for _ in range(2)]
+        return [PIDDNN.pretrained(variant, kp=kp, ki=ki, kd=kd, dnn_gain=np.array([1.0, 0.5, 1.0, 2.0]))
+                for _ in range(2)]
     if kind == "smc":
         return [SMC(PAMParams.bench(mass=4.0), lam=20.0) for _ in range(2)]
     return [ExcitationPolicy(APRBS(DURATION, valve_limit=7.0, seed=3)) for _ in range(2)]

@@ -515,7 +515,8 @@ def start_emulator(params: PAMParams | None = None, *, host: str = "127.0.0.1", 
     the process's threads at ``SCHED_FIFO`` of that priority, set before the bench and the server
     start their threads (which inherit it), as a card's driver would serve; it never polls then,
     since a real-time thread that spins is throttled by the kernel. ``watchdog`` [s]: the
-    device watchdog (default :data:`EMULATOR_WATCHDOG`; None: off). A bad option is a ValueError; a taken port an OSError."""
+    device watchdog (default :data:`EMULATOR_WATCHDOG`; None: off). A bad option is a ValueError;
+    a taken port an OSError."""
     from pam_gym.hardware.realtime import RealtimeThreads
 
     if realtime_priority is not None:
