@@ -57,7 +57,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pam_gym.hardware.backend import DaqBackend, DaqError, DaqSample
-from pam_gym.jsonfile import check_header, read_json
+from pam_gym.jsonfile import check_header, read_fields, read_json
 from pam_gym.physics import formulas
 from pam_gym.physics.params import PAPER_MAX_VALVE_AREA, PAMParams
 from pam_gym.physics.valve import CommandVoltage
@@ -293,21 +293,8 @@ class Calibration:
             data = {**data, "version": CALIBRATION_VERSION, "fields": fields}
         check_header(data, source, "pam-gym bench calibration", CALIBRATION_FORMAT, CALIBRATION_VERSION,
                      "calibration")
-        fields = data.get("fields")
-        if not isinstance(fields, dict):
-            raise ValueError(f"{source}: 'fields' must be an object of {{field: {{\"value\": ..., \"unit\": ...}}}}")
-        unknown = sorted(set(fields) - set(CALIBRATION_FIELDS))
-        missing = [name for name in CALIBRATION_FIELDS if name not in fields]
-        if unknown or missing:
-            raise ValueError(f"{source}: unknown fields {unknown}, missing fields {missing}; the fields are "
-                             f"{list(CALIBRATION_FIELDS)}")
-        values = {}
-        for name, entry in fields.items():
-            unit = CALIBRATION_FIELDS[name][0]
-            if not isinstance(entry, dict) or "value" not in entry or entry.get("unit") != unit:
-                raise ValueError(f"{source}: field {name!r} must be {{\"value\": ..., \"unit\": {unit!r}}}, "
-                                 f"got {entry!r}")
-            values[name] = entry["value"]
+        units = {name: unit for name, (unit, *_) in CALIBRATION_FIELDS.items()}
+        values = read_fields(data, source, units, required=True)
         try:
             return cls(**values)
         except (TypeError, ValueError) as exc:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pam_gym.jsonfile import check_header, read_json
+from pam_gym.jsonfile import check_header, read_fields, read_json
 from pam_gym.physics import formulas
 
 __all__ = ["PAMParams", "PAPER_MAX_VALVE_AREA", "LEGACY_SENSING_FIELDS"]
@@ -216,23 +216,8 @@ class PAMParams:
         path = Path(path)
         data = read_json(path, "pam-gym parameter file")
         check_header(data, str(path), "pam-gym parameter file", PARAMS_FORMAT, PARAMS_VERSION, "parameter file")
-        fields = data.get("fields")
-        if not isinstance(fields, dict):
-            raise ValueError(f"{path}: 'fields' must be an object of {{field: {{\"value\": ..., \"unit\": ...}}}}, "
-                             f"got {fields!r}")
-        units = {**UNITS, **LEGACY_SENSING_FIELDS}
-        unknown = sorted(set(fields) - set(units))
-        if unknown:
-            raise ValueError(f"{path} lists unknown fields {unknown}; the fields are {sorted(UNITS)}")
-        values = {}
-        for name, entry in fields.items():
-            if not isinstance(entry, dict) or set(entry) != {"value", "unit"}:
-                raise ValueError(f"{path}: field {name!r} must be {{\"value\": ..., \"unit\": {units[name]!r}}}, "
-                                 f"got {entry!r}")
-            if entry["unit"] != units[name]:
-                raise ValueError(f"{path}: field {name!r} is in {entry['unit']!r}, expected {units[name]!r}")
-            if name in UNITS:
-                values[name] = entry["value"]
+        fields = read_fields(data, str(path), {**UNITS, **LEGACY_SENSING_FIELDS}, required=False)
+        values = {name: value for name, value in fields.items() if name in UNITS}
         try:
             return cls(**values)
         except (TypeError, ValueError) as exc:
