@@ -38,8 +38,8 @@ from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch
 from pam_gym.signals.references import MultiSine, RandomReference, Reference
 from pam_gym.task import (OBSERVATION, Sensing, TrackingReward, as_real, check_flag, check_range, check_reward,
-                          check_sensing, check_velocity_filter, observe, resolve_reference, short_repr, tracking_reward,
-                          velocity_alpha)
+                          check_sensing, check_velocity_filter, observe, per_member, resolve_reference, short_repr,
+                          tracking_reward, velocity_alpha)
 
 __all__ = ["Simulation", "member_step"]
 
@@ -133,21 +133,6 @@ class MemberStart(NamedTuple):
     reference: Reference | RandomReference | None
 
 
-def _nominal_params(params, num_members: int) -> list[PAMParams]:
-    if isinstance(params, PAMParams):
-        return [params] * num_members
-    if not isinstance(params, (list, tuple)):
-        hint = " (from a dict: PAMParams.from_dict(...))" if isinstance(params, dict) else ""
-        raise TypeError(f"params = {short_repr(params)} must be a pam_gym.PAMParams or a list of {num_members} "
-                        f"of them, got {type(params).__name__}{hint}")
-    for k, p in enumerate(params):
-        if not isinstance(p, PAMParams):
-            raise TypeError(f"params[{k}] = {short_repr(p)} must be a pam_gym.PAMParams, got {type(p).__name__}")
-    if len(params) != num_members:
-        raise ValueError(f"{len(params)} parameter sets given for {num_members} members")
-    return list(params)
-
-
 class Simulation:
     """N simulated benches stepped together (the core of both environments).
 
@@ -177,7 +162,7 @@ class Simulation:
                  start_position_range: tuple[float, float] | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
                  compensate_deadband: bool = False, sensing: Sensing | Sequence[Sensing] | None = None) -> None:
-        nominal = _nominal_params(params, num_members)
+        nominal = per_member("params", params, PAMParams, num_members)
         self.nominal_sensing = check_sensing(sensing, num_members)
         dt = as_real("dt", dt, "s")
         if not (math.isfinite(dt) and 0.0 < dt <= 1.0):

@@ -53,7 +53,7 @@ __all__ = ["ObservationLayout", "OBSERVATION", "VELOCITY_LIMIT", "ACCELERATION_L
            "observation_bounds", "observation_space", "action_space", "observe", "TrackingReward",
            "tracking_reward", "check_action", "action_error", "episode_steps", "MAX_VELOCITY_FILTER",
            "check_velocity_filter", "velocity_alpha", "check_reward", "check_flag", "check_range",
-           "resolve_reference", "as_real", "short_repr", "Sensing", "check_sensing", "MAX_DELAY_STEPS",
+           "resolve_reference", "as_real", "short_repr", "Sensing", "check_sensing", "per_member", "MAX_DELAY_STEPS",
            "MAX_POSITION_NOISE", "MAX_PRESSURE_NOISE"]
 
 M2_PER_MM2 = 1e-6
@@ -267,23 +267,28 @@ class Sensing:
         return cls(int(periods), legacy["position_noise"], legacy["pressure_noise"])
 
 
+def per_member(name: str, value, kind: type, num_members: int) -> list:
+    """``value`` (one ``kind``, or a list of one per member) as a list of ``num_members``; else
+    ``TypeError`` or ``ValueError`` naming it."""
+    if isinstance(value, kind):
+        return [value] * num_members
+    if not isinstance(value, (list, tuple)):
+        hint = f" (from a dict: {kind.__name__}.from_dict(...))" if isinstance(value, dict) else ""
+        raise TypeError(f"{name} = {short_repr(value)} must be a pam_gym.{kind.__name__} or a list of {num_members} "
+                        f"of them, got {type(value).__name__}{hint}")
+    for k, item in enumerate(value):
+        if not isinstance(item, kind):
+            raise TypeError(f"{name}[{k}] = {short_repr(item)} must be a pam_gym.{kind.__name__}, "
+                            f"got {type(item).__name__}")
+    if len(value) != num_members:
+        raise ValueError(f"{len(value)} values of {name} given for {num_members} members")
+    return list(value)
+
+
 def check_sensing(sensing, num_members: int = 1) -> list[Sensing]:
     """``sensing`` (None: :meth:`Sensing.ideal`; one ``Sensing``; or a list of one per member) as a
-    list of ``num_members``; else ``TypeError`` or ``ValueError`` naming it."""
-    if sensing is None:
-        return [Sensing.ideal()] * num_members
-    if isinstance(sensing, Sensing):
-        return [sensing] * num_members
-    if not isinstance(sensing, (list, tuple)):
-        hint = " (from a dict: Sensing.from_dict(...))" if isinstance(sensing, dict) else ""
-        raise TypeError(f"sensing = {short_repr(sensing)} must be a pam_gym.Sensing, a list of {num_members} of "
-                        f"them or None, got {type(sensing).__name__}{hint}")
-    for k, s in enumerate(sensing):
-        if not isinstance(s, Sensing):
-            raise TypeError(f"sensing[{k}] = {short_repr(s)} must be a pam_gym.Sensing, got {type(s).__name__}")
-    if len(sensing) != num_members:
-        raise ValueError(f"{len(sensing)} sensings given for {num_members} members")
-    return list(sensing)
+    list of ``num_members``."""
+    return per_member("sensing", Sensing.ideal() if sensing is None else sensing, Sensing, num_members)
 
 
 # ---------------------------------------------------------------------------- the action

@@ -555,7 +555,8 @@ def test_numpy_scalar_arguments_are_accepted(cls, kwargs, attribute, value):
     (PAMPositionEnv, {"reward": "quadratic"}, TypeError, "reward = 'quadratic' must be a pam_gym.task.TrackingReward"),
     (PAMPositionEnv, {"sensing": {"command_delay_periods": 1}}, TypeError,
      r"sensing = \{'command_delay_periods': 1\} must be a pam_gym.Sensing .*Sensing.from_dict"),
-    (PAMPositionVectorEnv, {"num_envs": 2, "sensing": [Sensing()]}, ValueError, "1 sensings given for 2 members"),
+    (PAMPositionVectorEnv, {"num_envs": 2, "sensing": [Sensing()]}, ValueError,
+     "1 values of sensing given for 2 members"),
 ])
 def test_bad_keyword_arguments_raise_naming_value_and_range(cls, kwargs, error, match):
     with pytest.raises(error, match=match):
