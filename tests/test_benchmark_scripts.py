@@ -44,7 +44,7 @@ def installed(module: str) -> bool:
 #: The scripts the tests below run: a new script needs its quick test here.
 TESTED = {"env_throughput.py", "plant_accuracy.py", "pso_vs_libraries.py", "tuning_speed.py", "pid_dnn_speed.py",
           "identification_speed.py", "sweep_speed.py", "hardware_timing.py", "rl_training.py", "sine_study.py",
-          "adaptation_study.py", "interval_study.py"}
+          "adaptation_study.py", "interval_study.py", "rollout_speed.py"}
 
 
 def test_every_script_is_covered():
@@ -66,6 +66,16 @@ def test_env_throughput(tmp_path):
         assert threads["ratio_to_serial"][condition]["serial"] == 1.0
         assert len(threads["load_average_1min"][condition]) == 1
     assert "chooser / serial" in done.stdout
+
+
+def test_rollout_speed(tmp_path):
+    done = run_quick(tmp_path, "rollout_speed.py", "--output", "rollout.json")
+    report = json.loads((tmp_path / "rollout.json").read_text())
+    assert set(report["member_steps_per_second"]) == {"open_loop_vector_env", "tuning_cost_harness",
+                                                      "tuning_cost_rollout", "swarm_cost"}
+    assert report["cost_max_relative_difference"] < 1e-12
+    assert report["swarm_cost_equals_rollout"]
+    assert "x open loop" in done.stdout
 
 
 def test_plant_accuracy(tmp_path):
