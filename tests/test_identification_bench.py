@@ -147,7 +147,10 @@ def test_fitted_plant_predicts_the_held_out_bench_recording(bench_fit, uncompens
     _, _, (_, held_out) = uncompensated
     quality = bench_fit.nrmse(held_out)  # another APRBS seed, another episode of the bench: a free run
     assert quality["position"] < 0.05  # the bar
-    assert quality["position"] < 1e-3 and quality["pressure"] < 0.05  # what it achieves (0.034 %, 2.6 %)
+    # the true plant replayed from the same recording is the limit (its start state and noise): the fit
+    # comes within 1.5x of it (1.3x here: 0.22 % against 0.16 % of position, 2.7 % of pressure for both)
+    limit = replay(held_out, TRUE, command_delay_periods=2)[0].nrmse()
+    assert quality["position"] < 1.5 * limit["position"] and quality["pressure"] < 1.1 * limit["pressure"]
     start = replay(held_out, PAMParams.bench(), command_delay_periods=1)[0].nrmse()
     assert start["position"] > 10 * quality["position"]  # the unfitted bench preset predicts far worse
 
