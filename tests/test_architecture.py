@@ -26,9 +26,6 @@ PAM_GYM_LAYERS = (
     {"pam_gym", "identification"},
     {"evaluation"},  # the harness, its metrics, tables, executors and sweeps
 )
-#: Upward imports of today that their owners are removing (issue 22), each with the reason; the
-#: test fails once one is gone, so that this list only shrinks.
-KNOWN_UPWARD: dict[tuple[str, str], str] = {}
 
 
 def imports(path: Path, root: Path = ROOT) -> list[tuple[str, list[str], int]]:
@@ -86,28 +83,23 @@ def test_the_experiments_never_import_the_command_line():
     _never_imports("pam_experiment", ("pam_gym_cli",))
 
 
-def upward_imports(root: Path) -> tuple[list[str], set[tuple[str, str]]]:
-    """The imports of ``root/pam_gym`` that go up or across its layers, one line each, and the
-    pairs of :data:`KNOWN_UPWARD` among them (left out of the lines)."""
-    wrong, known = [], set()
+def upward_imports(root: Path) -> list[str]:
+    """The imports of ``root/pam_gym`` that go up or across its layers, one line each."""
+    wrong = []
     for path in sorted((root / "pam_gym").rglob("*.py")):
         me = _part(".".join(path.relative_to(root).with_suffix("").parts))
         for module, _, line in imports(path, root):
             theirs = _part(module)
             if theirs is None or theirs == me:
                 continue
-            if (me, theirs) in KNOWN_UPWARD:
-                known.add((me, theirs))
-            elif _layer(theirs, f"{path}:{line}") >= _layer(me, str(path)):
+            if _layer(theirs, f"{path}:{line}") >= _layer(me, str(path)):
                 wrong.append(f"{path}:{line} imports {module}: pam_gym.{me} may import only the layers below its own")
-    return wrong, known
+    return wrong
 
 
 def test_pam_gym_imports_only_down_its_layers():
-    wrong, known = upward_imports(ROOT)
+    wrong = upward_imports(ROOT)
     assert not wrong, "\n".join(wrong)
-    gone = set(KNOWN_UPWARD) - known
-    assert not gone, f"no longer imported upward, drop from KNOWN_UPWARD: {sorted(gone)}"
 
 
 def test_the_layer_check_refuses_imports_up_and_across(tmp_path):
@@ -117,10 +109,9 @@ def test_the_layer_check_refuses_imports_up_and_across(tmp_path):
     (package / "physics").mkdir(parents=True)
     (package / "physics" / "plant.py").write_text("from ..envs import spaces\nfrom pam_gym.jsonfile import read\n")
     (package / "simulation.py").write_text("import pam_gym.hardware.backend\nfrom pam_gym.physics import plant\n")
-    wrong, known = upward_imports(tmp_path)
+    wrong = upward_imports(tmp_path)
     assert [line.split(": ", 1)[0].rsplit("/", 2)[-2:] for line in wrong] == [
         ["physics", "plant.py:1 imports pam_gym.envs"], ["pam_gym", "simulation.py:1 imports pam_gym.hardware.backend"]]
-    assert known == set()
 
 
 def test_benchmark_scripts_use_only_public_names():
