@@ -148,7 +148,7 @@ def _open_loop_chunk(k0, k1, head, commands, step_values, sensing, constants, ro
         for i in range(state.shape[0]):
             step_values[i, ACTION] = commands[i if per_member else 0, k - 1]
         head = (head + 1) % period
-        _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
+        _periods(k, k % _CHUNK, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
                  obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
     return head
 
@@ -165,7 +165,7 @@ def _pid_chunk(k0, k1, head, law, i_err, s_err, error_mm, zeros, out, step_value
         for i in range(n):
             _send(step_values, i, out[i], law.valve_limit)
         head = (head + 1) % period
-        _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
+        _periods(k, k % _CHUNK, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
                  obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
     return head
 
@@ -180,7 +180,7 @@ def _piddnn_chunk(k0, k1, head, kernel, step_values, sensing, constants, rows, f
         for i in range(state.shape[0]):
             _send(step_values, i, kernel.out[i], limit)
         head = (head + 1) % period
-        _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
+        _periods(k, k % _CHUNK, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
                  obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
     return head
 
@@ -193,7 +193,7 @@ def _smc_chunk(k0, k1, head, kernel, limit, step_values, sensing, constants, row
         for i in range(state.shape[0]):
             _send(step_values, i, smc_opening(kernel, obs, i), limit)
         head = (head + 1) % period
-        _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
+        _periods(k, k % _CHUNK, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
                  obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
     return head
 
@@ -324,8 +324,8 @@ def rollout(policy, target, *, seed: int | list[int] | None = None, options: dic
         times = np.arange(k0, k0 + _CHUNK) * dt
         for j, ref in enumerate(distinct):
             ref.evaluate_into(times, refs[j])
-        head = kernel(first, k1, head, *arrays, noise[:, c0:] if c0 else noise, refs[:, c0:] if c0 else refs,
-                      ref_index, acc, steps, tau, window_k, window_x)
+        # step k reads column k % _CHUNK: whole blocks are passed, so each kernel compiles for one layout
+        head = kernel(first, k1, head, *arrays, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
     sim.head = head
     sim.steps[:] = steps
     return _metrics(acc, tau, warmups, window_k)
