@@ -16,6 +16,7 @@ import numpy as np
 
 from pam_experiment import results as tables
 from pam_experiment.suite import PLANTS, ROBUSTNESS_GROUPS, SIGNALS, WARMUP
+from pam_gym.plotting import figure
 
 __all__ = ["COLOURS", "write_report", "draw_figures"]
 
@@ -31,11 +32,7 @@ def _colour(label: str) -> str:
 
 
 def _figure(rows: int, cols: int, size: tuple[float, float]):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size)
-    FigureCanvasAgg(fig)
+    fig = figure(*size, "the benchmark's figures")
     return fig, fig.subplots(rows, cols, squeeze=False)
 
 

@@ -116,9 +116,6 @@ def sweep(*, variations: int = 1000, duration: float = 20.0, reference: str = "s
           batch_size: int | None = None, out: Path = Path("results/sweep"), rl: bool = True,
           plot: bool = True) -> SweepResult:
     """Run the sweep, print the summary, write ``sweep.csv``, ``sweep.json`` and ``sweep_boxplot.png`` in ``out``."""
-    import torch
-
-    torch.set_num_threads(1)
     factories, notes = shipped_factories(rl)
     plants = PlantVariations(variations, seed=seed)
     scenario = Scenario("sweep", reference, duration=duration, seed=seed)

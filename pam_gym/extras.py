@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import sys
 from types import ModuleType
 
 __all__ = ["EXTRAS", "MissingExtraError", "install_hint", "missing", "require"]
@@ -47,10 +48,13 @@ def missing(module: str, purpose: str) -> str | None:
     installed, else None; nothing is imported, so a command can check before it starts."""
     top = module.split(".")[0]
     install_hint(top)  # refuses a module that is no extra's
-    try:
-        found = importlib.util.find_spec(top) is not None
-    except ValueError:  # in sys.modules without a spec (None: imports of it are blocked)
-        found = False
+    if top in sys.modules:  # imported already, or blocked (None)
+        found = sys.modules[top] is not None
+    else:
+        try:
+            found = importlib.util.find_spec(top) is not None
+        except ImportError:  # an import hook that refuses it
+            found = False
     return None if found else _message(module, purpose)
 
 

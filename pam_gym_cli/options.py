@@ -11,6 +11,8 @@ import math
 import os
 from pathlib import Path
 
+from pam_gym.extras import MissingExtraError, require
+
 __all__ = ["MIN_DURATION", "duration", "integer", "number", "positive", "seeds", "existing_file", "output_folder",
            "output_file", "plot_file", "realtime_priority", "Version"]
 
@@ -128,11 +130,10 @@ def plot_file(text: str) -> Path:
     """An image file matplotlib can write (checked now: the plot is drawn after the work)."""
     path = output_file(text)
     try:
-        from matplotlib.backend_bases import FigureCanvasBase
-    except ImportError:
-        raise argparse.ArgumentTypeError(f"drawing {text} needs matplotlib: pip install matplotlib, "
-                                         "or pass --no-plot") from None
-    formats = FigureCanvasBase.get_supported_filetypes()
+        backend_bases = require("matplotlib.backend_bases", f"drawing {text}")
+    except MissingExtraError as error:
+        raise argparse.ArgumentTypeError(f"{error}; or pass --no-plot") from None
+    formats = backend_bases.FigureCanvasBase.get_supported_filetypes()
     if path.suffix[1:].lower() not in formats:
         raise argparse.ArgumentTypeError(f"{text} has no image suffix matplotlib writes; allowed: "
                                          f"{', '.join('.' + f for f in sorted(formats))}")

@@ -28,6 +28,8 @@ import numpy as np
 
 from controllers.pid_dnn.data import TrainingArrays
 from controllers.pid_dnn.model import DNN
+from pam_gym.extras import require
+from pam_gym.plotting import figure
 
 __all__ = ["TrainingResult", "train_dnn", "errors", "torch_forward", "plot_weights"]
 
@@ -54,8 +56,7 @@ def errors(network: DNN, inputs: np.ndarray, targets: np.ndarray) -> dict[str, f
 
 
 def _torch():
-    import torch
-
+    torch = require("torch", "training the PID-DNN's network")
     torch.set_num_threads(1)
     return torch
 
@@ -156,14 +157,10 @@ def init_scaled(init: DNN, in_off, in_scale, out_off, out_scale) -> DNN:
 
 def plot_weights(result: TrainingResult, path=None):
     """The weights and biases over the epochs (the paper's Fig. 8); saved to ``path`` if given."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     h = result.network.hidden
     n = result.network.num_inputs
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    fig = figure(10, 6, "the PID-DNN's weight plot (Fig. 8)")
+    axes = fig.subplots(2, 2, sharex=True)
     p = result.history_parameters
     e = result.history_epochs
     parts = [("W1 (hidden x input)", slice(0, h * n)), ("b1", slice(h * n, h * n + h)),
@@ -176,5 +173,4 @@ def plot_weights(result: TrainingResult, path=None):
     fig.tight_layout()
     if path is not None:
         fig.savefig(path, dpi=110)
-        plt.close(fig)
     return fig

@@ -28,6 +28,7 @@ from controllers.base import Policy
 from controllers.rl.config import read_json, write_json
 from controllers.rl.residual import make_pid, residual_opening
 from pam_gym.envs.interface import pam_interface
+from pam_gym.extras import require
 from pam_gym.task import OBSERVATION
 from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 
@@ -198,9 +199,9 @@ def save_agent(folder: str | Path, model: Any, normaliser: ObservationNormaliser
 
 def load_agent(folder: str | Path) -> RLAgent:
     """The agent saved in ``folder`` (by :func:`save_agent` / ``pam-gym train-rl``)."""
-    import stable_baselines3
-
     from controllers.rl.training import torch_one_thread
+
+    stable_baselines3 = require("stable_baselines3", "loading an RL agent")
 
     torch_one_thread()
     folder = Path(folder)

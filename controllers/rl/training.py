@@ -38,6 +38,7 @@ from controllers.rl.config import (CONTROL_PERIOD, ENVIRONMENT, RESIDUAL_LIMIT, 
 from controllers.rl.residual import ResidualPIDWrapper
 from pam_gym import __version__
 from pam_gym.evaluation import run_scenarios
+from pam_gym.extras import require
 from pam_gym.signals.named import random_reference
 
 __all__ = ["train", "make_training_env", "validate", "torch_one_thread", "HYPERPARAMETERS_FILE"]
@@ -49,13 +50,12 @@ _SB3_NAMES = {"sac": "SAC", "td3": "TD3", "ppo": "PPO"}
 
 def torch_one_thread() -> None:
     """torch on one thread: several times faster here for these small networks, and reproducible."""
-    import torch
-
-    torch.set_num_threads(1)
+    require("torch", "an RL agent").set_num_threads(1)
 
 
 def make_training_env(*, residual: bool, seed: int, gamma: float, environment: dict[str, Any] | None = None):
     """The SB3 training environments: ``VecNormalize(DummyVecEnv([...]))``, seeded with ``seed``."""
+    require("stable_baselines3", "training an RL agent")
     import gymnasium as gym
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -183,9 +183,9 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
         log: where progress lines go (default: stderr).
         progress_seconds: wall time between progress lines [s].
     """
+    stable_baselines3 = require("stable_baselines3", "training an RL agent")
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecNormalize
-    import stable_baselines3
 
     log = log or (lambda text: print(text, file=sys.stderr, flush=True))
     if algorithm not in _SB3_NAMES:

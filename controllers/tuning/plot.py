@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from controllers.tuning.pso import PSOHistory, PSOResult
+from pam_gym.plotting import figure
 
 __all__ = ["plot_convergence"]
 
@@ -27,9 +28,7 @@ def plot_convergence(history: PSOHistory | PSOResult, path: str | os.PathLike | 
     if isinstance(history, PSOResult):
         history = history.history
     if ax is None:
-        from matplotlib.figure import Figure
-
-        fig = Figure(figsize=(6.4, 4.0))
+        fig = figure(6.4, 4.0, "the convergence plot")
         ax = fig.add_subplot()
     else:
         fig = ax.figure

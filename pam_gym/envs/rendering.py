@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from pam_gym.extras import require
 from pam_gym.physics import formulas
 from pam_gym.physics.params import PAMParams
 
@@ -18,10 +19,7 @@ class MuscleRenderer:
     where the top of the mass should be), a pressure bar and a valve bar."""
 
     def __init__(self, params: PAMParams, human: bool = False, fps: int = 50) -> None:
-        try:
-            import pygame
-        except ImportError as exc:  # pragma: no cover - pygame is a dependency
-            raise ImportError("rendering needs pygame: pip install pygame") from exc
+        pygame = require("pygame", "rendering")
         self.pygame = pygame
         self.params = params
         self.human = human

@@ -48,6 +48,7 @@ from pam_gym.evaluation.executors import Executor, InProcessExecutor, split
 from pam_gym.evaluation.harness import METRICS_ALONE, Scenario, evaluate, recording_metrics, step_transition
 from pam_gym.evaluation.metrics import UNITS
 from pam_gym.physics.params import PAMParams
+from pam_gym.plotting import figure
 from pam_gym.recording import CHANNELS, Recording
 from pam_gym.task import Sensing
 
@@ -459,14 +460,10 @@ class SweepResult:
 
     def plot(self, path: str | Path, names: Sequence[str] = SUMMARY_METRICS) -> None:
         """Box plots (one panel per metric, one box per policy; whiskers 5-95 %) to an image file."""
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
         columns = 2
         rows = math.ceil(len(names) / columns)
-        fig, axes = plt.subplots(rows, columns, figsize=(11, 3.6 * rows), squeeze=False)
+        fig = figure(11, 3.6 * rows, "the sweep's box plot")
+        axes = fig.subplots(rows, columns, squeeze=False)
         labels = self.labels
         for ax, name in zip(axes.flat, names):
             scale, unit = (100.0, "%") if name == "saturation_fraction" else (1.0, UNITS.get(name, ""))
@@ -483,4 +480,3 @@ class SweepResult:
         fig.tight_layout()
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=110)
-        plt.close(fig)

@@ -10,6 +10,7 @@ import numpy as np
 from pam_gym.identification.fields import FIT_BOUNDS
 from pam_gym.identification.replay import Prediction, replay
 from pam_gym.physics.params import UNITS, PAMParams
+from pam_gym.plotting import figure
 from pam_gym.recording import Recording
 
 
@@ -142,15 +143,12 @@ class IdentificationResult:
     def plot(self, recording: Recording, path, *, segment_seconds: float | None = None):
         """Measured against simulated position and pressure (the paper's Fig. 3), written to ``path``.
 
-        Needs matplotlib (the ``plot`` extra); draws on its own ``Figure`` and Agg canvas, so the
-        caller's pyplot backend and figures are left as they are. Returns the path."""
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
-
+        Needs matplotlib (the ``plot`` extra); draws on its own ``Figure`` and Agg canvas
+        (:func:`pam_gym.plotting.figure`), so the caller's pyplot backend and figures are left as they
+        are. Returns the path."""
+        fig = figure(9, 6, "the identification plot")
         pred = self.predict(recording, segment_seconds=segment_seconds)
         q = pred.nrmse()
-        fig = Figure(figsize=(9, 6))
-        FigureCanvasAgg(fig)
         ax_x, ax_p = fig.subplots(2, 1, sharex=True)
         ax_x.plot(pred.t, 1e3 * pred.position_measured, lw=0.8, label="measured")
         ax_x.plot(pred.t, 1e3 * pred.position, lw=0.8, ls="--", label="simulated (fitted plant)")

@@ -30,6 +30,14 @@ def add_parser(sub) -> argparse.ArgumentParser:
     return parser
 
 
+def needs(args: argparse.Namespace) -> list[tuple[str, str, str | None]]:
+    """The optional modules this run needs: (module, what for, how to do without), checked before it starts."""
+    wanted = [] if args.no_figures else [("matplotlib", "drawing the figures", "pass --no-figures")]
+    if args.retune:
+        wanted.append(("torch", "training the PID-DNN's network (--retune)", None))
+    return wanted
+
+
 def run(args: argparse.Namespace) -> int:
     from pam_experiment import run_benchmark
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from pam_gym.extras import missing
 from pam_gym_cli.options import existing_file, integer, output_file, plot_file, positive
 
 
@@ -93,11 +94,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"saved {args.output}")
     plot = args.plot
     if plot is None and not args.no_plot:
-        try:
-            import matplotlib  # noqa: F401
+        absent = missing("matplotlib", "drawing the figure")
+        if absent is None:
             plot = args.output.with_suffix(".png")
-        except ImportError:
-            print("no figure: matplotlib is not installed (pip install matplotlib)")
+        else:
+            print(f"no figure: {absent}")
     if plot is not None and not args.no_plot:
         result.plot(held_out[0] if held_out else recordings[0], plot)
         print(f"saved {plot} (measured against simulated position and pressure, "

@@ -33,16 +33,19 @@ def add_parser(sub) -> argparse.ArgumentParser:
     return parser
 
 
-def run(args: argparse.Namespace) -> int:
-    import importlib.util
+def needs(args: argparse.Namespace) -> list[tuple[str, str, str | None]]:
+    """The optional modules this run needs: (module, what for, how to do without), checked before it starts."""
+    wanted = [] if args.no_plot else [("matplotlib", "drawing the box plot", "pass --no-plot")]
+    if args.executor == "ray":
+        wanted.append(("ray", "--executor ray", None))
+    return wanted
 
+
+def run(args: argparse.Namespace) -> int:
     from pam_experiment.sweep import sweep
 
     if args.address is not None and args.executor != "ray":
         print(f"pam-gym sweep: error: --address {args.address} needs --executor ray", file=sys.stderr)
-        return 2
-    if args.executor == "ray" and importlib.util.find_spec("ray") is None:
-        print('pam-gym sweep: error: --executor ray needs ray: pip install "pam-gym[ray]"', file=sys.stderr)
         return 2
     sweep(variations=args.variations, duration=args.duration, reference=args.reference, seed=args.seed,
           executor=args.executor, address=args.address, workers=args.workers, batch_size=args.batch_size,

@@ -34,6 +34,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
     return parser
 
 
+def needs(args: argparse.Namespace) -> list[tuple[str, str, str | None]]:
+    """The optional modules the pipeline needs (module, what for, how to do without), checked before it starts."""
+    return [("torch", "training the network", None), ("matplotlib", "drawing the figures (Figs. 6 and 8)", None)]
+
+
 def run(args: argparse.Namespace) -> int:
     from controllers.pid_dnn.pipeline import pipeline
 

@@ -55,6 +55,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
     return parser
 
 
+def needs(args: argparse.Namespace) -> list[tuple[str, str, str | None]]:
+    """The optional modules training needs (module, what for, how to do without), checked before it starts."""
+    return [("stable_baselines3", "training an agent", None), ("torch", "training an agent", None)]
+
+
 def run(args: argparse.Namespace) -> int:
     """Train as ``args`` say; print the best agent's validation figures."""
     from controllers.rl.agent import ship

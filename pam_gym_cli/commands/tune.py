@@ -27,13 +27,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
     from controllers import HAND_TUNED_GAINS, PID
     from controllers.tuning import CheckpointError, default_scenarios, plot_convergence, save_tuned, tune_pid
     from pam_gym.evaluation import ResultsTable, run_scenarios
 
-    torch.set_num_threads(1)
     scenarios = default_scenarios(args.duration)
     print(f"PSO tuning of the PID by ITAE: {args.swarm} particles x {args.iterations} iterations on "
           f"{len(scenarios)} scenarios of {args.duration:g} s ({', '.join(s.name for s in scenarios)})")
