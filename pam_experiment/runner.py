@@ -10,54 +10,26 @@ batched native vector environment, each contestant on its own members
 from __future__ import annotations
 
 import json
-import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Sequence, TextIO
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from pam_gym.evaluation import run_scenarios
+from pam_gym.progress import ProgressBar
 from pam_experiment import results as tables
 from pam_experiment.suite import (DURATION, PLANTS, QUICK_DURATION, PolicyEntry, main_scenarios,
                                          policy_entries, rl_entry, robustness_scenarios, scenario_group,
                                          signal_feasibility)
 from pam_experiment.tuning import FairTuning, TunedSet, retune, ship
 
-__all__ = ["BenchmarkRun", "PolicyBank", "ProgressBar", "run_benchmark", "evaluate_entries", "DEFAULT_OUTPUT"]
+__all__ = ["BenchmarkRun", "PolicyBank", "run_benchmark", "evaluate_entries", "DEFAULT_OUTPUT"]
 
 DEFAULT_OUTPUT = Path("results/bench")
 #: The PSO budget of ``--retune --quick`` (a smoke run of the tuning, not for shipping).
 QUICK_TUNING = FairTuning(swarm_size=4, iterations=2, duration=3.0)
-
-
-class ProgressBar:
-    """A one-line progress bar on ``stream`` (stderr): ``[#####-----] 5/12 label``."""
-
-    def __init__(self, total: int, stream: TextIO | None = None, width: int = 30) -> None:
-        self.total, self.done, self.width = int(total), 0, width
-        self.stream = sys.stderr if stream is None else stream
-        self.start = time.perf_counter()
-
-    def show(self, label: str) -> None:
-        filled = self.width * self.done // max(1, self.total)
-        elapsed = time.perf_counter() - self.start
-        line = f"[{'#' * filled}{'-' * (self.width - filled)}] {self.done}/{self.total} {elapsed:5.0f} s  {label}"
-        if self.stream.isatty():  # redraw in place
-            self.stream.write("\r" + line[:99].ljust(99))
-        elif self.done % max(1, self.total // 10) == 0:  # a log file: a line every tenth
-            self.stream.write(line[:99] + "\n")
-        self.stream.flush()
-
-    def advance(self, label: str) -> None:
-        self.done = min(self.done + 1, self.total)
-        self.show(label)
-
-    def finish(self) -> None:
-        if self.stream.isatty():
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 @dataclass
@@ -121,17 +93,20 @@ _SEPARATOR = " | "
 
 
 def evaluate_entries(entries: list[PolicyEntry], *, duration: float, seed: int, robustness_seeds: tuple[int, ...],
-                     progress: ProgressBar | None = None) -> tuple[list[dict[str, Any]], dict[tuple[str, str], Any]]:
+                     progress: Callable[[int, int, str], None] | None = None
+                     ) -> tuple[list[dict[str, Any]], dict[tuple[str, str], Any]]:
     """Every entry on every plant's scenarios; (rows, {(policy, main scenario): Recording}).
 
     Entries that share a control period run as one :class:`PolicyBank` through
     :func:`pam_gym.evaluation.run_scenarios` (one vector environment); the scenario
-    names carry the entry's label (``"label | scenario"``) while they run."""
+    names carry the entry's label (``"label | scenario"``) while they run.
+    ``progress(done, total, status)``: after each percent of each batch's simulated time."""
     rows, recordings = [], {}
     by_period: dict[float, list[PolicyEntry]] = {}
     for entry in entries:
         by_period.setdefault(entry.dt, []).append(entry)
-    for dt, group in by_period.items():
+    total = 100 * len(by_period)
+    for batch, (dt, group) in enumerate(by_period.items()):
         labels = f"{len(group)} contestants at {dt * 1e3:g} ms"
         steps = int(round(duration / dt))
         scenarios, policies, sizes = [], [], []
@@ -144,9 +119,10 @@ def evaluate_entries(entries: list[PolicyEntry], *, duration: float, seed: int, 
                 policies.append(entry.build(plant))
                 sizes.append(len(mine))
 
-        def on_step(k: int, labels=labels, steps=steps, dt=dt) -> None:
-            if progress is not None and k % max(1, steps // 100) == 0 and k // max(1, steps // 100) <= 100:
-                progress.advance(f"{labels}: {k * dt:.1f} of {duration:g} s simulated")
+        def on_step(k: int, labels=labels, steps=steps, dt=dt, batch=batch) -> None:
+            percent = k // max(1, steps // 100)
+            if progress is not None and k % max(1, steps // 100) == 0 and percent <= 100:
+                progress(100 * batch + percent, total, f"{labels}: {k * dt:.1f} of {duration:g} s simulated")
 
         _, results = run_scenarios(PolicyBank(policies, sizes, on_step), scenarios, name="bench")
         for scenario in scenarios:
@@ -202,11 +178,9 @@ def run_benchmark(output: str | Path = DEFAULT_OUTPUT, *, quick: bool = False, s
             entries.append(rl)
     else:
         absent["RL"] = "not requested (--no-rl)"
-    bar = ProgressBar(100 * len({e.dt for e in entries})) if progress else None  # a percent of each batch
-    rows, recordings = evaluate_entries(entries, duration=duration, seed=seed, robustness_seeds=robustness_seeds,
-                                        progress=bar)
-    if bar is not None:
-        bar.finish()
+    with ProgressBar("bench", unit="%") as bar:  # a percent of each batch's simulated time
+        rows, recordings = evaluate_entries(entries, duration=duration, seed=seed, robustness_seeds=robustness_seeds,
+                                            progress=bar if progress else None)
     config = {"quick": quick, "seed": seed, "duration_s": duration, "warmup_s": main_scenarios("default")[0].warmup,
               "robustness_seeds": list(robustness_seeds), "tuned_folder": str(tuned.folder),
               "retuned": retune_now}

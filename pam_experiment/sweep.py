@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import functools
 import json
-import sys
-import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -33,6 +31,7 @@ from pam_gym.evaluation import Scenario
 from pam_gym.evaluation.executors import make_executor
 from pam_gym.evaluation.sweep import PlantVariations, SweepResult, auto_batch_size, run_sweep
 from pam_gym.physics.params import PAMParams
+from pam_gym.progress import ProgressBar
 
 __all__ = ["shipped_factories", "AgentSnapshot", "sweep"]
 
@@ -93,24 +92,6 @@ class AgentSnapshot:
             return load_agent(folder)
 
 
-class _ProgressLine:
-    """``[#####.....] done/total jobs, elapsed`` on one line of stderr (a line per job when not a terminal)."""
-
-    def __init__(self, width: int = 30) -> None:
-        self.width = width
-        self.start = time.perf_counter()
-        self.tty = sys.stderr.isatty()
-
-    def __call__(self, done: int, total: int) -> None:
-        filled = round(self.width * done / total)
-        line = (f"[{'#' * filled}{'.' * (self.width - filled)}] {done}/{total} jobs, "
-                f"{time.perf_counter() - self.start:.0f} s")
-        if self.tty:
-            print("\r" + line, end="\n" if done == total else "", file=sys.stderr, flush=True)
-        else:
-            print(line, file=sys.stderr, flush=True)
-
-
 def sweep(*, variations: int = 1000, duration: float = 20.0, reference: str = "sine", seed: int = 0,
           executor: str = "processes", address: str | None = None, workers: int | None = None,
           batch_size: int | None = None, out: Path = Path("results/sweep"), rl: bool = True,
@@ -128,8 +109,8 @@ def sweep(*, variations: int = 1000, duration: float = 20.0, reference: str = "s
         batch_size = auto_batch_size(variations, ex.workers) if batch_size is None else batch_size
         print(f"{len(factories)} controllers ({', '.join(factories)}), {duration:g} s of {reference!r} each, "
               f"batches of {batch_size}, executor {executor} with {ex.workers} worker(s)")
-        result = run_sweep(factories, plants, scenario, executor=ex, batch_size=batch_size, progress=_ProgressLine(),
-                           evaluator=rollout)
+        result = run_sweep(factories, plants, scenario, executor=ex, batch_size=batch_size,
+                           progress=ProgressBar("sweep", unit="job"), evaluator=rollout)
     seconds = result.run["seconds"]
     print(f"{len(factories) * variations} runs of {duration:g} s in {seconds:.1f} s")
     print(result.format())

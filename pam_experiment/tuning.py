@@ -254,7 +254,7 @@ def retune(folder: str | Path, fair: FairTuning = FairTuning(), *, quick: bool =
             _say(f"retune: {controller} on the {plant} plant, {fair.swarm_size} particles x {fair.iterations} "
                  f"iterations, seed {fair.seed}")
             result = tune(problem, swarm_size=fair.swarm_size, iterations=fair.iterations, seed=fair.seed,
-                          progress=10)
+                          progress=True)
             doc = {"format": _FILE_FORMAT, "version": 1, "controller": controller, "plant": plant,
                    "problem": problem.describe(), "budget": fair.describe(), "tuning": result.__dict__}
             path = folder / f"{controller.lower().replace('-', '_')}_{plant}.json"

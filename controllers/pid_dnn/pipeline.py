@@ -183,7 +183,7 @@ def _record_on_bench(output_dir: Path, hardware: str, *, preset: str, mass: floa
 def train(recordings: Sequence[str | Path], output: str | Path = RESULTS / "network.json", *,
           interval: float = DEFAULT_INTERVAL, epochs: int = 10_000, seed: int = 0, hidden: int = 7,
           cutoff: float | None = None, learning_rate: float = 0.01, figure: str | Path | None = None,
-          progress: bool | int = True):
+          progress: bool = True):
     """Train the 5-``hidden``-1 inverse model from recording files and save it (JSON).
 
     ``interval`` [s] (a multiple of the recordings' dt), ``cutoff`` [Hz] (default
@@ -220,7 +220,7 @@ def _gains_document(result, controller: str, network: str | None, fixed: dict[st
 def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json", *, controller: str = "PID-DNN",
          swarm_size: int = 30, iterations: int = 50, seed: int = 0, duration: float = 20.0,
          masses: Sequence[float] = (3.0, 5.0, 7.0), tune_eta: bool = False, fixed: dict[str, Any] | None = None,
-         checkpoint: str | Path | None = None, resume: bool = False, progress: int = 5, workers: int = 1,
+         checkpoint: str | Path | None = None, resume: bool = False, progress: bool = True, workers: int = 1,
          compensate_deadband: bool = False):
     """PSO on the bench sine at ``masses`` [kg] (``duration`` [s] each), cost of
     :data:`controllers.tuning.COST_WEIGHTS`; ``controller`` "PID-DNN" (around the

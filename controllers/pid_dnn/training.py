@@ -19,10 +19,9 @@ every ``record_every`` epochs (the paper's Fig. 8, :func:`plot_weights`).
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import dataclass
-from typing import Any, TextIO
+from typing import Any
 
 import numpy as np
 
@@ -30,6 +29,7 @@ from controllers.pid_dnn.data import TrainingArrays
 from controllers.pid_dnn.model import DNN
 from pam_gym.extras import require
 from pam_gym.plotting import figure
+from pam_gym.progress import ProgressBar
 
 __all__ = ["TrainingResult", "train_dnn", "errors", "torch_forward", "plot_weights"]
 
@@ -73,11 +73,12 @@ def torch_forward(network: DNN, inputs: np.ndarray) -> np.ndarray:
 
 
 def train_dnn(data: TrainingArrays, *, epochs: int = 10_000, hidden: int = 7, learning_rate: float = 0.01,
-              seed: int = 0, record_every: int = 10, progress: bool | int = True,
-              stream: TextIO | None = None, metadata: dict[str, Any] | None = None) -> TrainingResult:
+              seed: int = 0, record_every: int = 10, progress: bool = True,
+              metadata: dict[str, Any] | None = None) -> TrainingResult:
     """Train the 5-``hidden``-1 inverse model on ``data``'s training blocks (module docstring).
 
-    ``progress``: print a line every that many epochs (True: every tenth of the run).
+    ``progress``: draw a progress bar of the epochs, with the last recorded losses
+    (:class:`pam_gym.progress.ProgressBar`).
     ``metadata`` is merged into the network's training metadata (data files, preset ...).
     """
     for name, value, low in (("epochs", epochs, 1), ("hidden", hidden, 1), ("record_every", record_every, 1)):
@@ -86,8 +87,7 @@ def train_dnn(data: TrainingArrays, *, epochs: int = 10_000, hidden: int = 7, le
     if not (math.isfinite(learning_rate) and learning_rate > 0):
         raise ValueError(f"learning_rate = {learning_rate!r} must be positive and finite")
     torch = _torch()
-    stream = sys.stdout if stream is None else stream
-    every = max(1, epochs // 10) if progress is True else int(progress)
+    bar = ProgressBar("training", unit="epoch") if progress else None
     x_tr, y_tr = data.train()
     x_va, y_va = data.valid()
     in_off, in_scale = x_tr.mean(axis=0), x_tr.std(axis=0)
@@ -132,11 +132,8 @@ def train_dnn(data: TrainingArrays, *, epochs: int = 10_000, hidden: int = 7, le
         opt.step()
         if epoch % record_every == 0 or epoch == epochs:
             va = snapshot(epoch, float(loss.detach()))
-            if progress and (epoch % every == 0 or epoch == epochs):
-                elapsed = time.perf_counter() - start
-                bar = "#" * int(20 * epoch / epochs)
-                print(f"  train [{bar:<20}] epoch {epoch}/{epochs}  mse {float(loss.detach()):.3e} (scaled)  "
-                      f"validation {va:.3e}  {elapsed:.1f} s", file=stream, flush=True)
+            if bar is not None:
+                bar(epoch, epochs, f"mse {float(loss.detach()):.3e}, validation {va:.3e} (scaled)")
     seconds = time.perf_counter() - start
     net = DNN(W1=W1.detach().numpy().copy(), b1=b1.detach().numpy().copy(), W2=W2.detach().numpy().copy(),
               b2=b2.detach().numpy().copy(), input_offset=in_off, input_scale=in_scale, output_offset=out_off,

@@ -16,10 +16,10 @@ from controllers.tuning.presets import (COST_WEIGHTS, PID_BOUNDS, bench_scenario
                                         fair_pid_problem, pid_problem, piddnn_problem, tune_pid)
 from controllers.tuning.problem import (SwarmCost, TuningProblem, TuningResult, load_tuned, particle_metrics,
                                         save_tuned, tune)
-from controllers.tuning.pso import (C_CONSTRICTION, CONSTRICTION, W_CONSTRICTION, ProgressPrinter, PSOHistory,
+from controllers.tuning.pso import (C_CONSTRICTION, CONSTRICTION, W_CONSTRICTION, SwarmProgress, PSOHistory,
                                     PSOResult, PSOState, minimize)
 
-__all__ = ["minimize", "PSOResult", "PSOHistory", "PSOState", "ProgressPrinter", "W_CONSTRICTION", "C_CONSTRICTION",
+__all__ = ["minimize", "PSOResult", "PSOHistory", "PSOState", "SwarmProgress", "W_CONSTRICTION", "C_CONSTRICTION",
            "CONSTRICTION", "CheckpointError", "plot_convergence",
            "TuningProblem", "SwarmCost", "TuningResult", "tune", "particle_metrics", "save_tuned", "load_tuned",
            "default_scenarios", "bench_scenarios", "pid_problem", "tune_pid", "piddnn_problem", "fair_pid_problem",

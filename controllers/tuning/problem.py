@@ -37,7 +37,7 @@ import numpy as np
 
 from controllers.pid import PID
 from controllers.rollout import rollout
-from controllers.tuning.pso import CONSTRICTION, ProgressPrinter, PSOHistory, minimize
+from controllers.tuning.pso import CONSTRICTION, SwarmProgress, PSOHistory, minimize
 from pam_gym.evaluation import Scenario, evaluate
 from pam_gym.jsonfile import check_header, read_json
 
@@ -217,11 +217,11 @@ class TuningResult:
 
 
 def tune(problem: TuningProblem, *, swarm_size: int = 30, iterations: int = 50, seed: int | None = 0,
-         progress: bool | int = False, checkpoint: str | Path | None = None, executor: Any = None,
+         progress: bool = False, checkpoint: str | Path | None = None, executor: Any = None,
          **pso_options) -> TuningResult:
     """Minimise the problem's cost with :func:`~controllers.tuning.pso.minimize`.
 
-    ``progress``: print a line every that many iterations (True: 5). Other keywords go
+    ``progress``: draw a progress bar (:class:`~controllers.tuning.pso.SwarmProgress`). Other keywords go
     to :func:`~controllers.tuning.pso.minimize` (``resume``, ``stall_iterations``, ``callback`` ...).
     A checkpoint carries :meth:`TuningProblem.describe`: resuming it under other scenarios,
     objective or penalty weights raises :class:`~controllers.tuning.checkpoint.CheckpointError`.
@@ -232,7 +232,7 @@ def tune(problem: TuningProblem, *, swarm_size: int = 30, iterations: int = 50, 
     cost = problem.cost_function(executor)
     callback = pso_options.pop("callback", None)
     if progress and callback is None:
-        callback = ProgressPrinter(every=5 if progress is True else int(progress))
+        callback = SwarmProgress()
     res = minimize(cost, problem.lower, problem.upper, swarm_size=swarm_size, iterations=iterations, seed=seed,
                    scale=problem.scale, callback=callback, checkpoint=checkpoint, problem=problem.describe(),
                    **{**CONSTRICTION, **pso_options})

@@ -64,7 +64,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -75,8 +74,9 @@ import numpy as np
 
 from controllers.tuning.checkpoint import read_checkpoint, restore_swarm, save_checkpoint, stored_seed
 from controllers.tuning.swarm import Options, Swarm
+from pam_gym.progress import ProgressBar
 
-__all__ = ["minimize", "PSOResult", "PSOHistory", "PSOState", "ProgressPrinter", "W_CONSTRICTION", "C_CONSTRICTION",
+__all__ = ["minimize", "PSOResult", "PSOHistory", "PSOState", "SwarmProgress", "W_CONSTRICTION", "C_CONSTRICTION",
            "CONSTRICTION"]
 
 #: Clerc & Kennedy's constriction coefficient chi for phi = c1 + c2 = 4.1.
@@ -177,34 +177,21 @@ class PSOState:
     time_left: float
 
 
-class ProgressPrinter:
-    """Callback that prints one line every ``every`` iterations and at the iteration budget::
-
-        iter   40/100  best 1.234567e-03  1520 evals/s  left 0:00:01
+class SwarmProgress:
+    """Callback that draws the run as a progress bar (:class:`pam_gym.progress.ProgressBar`, on a
+    terminal only): iterations done of the budget, the best cost, evaluations per second, time left.
 
     Args:
-        every: print period [iterations], >= 1.
-        stream: where to print (default: ``sys.stderr``).
+        stream: where to draw (default: ``sys.stderr``).
     """
 
-    def __init__(self, every: int = 10, stream: TextIO | None = None) -> None:
-        self.every = _integer("every", every, 1)
-        self.stream = stream
+    def __init__(self, stream: TextIO | None = None) -> None:
+        self.bar = ProgressBar("PSO", unit="iteration", stream=stream)
 
     def __call__(self, state: PSOState) -> bool:
-        if state.iteration % self.every == 0 or state.iteration == state.iterations:
-            width = len(str(state.iterations))
-            left = "?" if not math.isfinite(state.time_left) else _clock(state.time_left)
-            print(f"iter {state.iteration:>{width}}/{state.iterations}  best {state.best_cost:.6e}  "
-                  f"{state.evaluations_per_second:.0f} evals/s  left {left}",
-                  file=self.stream if self.stream is not None else sys.stderr, flush=True)
+        self.bar(state.iteration, state.iterations,
+                 f"best {state.best_cost:.4e}, {state.evaluations_per_second:.0f} evals/s")
         return False
-
-
-def _clock(seconds: float) -> str:
-    """h:mm:ss of a duration [s]."""
-    total = int(round(seconds))
-    return f"{total // 3600}:{total % 3600 // 60:02d}:{total % 60:02d}"
 
 
 # ----------------------------------------------------------------------------- validated options

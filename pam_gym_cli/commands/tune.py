@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"resuming from {args.checkpoint}")
     try:
         result = tune_pid(scenarios, swarm_size=args.swarm, iterations=args.iterations, seed=args.seed,
-                          progress=max(1, args.iterations // 10), checkpoint=args.checkpoint,
+                          progress=True, checkpoint=args.checkpoint,
                           resume=args.checkpoint is not None)
     except CheckpointError as err:  # checked before the first simulation
         print(f"pam-gym tune: error: {err}", file=sys.stderr)
