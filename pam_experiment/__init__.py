@@ -14,6 +14,11 @@
 ``docs/benchmark.md`` describes what it runs and how to read it.
 """
 
+import logging
+
 from pam_experiment.runner import BenchmarkRun, run_benchmark
+
+# silent unless the application configures logging (pam-gym's --verbose / --quiet)
+logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 __all__ = ["BenchmarkRun", "run_benchmark"]

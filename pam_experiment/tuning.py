@@ -28,6 +28,7 @@ The shipped results live in ``tuned/`` beside this module (``pam-gym bench
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -39,6 +40,8 @@ import numpy as np
 from controllers.tuning import COST_WEIGHTS, PID_BOUNDS
 from pam_gym.evaluation import Scenario
 from pam_experiment.suite import PLANTS, SENSING
+
+_log = logging.getLogger(__name__)
 
 __all__ = ["FairTuning", "TunedSet", "SMC_BOUNDS", "SHIPPED_DIR", "TUNED_CONTROLLERS", "smc_factory", "retune",
            "ship"]
@@ -199,10 +202,6 @@ class TunedSet:
         return PIDDNN(self.network(), **self.parameters("PID-DNN", plant))
 
 
-def _say(text: str) -> None:
-    print(text, flush=True)
-
-
 def _train_network(folder: Path, data_folder: Path, quick: bool):
     """Record the bench excitations and train the network with the PID-DNN pipeline's defaults."""
     from controllers.pid_dnn import pipeline
@@ -239,7 +238,7 @@ def retune(folder: str | Path, fair: FairTuning = FairTuning(), *, quick: bool =
     data_folder = Path(data_folder) if data_folder is not None else folder.parent / "retune_data"
     start = time.perf_counter()
     if train_network:
-        _say(f"retune: training the PID-DNN's network on bench recordings ({'quick' if quick else 'full'})")
+        _log.info(f"retune: training the PID-DNN's network on bench recordings ({'quick' if quick else 'full'})")
         network = _train_network(folder, data_folder, quick)
     else:
         shipped = TunedSet.network_file(SHIPPED_DIR)
@@ -251,7 +250,7 @@ def retune(folder: str | Path, fair: FairTuning = FairTuning(), *, quick: bool =
     for plant in PLANTS:
         for controller in TUNED_CONTROLLERS:
             problem = fair.problem(controller, plant, network)
-            _say(f"retune: {controller} on the {plant} plant, {fair.swarm_size} particles x {fair.iterations} "
+            _log.info(f"retune: {controller} on the {plant} plant, {fair.swarm_size} particles x {fair.iterations} "
                  f"iterations, seed {fair.seed}")
             result = tune(problem, swarm_size=fair.swarm_size, iterations=fair.iterations, seed=fair.seed,
                           progress=True)
@@ -260,14 +259,14 @@ def retune(folder: str | Path, fair: FairTuning = FairTuning(), *, quick: bool =
             path = folder / f"{controller.lower().replace('-', '_')}_{plant}.json"
             path.write_text(json.dumps(doc, indent=1) + "\n")
             seconds[f"{controller} {plant}"] = result.seconds
-            _say(f"retune:   {result.parameters}  cost {result.cost:.3f}  ({result.seconds:.0f} s) -> {path}")
+            _log.info(f"retune:   {result.parameters}  cost {result.cost:.3f}  ({result.seconds:.0f} s) -> {path}")
     manifest = {"command": command, "made_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
                 "fair_tuning": fair.describe(), "quick": quick, "seconds": seconds,
                 "network_trained": train_network,
                 "network": "network.json (trained by controllers.pid_dnn.pipeline.train on APRBS seeds 1-3 of "
                            "PAMParams.bench() at 5 kg, 100 ms interval, seed 0)"}
     (folder / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
-    _say(f"retune: done in {time.perf_counter() - start:.0f} s")
+    _log.info(f"retune: done in {time.perf_counter() - start:.0f} s")
     return TunedSet(folder)
 
 

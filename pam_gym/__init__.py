@@ -18,6 +18,8 @@ The controllers (package ``controllers``) and the command line (``pam_gym_cli``)
 build on this package; it never imports them.
 """
 
+import logging
+
 from gymnasium.envs.registration import register, registry
 
 from pam_gym.envs import PAMPositionEnv, PAMPositionVectorEnv
@@ -25,6 +27,9 @@ from pam_gym.physics.params import PAMParams
 from pam_gym.recording import Recording
 from pam_gym.task import Sensing
 from pam_gym.version import __version__
+
+# silent unless the application configures logging (pam-gym's --verbose / --quiet)
+logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 __all__ = ["PAMParams", "PAMPositionEnv", "PAMPositionVectorEnv", "Recording", "Sensing", "__version__"]
 

@@ -1,7 +1,7 @@
 """The PID-DNN pipeline: record, train, tune, compare, and all four in order (:func:`pipeline`).
 
-Each stage is a function that prints its progress (``pam-gym record`` and
-``pam-gym train-dnn`` call them; the studies in ``benchmarks/`` build on them).
+Each stage is a function that logs its progress through this module's logger (``pam-gym record``
+and ``pam-gym train-dnn`` call them; the studies in ``benchmarks/`` build on them).
 The pipeline with its defaults regenerates the shipped files in
 ``controllers/pid_dnn/pretrained/`` (``ship=True``):
 
@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -46,8 +47,7 @@ RESULTS = Path("results/pid_dnn")
 HARDWARE_NEUTRAL_SHIFT_THRESHOLD = PAPER_MAX_VALVE_AREA * 1e6
 
 
-def _say(text: str) -> None:
-    print(text, flush=True)
+_log = logging.getLogger(__name__)
 
 
 # ---------------------------------------------------------------------- 1. data
@@ -105,7 +105,7 @@ def record(output_dir: str | Path = RESULTS / "data", *, preset: str = "bench", 
         record_excitation(excitation, env, seed=seed, path=path,
                           metadata={"name": name, "preset": preset, "mass_kg": mass, "seed": seed,
                                     "compensate_deadband": compensate_deadband})
-        _say(f"  recorded {path} ({duration:g} s, {time.perf_counter() - start:.1f} s)")
+        _log.info(f"  recorded {path} ({duration:g} s, {time.perf_counter() - start:.1f} s)")
         paths.append(path)
     return paths
 
@@ -171,7 +171,7 @@ def _record_on_bench(output_dir: Path, hardware: str, *, preset: str, mass: floa
             rec = Recording.load(episode)  # the environment's own file: calibrated units, volts, timing
             rec.metadata = {**rec.metadata, "excitation": describe_excitation(excitation), "data": data}
             path = rec.save(output_dir / f"{name}.npz")
-            _say(f"  recorded {path} on the {hardware} bench ({duration:g} s at {dt * 1e3:g} ms, from {episode}; "
+            _log.info(f"  recorded {path} on the {hardware} bench ({duration:g} s at {dt * 1e3:g} ms, from {episode}; "
                  f"{time.perf_counter() - start:.1f} s)")
             paths.append(path)
     finally:
@@ -195,13 +195,13 @@ def train(recordings: Sequence[str | Path], output: str | Path = RESULTS / "netw
 
     files = [str(p) for p in recordings]
     data = training_arrays(files, interval, cutoff=cutoff)
-    _say(f"  training 5-{hidden}-1 at {interval * 1e3:g} ms on {data.info['train_samples']} samples "
+    _log.info(f"  training 5-{hidden}-1 at {interval * 1e3:g} ms on {data.info['train_samples']} samples "
          f"({data.info['validation_samples']} for validation), {epochs} epochs, seed {seed}")
     result = train_dnn(data, epochs=epochs, hidden=hidden, learning_rate=learning_rate, seed=seed,
                        progress=progress, metadata={"data_files": [Path(f).name for f in files]})
     result.network.save(output)
     r = result.report
-    _say(f"  saved {output}: validation max error {r['validation']['max_error_mm2']:.3f} mm^2, variance "
+    _log.info(f"  saved {output}: validation max error {r['validation']['max_error_mm2']:.3f} mm^2, variance "
          f"{r['validation']['error_variance_mm4']:.4f} mm^4 (scaled {r['validation']['max_error_scaled']:.3e}, "
          f"{r['validation']['error_variance_scaled']:.3e}); {r['seconds']:.1f} s")
     if figure is not None:
@@ -244,7 +244,7 @@ def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json"
         problem = fair_pid_problem(scenarios)
     else:
         raise ValueError(f"controller = {controller!r}; allowed: 'PID-DNN', 'PID'")
-    _say(f"  tuning {controller} ({', '.join(problem.names)}): {swarm_size} particles x {iterations} iterations, "
+    _log.info(f"  tuning {controller} ({', '.join(problem.names)}): {swarm_size} particles x {iterations} iterations, "
          f"{len(scenarios)} scenarios of {duration:g} s, seed {seed}")
     # the checkpoint is tied to the problem's description (controller, scenarios, cost), not to
     # the network's weights: the pipeline names its checkpoint after the network file's hash
@@ -257,15 +257,15 @@ def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json"
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(json.dumps(doc, indent=1) + "\n")
-    _say(f"  {controller}: {result.parameters}  cost {result.cost:.3f}  ({result.seconds:.1f} s)  -> {output}")
+    _log.info(f"  {controller}: {result.parameters}  cost {result.cost:.3f}  ({result.seconds:.1f} s)  -> {output}")
     try:  # the paper's Fig. 6: the swarm's best and mean cost over the iterations
         from controllers.tuning import plot_convergence
 
         figure = output.with_name(output.stem + "_convergence.png")
         plot_convergence(result.history(), path=figure)
-        _say(f"  convergence (Fig. 6) -> {figure}")
+        _log.info(f"  convergence (Fig. 6) -> {figure}")
     except ImportError:
-        _say("  no convergence plot: matplotlib is not installed")
+        _log.info("  no convergence plot: matplotlib is not installed")
     return result
 
 
@@ -380,7 +380,7 @@ def compare(policies: dict[str, Any] | None = None, output: str | Path | None = 
         table, results = run_scenarios(policy, scenarios, name=label)
         tables.append(table)
         rows.extend(comparison_row(label, ref, scenarios, results) for ref in ("sine", "trapezoid"))
-    _say(format_rows(rows, masses))
+    print(format_rows(rows, masses))  # the comparison's result
     if output is not None:
         output = Path(output)
         output.mkdir(parents=True, exist_ok=True)
@@ -446,21 +446,21 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
     out = Path(output_dir)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    _say("[1/4] recording open-loop excitations")
+    _log.info("[1/4] recording open-loop excitations")
     data_dir = out / "data"
     names = [data_dir / f"aprbs_{s}.npz" for s in (1, 2, 3)] + [data_dir / "eq21.npz"]
     if recorded_with(names, compensate_deadband):
-        _say(f"  reusing {[str(p) for p in names]}")
+        _log.info(f"  reusing {[str(p) for p in names]}")
     else:
         record(data_dir, duration=record_seconds, compensate_deadband=compensate_deadband)
     timings["record_s"] = time.perf_counter() - t0
-    _say("[2/4] training the network")
+    _log.info("[2/4] training the network")
     t1 = time.perf_counter()
     network_name, gains_name, pso_pid_name = variant_files(compensate_deadband)
     network = out / network_name
     result = train(names[:3], network, interval=interval, epochs=epochs, seed=seed, figure=out / "fig8_weights.png")
     timings["train_s"] = time.perf_counter() - t1
-    _say("[3/4] tuning the PID-DNN's gains, then the PSO-PID with the same budget")
+    _log.info("[3/4] tuning the PID-DNN's gains, then the PSO-PID with the same budget")
     t2 = time.perf_counter()
     # the checkpoint is named after the network's bytes: a checkpoint of another network never resumes here
     import hashlib
@@ -474,7 +474,7 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
     t3 = time.perf_counter()
     pid_file = out / pso_pid_name
     if _same_tuning(pid_file, swarm_size, iterations, seed, duration, compensate_deadband):
-        _say(f"  reusing {pid_file} (same budget, seed and scenarios)")
+        _log.info(f"  reusing {pid_file} (same budget, seed and scenarios)")
     else:
         tune(None, pid_file, controller="PID", swarm_size=swarm_size, iterations=iterations, seed=seed,
              duration=duration, checkpoint=out / "pid.ckpt", resume=resume and (out / "pid.ckpt").exists(),
@@ -484,9 +484,9 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
     if ship:
         for name in (network_name, gains_name, pso_pid_name):
             shutil.copyfile(out / name, PRETRAINED_DIR / name)
-            _say(f"  shipped {PRETRAINED_DIR / name}")
+            _log.info(f"  shipped {PRETRAINED_DIR / name}")
     if evaluate:
-        _say("[4/4] comparison on the evaluation references")
+        _log.info("[4/4] comparison on the evaluation references")
         from controllers import HAND_TUNED_GAINS, PID
         from controllers.pid_dnn.controller import PIDDNN
 
@@ -502,5 +502,5 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
                                                    "swarm_size": swarm_size, "iterations": iterations,
                                                    "timings": timings,
                                                    "training": result.report}, indent=1) + "\n")
-    _say(f"done in {timings['total_s']:.0f} s: {timings}")
+    _log.info(f"done in {timings['total_s']:.0f} s: {timings}")
     return {"output_dir": str(out), "timings": timings}

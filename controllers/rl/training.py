@@ -24,8 +24,8 @@ valid continuation but not bit-identical to an uninterrupted one.
 from __future__ import annotations
 
 import csv
+import logging
 import math
-import sys
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -45,6 +45,7 @@ __all__ = ["train", "make_training_env", "validate", "torch_one_thread", "HYPERP
 
 HYPERPARAMETERS_FILE = "hyperparameters.json"
 _CURVE_FILE = "learning_curve.csv"
+_log = logging.getLogger(__name__)
 _SB3_NAMES = {"sac": "SAC", "td3": "TD3", "ppo": "PPO"}
 
 
@@ -180,14 +181,14 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
         overrides: hyper-parameters replacing the defaults of :data:`DEFAULT_HYPERPARAMETERS`.
         environment: replaces :data:`~controllers.rl.config.ENVIRONMENT` (tests use short runs).
         validation: replaces the validation scenarios (tests use short ones).
-        log: where progress lines go (default: stderr).
+        log: where progress lines go (default: this module's logger, at INFO).
         progress_seconds: wall time between progress lines [s].
     """
     stable_baselines3 = require("stable_baselines3", "training an RL agent")
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecNormalize
 
-    log = log or (lambda text: print(text, file=sys.stderr, flush=True))
+    log = log or _log.info
     if algorithm not in _SB3_NAMES:
         raise ValueError(f"algorithm = {algorithm!r} is not one of {list(_SB3_NAMES)}")
     for name, value, low in (("steps", steps, 1), ("eval_every", eval_every, 1), ("seed", seed, 0)):

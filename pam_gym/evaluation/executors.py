@@ -26,11 +26,14 @@ cores instead of W times all of them, fighting over the caches.
 from __future__ import annotations
 
 import concurrent.futures as futures
+import logging
 import multiprocessing
 import os
 import sys
 from abc import ABC, abstractmethod
 from typing import Any, Callable, Iterable, Sequence
+
+_log = logging.getLogger(__name__)
 
 __all__ = ["Executor", "InProcessExecutor", "ProcessExecutor", "EXECUTOR_NAMES", "make_executor",
            "configure_worker_threads", "split"]
@@ -126,6 +129,7 @@ class ProcessExecutor(Executor):
         self._pool = futures.ProcessPoolExecutor(max_workers=workers,
                                                  mp_context=multiprocessing.get_context(start_method),
                                                  initializer=configure_worker_threads, initargs=(threads,))
+        _log.debug("%d worker processes (%s start, %d thread(s) each)", workers, start_method, threads)
 
     def map(self, function: Callable[[Any], Any], items: Iterable[Any],
             progress: Progress | None = None) -> list[Any]:

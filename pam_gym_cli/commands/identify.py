@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 
 from pam_gym.extras import missing
@@ -81,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
             result = identify(recordings, args.fit, initial, command_delay_periods=args.command_delay_periods,
                               segment_seconds=args.segment_seconds,
                               weights={"pressure": 0.0} if args.no_pressure else None,
-                              max_iterations=args.iterations, progress=lambda line: print(f"  {line}", flush=True))
+                              max_iterations=args.iterations, progress=logging.getLogger(__name__).info)
         except ValueError as err:
             print(f"pam-gym identify: error: {err}", file=sys.stderr)
             return 2
