@@ -65,14 +65,26 @@ def _layer(part: str, where: str) -> int:
                          "add it where its imports put it")
 
 
-def _never_imports(folder: str, forbidden: tuple[str, ...]) -> None:
+#: The library's packages (benchmarks/ and tests/ are scripts and checks over them).
+LIBRARY = ("pam_gym", "controllers", "pam_experiment", "pam_gym_cli")
+#: ``python -m pam_gym`` runs the command line: pam_gym/__main__.py is executed for ``-m``, never imported with
+#: the package, so it is the one file of pam_gym that may import the CLI (``import pam_gym`` still loads none of it:
+#: tests/test_extras.py checks).
+ENTRY_MODULE = ROOT / "pam_gym" / "__main__.py"
+
+
+def _never_imports(folder: str, forbidden: tuple[str, ...], allowed: dict[Path, str] | None = None) -> None:
+    """No file under ``folder`` imports a package of ``forbidden``, but each file of ``allowed`` its one module."""
+    allowed = allowed or {}
     for path in python_files(folder):
         for module, _, line in imports(path):
+            if allowed.get(path) == module:
+                continue
             assert module.split(".")[0] not in forbidden, f"{path}:{line} imports {module}"
 
 
 def test_pam_gym_never_imports_the_layers_above_it():
-    _never_imports("pam_gym", ("controllers", "pam_experiment", "pam_gym_cli"))
+    _never_imports("pam_gym", ("controllers", "pam_experiment", "pam_gym_cli"), {ENTRY_MODULE: "pam_gym_cli.main"})
 
 
 def test_controllers_never_import_the_experiments_or_the_command_line():
@@ -125,3 +137,37 @@ def test_benchmark_scripts_use_only_public_names():
             if (isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__")
                     and not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"))):
                 raise AssertionError(f"{path}:{node.lineno} reads {ast.unparse(node)}")
+
+
+def _matplotlib_use_calls(tree: ast.Module) -> list[int]:
+    """The lines that call ``matplotlib.use``, under any name the file imports it by."""
+    modules, functions = set(), set()  # the names bound to matplotlib, and to matplotlib.use
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            modules |= {alias.asname if alias.asname and alias.name == "matplotlib" else "matplotlib"
+                        for alias in node.names if alias.name.split(".")[0] == "matplotlib"}
+        elif isinstance(node, ast.ImportFrom) and node.module == "matplotlib":
+            functions |= {alias.asname or alias.name for alias in node.names if alias.name == "use"}
+    return [node.lineno for node in ast.walk(tree) if isinstance(node, ast.Call) and (
+        (isinstance(node.func, ast.Attribute) and node.func.attr == "use" and isinstance(node.func.value, ast.Name)
+         and node.func.value.id in modules) or (isinstance(node.func, ast.Name) and node.func.id in functions))]
+
+
+def test_the_library_draws_without_pyplot_or_a_backend_switch():
+    """Figures are ``Figure`` objects on their own Agg canvas (pam_gym.plotting): no library module calls
+    ``matplotlib.use`` (it would switch a user's backend) or imports pyplot (its global figure manager)."""
+    wrong = []
+    for package in LIBRARY:
+        for path in python_files(package):
+            wrong += [f"{path}:{line} imports {module}" for module, names, line in imports(path)
+                      if module == "matplotlib.pyplot" or (module == "matplotlib" and "pyplot" in names)]
+            calls = _matplotlib_use_calls(ast.parse(path.read_text()))
+            wrong += [f"{path}:{line} calls matplotlib.use" for line in calls]
+    assert not wrong, "\n".join(wrong)
+
+
+def test_the_backend_check_finds_every_spelling():
+    spellings = ["import matplotlib\nmatplotlib.use('Agg')", "import matplotlib as mpl\nmpl.use('Agg')",
+                 "import matplotlib.pyplot\nmatplotlib.use('Agg')", "from matplotlib import use as u\nu('Agg')"]
+    assert [_matplotlib_use_calls(ast.parse(code)) for code in spellings] == [[2]] * 4
+    assert _matplotlib_use_calls(ast.parse("import numpy as np\nnp.use(1)\nuse(2)")) == []
