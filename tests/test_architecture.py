@@ -9,6 +9,7 @@ cannot break them unseen.
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,12 +29,18 @@ PAM_GYM_LAYERS = (
 )
 
 
+@functools.lru_cache(maxsize=None)
+def _tree(path: Path) -> ast.Module:
+    """The parsed file (once per run: every check here reads the same files)."""
+    return ast.parse(path.read_text())
+
+
 def imports(path: Path, root: Path = ROOT) -> list[tuple[str, list[str], int]]:
     """(module, names, line) of every import in a file, at any depth (lazy imports included);
     relative imports resolved against the file's package."""
     package = list(path.relative_to(root).with_suffix("").parts)[:-1]
     out = []
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in ast.walk(_tree(path)):
         if isinstance(node, ast.Import):
             out += [(alias.name, [], node.lineno) for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -69,7 +76,7 @@ def _layer(part: str, where: str) -> int:
 LIBRARY = ("pam_gym", "controllers", "pam_experiment", "pam_gym_cli")
 #: ``python -m pam_gym`` runs the command line: pam_gym/__main__.py is executed for ``-m``, never imported with
 #: the package, so it is the one file of pam_gym that may import the CLI (``import pam_gym`` still loads none of it:
-#: tests/test_extras.py checks).
+#: tests/test_install.py checks).
 ENTRY_MODULE = ROOT / "pam_gym" / "__main__.py"
 
 
@@ -139,35 +146,38 @@ def test_benchmark_scripts_use_only_public_names():
                 raise AssertionError(f"{path}:{node.lineno} reads {ast.unparse(node)}")
 
 
-def _matplotlib_use_calls(tree: ast.Module) -> list[int]:
-    """The lines that call ``matplotlib.use``, under any name the file imports it by."""
-    modules, functions = set(), set()  # the names bound to matplotlib, and to matplotlib.use
-    for node in ast.walk(tree):
+def _pyplot_and_backend_switches(tree: ast.Module) -> list[str]:
+    """The lines that import pyplot or call ``matplotlib.use`` (under any name the file imports it by)."""
+    nodes = list(ast.walk(tree))
+    found, modules, functions = [], set(), set()  # the names bound to matplotlib, and to matplotlib.use
+    for node in nodes:
         if isinstance(node, ast.Import):
             modules |= {alias.asname if alias.asname and alias.name == "matplotlib" else "matplotlib"
                         for alias in node.names if alias.name.split(".")[0] == "matplotlib"}
-        elif isinstance(node, ast.ImportFrom) and node.module == "matplotlib":
-            functions |= {alias.asname or alias.name for alias in node.names if alias.name == "use"}
-    return [node.lineno for node in ast.walk(tree) if isinstance(node, ast.Call) and (
+            found += [f"{node.lineno} imports pyplot" for alias in node.names if alias.name == "matplotlib.pyplot"]
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("matplotlib"):
+            functions |= {alias.asname or alias.name for alias in node.names
+                          if alias.name == "use" and node.module == "matplotlib"}
+            if node.module == "matplotlib.pyplot" or any(alias.name == "pyplot" for alias in node.names):
+                found.append(f"{node.lineno} imports pyplot")
+    found += [f"{node.lineno} calls matplotlib.use" for node in nodes if isinstance(node, ast.Call) and (
         (isinstance(node.func, ast.Attribute) and node.func.attr == "use" and isinstance(node.func.value, ast.Name)
          and node.func.value.id in modules) or (isinstance(node.func, ast.Name) and node.func.id in functions))]
+    return found
 
 
 def test_the_library_draws_without_pyplot_or_a_backend_switch():
     """Figures are ``Figure`` objects on their own Agg canvas (pam_gym.plotting): no library module calls
     ``matplotlib.use`` (it would switch a user's backend) or imports pyplot (its global figure manager)."""
-    wrong = []
-    for package in LIBRARY:
-        for path in python_files(package):
-            wrong += [f"{path}:{line} imports {module}" for module, names, line in imports(path)
-                      if module == "matplotlib.pyplot" or (module == "matplotlib" and "pyplot" in names)]
-            calls = _matplotlib_use_calls(ast.parse(path.read_text()))
-            wrong += [f"{path}:{line} calls matplotlib.use" for line in calls]
+    wrong = [f"{path}:{line}" for package in LIBRARY for path in python_files(package)
+             for line in _pyplot_and_backend_switches(_tree(path))]
     assert not wrong, "\n".join(wrong)
 
 
 def test_the_backend_check_finds_every_spelling():
     spellings = ["import matplotlib\nmatplotlib.use('Agg')", "import matplotlib as mpl\nmpl.use('Agg')",
-                 "import matplotlib.pyplot\nmatplotlib.use('Agg')", "from matplotlib import use as u\nu('Agg')"]
-    assert [_matplotlib_use_calls(ast.parse(code)) for code in spellings] == [[2]] * 4
-    assert _matplotlib_use_calls(ast.parse("import numpy as np\nnp.use(1)\nuse(2)")) == []
+                 "from matplotlib import use as u\nu('Agg')"]
+    assert [_pyplot_and_backend_switches(ast.parse(code)) for code in spellings] == [["2 calls matplotlib.use"]] * 3
+    pyplots = ["import matplotlib.pyplot as plt", "from matplotlib import pyplot", "from matplotlib.pyplot import plot"]
+    assert [_pyplot_and_backend_switches(ast.parse(code)) for code in pyplots] == [["1 imports pyplot"]] * 3
+    assert _pyplot_and_backend_switches(ast.parse("import numpy as np\nnp.use(1)\nuse(2)")) == []

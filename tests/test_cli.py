@@ -241,9 +241,10 @@ def test_unwritable_output_is_refused_before_any_work(capsys, tmp_path, argv, me
 
 
 def test_plot_without_matplotlib_is_refused_and_no_plot_needs_none(capsys, monkeypatch):
-    monkeypatch.setitem(sys.modules, "matplotlib.backend_bases", None)  # its import now fails
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # its import now fails
     line = usage_error(capsys, ["tune", "--plot", "p.png"])
-    assert "argument --plot: drawing p.png needs matplotlib: pip install matplotlib, or pass --no-plot" in line
+    assert line.endswith('argument --plot: drawing p.png needs matplotlib, which is not installed: '
+                         'pip install "pam-gym[plot]"; or pass --no-plot')
     assert build_parser().parse_args(["tune", "--no-plot"]).plot is None
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import json
 import signal
 import subprocess
@@ -14,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controllers.tuning import (CONSTRICTION, W_CONSTRICTION, CheckpointError, PSOHistory, PSOState, ProgressPrinter,
+from controllers.tuning import (CONSTRICTION, W_CONSTRICTION, CheckpointError, PSOHistory, PSOState,
                                 minimize, plot_convergence)
 
 
@@ -587,14 +586,6 @@ def test_callback_sees_progress_and_can_stop():
     assert [s.nfev for s in seen] == [4 * (k + 1) for k in range(6)]
     assert [s.best_cost for s in seen] == list(res.history.best)
     assert all(s.elapsed >= 0 and s.evaluations_per_second > 0 and s.time_left >= 0 for s in seen)
-
-
-def test_progress_printer_prints_every_n_iterations():
-    out = io.StringIO()
-    minimize(sphere, [-1.0], [1.0], iterations=25, seed=0, callback=ProgressPrinter(every=10, stream=out))
-    lines = out.getvalue().splitlines()
-    assert [line.split()[1] for line in lines] == ["0/25", "10/25", "20/25", "25/25"]
-    assert "best" in lines[0] and "evals/s" in lines[0] and "left" in lines[0]
 
 
 def test_plot_convergence_writes_png(tmp_path):

@@ -262,7 +262,7 @@ def test_cli_sweep_writes_the_table_files_and_figure(capsys, tmp_path):
     out = capsys.readouterr()
     assert code == 0
     assert "4 controllers (PID, PSO-PID, SMC, PID-DNN)" in out.out and "12 runs of 0.2 s" in out.out
-    assert "[" + "#" * 30 + "] 8/8 jobs" in out.err
+    assert "job" not in out.err  # no progress bar: stderr is not a terminal
     for name in ("sweep.csv", "sweep.json", "sweep_boxplot.png"):
         assert (tmp_path / name).stat().st_size > 0
     assert main(["sweep", "--address", "auto", "--out", str(tmp_path)]) == 2
