@@ -241,7 +241,7 @@ def test_unwritable_output_is_refused_before_any_work(capsys, tmp_path, argv, me
 
 
 def test_plot_without_matplotlib_is_refused_and_no_plot_needs_none(capsys, monkeypatch):
-    monkeypatch.setitem(sys.modules, "matplotlib", None)  # its import now fails
+    monkeypatch.setitem(sys.modules, "matplotlib.backend_bases", None)  # its import now fails
     line = usage_error(capsys, ["tune", "--plot", "p.png"])
     assert line.endswith('argument --plot: drawing p.png needs matplotlib, which is not installed: '
                          'pip install "pam-gym[plot]"; or pass --no-plot')
@@ -318,8 +318,8 @@ def test_identify_prints_the_table_and_writes_the_parameter_file(capsys, excitat
     fitting, held_out = excitation_files
     assert main(["identify", fitting, "--fit", "mass,damping", "--output", "fitted.json", "--validate", held_out,
                  "--plot", "fit.png"]) == 0
-    out = capsys.readouterr().out
-    assert "fitting mass, damping to 1 recording(s)" in out and "iteration 1:" in out
+    out, err = capsys.readouterr()
+    assert "fitting mass, damping to 1 recording(s)" in out and "iteration 1:" in err  # a status line, logged
     assert re.search(r"^mass +5 +5\.\d+ .*\] +kg$", out, re.M) and "95 % interval" in out
     assert re.search(r"held-out .*aprbs_2\.npz: position NRMSE \d+\.\d+ %", out)
     fitted = PAMParams.load("fitted.json")
