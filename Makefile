@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 $(BIN)/pam-gym: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,plot,ray]"
+	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,plot,ray,zoo,minari]"
 	touch $@
 
 setup: $(BIN)/pam-gym

@@ -23,7 +23,7 @@ PAM_GYM_LAYERS = (
     {"task"},  # what both environments are: spaces, observation, reward, validation
     {"simulation", "hardware"},  # the plant stepped for the task; the bench's DAQ backends
     {"envs"},  # the simulated and the hardware environment
-    {"pam_gym", "identification"},
+    {"pam_gym", "identification", "recording_minari"},  # consumers of recordings (recording_minari: the extra)
     {"evaluation"},  # the harness, its metrics, tables, executors and sweeps
 )
 

@@ -92,6 +92,7 @@ def test_python_snippet_runs(page, line, code, tmp_path, monkeypatch):
         assert page.name != "README.md", "every README snippet runs: move a slow or bench-only one to its page"
         pytest.skip(code.splitlines()[0])
     monkeypatch.chdir(tmp_path)  # a snippet's files land in a folder of its own
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))  # and its Minari datasets
     monkeypatch.setenv("MPLBACKEND", "Agg")
     exec(compiled, {"__name__": "__main__"})
 
