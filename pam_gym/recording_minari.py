@@ -56,12 +56,14 @@ _METADATA_KEY = "recording_metadata"  # marks an episode written here
 
 
 def _minari():
+    """minari, or one line saying how to install it, before any work."""
     try:
         import minari
-        import minari.dataset._storages.hdf5_storage  # noqa: F401  (h5py and pillow: needed to write one)
+        import h5py  # noqa: F401  (minari's HDF5 storage imports these when a dataset is written or read)
+        import PIL  # noqa: F401
     except ImportError as exc:
-        raise ModuleNotFoundError(f"Minari datasets need the minari package with HDF5 support ({exc}): "
-                                  "pip install 'pam-gym[minari]'") from None
+        raise ModuleNotFoundError(f"Minari datasets need the extra [minari] (pip install 'pam-gym[minari]'): "
+                                  f"{exc}") from None
     return minari
 
 
@@ -158,7 +160,7 @@ def export_minari(recordings: Sequence[Recording | str | os.PathLike[str]], data
     buffers, metadatas = [], []
     for where, recording in loaded:
         for i in range(recording.num_members):
-            member = recording.member(i) if recording.num_members > 1 else recording
+            member = recording if recording.reference.ndim == 1 else recording.member(i)
             buffers.append(_episode(member, reward, len(buffers)))
             metadatas.append({"source": where, "member": i, "extra_units": json.dumps(member.extra_units),
                               _METADATA_KEY: json.dumps(member.metadata, sort_keys=True)})

@@ -3,6 +3,9 @@ loaded back with minari itself, and compared with what the environments returned
 
 from __future__ import annotations
 
+import importlib.util
+import sys
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -12,11 +15,11 @@ from controllers import PID
 from pam_gym import Recording, Sensing
 from pam_gym.evaluation import evaluate
 from pam_gym.hardware.calibration import Calibration
+from pam_gym.recording_minari import OBSERVATION_COLUMNS, export_minari, load_recordings
 from pam_gym_cli.main import main
 
-minari = pytest.importorskip("minari")
-pytest.importorskip("h5py")
-from pam_gym.recording_minari import OBSERVATION_COLUMNS, export_minari, load_recordings  # noqa: E402
+needs_minari = pytest.mark.skipif(any(importlib.util.find_spec(m) is None for m in ("minari", "h5py", "PIL")),
+                                  reason="minari with HDF5 storage is not installed (extra [minari])")
 
 GAINS = {"kp": 2.0, "ki": 6.0, "kd": 0.1}
 META = {"author": "pam-gym tests", "author_email": "tests@example.org", "code_permalink": "tests/",
@@ -51,10 +54,13 @@ def run_episode(env, seed: int, fault_at: int | None = None):
 
 
 def episodes(dataset_id: str):
+    import minari
+
     dataset = minari.load_dataset(dataset_id)  # read back by minari itself, from the files
     return dataset, list(dataset.iterate_episodes())
 
 
+@needs_minari
 def test_simulated_recordings_round_trip(datasets):
     env = gym.make("PAMPosition-v0", episode_seconds=0.1, sensing=Sensing.bench())
     recording = evaluate(PID(**GAINS), env, seed=3).recording
@@ -90,6 +96,7 @@ def test_simulated_recordings_round_trip(datasets):
     assert back[0] == Recording.load(path) and back[1] == batch.member(0) and back[2] == batch.member(1)
 
 
+@needs_minari
 def test_bench_recordings_round_trip_with_a_fault(tmp_path):
     env = gym.make("PAMPositionHardware-v0", backend="emulated", episode_seconds=0.1,
                    calibration=TRUE_CALIBRATION, recording_dir=tmp_path / "episodes")
@@ -115,6 +122,7 @@ def test_bench_recordings_round_trip_with_a_fault(tmp_path):
     assert load_recordings("bench-pid-v0") == [Recording.load(f) for f in files]
 
 
+@needs_minari
 def test_bad_exports_refused_before_anything_is_written(tmp_path, datasets):
     recording = evaluate(PID(**GAINS), gym.make("PAMPosition-v0", episode_seconds=0.01), seed=0).recording
     with pytest.raises(ValueError, match=r"dataset_id = 'no version' is not a Minari dataset id"):
@@ -134,6 +142,7 @@ def test_bad_exports_refused_before_anything_is_written(tmp_path, datasets):
     assert sorted(p.name for p in datasets.iterdir()) == ["taken-v0"]
 
 
+@needs_minari
 def test_cli_export_minari(tmp_path, datasets, capsys):
     path = evaluate(PID(**GAINS), gym.make("PAMPosition-v0", episode_seconds=0.01), seed=0).recording.save(
         tmp_path / "a.npz")
@@ -143,6 +152,16 @@ def test_cli_export_minari(tmp_path, datasets, capsys):
     assert main(["export-minari", str(path), "--dataset-id", "pam/cli-v1"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("pam-gym export-minari: error: dataset_id = 'pam/cli-v1' is taken") and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("missing", ["minari", "h5py"])
+def test_without_the_extra_the_command_says_how_to_install_it(tmp_path, capsys, monkeypatch, missing):
+    monkeypatch.setitem(sys.modules, missing, None)  # as if not installed: importing it fails
+    (tmp_path / "a.npz").write_text("not read: the check comes first")
+    assert main(["export-minari", str(tmp_path / "a.npz"), "--dataset-id", "x-v0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("pam-gym export-minari: error: Minari datasets need the extra [minari] "
+                          "(pip install 'pam-gym[minari]')") and missing in err and err.count("\n") == 1
 
 
 def test_minari_is_imported_by_one_module_only():
