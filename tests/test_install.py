@@ -4,6 +4,7 @@ and the one line a command gives at its start when an extra it needs is missing.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import textwrap
@@ -75,10 +76,10 @@ def test_the_core_runs_without_torch_sb3_pygame_or_matplotlib():
 
 
 def _requirement_name(requirement: str) -> str:
-    """The distribution name of a PEP 508 requirement ("torch>=2.1" -> "torch")."""
+    """The normalised distribution name of a PEP 508 requirement ("Stable_Baselines3>=2.3" -> "stable-baselines3")."""
     for stop in "<>=!~[; ":
         requirement = requirement.split(stop)[0]
-    return requirement.strip().lower()
+    return re.sub(r"[-_.]+", "-", requirement.strip()).lower()
 
 
 def test_the_core_dependencies_hold_no_heavy_package_and_each_extra_brings_its_own():
@@ -88,7 +89,7 @@ def test_the_core_dependencies_hold_no_heavy_package_and_each_extra_brings_its_o
     assert core.isdisjoint(HEAVY), core & set(HEAVY)
     extras = {name: {_requirement_name(r) for r in reqs} for name, reqs in project["optional-dependencies"].items()}
     for module, extra in EXTRAS.items():  # the extra that the one-line message names installs the module
-        assert module.replace("_", "-") in extras[extra], (module, extra)
+        assert _requirement_name(module) in extras[extra], (module, extra)
     # the README's two commands (the Makefile's set-up) install what the benchmark and the tests import
     makefile = (ROOT / "Makefile").read_text()
     installed = makefile.split('-e ".[', 1)[1].split("]", 1)[0].split(",")
