@@ -35,6 +35,8 @@ from controllers.rl import PRETRAINED_DIR, load_agent
 from controllers.rl.config import CONTROL_PERIOD, judged_scenarios, unseen_scenarios
 from pam_gym import PAMParams, Sensing
 from pam_gym.evaluation import Scenario, run_scenarios
+from pam_gym.extras import MissingExtraError
+from pam_gym.plotting import figure
 
 METRICS = (("rms_error_mm", "RMS mm", 1.0, "{:.3f}"), ("action_variation_per_second", "chatter mm^2/s", 1.0,
            "{:.0f}"), ("saturation_fraction", "sat %", 100.0, "{:.1f}"))
@@ -76,13 +78,11 @@ def markdown(group: str, names: list[str], figures: dict) -> str:
 
 def plot_curves(agent_dirs: list[Path], path: Path) -> bool:
     try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        print("matplotlib is not installed: no learning-curve figure", file=sys.stderr)
+        fig = figure(7, 4, "the learning-curve figure")
+    except MissingExtraError as error:
+        print(f"no learning-curve figure: {error}", file=sys.stderr)
         return False
-    fig, ax = plt.subplots(figsize=(7, 4))
+    ax = fig.add_subplot()
     for folder in agent_dirs:
         if not (folder / "learning_curve.csv").is_file():
             print(f"{folder} has no learning_curve.csv: left out of the figure", file=sys.stderr)
@@ -99,7 +99,6 @@ def plot_curves(agent_dirs: list[Path], path: Path) -> bool:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return True
 
 
