@@ -32,6 +32,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from pam_gym.extras import MissingExtraError
 from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 
 __all__ = ["record", "train", "tune", "compare", "pipeline", "evaluation_scenarios", "ramp_settling_times",
@@ -264,8 +265,8 @@ def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json"
         figure = output.with_name(output.stem + "_convergence.png")
         plot_convergence(result.history(), path=figure)
         _log.info(f"  convergence (Fig. 6) -> {figure}")
-    except ImportError:
-        _log.info("  no convergence plot: matplotlib is not installed")
+    except MissingExtraError as error:
+        _log.warning(f"  no convergence plot: {error}")
     return result
 
 
