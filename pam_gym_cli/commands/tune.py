@@ -27,13 +27,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
     from controllers import HAND_TUNED_GAINS, PID
     from controllers.tuning import CheckpointError, default_scenarios, plot_convergence, save_tuned, tune_pid
     from pam_gym.evaluation import ResultsTable, run_scenarios
 
-    torch.set_num_threads(1)
     scenarios = default_scenarios(args.duration)
     print(f"PSO tuning of the PID by ITAE: {args.swarm} particles x {args.iterations} iterations on "
           f"{len(scenarios)} scenarios of {args.duration:g} s ({', '.join(s.name for s in scenarios)})")
@@ -42,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"resuming from {args.checkpoint}")
     try:
         result = tune_pid(scenarios, swarm_size=args.swarm, iterations=args.iterations, seed=args.seed,
-                          progress=max(1, args.iterations // 10), checkpoint=args.checkpoint,
+                          progress=True, checkpoint=args.checkpoint,
                           resume=args.checkpoint is not None)
     except CheckpointError as err:  # checked before the first simulation
         print(f"pam-gym tune: error: {err}", file=sys.stderr)
