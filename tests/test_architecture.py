@@ -9,6 +9,7 @@ cannot break them unseen.
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -17,15 +18,21 @@ ROOT = Path(__file__).resolve().parents[1]
 #: modules and the parts of lower layers, never one of its own layer or above. "pam_gym" is the
 #: package's front (pam_gym/__init__.py: the envs' registration and the public names).
 PAM_GYM_LAYERS = (
-    {"jsonfile", "version"},
-    {"physics"},
+    {"jsonfile", "version", "extras", "progress"},
+    {"physics", "plotting"},
     {"signals", "recording"},
     {"task"},  # what both environments are: spaces, observation, reward, validation
     {"simulation", "hardware"},  # the plant stepped for the task; the bench's DAQ backends
     {"envs"},  # the simulated and the hardware environment
-    {"pam_gym", "identification"},
+    {"pam_gym", "identification", "recording_minari"},  # consumers of recordings (recording_minari: the extra)
     {"evaluation"},  # the harness, its metrics, tables, executors and sweeps
 )
+
+
+@functools.lru_cache(maxsize=None)
+def _tree(path: Path) -> ast.Module:
+    """The parsed file (once per run: every check here reads the same files)."""
+    return ast.parse(path.read_text())
 
 
 def imports(path: Path, root: Path = ROOT) -> list[tuple[str, list[str], int]]:
@@ -33,7 +40,7 @@ def imports(path: Path, root: Path = ROOT) -> list[tuple[str, list[str], int]]:
     relative imports resolved against the file's package."""
     package = list(path.relative_to(root).with_suffix("").parts)[:-1]
     out = []
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in ast.walk(_tree(path)):
         if isinstance(node, ast.Import):
             out += [(alias.name, [], node.lineno) for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -65,14 +72,26 @@ def _layer(part: str, where: str) -> int:
                          "add it where its imports put it")
 
 
-def _never_imports(folder: str, forbidden: tuple[str, ...]) -> None:
+#: The library's packages (benchmarks/ and tests/ are scripts and checks over them).
+LIBRARY = ("pam_gym", "controllers", "pam_experiment", "pam_gym_cli")
+#: ``python -m pam_gym`` runs the command line: pam_gym/__main__.py is executed for ``-m``, never imported with
+#: the package, so it is the one file of pam_gym that may import the CLI (``import pam_gym`` still loads none of it:
+#: tests/test_install.py checks).
+ENTRY_MODULE = ROOT / "pam_gym" / "__main__.py"
+
+
+def _never_imports(folder: str, forbidden: tuple[str, ...], allowed: dict[Path, str] | None = None) -> None:
+    """No file under ``folder`` imports a package of ``forbidden``, but each file of ``allowed`` its one module."""
+    allowed = allowed or {}
     for path in python_files(folder):
         for module, _, line in imports(path):
+            if allowed.get(path) == module:
+                continue
             assert module.split(".")[0] not in forbidden, f"{path}:{line} imports {module}"
 
 
 def test_pam_gym_never_imports_the_layers_above_it():
-    _never_imports("pam_gym", ("controllers", "pam_experiment", "pam_gym_cli"))
+    _never_imports("pam_gym", ("controllers", "pam_experiment", "pam_gym_cli"), {ENTRY_MODULE: "pam_gym_cli.main"})
 
 
 def test_controllers_never_import_the_experiments_or_the_command_line():
@@ -125,3 +144,40 @@ def test_benchmark_scripts_use_only_public_names():
             if (isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__")
                     and not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"))):
                 raise AssertionError(f"{path}:{node.lineno} reads {ast.unparse(node)}")
+
+
+def _pyplot_and_backend_switches(tree: ast.Module) -> list[str]:
+    """The lines that import pyplot or call ``matplotlib.use`` (under any name the file imports it by)."""
+    nodes = list(ast.walk(tree))
+    found, modules, functions = [], set(), set()  # the names bound to matplotlib, and to matplotlib.use
+    for node in nodes:
+        if isinstance(node, ast.Import):
+            modules |= {alias.asname if alias.asname and alias.name == "matplotlib" else "matplotlib"
+                        for alias in node.names if alias.name.split(".")[0] == "matplotlib"}
+            found += [f"{node.lineno} imports pyplot" for alias in node.names if alias.name == "matplotlib.pyplot"]
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("matplotlib"):
+            functions |= {alias.asname or alias.name for alias in node.names
+                          if alias.name == "use" and node.module == "matplotlib"}
+            if node.module == "matplotlib.pyplot" or any(alias.name == "pyplot" for alias in node.names):
+                found.append(f"{node.lineno} imports pyplot")
+    found += [f"{node.lineno} calls matplotlib.use" for node in nodes if isinstance(node, ast.Call) and (
+        (isinstance(node.func, ast.Attribute) and node.func.attr == "use" and isinstance(node.func.value, ast.Name)
+         and node.func.value.id in modules) or (isinstance(node.func, ast.Name) and node.func.id in functions))]
+    return found
+
+
+def test_the_library_draws_without_pyplot_or_a_backend_switch():
+    """Figures are ``Figure`` objects on their own Agg canvas (pam_gym.plotting): no library module calls
+    ``matplotlib.use`` (it would switch a user's backend) or imports pyplot (its global figure manager)."""
+    wrong = [f"{path}:{line}" for package in LIBRARY for path in python_files(package)
+             for line in _pyplot_and_backend_switches(_tree(path))]
+    assert not wrong, "\n".join(wrong)
+
+
+def test_the_backend_check_finds_every_spelling():
+    spellings = ["import matplotlib\nmatplotlib.use('Agg')", "import matplotlib as mpl\nmpl.use('Agg')",
+                 "from matplotlib import use as u\nu('Agg')"]
+    assert [_pyplot_and_backend_switches(ast.parse(code)) for code in spellings] == [["2 calls matplotlib.use"]] * 3
+    pyplots = ["import matplotlib.pyplot as plt", "from matplotlib import pyplot", "from matplotlib.pyplot import plot"]
+    assert [_pyplot_and_backend_switches(ast.parse(code)) for code in pyplots] == [["1 imports pyplot"]] * 3
+    assert _pyplot_and_backend_switches(ast.parse("import numpy as np\nnp.use(1)\nuse(2)")) == []
