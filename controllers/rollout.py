@@ -49,7 +49,7 @@ from pam_gym.evaluation import Scenario
 from pam_gym.simulation import APPLIED, ACTION, NOISE_P, NOISE_X, REF, REF_A, REF_V, SHARED_REF, \
     Simulation, member_step
 
-__all__ = ["rollout", "RolloutSetup", "SUM_RTOL", "MODEL_RTOL", "METRIC_NAMES"]
+__all__ = ["rollout", "compiles", "RolloutSetup", "SUM_RTOL", "MODEL_RTOL", "METRIC_NAMES"]
 
 #: The metrics :func:`rollout` returns (those of ``pam_gym.evaluation.METRICS_ALONE``).
 METRIC_NAMES = ("itae", "ise", "iae", "rms_error_mm", "max_error_mm", "saturation_fraction",
@@ -257,6 +257,15 @@ def _metrics(acc: np.ndarray, tau: np.ndarray, warmup: np.ndarray, window_k: np.
             "saturation_fraction": acc[:, SAT] / acc[:, COUNT],
             "action_variation_per_second": acc[:, VARIATION] / (duration - first_action),
             "rms_action": np.sqrt(acc[:, SQUARES] / acc[:, COUNT])}
+
+
+def compiles(policy) -> bool:
+    """Whether :func:`rollout` runs ``policy`` (else it raises ``TypeError``: use the harness)."""
+    try:
+        _check_policy(policy)
+    except TypeError:
+        return False
+    return True
 
 
 def _check_policy(policy) -> None:

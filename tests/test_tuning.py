@@ -3,6 +3,7 @@ checkpoints resume only for the problem they were written for."""
 
 import json
 
+import numba
 import numpy as np
 import pytest
 
@@ -11,6 +12,7 @@ from controllers.tuning import CheckpointError, TuningProblem, load_tuned, pid_p
 from pam_gym import PAMParams
 from controllers import HAND_TUNED_GAINS
 from pam_gym.evaluation import Scenario, run_scenarios
+from pam_gym.physics.threads import fixed_threads
 
 SHORT = [Scenario(f"sine {m:g} kg", "sine", PAMParams(mass=m), duration=3.0) for m in (3.0, 7.0)]
 
@@ -27,6 +29,21 @@ def test_swarm_cost_equals_the_harness_per_particle(compensate):
         _, results = run_scenarios(PID(*gains), scenarios, batch=False)
         expected = np.mean([results[s.name].metrics["itae"] for s in scenarios])
         assert costs[k] == pytest.approx(expected, rel=1e-9)
+
+
+@pytest.mark.skipif(numba.get_num_threads() < 2, reason="one numba thread: the cost never splits")
+def test_a_swarm_split_over_threads_costs_the_same_bits():
+    x = np.array([[2.0, 6.0, 0.1], [6.49, 5.653, 0.2146], [1.0, 0.5, 0.02]])
+    costs, steps = {}, {}
+    for threads in (1, 2):
+        cost = pid_problem(SHORT).cost_function()
+        with fixed_threads(threads):
+            costs[threads] = cost(x)
+        steps[threads] = cost.plant_steps
+        assert cost.evaluations == 3
+    assert len(cost._shares) == 2  # the threaded run did split
+    assert np.array_equal(costs[1], costs[2])
+    assert steps[1] == steps[2] == 3 * len(SHORT) * 3000
 
 
 def test_penalties_add_to_the_cost():

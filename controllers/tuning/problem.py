@@ -22,24 +22,29 @@ The swarm's particles can be split over an executor
 executor=ProcessExecutor(4))``. Each worker rolls out its share of the swarm in
 one vector environment; the costs are the same, bit for bit, as in one
 process (each particle's plants, seeds and arithmetic do not depend on the
-others in its batch).
+others in its batch). Without an executor, a compiled rollout is split the same way over
+threads of this process (its loop releases the GIL) wherever that is measured faster than
+one thread (:mod:`pam_gym.physics.threads`: never the slow path on a shared machine).
 """
 
 from __future__ import annotations
 
 import json
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+import numba
 import numpy as np
 
 from controllers.pid import PID
-from controllers.rollout import rollout
+from controllers.rollout import compiles, rollout
 from controllers.tuning.pso import CONSTRICTION, SwarmProgress, PSOHistory, minimize
 from pam_gym.evaluation import Scenario, evaluate
 from pam_gym.jsonfile import check_header, read_json
+from pam_gym.physics import threads
 
 __all__ = ["TuningProblem", "SwarmCost", "TuningResult", "tune", "save_tuned", "load_tuned", "particle_metrics",
            "TUNED_FORMAT", "TUNED_VERSION"]
@@ -118,6 +123,7 @@ class SwarmCost:
         self.executor = executor
         self._env = None
         self._size = 0
+        self._shares: list[SwarmCost] = []  # one per thread of a split rollout, each with its env
         self.evaluations = 0
         self.plant_steps = 0
 
@@ -133,14 +139,40 @@ class SwarmCost:
         """Metrics of every (particle, scenario): arrays of shape (K, S)."""
         x = np.atleast_2d(np.asarray(x, dtype=float))
         k, scen = x.shape[0], self.problem.scenarios
-        shares = 1 if self.executor is None else min(int(self.executor.workers), k if len(scen) > 1 else k // 2)
+        shares = 1 if self.executor is None else _shares(k, len(scen), int(self.executor.workers))
         if shares > 1:
             parts = self.executor.map(particle_metrics, [(self.problem, part) for part in np.array_split(x, shares)])
             self.evaluations += k
             self.plant_steps += sum(steps for _, steps in parts)
             return {key: np.concatenate([m[key] for m, _ in parts]) for key in parts[0][0]}
-        env = self._env_for(k)
         policy = self.problem.factory(np.repeat(x, len(scen), axis=0))
+        found: list[tuple[dict[str, np.ndarray], int]] = []
+        if self.executor is None and _shares(k, len(scen), numba.get_num_threads()) > 1 and compiles(policy):
+            threads.chooser("swarm rollout", k * len(scen)).run(
+                lambda: found.append(self._one_rollout(x, policy)), lambda: found.append(self._split_rollout(x)))
+        else:
+            found.append(self._one_rollout(x, policy))
+        metrics, member_steps = found[0]
+        self.evaluations += k
+        self.plant_steps += member_steps
+        return metrics
+
+    def _split_rollout(self, x: np.ndarray) -> tuple[dict[str, np.ndarray], int]:
+        """The swarm in one consecutive share per thread (numba's thread count: the chooser sets it)."""
+        parts = np.array_split(x, _shares(x.shape[0], len(self.problem.scenarios), numba.get_num_threads()))
+        while len(self._shares) < len(parts):
+            self._shares.append(SwarmCost(self.problem))
+        with ThreadPoolExecutor(len(parts), thread_name_prefix="swarm-rollout") as pool:
+            found = list(pool.map(SwarmCost._one_rollout, self._shares[:len(parts)], parts))
+        return ({key: np.concatenate([m[key] for m, _ in found]) for key in found[0][0]},
+                sum(steps for _, steps in found))
+
+    def _one_rollout(self, x: np.ndarray, policy: Any = None) -> tuple[dict[str, np.ndarray], int]:
+        """Metrics (K, S) of particles ``x`` in one rollout of this cost's env, and its member-steps."""
+        k, scen = x.shape[0], self.problem.scenarios
+        env = self._env_for(k)
+        if policy is None:
+            policy = self.problem.factory(np.repeat(x, len(scen), axis=0))
         options = {"per_env": [sc.reset_options() for _ in range(k) for sc in scen]}
         seeds = [sc.seed for _ in range(k) for sc in scen]
         warmup = scen[0].warmup
@@ -151,9 +183,8 @@ class SwarmCost:
             metrics = rollout(policy, env, seed=seeds, options=options, warmup=warmup)
         except TypeError:  # a policy the rollout does not compile: the harness runs it
             metrics = evaluate(policy, env, seed=seeds, options=options, warmup=warmup, metrics=names).metrics
-        self.evaluations += k
-        self.plant_steps += env.num_members * env.episode_steps
-        return {key: np.asarray(metrics[key]).reshape(k, len(scen)) for key in names}
+        return ({key: np.asarray(metrics[key]).reshape(k, len(scen)) for key in names},
+                env.num_members * env.episode_steps)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         m = self.metrics(x)
@@ -164,6 +195,12 @@ class SwarmCost:
         if p.chattering_weight > 0:
             per_scenario = per_scenario + p.chattering_weight * m["action_variation_per_second"]
         return np.mean(per_scenario, axis=1)
+
+
+def _shares(particles: int, scenarios: int, workers: int) -> int:
+    """How many consecutive shares a swarm splits into: at most one per worker, with two members
+    each at least (a one-member rollout sums its metrics in another order)."""
+    return max(1, min(workers, particles if scenarios > 1 else particles // 2))
 
 
 #: A worker's cost of the problem it was last given, so that its vector environment (slow to build

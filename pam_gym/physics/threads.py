@@ -33,6 +33,9 @@ PROBE_BUDGET = 0.01
 WINDOW_CALLS = 8
 #: Calls of a probe; the first is not counted (threads waking, a first compilation).
 PROBE_CALLS = 4
+#: [ns] of calls after which a measurement or a probe ends early (with at least two calls): a
+#: kernel of a second a call (a swarm's rollout) is measured in seconds, not in tens of them.
+WINDOW_NS = 20_000_000
 #: Relative margin a probed option must win by to replace the current one.
 MARGIN = 0.05
 #: Fewest calls of the current option between two probes of an option.
@@ -101,21 +104,23 @@ class ThreadChooser:
     def _record(self, elapsed: int) -> None:
         if self._probe is not None:
             self._probe_times.append(elapsed)
-            if len(self._probe_times) == PROBE_CALLS:
+            counted = self._probe_times[1:]
+            if len(self._probe_times) == PROBE_CALLS or (counted and sum(counted) >= WINDOW_NS):
                 self._judge_probe()
             return
         self._work += elapsed
         self._window.append(elapsed)
-        if len(self._window) < WINDOW_CALLS:
+        calls = len(self._window)
+        if calls < WINDOW_CALLS and (calls < 2 or sum(self._window) < WINDOW_NS):
             return
-        now = sum(self._window) / len(self._window)
+        now = sum(self._window) / calls
         self._window.clear()
         self.estimate[self.threads] = now
         fewer = [k for k in self.options if k < self.threads and k in self.estimate and self._due[k] < math.inf
                  and self.estimate[k] * (1.0 + MARGIN) < now]
         if fewer:  # the current option slowed down: back to one known to be faster, measured there next
             slow, self.threads = self.threads, min(fewer, key=self.estimate.__getitem__)
-            self._lost(slow, now, WINDOW_CALLS)
+            self._lost(slow, now, calls)
             return
         due = [k for k in self.options if k != self.threads and self._due[k] <= self._work]
         if due:
@@ -124,6 +129,7 @@ class ThreadChooser:
 
     def _judge_probe(self) -> None:
         k, times = self._probe, self._probe_times[1:]
+        calls = len(self._probe_times)
         self._probe = None
         probed = sum(times) / len(times)
         self.estimate[k] = probed
@@ -134,7 +140,7 @@ class ThreadChooser:
             self._due[previous] = self._work + MIN_PROBE_INTERVAL * probed
             self._window.clear()
         else:
-            self._lost(k, probed, PROBE_CALLS)
+            self._lost(k, probed, calls)
 
     def _lost(self, k: int, measured: float, calls: int) -> None:
         """Schedule the next probe of ``k``, which took ``measured`` ns a call over ``calls`` calls
