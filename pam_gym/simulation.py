@@ -141,7 +141,8 @@ class Simulation:
         num_members: N.
         dt: control period [s], in (0, 1].
         physics_dt: RK4 step [s]; ``dt`` must be a whole multiple of it (default: ``dt``).
-        reference: a built-in name, a ``Reference`` or a ``RandomReference`` (shared by all members).
+        reference: a built-in name, a ``Reference`` or a ``RandomReference`` (shared by all members),
+            or a list of one per member.
         mass_range: (low, high) [kg], 0 < low <= high, to draw the mass from at every reset, or None.
         start_position_range: (low, high) [m] within the stroke to draw the start position from
             (at rest, pressure at equilibrium), or None for the paper's start (lower stop, Patm).
@@ -157,7 +158,8 @@ class Simulation:
     """
 
     def __init__(self, params: PAMParams | Sequence[PAMParams], num_members: int, dt: float = 1e-3,
-                 physics_dt: float | None = None, reference: str | Reference | RandomReference = "sine",
+                 physics_dt: float | None = None,
+                 reference: str | Reference | RandomReference | Sequence[str | Reference | RandomReference] = "sine",
                  mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
@@ -193,13 +195,12 @@ class Simulation:
             what="the stroke")
         self.velocity_filter = velocity_filter
         self._named: dict[tuple[str, float], Reference | RandomReference] = {}
-        if isinstance(reference, str):  # a name is scaled to each member's own plant
-            self.default_references = [self._named_reference(reference, p) for p in nominal]
-        else:
-            resolved = resolve_reference(reference, nominal[0])
-            for p in nominal[1:]:
-                resolve_reference(resolved, p)
-            self.default_references = [resolved] * self.num_members
+        references = list(reference) if isinstance(reference, (list, tuple)) else [reference] * self.num_members
+        if len(references) != self.num_members:
+            raise ValueError(f"{len(references)} references given for {self.num_members} members")
+        # a name is scaled to each member's own plant; an object is checked against it (and stays one object)
+        self.default_references = [self._named_reference(r, p) if isinstance(r, str) else resolve_reference(r, p)
+                                   for r, p in zip(references, nominal)]
 
         self.delay_steps = np.array([s.command_delay_periods for s in self.nominal_sensing], dtype=np.int64)
         self.plants = PlantBatch(nominal, physics_dt=self.physics_dt)

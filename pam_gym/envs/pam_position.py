@@ -267,24 +267,39 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
 class PAMPositionVectorEnv(VectorEnv):
     __doc__ = ("N muscles in one batched simulation (the native vector version of ``PAMPosition-v0``).\n\n"
                "    Sub-environment i reset with ``seed`` follows exactly the trajectory of the scalar\n"
-               "    environment reset with ``seed + i`` (as with Gymnasium's SyncVectorEnv). Autoreset is\n"
-               "    ``NEXT_STEP``: the step after a truncation resets that sub-environment and ignores its\n"
-               "    action. ``params`` may also be a list of N parameter sets (a scenario grid).\n"
+               "    environment reset with ``seed + i`` (as with Gymnasium's SyncVectorEnv, in each of its\n"
+               "    ``autoreset_mode``s). ``NEXT_STEP`` (the default): the step after a truncation resets that\n"
+               "    sub-environment and ignores its action. ``SAME_STEP``: the truncating step resets it and\n"
+               "    returns the reset observation, the last one in ``info[\"final_obs\"]`` and its info in\n"
+               "    ``info[\"final_info\"]``. ``DISABLED``: the caller resets it with\n"
+               "    ``reset(options={\"reset_mask\": ...})``; stepping it before raises ``RuntimeError``.\n"
+               "    ``params`` may also be a list of N parameter sets (a scenario grid), ``reference`` a list of\n"
+               "    N references.\n"
                "    ``info`` holds arrays of shape (N,) with the keys of the scalar env. Reset options\n"
                "    apply to every sub-environment; ``options={\"per_env\": [dict, ...]}`` gives each its\n"
                "    own, and ``\"reset_mask\"`` resets only some. A reset is all or nothing: a bad option\n"
-               "    or seed for any sub-environment raises before any is reset. With a list of\n"
+               "    or seed for any sub-environment raises before any is reset (a seed of None keeps that\n"
+               "    sub-environment's generator). ``info`` after a partial reset holds\n"
+               "    every member's current values (masks all True). With a list of\n"
                "    ``params`` the observation space is the union of their bounds; ``sensing`` may be a\n"
                "    list of N too.\n" + _COMMON_DOC)
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, params: PAMParams | list[PAMParams] | None = None, dt: float = 1e-3,
-                 reference: str | Reference | RandomReference = "sine", episode_seconds: float = 20.0,
+                 reference: str | Reference | RandomReference | list[str | Reference | RandomReference] = "sine",
+                 episode_seconds: float = 20.0,
                  render_mode: str | None = None, mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None, physics_dt: float | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
-                 compensate_deadband: bool = False, sensing: Sensing | list[Sensing] | None = None) -> None:
+                 compensate_deadband: bool = False, sensing: Sensing | list[Sensing] | None = None,
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP) -> None:
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(f"autoreset_mode = {autoreset_mode!r} is not one of "
+                             f"{[m.value for m in AutoresetMode]}") from None
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer)):
             raise TypeError(f"num_envs = {num_envs!r} must be a positive integer, got {type(num_envs).__name__}")
         if num_envs < 1:
@@ -364,7 +379,7 @@ class PAMPositionVectorEnv(VectorEnv):
                 raise TypeError(f"seed = {seed!r} must be an int, a list of {self.num_envs} ints (or None) or None")
             if len(seeds) != self.num_envs:
                 raise ValueError(f"{len(seeds)} seeds given for {self.num_envs} sub-environments")
-            rngs = [seeding.np_random(seeds[i])[0] for i in members]
+            rngs = [rng if seeds[i] is None else seeding.np_random(seeds[i])[0] for i, rng in zip(members, rngs)]
         per_env = options.pop("per_env", None)
         if per_env is not None:
             if not isinstance(per_env, (list, tuple)):
@@ -404,16 +419,37 @@ class PAMPositionVectorEnv(VectorEnv):
             raise ValueError(f"actions[{i}] = {float(actions[i])!r} mm^2 is not finite; valve openings must be "
                              f"numbers in [{-self._limit:g}, {self._limit:g}] mm^2 (values outside are saturated)")
         sim = self.sim
+        mode = self.autoreset_mode
+        pending = np.count_nonzero(self._needs_reset)  # (cheaper than .any() on small arrays)
+        if pending and mode is AutoresetMode.DISABLED:
+            raise RuntimeError(f"sub-environments {np.flatnonzero(self._needs_reset).tolist()} are truncated; "
+                               "reset them with reset(options={'reset_mask': ...}) before step() "
+                               "(autoreset_mode DISABLED)")
         sim.step(actions)
         rewards = sim.rewards.copy()
         truncated = sim.steps >= self.episode_steps
-        if np.count_nonzero(self._needs_reset):  # (cheaper than .any() on small arrays)
+        if pending:  # NEXT_STEP: the members truncated last step start again, their action ignored
             for i in np.flatnonzero(self._needs_reset):
                 sim.reset_member(int(i), self._rngs[i])
             rewards[self._needs_reset] = 0.0
             truncated[self._needs_reset] = False
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        if mode is AutoresetMode.SAME_STEP and np.count_nonzero(truncated):
+            # as SyncVectorEnv: the last observation and info under "final_obs" and "final_info", masked by
+            # the members that ended; the info is the reset one for those, the step's for the others
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(truncated).tolist():
+                final_obs[i] = sim.obs[i].copy()
+            final_info = self._info()
+            final_info.update({key: truncated.copy() for key in self._info_masks})
+            for i in np.flatnonzero(truncated).tolist():
+                sim.reset_member(i, self._rngs[i])
+            info = self._info()
+            info.update(final_obs=final_obs, _final_obs=truncated.copy(), final_info=final_info,
+                        _final_info=truncated.copy())
+            return sim.obs.copy(), rewards, terminated, truncated, info
         self._needs_reset = truncated.copy()
-        return sim.obs.copy(), rewards, np.zeros(self.num_envs, dtype=bool), truncated, self._info()
+        return sim.obs.copy(), rewards, terminated, truncated, self._info()
 
     def render(self):
         if self.render_mode is None:
