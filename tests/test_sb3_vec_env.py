@@ -110,7 +110,8 @@ def test_ppo_and_sac_train_on_it_as_on_dummy_vec_env(algorithm, kwargs):
     """A few hundred steps over episode ends: the same networks, bit for bit, as on DummyVecEnv."""
     policies = []
     for env in (native(episode_seconds=0.05), dummy(episode_seconds=0.05)):
-        model = algorithm("MlpPolicy", VecNormalize(env), seed=1, device="cpu", policy_kwargs={"net_arch": [8, 8]}, **kwargs)
+        model = algorithm("MlpPolicy", VecNormalize(env), seed=1, device="cpu", policy_kwargs={"net_arch": [8, 8]},
+                          **kwargs)
         model.learn(total_timesteps=192)
         policies.append(model.policy.state_dict())
     assert policies[0].keys() == policies[1].keys()
@@ -131,8 +132,8 @@ def test_attributes_and_methods_of_the_one_vector_env():
         env.get_attr("no_such_attribute")
     assert not env.has_attr("no_such_attribute")
     assert env.env_is_wrapped(Monitor) == [False] * N
-    wrapped = SB3VecEnv(gym.wrappers.vector.RescaleAction(
-        gym.make_vec("PAMPosition-v0", num_envs=2, vectorization_mode="vector_entry_point"), np.float32(-1), np.float32(1)))
+    vec = gym.make_vec("PAMPosition-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    wrapped = SB3VecEnv(gym.wrappers.vector.RescaleAction(vec, np.float32(-1), np.float32(1)))
     assert wrapped.env_is_wrapped(gym.wrappers.vector.RescaleAction) == [True, True]
     assert wrapped.get_attr("stroke")[0].shape == (2,)  # found through the wrapper
     with pytest.raises(TypeError, match="must be a gymnasium.vector.VectorEnv"):
