@@ -12,7 +12,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormali
 
 import pam_gym  # noqa: F401  (registers PAMPosition-v0)
 from controllers import PID
-from pam_gym import PAMParams, Sensing
+from controllers.rl.config import ENVIRONMENT, RESIDUAL_LIMIT, RESIDUAL_PID_GAINS, training_plants
+from controllers.rl.residual import ResidualPIDWrapper
+from controllers.rl.training import make_training_env
+from pam_gym import PAMParams, PAMPositionEnv, Sensing
 from pam_gym.envs.sb3 import SB3VecEnv
 from pam_gym.signals.named import random_reference
 
@@ -138,3 +141,37 @@ def test_attributes_and_methods_of_the_one_vector_env():
     assert wrapped.get_attr("stroke")[0].shape == (2,)  # found through the wrapper
     with pytest.raises(TypeError, match="must be a gymnasium.vector.VectorEnv"):
         SB3VecEnv(gym.make("PAMPosition-v0"))
+
+
+@pytest.mark.parametrize("residual", [True, False])
+def test_training_env_equals_its_dummy_vec_env_of_scalar_envs(residual):
+    """train-rl's environments (one native vector env) against what they replace: SB3's DummyVecEnv of
+    scalar envs, each behind Monitor and the residual PID or RescaleAction; the same VecNormalize."""
+    setup = {**ENVIRONMENT, "episode_seconds": 0.015, "n_envs": 3}
+    plants = training_plants()
+    low, high = setup["start_position_fraction"]
+
+    def scalar(i):
+        params, sensing = plants[setup["plants"][i % 2]]
+        env = PAMPositionEnv(params=params, sensing=sensing, dt=setup["dt"], physics_dt=setup["physics_dt"],
+                             reference=random_reference(params), episode_seconds=setup["episode_seconds"],
+                             mass_range=tuple(setup["mass_range"]),
+                             start_position_range=(low * params.stroke, high * params.stroke))
+        env = (ResidualPIDWrapper(env, RESIDUAL_PID_GAINS, RESIDUAL_LIMIT) if residual
+               else gym.wrappers.RescaleAction(env, -1.0, 1.0))
+        return Monitor(env)
+
+    old = DummyVecEnv([lambda i=i: scalar(i) for i in range(3)])
+    old.seed(11)
+    old = VecNormalize(old, gamma=0.99, clip_obs=setup["clip_observation"])
+    new = make_training_env(residual=residual, seed=11, gamma=0.99, environment=setup)
+    assert_same(new.reset(), old.reset())
+    for a in np.random.default_rng(5).uniform(-1.1, 1.1, (40, 3, 1)).astype(np.float32):
+        out = [env.step(a) for env in (new, old)]
+        for mine, theirs in zip(out[0][3], out[1][3]):  # VecMonitor sums float32 rewards, Monitor float64 ones
+            if "episode" in theirs:
+                episode, expected = mine.pop("episode"), theirs.pop("episode")
+                assert episode["l"] == expected["l"] == 15
+                assert episode["r"] == pytest.approx(expected["r"], rel=1e-6)
+        assert_same(*out)
+    assert_same(new.obs_rms.var, old.obs_rms.var)

@@ -21,7 +21,7 @@ import numpy as np
 from controllers.pid import PID
 from pam_gym.envs.interface import pam_interface
 
-__all__ = ["residual_opening", "ResidualPIDWrapper", "make_pid"]
+__all__ = ["residual_opening", "ResidualPIDWrapper", "ResidualPIDVectorWrapper", "make_pid"]
 
 
 def make_pid(gains: dict[str, float], dt: float, valve_limit: float) -> PID:
@@ -82,4 +82,61 @@ class ResidualPIDWrapper(gym.Wrapper):
         opening = np.minimum(np.maximum(total, -self.valve_limit), self.valve_limit).astype(np.float32)
         obs, reward, terminated, truncated, info = self.env.step(opening)
         self._observation = obs
+        return obs, reward, terminated, truncated, info
+
+
+class ResidualPIDVectorWrapper(gym.vector.VectorWrapper):
+    """The vector version of :class:`ResidualPIDWrapper`: one batched PID over the N members of a
+    PAM vector env, each member's PID memory cleared when that member starts an episode (by a
+    reset, a ``reset_mask`` or an automatic reset in any ``autoreset_mode``), so that member i acts
+    exactly as a :class:`ResidualPIDWrapper` over a scalar env would.
+
+    Args:
+        env: a PAM vector environment (mm^2 action space).
+        gains: the PID's gains (mm -> mm^2).
+        residual_limit: the correction at ``a = 1`` [mm^2], positive.
+    """
+
+    def __init__(self, env: gym.vector.VectorEnv, gains: dict[str, float], residual_limit: float) -> None:
+        super().__init__(env)
+        if not (math.isfinite(residual_limit) and residual_limit > 0):
+            raise ValueError(f"residual_limit = {residual_limit!r} mm^2 is outside the allowed range (0, inf)")
+        iface = pam_interface(env)
+        limits = np.unique(np.asarray(iface.valve_limit, dtype=np.float64))
+        if limits.size != 1:
+            raise ValueError(f"the members' valve limits are {limits.tolist()} mm^2; one batched PID needs one limit")
+        self.valve_limit = float(limits[0])
+        self.residual_limit = float(residual_limit)
+        self.pid = make_pid(gains, float(iface.dt), self.valve_limit)
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self.autoreset_mode = gym.vector.AutoresetMode(env.metadata.get("autoreset_mode", "NextStep"))
+        self._observation: np.ndarray | None = None
+        self._starts = np.ones(self.num_envs, dtype=bool)  # members whose next step starts an episode
+        self._ended = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: members the next step resets
+
+    def reset(self, *, seed=None, options=None):
+        mask = None if options is None else options.get("reset_mask")
+        obs, info = self.env.reset(seed=seed, options=options)
+        reset = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        self._starts |= reset
+        self._ended &= ~reset
+        self._observation = obs
+        return obs, info
+
+    def step(self, actions: np.ndarray):
+        if self._observation is None:
+            raise RuntimeError("ResidualPIDVectorWrapper.step before reset")
+        a = np.clip(np.asarray(actions, dtype=np.float32).reshape(self.num_envs), -1.0, 1.0)
+        total = residual_opening(self.pid, self._observation, a, self.residual_limit, episode_start=self._starts)
+        opening = np.minimum(np.maximum(total, -self.valve_limit), self.valve_limit).astype(np.float32)
+        obs, reward, terminated, truncated, info = self.env.step(opening.reshape(self.num_envs, 1))
+        self._observation = obs
+        ended = terminated | truncated
+        if self.autoreset_mode is gym.vector.AutoresetMode.SAME_STEP:
+            self._starts = ended  # obs is already the next episode's first
+        elif self.autoreset_mode is gym.vector.AutoresetMode.NEXT_STEP:
+            self._starts, self._ended = self._ended, ended  # this step reset the members that ended before
+        else:
+            self._starts = np.zeros(self.num_envs, dtype=bool)  # DISABLED: reset() marks them
         return obs, reward, terminated, truncated, info

@@ -1,9 +1,10 @@
 """Training of the SB3 agents on ``PAMPosition-v0``: one call (``pam-gym train-rl`` runs it).
 
 :func:`train` builds the training environments of :mod:`controllers.rl.config`
-(scalar PAM envs in an SB3 ``DummyVecEnv``, alternating nominal and bench plants,
-random feasible references and masses; actions in [-1, 1] through
-``RescaleAction`` or, for the residual agent, :class:`ResidualPIDWrapper`;
+(one native PAM vector env behind :class:`pam_gym.envs.sb3.SB3VecEnv`, its members
+alternating nominal and bench plants, random feasible references and masses; actions in
+[-1, 1] through Gymnasium's vector ``RescaleAction`` or, for the residual agent,
+:class:`ResidualPIDVectorWrapper`;
 observations and rewards normalised by ``VecNormalize``), trains the chosen
 algorithm with torch on one thread, and every ``eval_every`` steps:
 
@@ -35,7 +36,7 @@ import numpy as np
 from controllers.rl.agent import ObservationNormaliser, RLAgent, save_agent
 from controllers.rl.config import (CONTROL_PERIOD, ENVIRONMENT, RESIDUAL_LIMIT, RESIDUAL_PID_GAINS, hyperparameters,
                                    read_json, training_plants, validation_scenarios, write_json)
-from controllers.rl.residual import ResidualPIDWrapper
+from controllers.rl.residual import ResidualPIDVectorWrapper
 from pam_gym import __version__
 from pam_gym.evaluation import run_scenarios
 from pam_gym.signals.named import random_reference
@@ -55,31 +56,32 @@ def torch_one_thread() -> None:
 
 
 def make_training_env(*, residual: bool, seed: int, gamma: float, environment: dict[str, Any] | None = None):
-    """The SB3 training environments: ``VecNormalize(DummyVecEnv([...]))``, seeded with ``seed``."""
+    """The SB3 training environments, seeded with ``seed``: ``VecNormalize(VecMonitor(SB3VecEnv(...)))`` over
+    one native vector env of ``n_envs`` members (each member as the scalar env it replaces, bit for bit)."""
     import gymnasium as gym
-    from stable_baselines3.common.monitor import Monitor
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from pam_gym.envs import PAMPositionEnv
+    from pam_gym.envs import PAMPositionVectorEnv
+    from pam_gym.envs.sb3 import SB3VecEnv
 
     setup = dict(ENVIRONMENT if environment is None else environment)
     plants = training_plants()
     names = list(setup["plants"])
+    members = [names[i % len(names)] for i in range(int(setup["n_envs"]))]
+    references = {name: random_reference(plants[name][0]) for name in names}
+    strokes = sorted({plants[name][0].stroke for name in names})
+    if len(strokes) != 1:  # the start positions are drawn from one range for all members
+        raise ValueError(f"the training plants {names} have strokes {strokes} m; start_position_fraction needs one")
     low, high = setup["start_position_fraction"]
-
-    def factory(i: int) -> Callable[[], gym.Env]:
-        def make() -> gym.Env:
-            params, sensing = plants[names[i % len(names)]]
-            env = PAMPositionEnv(params=params, sensing=sensing, dt=setup["dt"], physics_dt=setup["physics_dt"],
-                                 reference=random_reference(params), episode_seconds=setup["episode_seconds"],
-                                 mass_range=tuple(setup["mass_range"]),
-                                 start_position_range=(low * params.stroke, high * params.stroke))
-            env = (ResidualPIDWrapper(env, RESIDUAL_PID_GAINS, RESIDUAL_LIMIT) if residual
-                   else gym.wrappers.RescaleAction(env, -1.0, 1.0))
-            return Monitor(env)
-        return make
-
-    venv = DummyVecEnv([factory(i) for i in range(int(setup["n_envs"]))])
+    env = PAMPositionVectorEnv(len(members), params=[plants[m][0] for m in members],
+                               sensing=[plants[m][1] for m in members], dt=setup["dt"], physics_dt=setup["physics_dt"],
+                               reference=[references[m] for m in members], episode_seconds=setup["episode_seconds"],
+                               mass_range=tuple(setup["mass_range"]),
+                               start_position_range=(low * strokes[0], high * strokes[0]),
+                               autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    env = (ResidualPIDVectorWrapper(env, RESIDUAL_PID_GAINS, RESIDUAL_LIMIT) if residual
+           else gym.wrappers.vector.RescaleAction(env, np.float32(-1.0), np.float32(1.0)))
+    venv = VecMonitor(SB3VecEnv(env))
     venv.seed(seed)
     return VecNormalize(venv, norm_obs=setup["normalise_observation"], norm_reward=setup["normalise_reward"],
                         clip_obs=setup["clip_observation"], gamma=gamma)
