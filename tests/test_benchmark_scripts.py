@@ -44,7 +44,7 @@ def installed(module: str) -> bool:
 #: The scripts the tests below run: a new script needs its quick test here.
 TESTED = {"env_throughput.py", "plant_accuracy.py", "pso_vs_libraries.py", "tuning_speed.py", "pid_dnn_speed.py",
           "identification_speed.py", "sweep_speed.py", "hardware_timing.py", "rl_training.py", "sine_study.py",
-          "adaptation_study.py", "interval_study.py", "rollout_speed.py"}
+          "adaptation_study.py", "interval_study.py", "rollout_speed.py", "rl_throughput.py"}
 
 
 def test_every_script_is_covered():
@@ -235,6 +235,15 @@ def test_hardware_timing_attributes_a_miss_to_steal_or_cpu_wait_near_it():
 def test_rl_training(tmp_path):
     done = run_quick(tmp_path, "rl_training.py", "--out", "rl")
     assert "RMS mm" in done.stdout and "PSO-PID" in done.stdout
+
+
+def test_rl_throughput(tmp_path, capsys):
+    """In process (torch and SB3 are loaded once for the suite): each case on both paths."""
+    assert load_script("rl_throughput.py").main(["--quick", "--output", str(tmp_path / "rl.json")]) == 0
+    rows = json.loads((tmp_path / "rl.json").read_text())["env_steps_per_second"]
+    assert [r["case"] for r in rows] == ["env only", "SAC collecting", "SAC learning", "PPO"]
+    assert all(r["DummyVecEnv"] > 0 and r["SB3VecEnv"] > 0 for r in rows)
+    assert "DummyVecEnv   SB3VecEnv" in capsys.readouterr().out
 
 
 def test_sine_study(tmp_path):

@@ -1,5 +1,8 @@
 """SB3VecEnv: stable-baselines3's VecEnv over the native vector env, against SB3's own DummyVecEnv of scalar envs."""
 
+import importlib.util
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -12,14 +15,18 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormali
 
 import pam_gym  # noqa: F401  (registers PAMPosition-v0)
 from controllers import PID
-from controllers.rl.config import ENVIRONMENT, RESIDUAL_LIMIT, RESIDUAL_PID_GAINS, training_plants
-from controllers.rl.residual import ResidualPIDWrapper
+from controllers.rl.config import ENVIRONMENT
 from controllers.rl.training import make_training_env
-from pam_gym import PAMParams, PAMPositionEnv, Sensing
+from pam_gym import PAMParams, Sensing
 from pam_gym.envs.sb3 import SB3VecEnv
 from pam_gym.signals.named import random_reference
 
 torch.set_num_threads(1)
+
+_SPEC = importlib.util.spec_from_file_location("rl_throughput", Path(__file__).parents[1] / "benchmarks" /
+                                               "rl_throughput.py")
+rl_throughput = importlib.util.module_from_spec(_SPEC)  # its dummy_training_env: the path train-rl left
+_SPEC.loader.exec_module(rl_throughput)
 
 BENCH = PAMParams.bench()
 # noise, a drawn mass, a drawn start and a random reference: every draw from each member's generator
@@ -146,24 +153,10 @@ def test_attributes_and_methods_of_the_one_vector_env():
 @pytest.mark.parametrize("residual", [True, False])
 def test_training_env_equals_its_dummy_vec_env_of_scalar_envs(residual):
     """train-rl's environments (one native vector env) against what they replace: SB3's DummyVecEnv of
-    scalar envs, each behind Monitor and the residual PID or RescaleAction; the same VecNormalize."""
+    scalar envs, each behind Monitor and the residual PID or RescaleAction (as benchmarks/rl_throughput.py
+    keeps it); the same VecNormalize."""
     setup = {**ENVIRONMENT, "episode_seconds": 0.015, "n_envs": 3}
-    plants = training_plants()
-    low, high = setup["start_position_fraction"]
-
-    def scalar(i):
-        params, sensing = plants[setup["plants"][i % 2]]
-        env = PAMPositionEnv(params=params, sensing=sensing, dt=setup["dt"], physics_dt=setup["physics_dt"],
-                             reference=random_reference(params), episode_seconds=setup["episode_seconds"],
-                             mass_range=tuple(setup["mass_range"]),
-                             start_position_range=(low * params.stroke, high * params.stroke))
-        env = (ResidualPIDWrapper(env, RESIDUAL_PID_GAINS, RESIDUAL_LIMIT) if residual
-               else gym.wrappers.RescaleAction(env, -1.0, 1.0))
-        return Monitor(env)
-
-    old = DummyVecEnv([lambda i=i: scalar(i) for i in range(3)])
-    old.seed(11)
-    old = VecNormalize(old, gamma=0.99, clip_obs=setup["clip_observation"])
+    old = rl_throughput.dummy_training_env(residual=residual, seed=11, gamma=0.99, environment=setup)
     new = make_training_env(residual=residual, seed=11, gamma=0.99, environment=setup)
     assert_same(new.reset(), old.reset())
     for a in np.random.default_rng(5).uniform(-1.1, 1.1, (40, 3, 1)).astype(np.float32):
