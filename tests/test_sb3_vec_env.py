@@ -133,6 +133,7 @@ def test_attributes_and_methods_of_the_one_vector_env():
     env = native()
     assert env.get_attr("dt") == [1e-3] * N and env.get_attr("episode_steps", indices=[1]) == [12]
     assert env.render_mode is None and env.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
+    assert env.metadata["render_fps"] == 1000  # what SB3's VecVideoRecorder writes the video at: a frame a step
     assert env.env_method("describe")[2]["params"][0]["mass"] == BENCH.mass
     env.set_attr("label", "run 1")
     assert env.get_attr("label") == ["run 1"] * N

@@ -11,6 +11,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from pam_gym.envs.rendering import steps_per_frame, video_fps
 from pam_gym.physics.params import PAMParams
 from pam_gym.signals.references import RandomReference, Reference
 from pam_gym.simulation import Simulation
@@ -148,7 +149,8 @@ def _render_mode(render_mode: str | None, modes: list[str]) -> str | None:
 class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     __doc__ = "Position control of one pneumatic artificial muscle (``PAMPosition-v0``).\n" + _COMMON_DOC
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    # render_fps: a frame per step at the default dt (each instance sets its own, 1 / dt)
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 1000}
 
     def __init__(self, params: PAMParams | None = None, dt: float = 1e-3,
                  reference: str | Reference | RandomReference = "sine", episode_seconds: float = 20.0,
@@ -176,6 +178,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.episode_steps = episode_steps(episode_seconds, self.dt)
         self.episode_seconds = self.episode_steps * self.dt
         self.render_mode = _render_mode(render_mode, self.metadata["render_modes"])
+        self.metadata = {**type(self).metadata, "render_fps": video_fps(self.dt)}
         self.action_space = action_space(self.params.max_valve_area)
         self.observation_space = observation_space(self.params)
         self.observation_names = OBSERVATION.names
@@ -187,7 +190,8 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.compensate_deadband = self.sim.compensate_deadband  # as PAMPositionHardware-v0 names it
         self._action = np.zeros(1)
         self._renderer = None
-        self._last_frame_time = -math.inf
+        self._frame: np.ndarray | None = None
+        self._frame_step: int | None = None  # the step the last picture shows (None: draw at the next render)
 
     has_true_state = True
 
@@ -219,7 +223,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         start = self.sim.check_reset_options(0, options)  # a bad option raises before the generator is reseeded
         super().reset(seed=seed)
         self.sim.start_member(0, self.np_random, start)
-        self._last_frame_time = -math.inf
+        self._frame_step = None
         if self.render_mode == "human":
             self.render()
         return self.sim.obs[0].copy(), self._info()
@@ -239,19 +243,24 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
-        from pam_gym.envs.rendering import MuscleRenderer
+        from pam_gym.envs.rendering import MuscleRenderer  # (pygame only when drawing)
 
+        every = steps_per_frame(self.dt)
         if self._renderer is None:
-            self._renderer = MuscleRenderer(self.params, human=self.render_mode == "human",
-                                            fps=self.metadata["render_fps"])
-        t = float(self.sim.steps[0]) * self.dt
-        if self.render_mode == "human":
-            # At 1 kHz control a frame per step would be far slower than real time.
-            if t - self._last_frame_time < 1.0 / self.metadata["render_fps"]:
-                return None
-            self._last_frame_time = t
+            self._renderer = MuscleRenderer(self.params, human=self.render_mode == "human", fps=1.0 / (every * self.dt))
+        step = int(self.sim.steps[0])
+        # A picture every few steps (drawing each 1 ms step would be far slower than real time); in between,
+        # rgb_array returns the last one again: a recorder's frame per step at render_fps = 1 / dt keeps time.
+        if self._frame_step is not None and 0 <= step - self._frame_step < every:
+            return self._frame if self.render_mode == "rgb_array" else None
+        self._frame_step = step
         s = self.sim.state[0]
-        return self._renderer.draw(x=s[0], p=s[2], reference=self.sim.ref[0, 0], action=self.sim.applied[0], t=t)
+        frame = self._renderer.draw(x=s[0], p=s[2], reference=self.sim.ref[0, 0], action=self.sim.applied[0],
+                                    t=step * self.dt)
+        if frame is not None:
+            frame.flags.writeable = False  # returned for several steps: one picture, shared
+        self._frame = frame
+        return frame
 
     def close(self):
         if self._renderer is not None:
@@ -261,6 +270,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_renderer"] = None  # a pygame surface or window belongs to one env: a copy draws its own
+        state["_frame"], state["_frame_step"] = None, None
         return state
 
 
@@ -284,7 +294,7 @@ class PAMPositionVectorEnv(VectorEnv):
                "    ``params`` the observation space is the union of their bounds; ``sensing`` may be a\n"
                "    list of N too.\n" + _COMMON_DOC)
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 50, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 1000, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, params: PAMParams | list[PAMParams] | None = None, dt: float = 1e-3,
                  reference: str | Reference | RandomReference | list[str | Reference | RandomReference] = "sine",
@@ -299,7 +309,6 @@ class PAMPositionVectorEnv(VectorEnv):
         except ValueError:
             raise ValueError(f"autoreset_mode = {autoreset_mode!r} is not one of "
                              f"{[m.value for m in AutoresetMode]}") from None
-        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer)):
             raise TypeError(f"num_envs = {num_envs!r} must be a positive integer, got {type(num_envs).__name__}")
         if num_envs < 1:
@@ -316,6 +325,7 @@ class PAMPositionVectorEnv(VectorEnv):
         self.episode_steps = episode_steps(episode_seconds, self.dt)
         self.episode_seconds = self.episode_steps * self.dt
         self.render_mode = _render_mode(render_mode, self.metadata["render_modes"])
+        self.metadata = {**type(self).metadata, "render_fps": video_fps(self.dt), "autoreset_mode": self.autoreset_mode}
         self.single_action_space = action_space(min(p.max_valve_area for p in self.sim.nominal))
         self.single_observation_space = observation_space(list(set(self.sim.nominal)))
         self.action_space = batch_space(self.single_action_space, self.num_envs)

@@ -11,6 +11,23 @@ from pam_gym.physics.params import PAMParams
 
 _WIDTH, _HEIGHT = 360, 540
 
+#: [frames per simulated second] how often a picture is drawn: smooth to the eye, and at a 1 kHz control
+#: rate a drawing every 20th step.
+DRAW_RATE = 50.0
+
+
+def steps_per_frame(dt: float) -> int:
+    """Control periods between two drawn pictures: about ``1 / (DRAW_RATE dt)``, at least 1 (``dt`` in s)."""
+    return max(1, round(1.0 / (DRAW_RATE * dt)))
+
+
+def video_fps(dt: float) -> float:
+    """``metadata["render_fps"]``: one frame per control period ``dt`` [s], as Gymnasium's ``RecordVideo``
+    and SB3's ``VecVideoRecorder`` capture them (a frame after every step), so that a video plays at
+    simulated speed (an int where ``1 / dt`` is one)."""
+    fps = 1.0 / dt
+    return round(fps) if math.isclose(fps, round(fps), rel_tol=1e-9) else fps
+
 
 class MuscleRenderer:
     """Draws one plant: the braided muscle (its diameter from the braid geometry,
