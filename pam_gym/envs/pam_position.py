@@ -109,7 +109,8 @@ _COMMON_DOC = """
     | reward               | ``TrackingReward()`` | reward weights                                           |
     | compensate_deadband  | False              | jump the valve's dead band in the command path (the        |
     |                      |                    | paper's Section 6; ``PAMPositionHardware-v0``'s option)    |
-    | render_mode          | None               | ``"human"`` or ``"rgb_array"``                             |
+    | render_mode          | None               | ``"human"`` or ``"rgb_array"`` (``render_fps`` = 1 / dt, a |
+    |                      |                    | frame a step; a new picture every 20 ms simulated)         |
 
     Numbers may be numpy scalars. A bad argument raises ``TypeError`` (wrong
     type) or ``ValueError`` (out of range) naming the value, unit and range.
