@@ -7,6 +7,8 @@ import pytest
 import pam_gym  # noqa: F401  (registers PAMPosition-v0)
 from pam_gym.envs.rendering import DRAW_RATE
 
+pytest.importorskip("pygame")
+
 
 def record(env, seconds):
     """The frames a recorder captures (after the reset and after every step) over one episode."""
