@@ -242,7 +242,7 @@ def test_rl_throughput(tmp_path, capsys):
     assert load_script("rl_throughput.py").main(["--quick", "--output", str(tmp_path / "rl.json")]) == 0
     rows = json.loads((tmp_path / "rl.json").read_text())["env_steps_per_second"]
     assert [r["case"] for r in rows] == ["env only", "SAC collecting", "SAC learning", "PPO"]
-    assert all(r["DummyVecEnv"] > 0 and r["SB3VecEnv"] > 0 for r in rows)
+    assert all(r[clock][path] > 0 for r in rows for clock in ("wall", "cpu") for path in ("DummyVecEnv", "SB3VecEnv"))
     assert "DummyVecEnv   SB3VecEnv" in capsys.readouterr().out
 
 
