@@ -16,16 +16,18 @@ member with the scalar env's keys, ``"TimeLimit.truncated"`` and, where an episo
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
-try:
-    from stable_baselines3.common.vec_env import VecEnv
+
+from pam_gym.extras import require
+
+if TYPE_CHECKING:
     from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
-except ImportError as exc:
-    raise ImportError("pam_gym.envs.sb3 needs stable-baselines3 (pip install stable-baselines3)") from exc
+
+VecEnv = require("stable_baselines3.common.vec_env", "SB3VecEnv (pam_gym.envs.sb3)").VecEnv
 
 __all__ = ["SB3VecEnv"]
 
