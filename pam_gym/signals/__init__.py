@@ -1,1 +1,2 @@
-"""Signals: position references (what to track) and valve excitations (open-loop commands)."""
+"""Signals: position references (what to track), valve excitations (open-loop commands) and load disturbances
+(external forces on the mass)."""
