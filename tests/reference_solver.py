@@ -15,6 +15,8 @@ What it models, each from the equations:
 * the valve's first-order spool lag and its dead band (rescaled outside);
 * the command delay: the valve receives the command of ``command_delay_periods``
   control periods ago, closed before the first;
+* an external force on the mass (positive lifting, against gravity), given per
+  control period and held over it, added to the force balance beside the weight;
 * hard inelastic end stops: contacts and lift-offs are terminal events, after
   which the integration restarts in the new mode.
 
@@ -94,7 +96,7 @@ class ReferencePlant:
         flow = abs(opening) * self.psi(pd, pu)  # reversed
         return -flow if opening > 0 else flow
 
-    def rhs(self, y, command, free):
+    def rhs(self, y, command, free, external=0.0):
         p = self.p
         x, v, pressure, spool, _ = y
         if p.valve_time_constant > 0:
@@ -111,13 +113,13 @@ class ReferencePlant:
             return [0.0, 0.0, dp, dspool, mdot]
         a = self.area(x)
         dp -= self.a_v * pressure * a * v / vol
-        force = a * (pressure - p.atmospheric_pressure) - p.mass * p.gravity - p.damping * v
+        force = a * (pressure - p.atmospheric_pressure) - p.mass * p.gravity + external - p.damping * v
         force -= p.coulomb_friction * math.tanh(v / p.coulomb_velocity)
         return [v, force / p.mass, dp, dspool, mdot]
 
-    def net_force_at_rest(self, x, pressure):
+    def net_force_at_rest(self, x, pressure, external=0.0):
         p = self.p
-        return self.area(x) * (pressure - p.atmospheric_pressure) - p.mass * p.gravity
+        return self.area(x) * (pressure - p.atmospheric_pressure) - p.mass * p.gravity + external
 
     def _kink_functions(self):
         """Functions of the state that cross zero where the right-hand side has a kink."""
@@ -135,8 +137,9 @@ class ReferencePlant:
         commands = np.asarray(commands, dtype=float)
         return np.concatenate([np.zeros(self.delay), commands])[: commands.size]
 
-    def simulate(self, commands, dt, x0=0.0, v0=0.0, p0=None):
-        """States (x, v, P, spool, air in) after each control period for the applied commands [m^2]."""
+    def simulate(self, commands, dt, x0=0.0, v0=0.0, p0=None, forces=None):
+        """States (x, v, P, spool, air in) after each control period for the applied commands [m^2] and the
+        external forces [N, positive lifting] held over each period (None: none)."""
         p = self.p
         y = np.array([x0, v0, p.atmospheric_pressure if p0 is None else p0, 0.0, 0.0])
         mode = 0
@@ -145,6 +148,7 @@ class ReferencePlant:
         elif x0 >= p.stroke and v0 >= 0:
             mode, y[0], y[1] = 1, p.stroke, 0.0
         commands = self.delayed(commands)
+        forces = np.zeros(len(commands)) if forces is None else np.asarray(forces, dtype=float)
         out = np.empty((len(commands), 5))
         kinks = self._kink_functions()
         # thresholds below which a kink function counts as "on its surface" at a segment start
@@ -152,11 +156,11 @@ class ReferencePlant:
         last_kink = None
         t = 0.0
         for k, u in enumerate(commands):
-            u = float(u)
+            u, f_ext = float(u), float(forces[k])
             t_end = (k + 1) * dt
             while t < t_end - 1e-15:
                 if mode != 0:
-                    f = self.net_force_at_rest(y[0], y[2])
+                    f = self.net_force_at_rest(y[0], y[2], f_ext)
                     if (mode == -1 and f > 0) or (mode == 1 and f < 0):
                         mode = 0
                 free = mode == 0
@@ -172,8 +176,8 @@ class ReferencePlant:
                 else:
                     stop = mode
 
-                    def lift(_t, yy):
-                        return self.net_force_at_rest(yy[0], yy[2])
+                    def lift(_t, yy, f_ext=f_ext):
+                        return self.net_force_at_rest(yy[0], yy[2], f_ext)
                     lift.terminal, lift.direction = True, (1 if stop == -1 else -1)
                     events = [lift]
                 n_mode_events = len(events)
@@ -188,8 +192,8 @@ class ReferencePlant:
                     kink.terminal, kink.direction = True, 0
                     events.append(kink)
                     kink_ids.append(j)
-                sol = solve_ivp(lambda _t, yy, u=u, free=free: self.rhs(yy, u, free), (t, t_end), y, method="DOP853",
-                                rtol=RTOL, atol=ATOL, events=events)
+                sol = solve_ivp(lambda _t, yy, u=u, free=free, f_ext=f_ext: self.rhs(yy, u, free, f_ext), (t, t_end), y,
+                                method="DOP853", rtol=RTOL, atol=ATOL, events=events)
                 y = sol.y[:, -1].copy()
                 t = float(sol.t[-1])
                 last_kink = None

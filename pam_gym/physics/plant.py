@@ -20,6 +20,12 @@ stop, 0 in free motion. At a stop x and v are frozen and only the pressure
 re-integrating the step to the event time (regula falsi on the RK4 step
 fraction), so stops add no first-order error.
 
+The load on the mass is the row's ``LOAD`` column [N, downwards]: the weight minus the external
+lifting force held over the current control period (:mod:`pam_gym.signals.disturbances`). It
+enters the force balance, and so the stop contact and lift-off logic, exactly where the weight
+would; :func:`pack_params` sets it to the weight, and :func:`set_load` from a force
+(:meth:`PlantBatch.step` takes one too).
+
 The kernels are compiled with numba: the plant is stepped millions of times in
 tuning and training, and a step is four RK4 stages of a few dozen scalar
 operations, which numpy would dispatch one by one at about a microsecond each;
@@ -37,14 +43,14 @@ import numpy as np
 from pam_gym.physics import formulas, threads, valve
 from pam_gym.physics.params import PAMParams
 
-__all__ = ["PlantBatch", "pack_params", "physics_step", "advance", "advance_parallel", "advance_any", "set_contacts",
-           "check_step_stability"]
+__all__ = ["PlantBatch", "pack_params", "set_load", "physics_step", "advance", "advance_parallel", "advance_any",
+           "set_contacts", "check_step_stability"]
 
 # Column layout of a packed parameter row (derived constants precomputed once).
 (MASS, GRAVITY, SUPPLY, PATM, RT, K_CHOKED, K_SUB, CRITICAL_RATIO, INV_GAMMA, REST_LENGTH, B2, BRAID_K,
  MAX_VALVE_AREA, STROKE, DAMPING, COULOMB, COULOMB_VELOCITY, VALVE_TAU, DEADBAND, A_IN, A_OUT, A_V, INV_MASS, WEIGHT,
- RT_IN, RT_OUT) = range(26)
-N_PARAM_COLUMNS = 26
+ RT_IN, RT_OUT, LOAD) = range(27)
+N_PARAM_COLUMNS = 27
 N_STATE = 5
 FREE, LOWER, UPPER = 0, -1, 1
 _MAX_SEGMENTS = 10  # events and kinks handled inside one physics step before giving up locating
@@ -84,6 +90,7 @@ def pack_params(params: PAMParams) -> np.ndarray:
     row[WEIGHT] = params.mass * params.gravity
     row[RT_IN] = rt * a_in
     row[RT_OUT] = rt * a_out
+    row[LOAD] = row[WEIGHT]  # no external force
     return row
 
 
@@ -122,7 +129,7 @@ def _derivatives(x, v, p, area, q, free):
     if not free:
         return 0.0, flow_term * inv_vol, mdot
     dp = (flow_term - q[A_V] * p * a_eff * v) * inv_vol
-    force = formulas.muscle_force(a_eff, p, q[PATM]) - q[WEIGHT] - q[DAMPING] * v
+    force = formulas.muscle_force(a_eff, p, q[PATM]) - q[LOAD] - q[DAMPING] * v
     if q[COULOMB] > 0.0:
         force -= q[COULOMB] * math.tanh(v / q[COULOMB_VELOCITY])
     return force * q[INV_MASS], dp, mdot
@@ -163,9 +170,9 @@ def _rk4(x, v, p, s, air, u, q, h, free):
 
 @_jit
 def _net_force(x, p, q):
-    """Muscle force minus weight [N] at rest (v = 0) at contraction x."""
+    """Muscle force minus the load (weight less any lifting force) [N] at rest (v = 0) at contraction x."""
     area = formulas.effective_area(q[REST_LENGTH] - x, q[B2], q[BRAID_K])
-    return formulas.muscle_force(area, p, q[PATM]) - q[WEIGHT]
+    return formulas.muscle_force(area, p, q[PATM]) - q[LOAD]
 
 
 @_jit
@@ -325,7 +332,7 @@ def physics_step(state, contact, q, u, h, i):
 def advance(state, contact, params, command, h, n_substeps):
     """Advance every plant by ``n_substeps`` RK4 steps of ``h`` seconds, in place.
 
-    state: (N, 5) float64; contact: (N,) int8; params: (N, 26) packed rows;
+    state: (N, 5) float64; contact: (N,) int8; params: (N, 27) packed rows;
     command: (N,) float64 signed valve opening [m^2], held over the whole call.
     """
     for i in range(state.shape[0]):
@@ -354,6 +361,13 @@ def advance_any(state, contact, params, command, h, n_substeps):
     else:
         threads.chooser("advance", state.shape[0]).run(advance, advance_parallel, state, contact, params, command, h,
                                                         n_substeps)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def set_load(rows, i, force):
+    """Hold the external force ``force`` [N, positive lifting] on plant i: its load becomes weight - force
+    (exactly the weight for 0)."""
+    rows[i, LOAD] = rows[i, WEIGHT] - force
 
 
 @_jit
@@ -397,7 +411,7 @@ class PlantBatch:
     Attributes:
         state: (N, 5) float64, columns x [m], v [m/s], P [Pa abs], spool [m^2], air in [kg].
         contact: (N,) int8, -1 lower stop, +1 upper stop, 0 free.
-        rows: (N, 26) packed parameters.
+        rows: (N, 27) packed parameters (their ``LOAD`` column: the load of the last :meth:`step`).
     """
 
     def __init__(self, params: PAMParams | list[PAMParams], num_plants: int | None = None,
@@ -422,6 +436,7 @@ class PlantBatch:
         self.rows = np.stack([pack_params(p) for p in plist])
         self.state = np.zeros((self.num_plants, N_STATE))
         self.contact = np.zeros(self.num_plants, dtype=np.int8)
+        self._forced = False  # whether the last step held a force (the next one without must clear it)
         self.reset()
 
     def set_params(self, index: int, params: PAMParams) -> None:
@@ -443,11 +458,15 @@ class PlantBatch:
         self.state[index, 4] = 0.0
         set_contacts(self.state, self.contact, self.rows)
 
-    def step(self, command: np.ndarray, duration: float) -> None:
-        """Hold ``command`` (N,) [m^2] for ``duration`` s (a whole number of physics steps)."""
+    def step(self, command: np.ndarray, duration: float, force: np.ndarray | float | None = None) -> None:
+        """Hold ``command`` (N,) [m^2] and the external ``force`` ((N,) or one for all [N, positive lifting];
+        None: none) for ``duration`` s (a whole number of physics steps)."""
         n = round(duration / self.physics_dt)
         if n < 1 or abs(n * self.physics_dt - duration) > 1e-9 * max(duration, 1.0):
             raise ValueError(f"duration = {duration!r} s is not a whole multiple of "
                              f"physics_dt = {self.physics_dt!r} s")
+        if force is not None or self._forced:
+            self.rows[:, LOAD] = self.rows[:, WEIGHT] - (0.0 if force is None else force)  # set_load for all
+            self._forced = force is not None
         advance_any(self.state, self.contact, self.rows, np.asarray(command, dtype=np.float64),
                     self.physics_dt, n)
