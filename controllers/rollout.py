@@ -8,8 +8,10 @@ metrics inside the loop, so a swarm's evaluation is one call. It is the harness 
 (:func:`pam_gym.evaluation.evaluate` with ``metrics=``, or :func:`run_scenarios`) without the
 per-period Python: the env is reset by its own ``reset`` (same seeds, same draws), each period
 is :func:`pam_gym.simulation.member_step` (the env's step), the sensor noise comes from the
-env's generators (:meth:`Simulation.take_noise`), each policy steps its own memory with its
-own compiled step (its ``kernel_state``), and the observation, saturation and float32 action
+env's generators (:meth:`Simulation.take_noise`) and a scenario's external force from the env's
+disturbances (:meth:`Simulation.take_forces`, one per member and period), each policy steps
+its own memory with its own compiled step (its ``kernel_state``), and the observation,
+saturation and float32 action
 are those of ``Policy.predict``. Any other policy (an SB3 model, a user's class) raises
 ``TypeError``: run it through the harness.
 
@@ -46,7 +48,7 @@ from controllers.pid_dnn.data import ExcitationPolicy
 from controllers.smc import SMC, smc_opening
 from pam_gym.envs.interface import pam_interface
 from pam_gym.evaluation import Scenario
-from pam_gym.simulation import APPLIED, ACTION, NOISE_P, NOISE_X, REF, REF_A, REF_V, SHARED_REF, \
+from pam_gym.simulation import APPLIED, ACTION, FORCE, NOISE_P, NOISE_X, REF, REF_A, REF_V, SHARED_REF, \
     Simulation, member_step
 
 __all__ = ["rollout", "RolloutSetup", "SUM_RTOL", "MODEL_RTOL", "METRIC_NAMES"]
@@ -119,9 +121,10 @@ def _measure(acc, i, k, steps, e, applied, tau, window_k, window_x):
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _periods(k, c, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs,
-             noise, refs, ref_index, acc, steps, tau, window_k, window_x):
+             noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x):
     """Step k (chunk column c) of every member, its actions already in ``step_values``."""
     for i in range(state.shape[0]):
+        step_values[i, FORCE] = forces[i, c]
         sensing[i, NOISE_X] = noise[i, c, 0]
         sensing[i, NOISE_P] = noise[i, c, 1]
         r = ref_index[i]
@@ -141,7 +144,7 @@ def _send(step_values, i, u, limit):
 # ------------------------------------------------------------------ one kernel per policy
 @numba.njit(cache=True, nogil=True)
 def _open_loop_chunk(k0, k1, head, commands, step_values, sensing, constants, rows, fifo, delay_steps, n_sub, state,
-                     contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
+                     contact, obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x):
     period = fifo.shape[1]
     per_member = commands.shape[0] > 1
     for k in range(k0, k1):
@@ -149,13 +152,14 @@ def _open_loop_chunk(k0, k1, head, commands, step_values, sensing, constants, ro
             step_values[i, ACTION] = commands[i if per_member else 0, k - 1]
         head = (head + 1) % period
         _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
-                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
+                 obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x)
     return head
 
 
 @numba.njit(cache=True, nogil=True)
 def _pid_chunk(k0, k1, head, law, i_err, s_err, error_mm, zeros, out, step_values, sensing, constants, rows, fifo,
-               delay_steps, n_sub, state, contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
+               delay_steps, n_sub, state, contact, obs, noise, refs, forces, ref_index, acc, steps, tau, window_k,
+               window_x):
     period = fifo.shape[1]
     n = state.shape[0]
     for k in range(k0, k1):
@@ -166,13 +170,13 @@ def _pid_chunk(k0, k1, head, law, i_err, s_err, error_mm, zeros, out, step_value
             _send(step_values, i, out[i], law.valve_limit)
         head = (head + 1) % period
         _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
-                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
+                 obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x)
     return head
 
 
 @numba.njit(cache=True, nogil=True)
 def _piddnn_chunk(k0, k1, head, kernel, step_values, sensing, constants, rows, fifo, delay_steps, n_sub, state,
-                  contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
+                  contact, obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x):
     period = fifo.shape[1]
     limit = kernel.law.valve_limit
     for k in range(k0, k1):
@@ -181,20 +185,20 @@ def _piddnn_chunk(k0, k1, head, kernel, step_values, sensing, constants, rows, f
             _send(step_values, i, kernel.out[i], limit)
         head = (head + 1) % period
         _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
-                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
+                 obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x)
     return head
 
 
 @numba.njit(cache=True, nogil=True)
 def _smc_chunk(k0, k1, head, kernel, limit, step_values, sensing, constants, rows, fifo, delay_steps, n_sub, state,
-               contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
+               contact, obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x):
     period = fifo.shape[1]
     for k in range(k0, k1):
         for i in range(state.shape[0]):
             _send(step_values, i, smc_opening(kernel, obs, i), limit)
         head = (head + 1) % period
         _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
-                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
+                 obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x)
     return head
 
 
@@ -314,6 +318,7 @@ def rollout(policy, target, *, seed: int | list[int] | None = None, options: dic
     arrays = (step_values, sensing, constants, rows, fifo, delay_steps, sim.n_substeps, sim.plants.state,
               sim.plants.contact, sim.obs)
     noise = np.zeros((n, _CHUNK, 2))
+    forces = np.zeros((n, _CHUNK))
     refs = np.empty((len(distinct), _CHUNK, 3))
     head = sim.head
     for k0 in range(0, steps + 1, _CHUNK):  # the steps of one noise block each (step k: draw k)
@@ -321,11 +326,12 @@ def rollout(policy, target, *, seed: int | list[int] | None = None, options: dic
         k1 = min(k0 + _CHUNK, steps + 1)
         c0 = first - k0  # the first chunk starts at step 1: its column 0 is the reset's draw
         sim.take_noise(noise[:, c0:k1 - k0])  # the env's generators: step k gets the env's draw k
+        sim.take_forces(forces[:, c0:k1 - k0])  # step k: the force of the period from t_k-1, as the env's
         times = np.arange(k0, k0 + _CHUNK) * dt
         for j, ref in enumerate(distinct):
             ref.evaluate_into(times, refs[j])
         head = kernel(first, k1, head, *arrays, noise[:, c0:] if c0 else noise, refs[:, c0:] if c0 else refs,
-                      ref_index, acc, steps, tau, window_k, window_x)
+                      forces[:, c0:] if c0 else forces, ref_index, acc, steps, tau, window_k, window_x)
     sim.head = head
     sim.steps[:] = steps
     return _metrics(acc, tau, warmups, window_k)

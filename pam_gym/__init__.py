@@ -6,7 +6,7 @@ entry point for ``gym.make_vec(..., vectorization_mode="vector_entry_point")``).
 Layers, each importing only those before it:
 
 * :mod:`pam_gym.physics`: parameters, formulas, the compiled plant core, limits;
-* :mod:`pam_gym.signals`: references and valve excitations;
+* :mod:`pam_gym.signals`: references, valve excitations and load disturbances;
 * :mod:`pam_gym.task`: what both environments are (spaces, observation, reward, the loop's
   :class:`~pam_gym.task.Sensing`, argument rules);
 * :mod:`pam_gym.simulation`: the simulated bench behind the environments;

@@ -17,8 +17,10 @@ Channels
 --------
 :data:`CHANNELS` lists the fixed channels with unit and meaning. The true
 state (``position``, ``velocity``, ``pressure``) only exists in simulation: a
-recording carries all three or none. Further channels go in ``extras`` (same
-shape), each with a unit in ``extra_units``.
+recording carries all three or none. ``disturbance``, the external force on the
+mass, is known only in simulation too: a bench's recording, and any recording
+written before the channel existed, has none (it loads with ``disturbance`` None).
+Further channels go in ``extras`` (same shape), each with a unit in ``extra_units``.
 
 File format (schema 1)
 ----------------------
@@ -89,10 +91,12 @@ CHANNELS: Mapping[str, tuple[str, str]] = MappingProxyType({
     "position": ("m", "true contraction (simulation only)"),
     "velocity": ("m/s", "true velocity (simulation only)"),
     "pressure": ("Pa absolute", "true absolute pressure (simulation only)"),
+    "disturbance": ("N", "external force on the mass, positive lifting, acting on [t_k, t_k+1) (simulation only)"),
 })
 """The fixed channels: name -> (unit, meaning), in file order."""
 
 _TRUE_STATE = ("position", "velocity", "pressure")
+_OPTIONAL = (*_TRUE_STATE, "disturbance")  # channels a recording may lack
 _SIGNALS = tuple(name for name in CHANNELS if name != "t")  # channels shaped (T+1,) or (N, T+1)
 _METADATA_MEMBER = "metadata.json"
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # the earliest date ZIP can store: a constant, not the save time
@@ -123,6 +127,9 @@ class Recording:
         velocity: true velocity [m/s], or None (hardware).
         pressure: true absolute pressure [Pa], or None (hardware).
             ``position``, ``velocity`` and ``pressure`` are given together or not at all.
+        disturbance: external force on the mass [N, positive lifting] acting on [t_k, t_k+1) (the
+            last sample repeats the one before, like ``action_applied``), or None (hardware, or a
+            recording made before the channel existed).
         extras: further channels, name -> array of the channels' shape; names
             are Python identifiers distinct from the fixed channel names.
         extra_units: name -> unit string, exactly one for every extra.
@@ -146,6 +153,7 @@ class Recording:
     position: np.ndarray | None = None
     velocity: np.ndarray | None = None
     pressure: np.ndarray | None = None
+    disturbance: np.ndarray | None = None
     extras: dict[str, np.ndarray] = field(default_factory=dict)
     extra_units: dict[str, str] = field(default_factory=dict)
     metadata: dict[str, Any] = field(default_factory=dict)
@@ -452,7 +460,7 @@ def _check_header(header: dict[str, Any], path: Path) -> tuple[dict[str, str], d
                                  f"{list(CHANNELS)}")
         if unit != CHANNELS[name][0]:
             raise RecordingError(f"{path}: channel {name!r} is in {unit!r}, expected {CHANNELS[name][0]!r}")
-    missing = [name for name in CHANNELS if name not in _TRUE_STATE and name not in channels]
+    missing = [name for name in CHANNELS if name not in _OPTIONAL and name not in channels]
     if missing:
         raise RecordingError(f"{path} lacks the required channel(s) {missing}")
     return channels, header["extra_units"]

@@ -12,7 +12,8 @@ Per control period, for each member:
    (:func:`pam_gym.physics.valve.deadband_jump`, as the bench's software does);
 2. it enters the command-delay line; the plant receives the command from
    ``sensing.command_delay_periods`` control periods ago (valve closed before the first command);
-3. the plant advances by ``dt`` with RK4 sub-steps of ``physics_dt``;
+3. the plant advances by ``dt`` with RK4 sub-steps of ``physics_dt``, under the member's external
+   force (``disturbance``, [N] positive lifting) sampled at the period's start and held over it;
 4. the sensors read position and gauge pressure (plus the Gaussian noise of ``sensing``),
    saturating at the ends of their range (the observation bounds);
 5. a velocity estimate differentiates the measured position through a
@@ -36,18 +37,20 @@ import numpy as np
 from pam_gym.physics import plant, threads, valve
 from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch
+from pam_gym.signals.disturbances import Disturbance, as_disturbance
 from pam_gym.signals.references import MultiSine, RandomReference, Reference
-from pam_gym.task import (OBSERVATION, Sensing, TrackingReward, as_real, check_flag, check_range, check_reward,
-                          check_sensing, check_velocity_filter, observe, per_member, resolve_reference, short_repr,
-                          tracking_reward, velocity_alpha)
+from pam_gym.task import (OBSERVATION, Sensing, TrackingReward, as_real, check_disturbances, check_flag, check_range,
+                          check_reward, check_sensing, check_velocity_filter, observe, per_member, resolve_reference,
+                          short_repr, tracking_reward, velocity_alpha)
 
 __all__ = ["Simulation", "member_step"]
 
 _NOISE_BLOCK = 256  # sensor-noise draws fetched from a member's generator at a time
+_FORCE_BLOCK = 256  # control periods of a member's disturbance evaluated at a time
 
 
-# Columns of Simulation.step_values (per member, float64)
-ACTION, APPLIED, COMMAND, REWARD = range(4)
+# Columns of Simulation.step_values (per member, float64; FORCE: the external force [N] held this period)
+ACTION, APPLIED, COMMAND, REWARD, FORCE = range(5)
 # Columns of Simulation.sensing: sensor noise, sensor memory, reference
 NOISE_X, NOISE_P, MEAS_X, V_EST, LAST_ACTION, REF, REF_V, REF_A = range(8)
 # Entries of Simulation.constants (SHARED_REF: 1 when row 0 of the reference holds every member's;
@@ -105,6 +108,7 @@ def member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, hea
     sub-step count; a compiled loop that steps members itself (a closed-loop rollout) calls
     this, so its periods are the step's, bit for bit."""
     _actuate(i, step_values, constants, rows, fifo, delay_steps, head)
+    plant.set_load(rows, i, step_values[i, FORCE])
     for _ in range(n_sub):
         plant.physics_step(state, contact, rows[i], step_values[i, COMMAND], constants[PHYSICS_DT], i)
     _sense(i, step_values, sensing, constants, rows, state, obs)
@@ -125,12 +129,16 @@ def _control_step_parallel(step_values, sensing, constants, rows, fifo, delay_st
         member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs)
 
 
+_KEEP_DEFAULT = object()  # a reset without a "disturbance" option: the member's default one
+
+
 class MemberStart(NamedTuple):
     """A member's checked reset options (None: drawn or default)."""
 
     params: PAMParams | None  # with the given mass
     state: tuple[float, float, float] | None  # x [m], v [m/s], P [Pa abs]
     reference: Reference | RandomReference | None
+    disturbance: Disturbance | None | object  # _KEEP_DEFAULT: the simulation's for this member
 
 
 class Simulation:
@@ -152,6 +160,10 @@ class Simulation:
             False leaves the dead band in the loop.
         sensing: the loop's command delay [control periods] and sensor noise of every member (a
             single ``Sensing``, a list of one per member, or None: ``Sensing.ideal()``).
+        disturbance: the external force on the mass [N, positive lifting] as a function of the time
+            since reset [s] (:mod:`pam_gym.signals.disturbances`: a ``Disturbance`` or a callable of a
+            float): one for every member (each evaluates it at its own time; a random one draws its
+            own realisation), a list of one per member (None: none), or None.
 
     Numbers may be numpy scalars.
     """
@@ -161,9 +173,11 @@ class Simulation:
                  mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
-                 compensate_deadband: bool = False, sensing: Sensing | Sequence[Sensing] | None = None) -> None:
+                 compensate_deadband: bool = False, sensing: Sensing | Sequence[Sensing] | None = None,
+                 disturbance=None) -> None:
         nominal = per_member("params", params, PAMParams, num_members)
         self.nominal_sensing = check_sensing(sensing, num_members)
+        self.default_disturbances = check_disturbances(disturbance, num_members)
         dt = as_real("dt", dt, "s")
         if not (math.isfinite(dt) and 0.0 < dt <= 1.0):
             raise ValueError(f"dt = {dt!r} s is outside the allowed range (0, 1] s")
@@ -217,7 +231,13 @@ class Simulation:
         self._plan: list[tuple[np.ndarray, Reference, bool]] | None = None
         self._synchronous: bool | None = None
         self.obs = np.zeros((self.num_members, OBSERVATION.size), dtype=np.float32)
-        self.step_values = np.zeros((self.num_members, 4))
+        self.step_values = np.zeros((self.num_members, 5))
+        self.disturbances: list[Disturbance | None] = [None] * self.num_members  # this episode's, as drawn
+        self._num_disturbed = 0  # members with a disturbance this episode
+        self._force_block = np.zeros((self.num_members, _FORCE_BLOCK))
+        self._force_cursor = np.full(self.num_members, _FORCE_BLOCK, dtype=np.int64)
+        self._force_next = np.zeros(self.num_members, dtype=np.int64)  # period of the next block's first force
+        self._members = np.arange(self.num_members)
         self._bind_views()
         self._times = np.zeros(self.num_members)
         self.constants = np.array([self.physics_dt, velocity_alpha(self.velocity_filter, self.dt), 1.0 / self.dt,
@@ -236,10 +256,11 @@ class Simulation:
         self.applied = self.step_values[:, APPLIED]  # saturated [mm^2]
         self.command = self.step_values[:, COMMAND]  # at the valve after the delay line [m^2]
         self.rewards = self.step_values[:, REWARD]
+        self.force = self.step_values[:, FORCE]  # external force held over the last period [N, lifting]
         self.state = self.plants.state  # true plant state (N, 5): x [m], v [m/s], P [Pa abs], spool [m^2], air [kg]
         self.contact = self.plants.contact  # (N,) -1 lower stop, 0 free, +1 upper stop
 
-    _VIEWS = ("noise", "sensor", "ref", "action", "applied", "command", "rewards", "state", "contact")
+    _VIEWS = ("noise", "sensor", "ref", "action", "applied", "command", "rewards", "force", "state", "contact")
 
     def __getstate__(self) -> dict:
         return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
@@ -270,15 +291,17 @@ class Simulation:
         """Member ``i``'s reset options, checked (errors name the option, value and range); changes nothing.
 
         Options: ``"reference"`` (a name or a reference object), ``"state"``
-        ((x [m], v [m/s], P [Pa abs]), a start state), ``"mass"`` ([kg], > 0).
+        ((x [m], v [m/s], P [Pa abs]), a start state), ``"mass"`` ([kg], > 0), ``"disturbance"``
+        (this episode's external force: a ``Disturbance``, a callable of t [s] returning N, or None).
         """
         if options is None:
             options = {}
         elif not isinstance(options, dict):
             raise TypeError(f"reset options = {short_repr(options)} must be a dict or None")
-        unknown = set(options) - {"reference", "state", "mass"}
+        unknown = set(options) - {"reference", "state", "mass", "disturbance"}
         if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: 'reference', 'state', 'mass'")
+            raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: 'reference', 'state', 'mass', "
+                             "'disturbance'")
         nominal = self.nominal[i]
         params = self._check_mass(options["mass"], nominal) if "mass" in options else None
         state = self._check_state(options["state"], nominal) if "state" in options else None
@@ -289,7 +312,9 @@ class Simulation:
                 reference = self._named_reference(spec, nominal)
             else:
                 reference = resolve_reference(spec, nominal)
-        return MemberStart(params, state, reference)
+        disturbance = (as_disturbance(options["disturbance"], "options['disturbance']") if "disturbance" in options
+                       else _KEEP_DEFAULT)
+        return MemberStart(params, state, reference, disturbance)
 
     def reset_members(self, members: Sequence[int], rngs: Sequence[np.random.Generator],
                       options: Sequence[dict | None]) -> None:
@@ -309,7 +334,8 @@ class Simulation:
 
         Options: see :meth:`check_reset_options`; a bad one raises before anything
         changes. Draws from ``rng`` in a fixed order (mass, start position,
-        reference, noise stream), so equal generators give equal members.
+        reference, noise stream, then a random disturbance's realisation), so equal
+        generators give equal members.
         """
         self.start_member(i, rng, self.check_reset_options(i, options))
 
@@ -336,6 +362,9 @@ class Simulation:
         if isinstance(reference, RandomReference):
             reference = reference.sample(rng)
         noise_seed = int(rng.integers(0, 2**63 - 1))
+        disturbance = self.default_disturbances[i] if start.disturbance is _KEEP_DEFAULT else start.disturbance
+        if disturbance is not None:
+            disturbance = disturbance.sample(rng)
 
         if params is not self.plants.params[i]:
             self.plants.set_params(i, params)
@@ -344,6 +373,11 @@ class Simulation:
         self.noise_rngs[i] = np.random.default_rng(noise_seed)
         self._noise_cursor[i] = _NOISE_BLOCK
         self._noise_aligned = None
+        self._num_disturbed += (disturbance is not None) - (self.disturbances[i] is not None)
+        self.disturbances[i] = disturbance
+        self._force_cursor[i] = _FORCE_BLOCK
+        self._force_next[i] = 0
+        self.force[i] = 0.0  # none has acted yet
         self.steps[i] = 0
         self._synchronous = None
         if self.references[i] is not reference:
@@ -433,6 +467,48 @@ class Simulation:
                 done += take
         self._noise_aligned = None
 
+    @property
+    def disturbed(self) -> bool:
+        """Whether any member has an external force this episode."""
+        return self._num_disturbed > 0
+
+    def _next_force_block(self, i: int) -> None:
+        """Member i's forces [N] of its next block of control periods (held from each period's start)."""
+        d = self.disturbances[i]
+        k0 = int(self._force_next[i])
+        if d is None:
+            self._force_block[i] = 0.0
+        else:
+            self._force_block[i] = d.forces(np.arange(k0, k0 + _FORCE_BLOCK) * self.dt)
+        self._force_cursor[i] = 0
+        self._force_next[i] = k0 + _FORCE_BLOCK
+
+    def _draw_forces(self) -> None:
+        """Every member's force for the period being stepped into ``force``."""
+        cursor = self._force_cursor
+        for i in np.flatnonzero(cursor >= _FORCE_BLOCK):
+            self._next_force_block(int(i))
+        self.force[:] = self._force_block[self._members, cursor]
+        cursor += 1
+
+    def take_forces(self, out: np.ndarray) -> None:
+        """The external forces [N] of every member's next ``out.shape[1]`` control periods into ``out``
+        (N, periods), taken as :meth:`step` takes them (zeros where a member has none): for a compiled
+        loop that steps the members itself."""
+        if not self.disturbed:
+            out[:] = 0.0
+            return
+        for i in range(self.num_members):
+            done = 0
+            while done < out.shape[1]:
+                if self._force_cursor[i] >= _FORCE_BLOCK:
+                    self._next_force_block(i)
+                c = int(self._force_cursor[i])
+                take = min(out.shape[1] - done, _FORCE_BLOCK - c)
+                out[i, done:done + take] = self._force_block[i, c:c + take]
+                self._force_cursor[i] += take
+                done += take
+
     def _evaluation_plan(self) -> list[tuple[np.ndarray, Reference, bool]]:
         """Group members by shared reference; stack the unshared MultiSines into one.
 
@@ -480,6 +556,8 @@ class Simulation:
                 ref.evaluate_into(self._times[members], out)
                 self.ref[members] = out
         self._draw_noise()
+        if self._num_disturbed:
+            self._draw_forces()
         plants = self.plants
         arrays = (self.step_values, self.sensing, self.constants, plants.rows, self.fifo, self.delay_steps, self.head,
                   self.n_substeps, plants.state, plants.contact, self.obs)

@@ -46,6 +46,7 @@ import numpy as np
 from gymnasium import spaces
 
 from pam_gym.physics.params import LEGACY_SENSING_FIELDS, PAPER_MAX_VALVE_AREA, PAMParams
+from pam_gym.signals.disturbances import Disturbance, as_disturbance
 from pam_gym.signals.named import named_reference
 from pam_gym.signals.references import RandomReference, Reference
 
@@ -54,7 +55,7 @@ __all__ = ["ObservationLayout", "OBSERVATION", "VELOCITY_LIMIT", "ACCELERATION_L
            "tracking_reward", "check_action", "action_error", "episode_steps", "MAX_VELOCITY_FILTER",
            "check_velocity_filter", "velocity_alpha", "check_reward", "check_flag", "check_range",
            "resolve_reference", "as_real", "short_repr", "Sensing", "check_sensing", "per_member", "MAX_DELAY_STEPS",
-           "MAX_POSITION_NOISE", "MAX_PRESSURE_NOISE"]
+           "MAX_POSITION_NOISE", "MAX_PRESSURE_NOISE", "check_disturbances"]
 
 M2_PER_MM2 = 1e-6
 #: The paper's valve limit in mm^2: the scale of the reward's action change.
@@ -289,6 +290,16 @@ def check_sensing(sensing, num_members: int = 1) -> list[Sensing]:
     """``sensing`` (None: :meth:`Sensing.ideal`; one ``Sensing``; or a list of one per member) as a
     list of ``num_members``."""
     return per_member("sensing", Sensing.ideal() if sensing is None else sensing, Sensing, num_members)
+
+
+def check_disturbances(disturbance, num_members: int = 1) -> list[Disturbance | None]:
+    """``disturbance`` (None; one ``Disturbance`` or callable of t [s] returning N, for every member; or a
+    list of one per member, each of those or None) as a list of ``num_members``."""
+    if isinstance(disturbance, (list, tuple)):
+        if len(disturbance) != num_members:
+            raise ValueError(f"{len(disturbance)} disturbances given for {num_members} members")
+        return [as_disturbance(d, f"disturbance[{k}]") for k, d in enumerate(disturbance)]
+    return [as_disturbance(disturbance)] * num_members
 
 
 # ---------------------------------------------------------------------------- the action

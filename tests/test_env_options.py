@@ -296,7 +296,7 @@ def test_info_keys_and_the_pam_interface(kind):
     for _ in range(1, 4):
         _, _, _, _, info = env.step(action)
     assert set(info) >= set(INFO_KEYS) | {"contact"}
-    expected = {"t": 3 * 2e-3, "action_applied": np.clip(action.reshape(n), -limits, limits),
+    expected = {"t": 3 * 2e-3, "action_applied": np.clip(action.reshape(n), -limits, limits), "disturbance": 0.0,
                 "reference": [s.evaluate(3 * 2e-3)[0] for s in sines[:n]]}
     state = base.sim.state[:, :3]
     for key, column in (("x", 0), ("v", 1), ("p", 2)):

@@ -128,6 +128,7 @@ def test_interface_spaces_and_info(calibration):
     assert iface.observation_names == sim.unwrapped.observation_names
     obs, info = env.reset(seed=0)
     assert set(sim.reset(seed=0)[1]) <= set(info) and set(INFO_KEYS) <= set(info)
+    assert info["disturbance"] == 0.0  # a bench applies no external force (and measures none)
     assert env.observation_space.contains(obs)
     bench = env.unwrapped.backend
     for _ in range(20):

@@ -66,7 +66,8 @@ class LagEnv:
         return (si / np.array(OBSERVATION.scales)).astype(np.float32)
 
     def _info(self, applied):
-        return {"x": self.x, "v": 0.0, "p": 1e5, "reference": 0.03, "action_applied": applied, "t": self.k * self.dt}
+        return {"x": self.x, "v": 0.0, "p": 1e5, "reference": 0.03, "action_applied": applied, "t": self.k * self.dt,
+                "disturbance": 0.0}  # it applies none
 
     def reset(self, *, seed=None, options=None):
         self.x, self.k = 0.0, 0

@@ -12,6 +12,7 @@ import pam_gym  # noqa: F401
 from pam_gym import PAMParams
 from pam_gym.task import OBSERVATION, Sensing
 from pam_gym.physics.plant import PlantBatch, advance, advance_parallel
+from pam_gym.signals.disturbances import StepForce
 from pam_gym.signals.references import Trapezoid
 from reference_solver import ReferencePlant
 
@@ -19,14 +20,16 @@ A_MAX = 6.28e-6
 PRESETS = {"default": PAMParams(), "paper": PAMParams.paper()}
 
 
-def run_plant(params, commands, dt=1e-3, x0=0.0, v0=0.0, p0=None, physics_dt=None):
+def run_plant(params, commands, dt=1e-3, x0=0.0, v0=0.0, p0=None, physics_dt=None, forces=None):
+    """States after each period of the bare core, the commands [m^2] and the external forces [N] (None:
+    none) held over each."""
     plant = PlantBatch(params, 1, physics_dt or dt)
     plant.reset(0, x0, v0, params.atmospheric_pressure if p0 is None else p0)
     out = np.empty((len(commands), 5))
     u = np.zeros(1)
     for k, c in enumerate(commands):
         u[0] = c
-        plant.step(u, dt)
+        plant.step(u, dt, force=None if forces is None else forces[k])
         out[k] = plant.state[0]
     return out
 
@@ -84,11 +87,12 @@ FREE_MOTION_CASES = {
 }
 
 
-def pd_closed_loop(params, delay_periods=0, seconds=FREE_MOTION_SECONDS, reference=FREE_MOTION_REFERENCE):
+def pd_closed_loop(params, delay_periods=0, seconds=FREE_MOTION_SECONDS, reference=FREE_MOTION_REFERENCE,
+                   disturbance=None):
     """A PD loop on the environment's observation (its command delayed by ``delay_periods``, no sensor
-    noise): (applied commands [m^2], true x [m], true P [Pa])."""
+    noise; the env's ``disturbance``): (applied commands [m^2], true x [m], true P [Pa])."""
     env = gym.make("PAMPosition-v0", params=params, reference=reference, episode_seconds=seconds,
-                   sensing=Sensing(command_delay_periods=delay_periods))
+                   sensing=Sensing(command_delay_periods=delay_periods), disturbance=disturbance)
     obs, _ = env.reset(seed=0)
     ie, iv = OBSERVATION.index("error"), OBSERVATION.index("velocity")
     applied, xs, ps = [], [], []
@@ -172,6 +176,64 @@ def test_extensions_match_tight_solver():
     ours = run_plant(params, cmds)
     truth = ReferencePlant(params).simulate(cmds, 1e-3)
     assert_matches(ours, truth, *EXTENSIONS_TOLERANCE)
+
+
+# ------------------------------------------------------------ external forces
+# A force on the mass enters the force balance where the weight does: held over each control
+# period from its start, it is checked against the solver at the tolerances of the runs without.
+def test_step_forces_in_free_motion_match_tight_solver():
+    """The free-motion PD loop on the default plant for 2.5 s, pushed down by 20 N from 0.6 s (rising)
+    and pulled up by 50 N more from 1.6 s (descending) by the env's StepForces; the solver gets the
+    forces from their definition, held from each period's start."""
+    params, delay, tol_x, tol_p = FREE_MOTION_CASES["default"]
+    cmds, xs, ps = pd_closed_loop(params, delay, seconds=2.5,
+                                  disturbance=StepForce(0.6, -20.0) + StepForce(1.6, 50.0))
+    free, span = free_motion_coverage(xs, params.stroke)
+    assert free > 0.7 and span > 0.6, f"only {free:.0%} of samples free, range {span:.0%} of the stroke"
+    t = np.arange(len(cmds)) * 1e-3  # each period's start
+    forces = np.where(t >= 0.6, -20.0, 0.0) + np.where(t >= 1.6, 50.0, 0.0)
+    ours = np.column_stack([xs, np.zeros_like(xs), ps])
+    assert_matches(ours, ReferencePlant(params, delay).simulate(cmds, 1e-3, forces=forces), tol_x, tol_p)
+    # the forces matter: the loop without them runs far from this one
+    assert np.max(np.abs(pd_closed_loop(params, delay, seconds=2.5)[1] - xs)) > 1e4 * tol_x
+
+
+LIFT_COMMANDS = np.concatenate([np.zeros(800), np.full(300, 3e-6), np.full(500, -2e-6)])
+
+
+def test_lifting_force_lifts_off_the_lower_stop_matches_solver():
+    """On the default plant with the valve closed at Patm, 15 N more than the weight lifts the mass off
+    the lower stop at 0.1 s; released at 0.4 s it falls back and rests; then the muscle fills and
+    vents against 30 N pushing down. The contact logic sees the force as it sees the weight: the
+    tolerances of the descent and lift-off test without a force."""
+    params = PRESETS["default"]
+    forces = np.zeros(LIFT_COMMANDS.size)
+    forces[100:400] = params.mass * params.gravity + 15.0
+    forces[1100:] = -30.0
+    ours = run_plant(params, LIFT_COMMANDS, forces=forces)
+    truth = ReferencePlant(params).simulate(LIFT_COMMANDS, 1e-3, forces=forces)
+    assert_matches(ours, truth, *DESCENT_TOLERANCES["default"])
+    assert np.all(ours[:100, 0] == 0.0) and np.any(ours[100:400, 0] > 1e-3)  # lifted off by the force alone
+    assert np.any(ours[400:800, 0] == 0.0)  # and set down again
+
+
+def test_a_force_of_m_g_cancels_gravity():
+    """Analytic checks on the undamped printed model with the valve closed: a lifting force of exactly
+    M g holds the mass at rest anywhere in the stroke (at Patm the muscle pulls nothing); M g + 10 N
+    lifts it off the lower stop at 10 N / M, against the air spring the rise compresses (the linear
+    solution x = a / w^2 (1 - cos w t), w^2 = a_V Patm A^2 / (M V) at x = 0, the solver's A and V)."""
+    params = PAMParams.paper()
+    weight = params.mass * params.gravity
+    closed = np.zeros(200)
+    held = run_plant(params, closed, x0=0.05, forces=np.full(200, weight))
+    assert np.all(held[:, 0] == 0.05) and np.all(held[:, 1] == 0.0)
+    assert run_plant(params, closed, x0=0.05)[-1, 0] < 0.05 - 5e-4  # without it the mass falls
+    lifted = run_plant(params, closed[:5], forces=np.full(5, weight + 10.0))
+    solver = ReferencePlant(params)
+    w2 = params.exponents[2] * params.atmospheric_pressure * solver.area(0.0) ** 2 / (params.mass * solver.volume(0.0))
+    t = np.arange(1, 6) * 1e-3
+    # measured 1.4e-6 relative after 5 ms (the linearisation's own error; 0.5 a t^2 is 1e-3 off)
+    np.testing.assert_allclose(lifted[:, 0], 10.0 / params.mass / w2 * (1.0 - np.cos(np.sqrt(w2) * t)), rtol=1e-5)
 
 
 SUBSTEP_TOLERANCE = 1e-8  # [m] with 1 ms sub-steps; measured 1.9e-9 m (5 ms steps: 1.2e-6 m)

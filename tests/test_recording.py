@@ -41,8 +41,8 @@ def make(members: int | None = None, *, true_state: bool = True, extras: bool = 
     channels["action"][..., 1] = -0.0
     channels["action"][..., 2] = 5e-324
     channels["reference"][..., 3] = 1e-300
-    if true_state:
-        channels |= {name: rng.normal(size=shape) for name in TRUE_STATE}
+    if true_state:  # and the external force, known in simulation too
+        channels |= {name: rng.normal(size=shape) for name in (*TRUE_STATE, "disturbance")}
     more = {"volts": rng.normal(size=shape), "lateness": rng.uniform(size=shape)} if extras else {}
     units = {"volts": "V", "lateness": "s"} if extras else {}
     return Recording(t=t, **channels, extras=more, extra_units=units,
@@ -191,7 +191,8 @@ def test_metadata_json_is_human_readable(tmp_path):
 
 
 def test_channels_table_is_complete():
-    assert list(CHANNELS) == ["t", *MEASURED, *TRUE_STATE]
+    assert list(CHANNELS) == ["t", *MEASURED, *TRUE_STATE, "disturbance"]
+    assert CHANNELS["disturbance"][0] == "N"
     assert CHANNELS["action"][0] == "mm^2" and CHANNELS["pressure"][0] == "Pa absolute"
     assert all(isinstance(unit, str) and description for unit, description in CHANNELS.values())
 

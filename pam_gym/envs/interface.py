@@ -30,8 +30,10 @@ environment has:
 =========================  =====================================================
 
 and ``info`` (after ``reset`` and every ``step``) holds :data:`INFO_KEYS`: ``x``
-[m], ``v`` [m/s], ``p`` [Pa abs], ``reference`` [m], ``action_applied`` [mm^2]
-and ``t`` [s]: floats on a scalar env, (N,) arrays on a vector env.
+[m], ``v`` [m/s], ``p`` [Pa abs], ``reference`` [m], ``action_applied`` [mm^2],
+``t`` [s] and ``disturbance`` [N] (the external force the environment applied to the mass over
+the period just stepped, positive lifting; 0.0 on a bench, which applies none): floats on a
+scalar env, (N,) arrays on a vector env.
 
 A policy works in mm^2 of valve opening. Where a wrapper changes the action
 space (``RescaleAction`` to [-1, 1] for an agent), :func:`action_map` gives the
@@ -53,7 +55,7 @@ from pam_gym.task import ObservationLayout
 
 __all__ = ["PAMEnvironment", "INFO_KEYS", "INTERFACE_ATTRIBUTES", "pam_interface", "ActionMap", "action_map"]
 
-INFO_KEYS = ("x", "v", "p", "reference", "action_applied", "t")
+INFO_KEYS = ("x", "v", "p", "reference", "action_applied", "t", "disturbance")
 INTERFACE_ATTRIBUTES = ("dt", "episode_steps", "num_members", "stroke", "valve_limit", "compensate_deadband",
                         "observation_layout", "observation_names", "has_true_state", "current_references",
                         "describe")

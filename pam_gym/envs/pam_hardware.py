@@ -77,7 +77,9 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
     ``info`` adds ``period``, ``lateness`` and ``slack`` [s], ``overruns`` (late or skipped
     ticks this episode), ``missed_deadlines`` (ticks whose work overran the next deadline,
     or skipped: see :mod:`pam_gym.hardware.realtime`), ``fault`` (None or a name), ``valve_volts`` [V] and ``contact``
-    (estimated from the measured position: within 2 mm of a stop).
+    (estimated from the measured position: within 2 mm of a stop). ``disturbance`` is 0.0:
+    the external force the environment applies, and a bench applies none (what a person may
+    push with is not measured, so recordings of a bench carry no ``disturbance`` channel).
 
     ## Safety
 
@@ -529,6 +531,7 @@ class PAMPositionHardwareEnv(gym.Env[np.ndarray, np.ndarray]):
         self._info = {"x": x, "v": self._v, "p": p + self.params.atmospheric_pressure, "reference": r,
                       "action_applied": applied, "t": t,
                       "contact": -1 if x < band else (1 if x > self.stroke - band else 0),
+                      "disturbance": 0.0,  # the env applies none (a bench's own forces are not measured)
                       "period": period, "lateness": lateness, "slack": slack, "overruns": pacer.overruns,
                       "missed_deadlines": pacer.missed, "fault": None,
                       "valve_volts": self._valve_volts}

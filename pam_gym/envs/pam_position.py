@@ -108,6 +108,9 @@ _COMMON_DOC = """
     | reward               | ``TrackingReward()`` | reward weights                                           |
     | compensate_deadband  | False              | jump the valve's dead band in the command path (the        |
     |                      |                    | paper's Section 6; ``PAMPositionHardware-v0``'s option)    |
+    | disturbance          | None               | external force on the mass [N, positive lifting] as a      |
+    |                      |                    | function of the time since reset [s]: a ``Disturbance`` of |
+    |                      |                    | ``pam_gym.signals.disturbances`` or a callable of a float  |
     | render_mode          | None               | ``"human"`` or ``"rgb_array"``                             |
 
     Numbers may be numpy scalars. A bad argument raises ``TypeError`` (wrong
@@ -115,11 +118,18 @@ _COMMON_DOC = """
     The command delay counts control periods (``sensing.command_delay_periods``,
     at most ``pam_gym.task.MAX_DELAY_STEPS``), so it follows ``dt``.
 
-    ``reset`` options: ``"reference"``, ``"state"`` (x [m], v [m/s], P [Pa abs]), ``"mass"`` [kg].
+    ``reset`` options: ``"reference"``, ``"state"`` (x [m], v [m/s], P [Pa abs]), ``"mass"`` [kg],
+    ``"disturbance"`` (this episode's, replacing the keyword's; None: none).
+
+    The disturbance is held over each control period, sampled at its start (``F_d(k dt)`` acts on
+    ``[k dt, (k + 1) dt)``; time restarts at 0 every reset); a random one (``BandLimitedForce``
+    without a seed) draws a new realisation from the reset generator at every reset, so the same
+    seed gives the same force.
 
     ``info`` (reset and step): ``"x"`` [m], ``"v"`` [m/s], ``"p"`` [Pa abs]
     (true state), ``"reference"`` [m], ``"action_applied"`` [mm^2], ``"t"`` [s],
-    ``"contact"`` (-1 lower stop, 0 free, +1 upper stop).
+    ``"contact"`` (-1 lower stop, 0 free, +1 upper stop), ``"disturbance"`` [N] (the external
+    force that acted over the period just stepped, like ``action_applied``; 0.0 at reset).
 
     ## Version History
 
@@ -130,13 +140,17 @@ _COMMON_DOC = """
 def _describe(sim: Simulation, env_id: str, episode_seconds: float) -> dict[str, Any]:
     params = [p.to_dict() for p in sim.member_params()]  # as drawn for this episode (mass_range)
     sensing = [s.to_dict() for s in sim.nominal_sensing]
-    return {"source": "simulation", "env": env_id, "params": params[0] if len(params) == 1 else params,
+    description = {"source": "simulation", "env": env_id, "params": params[0] if len(params) == 1 else params,
             "sensing": sensing[0] if len(sensing) == 1 else sensing,
             "dt": sim.dt, "physics_dt": sim.physics_dt, "episode_seconds": episode_seconds,
             "mass_range": sim.mass_range, "start_position_range": sim.start_position_range,
             "velocity_filter": sim.velocity_filter, "reward": repr(sim.tracking_reward),
             "compensate_deadband": sim.compensate_deadband,
             "default_references": sorted({repr(r) for r in sim.default_references})}
+    if any(d is not None for d in sim.default_disturbances):  # (absent without one: older descriptions stay)
+        disturbances = [None if d is None else repr(d) for d in sim.default_disturbances]
+        description["disturbance"] = disturbances[0] if len(disturbances) == 1 else disturbances
+    return description
 
 
 def _render_mode(render_mode: str | None, modes: list[str]) -> str | None:
@@ -155,7 +169,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
                  render_mode: str | None = None, mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None, physics_dt: float | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
-                 compensate_deadband: bool = False, sensing: Sensing | None = None) -> None:
+                 compensate_deadband: bool = False, sensing: Sensing | None = None, disturbance=None) -> None:
         if params is not None and not isinstance(params, PAMParams):
             hint = {dict: " (from a dict: PAMParams.from_dict(...))",
                     list: " (a list of parameter sets is for PAMPositionVectorEnv)"}.get(type(params), "")
@@ -170,7 +184,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.sim = Simulation(self.params, 1, dt=dt, physics_dt=physics_dt, reference=reference,
                               mass_range=mass_range, start_position_range=start_position_range,
                               velocity_filter=velocity_filter, reward=reward,
-                              compensate_deadband=compensate_deadband, sensing=sensing)
+                              compensate_deadband=compensate_deadband, sensing=sensing, disturbance=disturbance)
         self.sensing = self.sim.nominal_sensing[0]
         self.dt = self.sim.dt
         self.episode_steps = episode_steps(episode_seconds, self.dt)
@@ -213,7 +227,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         sim = self.sim
         x, v, p = sim.state[0, :3].tolist()
         return {"x": x, "v": v, "p": p, "reference": sim.ref.item(0, 0), "action_applied": sim.applied.item(0),
-                "t": sim.steps.item(0) * self.dt, "contact": sim.contact.item(0)}
+                "t": sim.steps.item(0) * self.dt, "contact": sim.contact.item(0), "disturbance": sim.force.item(0)}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         start = self.sim.check_reset_options(0, options)  # a bad option raises before the generator is reseeded
@@ -275,7 +289,9 @@ class PAMPositionVectorEnv(VectorEnv):
                "    own, and ``\"reset_mask\"`` resets only some. A reset is all or nothing: a bad option\n"
                "    or seed for any sub-environment raises before any is reset. With a list of\n"
                "    ``params`` the observation space is the union of their bounds; ``sensing`` may be a\n"
-               "    list of N too.\n" + _COMMON_DOC)
+               "    list of N too, and so may ``disturbance`` (one per member, None for none; a single one is\n"
+               "    every member's, each evaluating it at its own episode time and drawing its own realisation\n"
+               "    of a random one).\n" + _COMMON_DOC)
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
@@ -284,7 +300,8 @@ class PAMPositionVectorEnv(VectorEnv):
                  render_mode: str | None = None, mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None, physics_dt: float | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
-                 compensate_deadband: bool = False, sensing: Sensing | list[Sensing] | None = None) -> None:
+                 compensate_deadband: bool = False, sensing: Sensing | list[Sensing] | None = None,
+                 disturbance=None) -> None:
         if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer)):
             raise TypeError(f"num_envs = {num_envs!r} must be a positive integer, got {type(num_envs).__name__}")
         if num_envs < 1:
@@ -294,7 +311,7 @@ class PAMPositionVectorEnv(VectorEnv):
         self.sim = Simulation(params, self.num_envs, dt=dt, physics_dt=physics_dt, reference=reference,
                               mass_range=mass_range, start_position_range=start_position_range,
                               velocity_filter=velocity_filter, reward=reward,
-                              compensate_deadband=compensate_deadband, sensing=sensing)
+                              compensate_deadband=compensate_deadband, sensing=sensing, disturbance=disturbance)
         self.params = self.sim.nominal[0]
         self.sensing = self.sim.nominal_sensing[0]
         self.dt = self.sim.dt
@@ -319,7 +336,7 @@ class PAMPositionVectorEnv(VectorEnv):
         self._action_shapes = ((self.num_envs, 1), (self.num_envs,))
         # Gymnasium's vector-env convention: "_key" marks the members each info entry is valid for
         self._info_masks = {"_" + key: self._all_true
-                            for key in ("x", "v", "p", "reference", "action_applied", "t", "contact")}
+                            for key in ("x", "v", "p", "reference", "action_applied", "t", "contact", "disturbance")}
         self._renderers: list = []
 
     @property
@@ -340,7 +357,7 @@ class PAMPositionVectorEnv(VectorEnv):
         sim = self.sim
         x, v, p = sim.state[:, :3].T.copy()  # one copy, three contiguous rows
         info = {"x": x, "v": v, "p": p, "reference": sim.ref[:, 0].copy(), "action_applied": sim.applied.copy(),
-                "t": sim.steps * self.dt, "contact": sim.contact.astype(np.int64)}
+                "t": sim.steps * self.dt, "contact": sim.contact.astype(np.int64), "disturbance": sim.force.copy()}
         info.update(self._info_masks)
         return info
 

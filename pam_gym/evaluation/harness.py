@@ -19,7 +19,8 @@ scaling from the environment first.
 The episode is a :class:`pam_gym.recording.Recording` with one sample per
 control instant ``t_k = k dt``, k = 0 (the reset) to T (the last step).
 ``action`` / ``action_applied`` at index k is what acts on ``[t_k, t_k+1)``;
-the entry at k = T repeats k = T-1 (held). The metrics are
+the entry at k = T repeats k = T-1 (held); so does ``disturbance`` (the external force [N],
+simulation only). The metrics are
 :func:`recording_metrics` of that recording: exactly
 ``pam_gym.evaluation.metrics.tracking_metrics(t, reference - position,
 action_applied, valve_limit, stroke, start=warmup)``, plus the step metrics for
@@ -40,6 +41,7 @@ from pam_gym.physics import plant
 from pam_gym.physics.params import PAMParams
 from pam_gym.recording import Recording
 from pam_gym import task
+from pam_gym.signals.disturbances import Disturbance, as_disturbance
 from pam_gym.signals.references import Reference, Step, Trapezoid
 
 __all__ = ["Scenario", "EvaluationResult", "evaluate", "run_scenarios", "recording_metrics", "step_transition",
@@ -64,6 +66,10 @@ class Scenario:
         settle_band: band [m] of the settling time (step and trapezoid references).
         compensate_deadband: the environment's option of that name (the valve's dead band jumped
             in the command path).
+        disturbance: the external force on the mass [N, positive lifting] as a function of the time
+            since reset [s] (:mod:`pam_gym.signals.disturbances`, or a callable of a float), or None.
+            A random one draws its realisation from the reset seed ``seed``. Process executors (the
+            sweep's) pickle scenarios: give them built-ins, not lambdas.
 
     Every field is checked when the scenario is made (a bad one raises naming the value and the
     allowed range), so a grid fails where it is written, not halfway through a run.
@@ -80,6 +86,7 @@ class Scenario:
     settle_band: float = 0.001
     compensate_deadband: bool = False
     sensing: task.Sensing = field(default_factory=task.Sensing.ideal)
+    disturbance: Disturbance | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str):
@@ -107,6 +114,7 @@ class Scenario:
             raise ValueError(f"{where}settle_band = {self.settle_band!r} m is outside the allowed range (0, inf) m")
         task.check_flag("compensate_deadband", self.compensate_deadband)
         try:
+            object.__setattr__(self, "disturbance", as_disturbance(self.disturbance))
             plant.check_step_stability(self.params, dt)  # the lightest mass the RK4 step holds at this dt
             task.resolve_reference(self.reference, self.params)
         except (TypeError, ValueError) as exc:
@@ -122,7 +130,8 @@ class Scenario:
 
     def make_env(self, params: Sequence[PAMParams] | None = None, *, dt: float | None = None,
                  sensing: Sequence[task.Sensing] | None = None):
-        """The scenario's environment: its control period, duration, reference, dead-band compensation and sensing.
+        """The scenario's environment: its control period, duration, reference, dead-band compensation, sensing
+        and disturbance (every member's; :meth:`reset_options` carries it too, for a batch of scenarios).
 
         ``params`` None: a scalar ``PAMPosition-v0`` on the scenario's plant; a sequence of plants: a
         native vector env of one member per plant (a batch of scenarios, a swarm's particles, a
@@ -132,7 +141,8 @@ class Scenario:
         from pam_gym.envs import PAMPositionEnv, PAMPositionVectorEnv
 
         options = {"dt": self.dt if dt is None else dt, "episode_seconds": self.duration,
-                   "reference": self.reference, "compensate_deadband": self.compensate_deadband}
+                   "reference": self.reference, "compensate_deadband": self.compensate_deadband,
+                   "disturbance": self.disturbance}
         if params is None:
             if sensing is not None:
                 raise ValueError("sensing is given per plant: pass it with a sequence of params")
@@ -142,9 +152,11 @@ class Scenario:
         return PAMPositionVectorEnv(num_envs=len(params), params=params, sensing=sensing, **options)
 
     def reset_options(self) -> dict[str, Any]:
+        """The reset options of this scenario's member in a batch: reference, start state, disturbance."""
         options: dict[str, Any] = {"reference": self.reference}
         if self.state is not None:
             options["state"] = self.state
+        options["disturbance"] = self.disturbance  # None too: a batch's env has the first scenario's as default
         return options
 
     def describe(self) -> dict[str, Any]:
@@ -156,7 +168,9 @@ class Scenario:
                 "params_changed": changed, "seed": self.seed, "duration": self.duration, "dt": self.dt,
                 "warmup": self.warmup, "state": None if self.state is None else list(self.state),
                 "settle_band": self.settle_band, "compensate_deadband": self.compensate_deadband,
-                "sensing": self.sensing.to_dict()}
+                "sensing": self.sensing.to_dict(),
+                # only with one, so that the descriptions of older scenarios (checkpoints, tuned files) stay
+                **({} if self.disturbance is None else {"disturbance": repr(self.disturbance)})}
 
 
 @dataclass
@@ -301,7 +315,7 @@ def evaluate(policy, env, *, seed: int | list[int] | None = None, options: dict 
     obs, info = env.reset(seed=seed, options=options)
     # time-major while recording (one contiguous row a step), member-major in the recording
     observations = np.empty((steps + 1, n, iface.observation_layout.size))
-    info_keys = ("reference", "x", "v", "p", "action_applied")
+    info_keys = ("reference", "x", "v", "p", "action_applied") + (("disturbance",) if iface.has_true_state else ())
     logged = {k: np.empty((steps + 1, n)) for k in info_keys}
     commanded = np.empty((steps + 1, n))
 
@@ -326,15 +340,18 @@ def evaluate(policy, env, *, seed: int | list[int] | None = None, options: dict 
     commanded[steps] = commanded[steps - 1]
     if not mapping.identity:  # the policy's output in the outer space, back to mm^2
         commanded = mapping.to_mm2(commanded)
+    held = [logged["action_applied"]] + ([logged["disturbance"]] if iface.has_true_state else [])
+    for values in held:
+        values[:-1] = values[1:].copy()  # index k: what acted on [t_k, t_k+1) (the reset reports none)
     applied = logged["action_applied"]
-    applied[:-1] = applied[1:].copy()  # index k: what acted on [t_k, t_k+1) (the reset reports none)
 
     layout = iface.observation_layout
     references = iface.current_references()
     transitions = [step_transition(r) for r in references]
     shared = len({id(r) for r in references}) == 1 or all(tr == transitions[0] for tr in transitions)
     columns = (lambda a: a[:, 0]) if n == 1 and np.ndim(iface.stroke) == 0 else (lambda a: a.T)
-    true = {"position": columns(logged["x"]), "velocity": columns(logged["v"]), "pressure": columns(logged["p"])}
+    true = {"position": columns(logged["x"]), "velocity": columns(logged["v"]), "pressure": columns(logged["p"]),
+            "disturbance": columns(logged["disturbance"]) if iface.has_true_state else None}
     recording = Recording(
         t=np.arange(steps + 1) * dt,
         reference=columns(logged["reference"]),
@@ -343,7 +360,8 @@ def evaluate(policy, env, *, seed: int | list[int] | None = None, options: dict 
         pressure_measured=columns(layout.si(observations, "pressure")),
         action=columns(commanded),
         action_applied=columns(applied),
-        **(true if iface.has_true_state else {"position": None, "velocity": None, "pressure": None}),
+        **(true if iface.has_true_state else {"position": None, "velocity": None, "pressure": None,
+                                              "disturbance": None}),
         metadata={
             "policy": policy_name or repr(policy), "seed": _json_seed(seed), "scenario": scenario,
             "environment": iface.describe(),
