@@ -23,7 +23,8 @@ An episode of the dataset is one member of a recording with T+1 samples (the res
   that of the last sample, as for every step (the env returns 0 for a step that faults, but a
   recording does not tell whether its last sample is that step's reading or the one before).
 * ``infos``, (T+1,) each: ``t`` [s], ``action`` (commanded) and ``action_applied`` [mm^2], the
-  true ``position``, ``velocity``, ``pressure`` in simulation, and the recording's extras under
+  true ``position``, ``velocity``, ``pressure`` and the external force ``disturbance`` [N] where the
+  recording has them (simulation), and the recording's extras under
   ``extras`` (volts and timing on a bench); each episode's metadata keeps the recording's own
   (``recording_metadata``, JSON) and the extras' units, so :func:`load_recordings` returns
   recordings equal to the exported ones, bit for bit.
@@ -51,7 +52,7 @@ __all__ = ["OBSERVATION_COLUMNS", "export_minari", "load_recordings"]
 #: The observation's columns: (recording channel, unit); the last one is the applied opening of the step before.
 OBSERVATION_COLUMNS = (("position_measured", "m"), ("velocity_measured", "m/s"), ("pressure_measured", "Pa gauge"),
                        ("reference", "m"), ("previous_action_applied", "mm^2"))
-_TRUE_STATE = ("position", "velocity", "pressure")
+_SIMULATED = ("position", "velocity", "pressure", "disturbance")  # the channels a bench's recording lacks
 _METADATA_KEY = "recording_metadata"  # marks an episode written here
 
 
@@ -101,8 +102,7 @@ def _episode(member: Recording, reward: TrackingReward, episode_id: int):
     truncations = np.zeros(steps, dtype=bool)
     (terminations if terminated else truncations)[-1] = True
     infos: dict[str, Any] = {"t": member.t, "action": member.action, "action_applied": applied}
-    if member.has_true_state:
-        infos.update({name: getattr(member, name) for name in _TRUE_STATE})
+    infos.update({name: getattr(member, name) for name in _SIMULATED if getattr(member, name) is not None})
     if member.extras:
         infos["extras"] = dict(member.extras)
     return EpisodeBuffer(id=episode_id, observations=observations, actions=applied[:-1, None], rewards=rewards,
@@ -194,7 +194,7 @@ def load_recordings(dataset) -> list[Recording]:
             raise ValueError(f"dataset {dataset.id!r}: episode {episode.id} was not written by "
                              "pam_gym.recording_minari.export_minari (it has no recording metadata)")
         infos, obs = episode.infos, episode.observations
-        true = {name: infos[name] for name in _TRUE_STATE if name in infos}
+        true = {name: infos[name] for name in _SIMULATED if name in infos}
         recordings.append(Recording(
             t=infos["t"], position_measured=obs[:, 0], velocity_measured=obs[:, 1], pressure_measured=obs[:, 2],
             reference=obs[:, 3], action=infos["action"], action_applied=infos["action_applied"], **true,
