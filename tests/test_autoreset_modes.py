@@ -7,12 +7,14 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import pam_gym  # noqa: F401  (registers PAMPosition-v0)
 from pam_gym import PAMParams, PAMPositionVectorEnv, Sensing
+from pam_gym.signals.disturbances import BandLimitedForce
 from pam_gym.signals.named import random_reference
 
 BENCH = PAMParams.bench()
-# noise, a drawn mass, a drawn start and a random reference: every draw from each member's generator
+# noise, a drawn mass, a drawn start, a random reference and a random force: every draw from each
+# member's generator
 KWARGS = dict(params=BENCH, sensing=Sensing.bench(), reference=random_reference(BENCH), mass_range=(3.0, 7.0),
-              start_position_range=(0.0, 0.05), episode_seconds=0.012)
+              start_position_range=(0.0, 0.05), episode_seconds=0.012, disturbance=BandLimitedForce(5.0, 20.0))
 
 
 def assert_info_equal(native, sync):
