@@ -11,6 +11,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from pam_gym.envs.rendering import steps_per_frame, video_fps
 from pam_gym.physics.params import PAMParams
 from pam_gym.signals.references import RandomReference, Reference
 from pam_gym.simulation import Simulation
@@ -108,18 +109,29 @@ _COMMON_DOC = """
     | reward               | ``TrackingReward()`` | reward weights                                           |
     | compensate_deadband  | False              | jump the valve's dead band in the command path (the        |
     |                      |                    | paper's Section 6; ``PAMPositionHardware-v0``'s option)    |
-    | render_mode          | None               | ``"human"`` or ``"rgb_array"``                             |
+    | disturbance          | None               | external force on the mass [N, positive lifting] as a      |
+    |                      |                    | function of the time since reset [s]: a ``Disturbance`` of |
+    |                      |                    | ``pam_gym.signals.disturbances`` or a callable of a float  |
+    | render_mode          | None               | ``"human"`` or ``"rgb_array"`` (``render_fps`` = 1 / dt, a |
+    |                      |                    | frame a step; a new picture every 20 ms simulated)         |
 
     Numbers may be numpy scalars. A bad argument raises ``TypeError`` (wrong
     type) or ``ValueError`` (out of range) naming the value, unit and range.
     The command delay counts control periods (``sensing.command_delay_periods``,
     at most ``pam_gym.task.MAX_DELAY_STEPS``), so it follows ``dt``.
 
-    ``reset`` options: ``"reference"``, ``"state"`` (x [m], v [m/s], P [Pa abs]), ``"mass"`` [kg].
+    ``reset`` options: ``"reference"``, ``"state"`` (x [m], v [m/s], P [Pa abs]), ``"mass"`` [kg],
+    ``"disturbance"`` (this episode's, replacing the keyword's; None: none).
+
+    The disturbance is held over each control period, sampled at its start (``F_d(k dt)`` acts on
+    ``[k dt, (k + 1) dt)``; time restarts at 0 every reset); a random one (``BandLimitedForce``
+    without a seed) draws a new realisation from the reset generator at every reset, so the same
+    seed gives the same force.
 
     ``info`` (reset and step): ``"x"`` [m], ``"v"`` [m/s], ``"p"`` [Pa abs]
     (true state), ``"reference"`` [m], ``"action_applied"`` [mm^2], ``"t"`` [s],
-    ``"contact"`` (-1 lower stop, 0 free, +1 upper stop).
+    ``"contact"`` (-1 lower stop, 0 free, +1 upper stop), ``"disturbance"`` [N] (the external
+    force that acted over the period just stepped, like ``action_applied``; 0.0 at reset).
 
     ## Version History
 
@@ -130,13 +142,17 @@ _COMMON_DOC = """
 def _describe(sim: Simulation, env_id: str, episode_seconds: float) -> dict[str, Any]:
     params = [p.to_dict() for p in sim.member_params()]  # as drawn for this episode (mass_range)
     sensing = [s.to_dict() for s in sim.nominal_sensing]
-    return {"source": "simulation", "env": env_id, "params": params[0] if len(params) == 1 else params,
+    description = {"source": "simulation", "env": env_id, "params": params[0] if len(params) == 1 else params,
             "sensing": sensing[0] if len(sensing) == 1 else sensing,
             "dt": sim.dt, "physics_dt": sim.physics_dt, "episode_seconds": episode_seconds,
             "mass_range": sim.mass_range, "start_position_range": sim.start_position_range,
             "velocity_filter": sim.velocity_filter, "reward": repr(sim.tracking_reward),
             "compensate_deadband": sim.compensate_deadband,
             "default_references": sorted({repr(r) for r in sim.default_references})}
+    if any(d is not None for d in sim.default_disturbances):  # (absent without one: older descriptions stay)
+        disturbances = [None if d is None else repr(d) for d in sim.default_disturbances]
+        description["disturbance"] = disturbances[0] if len(disturbances) == 1 else disturbances
+    return description
 
 
 def _render_mode(render_mode: str | None, modes: list[str]) -> str | None:
@@ -148,14 +164,15 @@ def _render_mode(render_mode: str | None, modes: list[str]) -> str | None:
 class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     __doc__ = "Position control of one pneumatic artificial muscle (``PAMPosition-v0``).\n" + _COMMON_DOC
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    # render_fps: a frame per step at the default dt (each instance sets its own, 1 / dt)
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 1000}
 
     def __init__(self, params: PAMParams | None = None, dt: float = 1e-3,
                  reference: str | Reference | RandomReference = "sine", episode_seconds: float = 20.0,
                  render_mode: str | None = None, mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None, physics_dt: float | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
-                 compensate_deadband: bool = False, sensing: Sensing | None = None) -> None:
+                 compensate_deadband: bool = False, sensing: Sensing | None = None, disturbance=None) -> None:
         if params is not None and not isinstance(params, PAMParams):
             hint = {dict: " (from a dict: PAMParams.from_dict(...))",
                     list: " (a list of parameter sets is for PAMPositionVectorEnv)"}.get(type(params), "")
@@ -170,12 +187,13 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.sim = Simulation(self.params, 1, dt=dt, physics_dt=physics_dt, reference=reference,
                               mass_range=mass_range, start_position_range=start_position_range,
                               velocity_filter=velocity_filter, reward=reward,
-                              compensate_deadband=compensate_deadband, sensing=sensing)
+                              compensate_deadband=compensate_deadband, sensing=sensing, disturbance=disturbance)
         self.sensing = self.sim.nominal_sensing[0]
         self.dt = self.sim.dt
         self.episode_steps = episode_steps(episode_seconds, self.dt)
         self.episode_seconds = self.episode_steps * self.dt
         self.render_mode = _render_mode(render_mode, self.metadata["render_modes"])
+        self.metadata = {**type(self).metadata, "render_fps": video_fps(self.dt)}
         self.action_space = action_space(self.params.max_valve_area)
         self.observation_space = observation_space(self.params)
         self.observation_names = OBSERVATION.names
@@ -187,7 +205,8 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.compensate_deadband = self.sim.compensate_deadband  # as PAMPositionHardware-v0 names it
         self._action = np.zeros(1)
         self._renderer = None
-        self._last_frame_time = -math.inf
+        self._frame: np.ndarray | None = None
+        self._frame_step: int | None = None  # the step the last picture shows (None: draw at the next render)
 
     has_true_state = True
 
@@ -213,13 +232,13 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         sim = self.sim
         x, v, p = sim.state[0, :3].tolist()
         return {"x": x, "v": v, "p": p, "reference": sim.ref.item(0, 0), "action_applied": sim.applied.item(0),
-                "t": sim.steps.item(0) * self.dt, "contact": sim.contact.item(0)}
+                "t": sim.steps.item(0) * self.dt, "contact": sim.contact.item(0), "disturbance": sim.force.item(0)}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         start = self.sim.check_reset_options(0, options)  # a bad option raises before the generator is reseeded
         super().reset(seed=seed)
         self.sim.start_member(0, self.np_random, start)
-        self._last_frame_time = -math.inf
+        self._frame_step = None
         if self.render_mode == "human":
             self.render()
         return self.sim.obs[0].copy(), self._info()
@@ -239,19 +258,24 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
-        from pam_gym.envs.rendering import MuscleRenderer
+        from pam_gym.envs.rendering import MuscleRenderer  # (pygame only when drawing)
 
+        every = steps_per_frame(self.dt)
         if self._renderer is None:
-            self._renderer = MuscleRenderer(self.params, human=self.render_mode == "human",
-                                            fps=self.metadata["render_fps"])
-        t = float(self.sim.steps[0]) * self.dt
-        if self.render_mode == "human":
-            # At 1 kHz control a frame per step would be far slower than real time.
-            if t - self._last_frame_time < 1.0 / self.metadata["render_fps"]:
-                return None
-            self._last_frame_time = t
+            self._renderer = MuscleRenderer(self.params, human=self.render_mode == "human", fps=1.0 / (every * self.dt))
+        step = int(self.sim.steps[0])
+        # A picture every few steps (drawing each 1 ms step would be far slower than real time); in between,
+        # rgb_array returns the last one again: a recorder's frame per step at render_fps = 1 / dt keeps time.
+        if self._frame_step is not None and 0 <= step - self._frame_step < every:
+            return self._frame if self.render_mode == "rgb_array" else None
+        self._frame_step = step
         s = self.sim.state[0]
-        return self._renderer.draw(x=s[0], p=s[2], reference=self.sim.ref[0, 0], action=self.sim.applied[0], t=t)
+        frame = self._renderer.draw(x=s[0], p=s[2], reference=self.sim.ref[0, 0], action=self.sim.applied[0],
+                                    t=step * self.dt)
+        if frame is not None:
+            frame.flags.writeable = False  # returned for several steps: one picture, shared
+        self._frame = frame
+        return frame
 
     def close(self):
         if self._renderer is not None:
@@ -261,30 +285,47 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_renderer"] = None  # a pygame surface or window belongs to one env: a copy draws its own
+        state["_frame"], state["_frame_step"] = None, None
         return state
 
 
 class PAMPositionVectorEnv(VectorEnv):
     __doc__ = ("N muscles in one batched simulation (the native vector version of ``PAMPosition-v0``).\n\n"
                "    Sub-environment i reset with ``seed`` follows exactly the trajectory of the scalar\n"
-               "    environment reset with ``seed + i`` (as with Gymnasium's SyncVectorEnv). Autoreset is\n"
-               "    ``NEXT_STEP``: the step after a truncation resets that sub-environment and ignores its\n"
-               "    action. ``params`` may also be a list of N parameter sets (a scenario grid).\n"
+               "    environment reset with ``seed + i`` (as with Gymnasium's SyncVectorEnv, in each of its\n"
+               "    ``autoreset_mode``s). ``NEXT_STEP`` (the default): the step after a truncation resets that\n"
+               "    sub-environment and ignores its action. ``SAME_STEP``: the truncating step resets it and\n"
+               "    returns the reset observation, the last one in ``info[\"final_obs\"]`` and its info in\n"
+               "    ``info[\"final_info\"]``. ``DISABLED``: the caller resets it with\n"
+               "    ``reset(options={\"reset_mask\": ...})``; stepping it before raises ``RuntimeError``.\n"
+               "    ``params`` may also be a list of N parameter sets (a scenario grid), ``reference`` a list of\n"
+               "    N references.\n"
                "    ``info`` holds arrays of shape (N,) with the keys of the scalar env. Reset options\n"
                "    apply to every sub-environment; ``options={\"per_env\": [dict, ...]}`` gives each its\n"
                "    own, and ``\"reset_mask\"`` resets only some. A reset is all or nothing: a bad option\n"
-               "    or seed for any sub-environment raises before any is reset. With a list of\n"
+               "    or seed for any sub-environment raises before any is reset (a seed of None keeps that\n"
+               "    sub-environment's generator). ``info`` after a partial reset holds\n"
+               "    every member's current values (masks all True). With a list of\n"
                "    ``params`` the observation space is the union of their bounds; ``sensing`` may be a\n"
-               "    list of N too.\n" + _COMMON_DOC)
+               "    list of N too, and so may ``disturbance`` (one per member, None for none; a single one is\n"
+               "    every member's, each evaluating it at its own episode time and drawing its own realisation\n"
+               "    of a random one).\n" + _COMMON_DOC)
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 50, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 1000, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, params: PAMParams | list[PAMParams] | None = None, dt: float = 1e-3,
-                 reference: str | Reference | RandomReference = "sine", episode_seconds: float = 20.0,
+                 reference: str | Reference | RandomReference | list[str | Reference | RandomReference] = "sine",
+                 episode_seconds: float = 20.0,
                  render_mode: str | None = None, mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None, physics_dt: float | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
-                 compensate_deadband: bool = False, sensing: Sensing | list[Sensing] | None = None) -> None:
+                 compensate_deadband: bool = False, sensing: Sensing | list[Sensing] | None = None,
+                 disturbance=None, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP) -> None:
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(f"autoreset_mode = {autoreset_mode!r} is not one of "
+                             f"{[m.value for m in AutoresetMode]}") from None
         if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer)):
             raise TypeError(f"num_envs = {num_envs!r} must be a positive integer, got {type(num_envs).__name__}")
         if num_envs < 1:
@@ -294,13 +335,14 @@ class PAMPositionVectorEnv(VectorEnv):
         self.sim = Simulation(params, self.num_envs, dt=dt, physics_dt=physics_dt, reference=reference,
                               mass_range=mass_range, start_position_range=start_position_range,
                               velocity_filter=velocity_filter, reward=reward,
-                              compensate_deadband=compensate_deadband, sensing=sensing)
+                              compensate_deadband=compensate_deadband, sensing=sensing, disturbance=disturbance)
         self.params = self.sim.nominal[0]
         self.sensing = self.sim.nominal_sensing[0]
         self.dt = self.sim.dt
         self.episode_steps = episode_steps(episode_seconds, self.dt)
         self.episode_seconds = self.episode_steps * self.dt
         self.render_mode = _render_mode(render_mode, self.metadata["render_modes"])
+        self.metadata = {**type(self).metadata, "render_fps": video_fps(self.dt), "autoreset_mode": self.autoreset_mode}
         self.single_action_space = action_space(min(p.max_valve_area for p in self.sim.nominal))
         self.single_observation_space = observation_space(list(set(self.sim.nominal)))
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -319,7 +361,7 @@ class PAMPositionVectorEnv(VectorEnv):
         self._action_shapes = ((self.num_envs, 1), (self.num_envs,))
         # Gymnasium's vector-env convention: "_key" marks the members each info entry is valid for
         self._info_masks = {"_" + key: self._all_true
-                            for key in ("x", "v", "p", "reference", "action_applied", "t", "contact")}
+                            for key in ("x", "v", "p", "reference", "action_applied", "t", "contact", "disturbance")}
         self._renderers: list = []
 
     @property
@@ -340,7 +382,7 @@ class PAMPositionVectorEnv(VectorEnv):
         sim = self.sim
         x, v, p = sim.state[:, :3].T.copy()  # one copy, three contiguous rows
         info = {"x": x, "v": v, "p": p, "reference": sim.ref[:, 0].copy(), "action_applied": sim.applied.copy(),
-                "t": sim.steps * self.dt, "contact": sim.contact.astype(np.int64)}
+                "t": sim.steps * self.dt, "contact": sim.contact.astype(np.int64), "disturbance": sim.force.copy()}
         info.update(self._info_masks)
         return info
 
@@ -364,7 +406,7 @@ class PAMPositionVectorEnv(VectorEnv):
                 raise TypeError(f"seed = {seed!r} must be an int, a list of {self.num_envs} ints (or None) or None")
             if len(seeds) != self.num_envs:
                 raise ValueError(f"{len(seeds)} seeds given for {self.num_envs} sub-environments")
-            rngs = [seeding.np_random(seeds[i])[0] for i in members]
+            rngs = [rng if seeds[i] is None else seeding.np_random(seeds[i])[0] for i, rng in zip(members, rngs)]
         per_env = options.pop("per_env", None)
         if per_env is not None:
             if not isinstance(per_env, (list, tuple)):
@@ -404,16 +446,37 @@ class PAMPositionVectorEnv(VectorEnv):
             raise ValueError(f"actions[{i}] = {float(actions[i])!r} mm^2 is not finite; valve openings must be "
                              f"numbers in [{-self._limit:g}, {self._limit:g}] mm^2 (values outside are saturated)")
         sim = self.sim
+        mode = self.autoreset_mode
+        pending = np.count_nonzero(self._needs_reset)  # (cheaper than .any() on small arrays)
+        if pending and mode is AutoresetMode.DISABLED:
+            raise RuntimeError(f"sub-environments {np.flatnonzero(self._needs_reset).tolist()} are truncated; "
+                               "reset them with reset(options={'reset_mask': ...}) before step() "
+                               "(autoreset_mode DISABLED)")
         sim.step(actions)
         rewards = sim.rewards.copy()
         truncated = sim.steps >= self.episode_steps
-        if np.count_nonzero(self._needs_reset):  # (cheaper than .any() on small arrays)
+        if pending:  # NEXT_STEP: the members truncated last step start again, their action ignored
             for i in np.flatnonzero(self._needs_reset):
                 sim.reset_member(int(i), self._rngs[i])
             rewards[self._needs_reset] = 0.0
             truncated[self._needs_reset] = False
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        if mode is AutoresetMode.SAME_STEP and np.count_nonzero(truncated):
+            # as SyncVectorEnv: the last observation and info under "final_obs" and "final_info", masked by
+            # the members that ended; the info is the reset one for those, the step's for the others
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(truncated).tolist():
+                final_obs[i] = sim.obs[i].copy()
+            final_info = self._info()
+            final_info.update({key: truncated.copy() for key in self._info_masks})
+            for i in np.flatnonzero(truncated).tolist():
+                sim.reset_member(i, self._rngs[i])
+            info = self._info()
+            info.update(final_obs=final_obs, _final_obs=truncated.copy(), final_info=final_info,
+                        _final_info=truncated.copy())
+            return sim.obs.copy(), rewards, terminated, truncated, info
         self._needs_reset = truncated.copy()
-        return sim.obs.copy(), rewards, np.zeros(self.num_envs, dtype=bool), truncated, self._info()
+        return sim.obs.copy(), rewards, terminated, truncated, self._info()
 
     def render(self):
         if self.render_mode is None:
