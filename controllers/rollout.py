@@ -119,7 +119,8 @@ def _measure(acc, i, k, steps, e, applied, tau, window_k, window_x):
         _action_sample(acc, i, k, applied, window_k, threshold)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+# Not inlined: the plant then compiles once for the four kernels, at one call (no copy) per period.
+@numba.njit(cache=True, nogil=True)
 def _periods(k, c, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs,
              noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x):
     """Step k (chunk column c) of every member, its actions already in ``step_values``."""
