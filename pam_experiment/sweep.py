@@ -22,7 +22,7 @@ dead band, sensor noise, supply pressure); see docs/sweep.md.
 from __future__ import annotations
 
 import functools
-import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -34,16 +34,22 @@ from pam_gym.evaluation.executors import make_executor
 from pam_gym.evaluation.sweep import PlantVariations, SweepResult, auto_batch_size, run_sweep
 from pam_gym.physics.params import PAMParams
 
-__all__ = ["shipped_factories", "AgentSnapshot", "sweep"]
+__all__ = ["shipped_factories", "AgentSnapshot", "sweep", "job_store"]
+
+
+def job_store(out: Path) -> Path:
+    """Where :func:`sweep` keeps the finished jobs until the sweep's files are written: an
+    interrupted sweep run again with the same options and ``out`` runs only the jobs it lacks."""
+    return Path(out) / "unfinished-jobs"
 
 
 def shipped_factories(rl: bool = True) -> tuple[dict[str, Callable[[], Any]], list[str]]:
     """``({label: factory}, notes)``: the shipped controllers as picklable factories, and a note
     for each one left out (no shipped RL agent, or ``rl=False``)."""
     from controllers import HAND_TUNED_GAINS, PID, PIDDNN, SMC
-    from controllers.pid_dnn.controller import PRETRAINED_DIR
+    from controllers.pid_dnn.controller import PRETRAINED_DIR, read_gains
 
-    gains = json.loads((PRETRAINED_DIR / "pso_pid_gains.json").read_text())["parameters"]
+    gains = read_gains(PRETRAINED_DIR / "pso_pid_gains.json", "PID")["parameters"]
     factories: dict[str, Callable[[], Any]] = {
         "PID": functools.partial(PID, **HAND_TUNED_GAINS),
         "PSO-PID": functools.partial(PID, **gains),
@@ -115,7 +121,8 @@ def sweep(*, variations: int = 1000, duration: float = 20.0, reference: str = "s
           executor: str = "processes", address: str | None = None, workers: int | None = None,
           batch_size: int | None = None, out: Path = Path("results/sweep"), rl: bool = True,
           plot: bool = True) -> SweepResult:
-    """Run the sweep, print the summary, write ``sweep.csv``, ``sweep.json`` and ``sweep_boxplot.png`` in ``out``."""
+    """Run the sweep, print the summary, write ``sweep.csv``, ``sweep.json`` and ``sweep_boxplot.png`` in ``out``
+    (each finished job is kept in :func:`job_store` until then, so that a rerun resumes)."""
     import torch
 
     torch.set_num_threads(1)
@@ -132,8 +139,10 @@ def sweep(*, variations: int = 1000, duration: float = 20.0, reference: str = "s
         print(f"{len(factories)} controllers ({', '.join(factories)}), {duration:g} s of {reference!r} each, "
               f"batches of {batch_size}, executor {executor} with {ex.workers} worker(s)")
         result = run_sweep(factories, plants, scenario, executor=ex, batch_size=batch_size, progress=_ProgressLine(),
-                           evaluator=rollout)
+                           evaluator=rollout, job_store=job_store(out))
     seconds = result.run["seconds"]
+    if result.run["jobs_kept"]:
+        print(f"resumed: {result.run['jobs_kept']} of {result.run['jobs']} jobs from {job_store(out)}")
     print(f"{len(factories) * variations} runs of {duration:g} s in {seconds:.1f} s")
     print(result.format())
     out.mkdir(parents=True, exist_ok=True)
@@ -143,5 +152,6 @@ def sweep(*, variations: int = 1000, duration: float = 20.0, reference: str = "s
     if plot:
         result.plot(out / "sweep_boxplot.png")
         written.append(out / "sweep_boxplot.png")
+    shutil.rmtree(job_store(out))  # the files hold every job now
     print("saved " + ", ".join(map(str, written)))
     return result

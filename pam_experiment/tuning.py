@@ -38,10 +38,11 @@ import numpy as np
 
 from controllers.tuning import COST_WEIGHTS, PID_BOUNDS
 from pam_gym.evaluation import Scenario
+from pam_gym.jsonfile import read_json
 from pam_experiment.suite import PLANTS, SENSING
 
-__all__ = ["FairTuning", "TunedSet", "SMC_BOUNDS", "SHIPPED_DIR", "TUNED_CONTROLLERS", "smc_factory", "retune",
-           "ship"]
+__all__ = ["FairTuning", "TunedSet", "read_tuned_folder", "SMC_BOUNDS", "SHIPPED_DIR", "TUNED_CONTROLLERS",
+           "smc_factory", "retune", "ship"]
 
 #: The shipped tuned parameters (package data).
 SHIPPED_DIR = Path(__file__).resolve().parent / "tuned"
@@ -130,6 +131,30 @@ class FairTuning:
         return {**asdict(self), "masses": list(self.masses)}
 
 
+def read_tuned_folder(folder: Path) -> dict[tuple[str, str], dict[str, Any]]:
+    """The tuned-parameter documents of ``folder`` by (controller, plant); ``FileNotFoundError`` or
+    ``ValueError`` naming the folder or the file and what is wrong (``pam-gym bench --tuned`` checks
+    its folder with this before any work)."""
+    from pam_gym.jsonfile import check_header
+
+    advice = "run pam-gym bench --retune to make them"
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder} is not a folder of tuned parameter files; {advice}")
+    files = {(c, p): folder / TunedSet.file_name(c, p) for c in TUNED_CONTROLLERS for p in PLANTS}
+    missing = [path.name for path in files.values() if not path.is_file()]
+    if missing:
+        raise FileNotFoundError(f"{folder} lacks the tuned parameter files {missing}; {advice}")
+    documents = {}
+    for key, path in files.items():
+        documents[key] = read_json(path, "tuned-parameter file", advice=advice)
+        check_header(documents[key], str(path), "tuned-parameter file", _FILE_FORMAT, 1, "tuned-parameter file",
+                     advice=advice)
+        parameters = documents[key].get("tuning", {}).get("parameters")
+        if not isinstance(parameters, dict) or not all(isinstance(v, (int, float)) for v in parameters.values()):
+            raise ValueError(f"{path}: 'tuning.parameters' must be an object of numbers, got {parameters!r}")
+    return documents
+
+
 class TunedSet:
     """The tuned parameters of a folder (default: the shipped ones) as policies per plant.
 
@@ -139,18 +164,15 @@ class TunedSet:
 
     def __init__(self, folder: str | Path = SHIPPED_DIR) -> None:
         self.folder = Path(folder)
-        missing = [self.file(c, p).name for c in TUNED_CONTROLLERS for p in PLANTS if not self.file(c, p).is_file()]
-        if missing:
-            raise FileNotFoundError(f"{self.folder} lacks the tuned parameter files {missing}; run "
-                                    "pam-gym bench --retune to make them")
-        self.documents = {(c, p): json.loads(self.file(c, p).read_text()) for c in TUNED_CONTROLLERS for p in PLANTS}
-        for key, doc in self.documents.items():
-            if doc.get("format") != _FILE_FORMAT:
-                raise ValueError(f"{self.file(*key)} is not a {_FILE_FORMAT!r} file")
+        self.documents = read_tuned_folder(self.folder)
         self._network = None
 
+    @staticmethod
+    def file_name(controller: str, plant: str) -> str:
+        return f"{controller.lower().replace('-', '_')}_{plant}.json"
+
     def file(self, controller: str, plant: str) -> Path:
-        return self.folder / f"{controller.lower().replace('-', '_')}_{plant}.json"
+        return self.folder / self.file_name(controller, plant)
 
     def parameters(self, controller: str, plant: str) -> dict[str, float]:
         return dict(self.documents[(controller, plant)]["tuning"]["parameters"])
@@ -172,11 +194,11 @@ class TunedSet:
 
     def network_history(self) -> dict[str, Any] | None:
         path = self.folder / "network_history.json"
-        return json.loads(path.read_text()) if path.is_file() else None
+        return read_json(path, "network training history") if path.is_file() else None
 
     def manifest(self) -> dict[str, Any]:
         path = self.folder / "manifest.json"
-        return json.loads(path.read_text()) if path.is_file() else {}
+        return read_json(path, "tuned-parameter manifest") if path.is_file() else {}
 
     def histories(self) -> dict[tuple[str, str], Any]:
         """(controller, plant) -> :class:`controllers.tuning.PSOHistory` of its tuning (Fig. 6)."""

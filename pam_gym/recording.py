@@ -57,7 +57,6 @@ import json
 import math
 import operator
 import os
-import uuid
 import zipfile
 import zlib
 from dataclasses import dataclass, field
@@ -68,6 +67,7 @@ from typing import Any, Mapping
 import numpy as np
 import numpy.lib.format  # looked up at call time (``numpy.lib.format.write_array``), so it can be patched
 
+from pam_gym.atomic import atomic_path
 from pam_gym.version import __version__
 
 __all__ = ["CHANNELS", "FORMAT", "SCHEMA_VERSION", "Recording", "RecordingError"]
@@ -270,22 +270,10 @@ class Recording:
         arrays = [(f"{name}.npy", getattr(self, name)) for name in channels]
         arrays += [(f"{_EXTRA_PREFIX}{name}.npy", self.extras[name]) for name in sorted(self.extras)]
 
-        path.parent.mkdir(parents=True, exist_ok=True)
-        # a unique name in the same folder: os.replace is atomic only within one file system;
-        # open(..., "xb") honours the umask, unlike mkstemp's 0600
-        tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-        try:
-            with open(tmp, "xb") as f:
-                with zipfile.ZipFile(f, "w") as zf:
-                    zf.writestr(_zip_info(_METADATA_MEMBER), text.encode("utf-8"))
-                    for name, array in arrays:  # one array's bytes in memory at a time
-                        zf.writestr(_zip_info(name), _npy_bytes(array))
-                f.flush()
-                os.fsync(f.fileno())  # the data is on disk before the rename makes it the file
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
+        with atomic_path(path) as tmp, open(tmp, "xb") as f, zipfile.ZipFile(f, "w") as zf:
+            zf.writestr(_zip_info(_METADATA_MEMBER), text.encode("utf-8"))
+            for name, array in arrays:  # one array's bytes in memory at a time
+                zf.writestr(_zip_info(name), _npy_bytes(array))
         self.metadata = metadata
         return path
 

@@ -38,8 +38,8 @@ from pam_gym.physics.params import PAMParams
 from pam_gym.physics.plant import PlantBatch
 from pam_gym.signals.references import MultiSine, RandomReference, Reference
 from pam_gym.task import (OBSERVATION, Sensing, TrackingReward, as_real, check_flag, check_range, check_reward,
-                          check_sensing, check_velocity_filter, observe, per_member, resolve_reference, short_repr,
-                          tracking_reward, velocity_alpha)
+                          check_sensing, check_start_state, check_velocity_filter, observe, per_member,
+                          resolve_reference, short_repr, tracking_reward, velocity_alpha)
 
 __all__ = ["Simulation", "member_step"]
 
@@ -281,7 +281,7 @@ class Simulation:
             raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: 'reference', 'state', 'mass'")
         nominal = self.nominal[i]
         params = self._check_mass(options["mass"], nominal) if "mass" in options else None
-        state = self._check_state(options["state"], nominal) if "state" in options else None
+        state = check_start_state(options["state"], nominal, "options['state']") if "state" in options else None
         reference = None
         if "reference" in options:
             spec = options["reference"]
@@ -371,21 +371,6 @@ class Simulation:
         except ValueError as exc:
             raise ValueError(f"options['mass'] = {mass!r} kg: {exc}") from None
         return params
-
-    @staticmethod
-    def _check_state(state, params: PAMParams) -> tuple[float, float, float]:
-        try:
-            x, v, p = (float(s) for s in state)
-        except (TypeError, ValueError):
-            raise ValueError(f"options['state'] = {state!r} must be (x [m], v [m/s], P [Pa abs])") from None
-        if not (0.0 <= x <= params.stroke):
-            raise ValueError(f"options['state'] x = {x!r} m is outside the stroke [0, {params.stroke:g}] m")
-        if not math.isfinite(v) or abs(v) > 10.0:
-            raise ValueError(f"options['state'] v = {v!r} m/s is outside the allowed range [-10, 10] m/s")
-        if not (0.5 * params.atmospheric_pressure <= p <= params.supply_pressure):
-            raise ValueError(f"options['state'] P = {p!r} Pa is outside the allowed range "
-                             f"[{0.5 * params.atmospheric_pressure:g}, {params.supply_pressure:g}] Pa absolute")
-        return x, v, p
 
     # ------------------------------------------------------------------- step
     def _draw_noise(self, members: np.ndarray | None = None) -> None:

@@ -54,7 +54,7 @@ __all__ = ["ObservationLayout", "OBSERVATION", "VELOCITY_LIMIT", "ACCELERATION_L
            "tracking_reward", "check_action", "action_error", "episode_steps", "MAX_VELOCITY_FILTER",
            "check_velocity_filter", "velocity_alpha", "check_reward", "check_flag", "check_range",
            "resolve_reference", "as_real", "short_repr", "Sensing", "check_sensing", "per_member", "MAX_DELAY_STEPS",
-           "MAX_POSITION_NOISE", "MAX_PRESSURE_NOISE"]
+           "MAX_POSITION_NOISE", "MAX_PRESSURE_NOISE", "check_start_state"]
 
 M2_PER_MM2 = 1e-6
 #: The paper's valve limit in mm^2: the scale of the reward's action change.
@@ -103,6 +103,23 @@ def check_range(name: str, value, low: float, high: float, unit: str, open_low: 
         raise ValueError(f"{name} = {value!r} {unit} is outside the allowed range: need "
                          f"{low:g} {'<' if open_low else '<='} low <= high{upper} {unit}{where}")
     return lo, hi
+
+
+def check_start_state(state, params, where: str = "state") -> tuple[float, float, float]:
+    """A start state ``(x [m], v [m/s], P [Pa abs])`` of the plant ``params``, as floats; ``ValueError``
+    naming ``where``, the entry and its allowed range otherwise."""
+    try:
+        x, v, p = (float(s) for s in state)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where} = {state!r} must be (x [m], v [m/s], P [Pa abs])") from None
+    if not (0.0 <= x <= params.stroke):
+        raise ValueError(f"{where} x = {x!r} m is outside the stroke [0, {params.stroke:g}] m")
+    if not math.isfinite(v) or abs(v) > 10.0:
+        raise ValueError(f"{where} v = {v!r} m/s is outside the allowed range [-10, 10] m/s")
+    if not (0.5 * params.atmospheric_pressure <= p <= params.supply_pressure):
+        raise ValueError(f"{where} P = {p!r} Pa is outside the allowed range "
+                         f"[{0.5 * params.atmospheric_pressure:g}, {params.supply_pressure:g}] Pa absolute")
+    return x, v, p
 
 
 def episode_steps(episode_seconds, dt: float) -> int:

@@ -22,7 +22,12 @@ INTERRUPTED = 130
 
 
 def _interrupted(args: argparse.Namespace) -> str:
-    """The one line that reports a Ctrl-C: with a checkpoint on disk, how to resume."""
+    """The one line that reports a Ctrl-C: with a checkpoint on disk, how to resume (a subcommand
+    with its own kind of saved work says how through its ``resume_hint(args)``)."""
+    hint = getattr(args, "resume_hint", None)
+    text = hint(args) if hint is not None else None
+    if text:
+        return f"pam-gym {args.command}: interrupted; {text}"
     checkpoint = getattr(args, "checkpoint", None)
     if checkpoint is not None and checkpoint.is_file():
         return (f"pam-gym {args.command}: interrupted; {checkpoint} holds the last completed iteration: "

@@ -262,7 +262,7 @@ def test_record_with_the_dead_band_compensated(tmp_path):
     preset's muscle otherwise, and the recording says how it was made (the pipeline reuses a
     recording only when that matches)."""
     from pam_gym.recording import Recording
-    from controllers.pid_dnn.pipeline import recorded_with
+    from controllers.pid_dnn.pipeline import recording_mismatch
 
     runs = {}
     for flag in (False, True):
@@ -271,7 +271,10 @@ def test_record_with_the_dead_band_compensated(tmp_path):
         assert main(argv + ["--compensate-deadband"] * flag) == 0
         runs[flag] = Recording.load(folder / "aprbs_4.npz")
         assert runs[flag].metadata["data"]["compensate_deadband"] is flag
-        assert recorded_with([folder / "aprbs_4.npz"], flag) and not recorded_with([folder / "aprbs_4.npz"], not flag)
+        path = folder / "aprbs_4.npz"
+        assert recording_mismatch(path, duration=2.0, compensate_deadband=flag) is None
+        assert recording_mismatch(path, duration=2.0, compensate_deadband=not flag) == (
+            f"{path} was made with compensate_deadband {flag} (this run: {not flag})")
     assert np.array_equal(runs[False].action_applied, runs[True].action_applied)
     assert np.abs(runs[False].position - runs[True].position).max() > 5e-4  # 0.9 mm in 2 s
 
@@ -334,3 +337,193 @@ def test_identify_errors(capsys, excitation_files, tmp_path):
     Path("bad.json").write_text("{}")
     assert main(["identify", excitation_files[0], "--fit", "mass", "--initial", "bad.json", "--no-plot"]) == 2
     assert "bad.json is not a pam-gym parameter file" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- a command line that never loses work
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["train-dnn", "--record-seconds", "5"], "argument --record-seconds: 5 s is outside the allowed range [30, inf) s"),
+    (["train-dnn", "--interval", "0.0015"], "argument --interval: 0.0015 s is not a whole multiple of the 1 ms "
+                                            "control period; the allowed range k * 1 ms, from 0.001 to 0.285 s"),
+    (["train-dnn", "--interval", "0.286"], "argument --interval: 0.286 s is outside the allowed range k * 1 ms, "
+                                           "from 0.001 to 0.285 s"),
+    (["record", "--dt", "2"], "argument --dt: 2 s is outside the allowed range (0, 1] of the control period"),
+], ids=lambda v: " ".join(v) if isinstance(v, list) else None)
+def test_settings_that_would_fail_after_the_work_are_refused_at_parse_time(capsys, argv, message):
+    assert message in usage_error(capsys, argv)
+
+
+def test_train_dnn_accepts_the_bounds_it_names():
+    args = build_parser().parse_args(["train-dnn", "--record-seconds", "30", "--interval", "0.285"])
+    assert (args.record_seconds, args.interval) == (30.0, 0.285)
+
+
+def test_the_longest_interval_is_where_a_sample_and_its_guards_still_fit_a_block():
+    from controllers.pid_dnn.data import BLOCK_SECONDS, longest_interval, sample_span
+
+    longest = longest_interval(1e-3)
+    # the default cut-off 1 / (4 Ts) puts a guard of 16 Ts each side of a sample's 3 Ts: 35 Ts < 10 s
+    assert longest == pytest.approx(0.285) and 35 * longest < BLOCK_SECONDS <= 35 * (longest + 1e-3)
+    assert sample_span(longest, 1e-3) == pytest.approx(35 * longest)
+
+
+def _fake_training(monkeypatch, calls):
+    """The pipeline's training and tuning stages replaced: training writes a network whose file holds
+    the wall time (as the real one does); the PID-DNN tuning, the first time, writes its checkpoint
+    and is interrupted."""
+    import time
+    from types import SimpleNamespace
+
+    from controllers.pid_dnn import pipeline
+    from controllers.pid_dnn.model import DNN
+
+    def train(recordings, output, **kwargs):
+        network = DNN.random(0.1, seed=0)
+        network.training = {"seconds": time.perf_counter()}
+        network.save(output)
+        return SimpleNamespace(report={})
+
+    def tune(network, output, *, controller, checkpoint, resume, **kwargs):
+        calls.append((controller, Path(checkpoint).name, resume))
+        if controller == "PID-DNN" and not Path(checkpoint).exists():
+            Path(checkpoint).write_text("{}")
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "train", train)
+    monkeypatch.setattr(pipeline, "tune", tune)
+
+
+def test_the_pipeline_reuses_only_matching_recordings_and_resumes_its_piddnn_stage(capsys, monkeypatch, tmp_path):
+    from controllers.pid_dnn.pipeline import pipeline
+
+    calls: list = []
+    _fake_training(monkeypatch, calls)
+    with pytest.raises(KeyboardInterrupt):
+        pipeline(tmp_path, record_seconds=0.1, evaluate=False)
+    assert "recording afresh: there is no" in capsys.readouterr().out
+    pipeline(tmp_path, record_seconds=0.1, evaluate=False)  # the network is trained again: a new file, same weights
+    assert "reusing" in capsys.readouterr().out
+    (first, _, fresh), (again, ckpt, resumed) = calls[0], calls[1]
+    assert first == again == "PID-DNN" and ckpt == calls[0][1] and not fresh and resumed
+    assert not (tmp_path / ckpt).exists()  # finished: nothing left to resume
+    with pytest.raises(KeyboardInterrupt):  # the fake tuning again
+        pipeline(tmp_path, record_seconds=0.2, evaluate=False)
+    assert (f"recording afresh: {tmp_path / 'data' / 'aprbs_1.npz'} was made with duration_s 0.1 (this run: 0.2)"
+            in capsys.readouterr().out)
+
+
+def test_the_network_key_is_its_weights_not_its_training_record(tmp_path):
+    from controllers.pid_dnn.model import DNN
+    from controllers.pid_dnn.pipeline import network_key
+
+    network = DNN.random(0.1, seed=0)
+    keys = []
+    for seconds in (1.0, 2.0):
+        network.training = {"seconds": seconds}
+        keys.append(network_key(network.save(tmp_path / f"{seconds}.json")))
+    assert (tmp_path / "1.0.json").read_bytes() != (tmp_path / "2.0.json").read_bytes() and keys[0] == keys[1]
+    assert network_key(DNN.random(0.1, seed=1).save(tmp_path / "other.json")) != keys[0]
+
+
+def _one_line_error(capsys, argv, status=2) -> str:
+    assert main(argv) == status
+    out, err = capsys.readouterr()
+    assert "Traceback" not in err and err.count("\n") == 1, err
+    assert err.startswith(f"pam-gym {argv[0]}: error: ")
+    return err.strip()
+
+
+def test_bench_tuned_folder_is_checked_before_any_work(capsys, tmp_path):
+    import shutil
+
+    from pam_experiment.tuning import SHIPPED_DIR
+
+    (tmp_path / "empty").mkdir()
+    assert "empty lacks the tuned parameter files ['pso_pid_default.json'" in _one_line_error(
+        capsys, ["bench", "--tuned", "empty", "--no-rl", "--no-figures"])
+    shutil.copytree(SHIPPED_DIR, tmp_path / "broken")
+    text = (tmp_path / "broken" / "smc_bench.json").read_text()
+    (tmp_path / "broken" / "smc_bench.json").write_text(text[: len(text) // 2])  # a copy cut short
+    assert "broken/smc_bench.json is not a tuned-parameter file: not JSON (" in _one_line_error(
+        capsys, ["bench", "--tuned", "broken", "--no-rl", "--no-figures"])
+    assert not Path("results").exists()
+
+
+def test_bench_errors_name_what_is_missing(capsys, tmp_path):
+    Path("cal.json").write_text("{}")
+    assert ("no emulator listens at 127.0.0.1:1 ([Errno 111] Connection refused); start one with `pam-gym "
+            "emulator --port 1`") in _one_line_error(
+        capsys, ["record", "--hardware", "remote", "--port", "1", "--calibration", "cal.json", "--duration", "0.1"])
+    Path("card.json").write_text('{"format": "pam-gym nidaq configuration", "version": 1, "dev')
+    assert "--config card.json is not a pam-gym nidaq configuration: not JSON" in _one_line_error(
+        capsys, ["calibrate", "--backend", "nidaqmx", "--config", "card.json", "--out", "c.json"])
+    assert not Path("c.json").exists()
+
+
+def test_identify_refuses_a_held_out_recording_with_non_finite_samples_before_the_fit(capsys, excitation_files):
+    from pam_gym.recording import Recording
+
+    rec = Recording.load(excitation_files[1])
+    rec.position_measured[7] = np.inf
+    rec.save("nan.npz")
+    line = _one_line_error(capsys, ["identify", excitation_files[0], "--fit", "mass", "--validate", "nan.npz",
+                                    "--no-plot"])
+    assert line == ("pam-gym identify: error: nan.npz: channel position_measured has 1 non-finite sample(s), the "
+                    "first inf at t = 0.007 s (sample 7); identification replays finite recordings only")
+
+
+def test_ctrl_c_in_train_dnn_says_how_to_resume(capsys, monkeypatch):
+    from controllers.pid_dnn import pipeline
+
+    def interrupted(output_dir, **kwargs):
+        (Path(output_dir) / "piddnn-0123.ckpt").write_text("{}")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "pipeline", interrupted)
+    Path("out").mkdir()
+    assert main(["train-dnn", "--output-dir", "out"]) == 130
+    assert capsys.readouterr().err == ("pam-gym train-dnn: interrupted; the PSO checkpoint(s) out/piddnn-0123.ckpt "
+                                       "keep the last completed iteration: run the same command again to resume "
+                                       "(without --no-resume)\n")
+
+
+def _sweep(*extra):
+    return ["sweep", "--executor", "inprocess", "--variations", "2", "--batch-size", "1", "--duration", "0.2",
+            "--no-rl", "--no-plot", "--out", "sw", *extra]
+
+
+def test_ctrl_c_in_a_sweep_keeps_the_finished_jobs_and_the_rerun_resumes(capsys, monkeypatch):
+    import pam_gym.evaluation.sweep as sweep_module
+
+    original, ran = sweep_module.run_job, []
+
+    def counted(job, stop_after=None):
+        if stop_after is not None and len(ran) == stop_after:
+            raise KeyboardInterrupt
+        ran.append(job.start)
+        return original(job)
+
+    monkeypatch.setattr(sweep_module, "run_job", lambda job: counted(job, stop_after=3))
+    assert main(_sweep()) == 130
+    err = capsys.readouterr().err
+    assert err.splitlines()[-1] == ("pam-gym sweep: interrupted; 3 finished jobs are kept in sw/unfinished-jobs: "
+                                    "run the same command again to resume")
+    monkeypatch.setattr(sweep_module, "run_job", counted)
+    assert main(_sweep()) == 0
+    out = capsys.readouterr().out
+    assert "resumed: 3 of 8 jobs from sw/unfinished-jobs" in out and len(ran) == 8  # 4 controllers x 2 batches
+    assert not Path("sw/unfinished-jobs").exists()
+    resumed = json.loads(Path("sw/sweep.json").read_text())["metrics"]
+    main(_sweep("--out", "fresh"))
+    assert json.loads(Path("fresh/sweep.json").read_text())["metrics"] == resumed
+
+
+def test_sweep_gives_up_on_a_ray_address_where_nothing_listens(capsys):
+    import time
+
+    pytest.importorskip("ray")
+    start = time.perf_counter()
+    assert "no Ray cluster at 127.0.0.1:1: Connection refused; start one with `ray start --head`" in _one_line_error(
+        capsys, _sweep("--executor", "ray", "--address", "127.0.0.1:1"))
+    assert time.perf_counter() - start < 10.0

@@ -12,7 +12,7 @@ from controllers.rl import ObservationNormaliser, RLAgent, load_agent, pretraine
 from controllers.rl.config import (CONTROL_PERIOD, ENVIRONMENT, RESIDUAL_LIMIT, RESIDUAL_PID_GAINS,
                                    validation_scenarios)
 from controllers.rl.residual import ResidualPIDWrapper
-from controllers.rl.training import make_training_env, train
+from controllers.rl.training import TrainingSetupError, make_training_env, train
 from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv, Sensing
 from pam_gym.evaluation import Scenario, evaluate, run_scenarios
 from pam_gym.signals.references import Sine
@@ -64,15 +64,15 @@ def test_same_seed_same_agent_bit_for_bit(tiny_run, tmp_path):
 
 def test_resume_continues_and_refuses_mismatch(tiny_run, tmp_path):
     out, _ = tiny_run
-    with pytest.raises(FileExistsError, match="--resume"):
+    with pytest.raises(TrainingSetupError, match="--resume"):
         _train_tiny(out)
     resumed = _train_tiny(out, steps=450, resume=True)
     assert resumed["total_steps"] == 450
     assert len((out / "learning_curve.csv").read_text().splitlines()) == 4
-    with pytest.raises(ValueError, match="residual"):
+    with pytest.raises(TrainingSetupError, match=r"other settings \(residual: True -> False\)"):
         train(out, algorithm="sac", residual=False, steps=600, seed=3, eval_every=150, overrides=TINY_SAC,
               environment=TINY_ENV, validation=TINY_VALIDATION, resume=True, log=lambda text: None)
-    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+    with pytest.raises(TrainingSetupError, match="no checkpoint"):
         _train_tiny(tmp_path / "empty", resume=True)
 
 
@@ -204,8 +204,8 @@ def test_shipped_agent_behind_rescale_action_records_mm2(shipped):
 def test_cli_refuses_a_run_that_cannot_start(tmp_path, capsys):
     from pam_gym_cli.main import main
 
-    with pytest.raises(SystemExit, match="no checkpoint"):
-        main(["train-rl", "--out", str(tmp_path / "none"), "--resume", "--steps", "10"])
+    assert main(["train-rl", "--out", str(tmp_path / "none"), "--resume", "--steps", "10"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
     with pytest.raises(SystemExit) as bad:
         main(["train-rl", "--steps", "0"])
     assert bad.value.code == 2 and "[1, inf)" in capsys.readouterr().err

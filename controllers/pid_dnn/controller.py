@@ -58,7 +58,8 @@ from pam_gym.envs.interface import pam_interface
 from pam_gym.jsonfile import check_header, read_json
 from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 
-__all__ = ["PIDDNN", "PIDDNNKernel", "PRETRAINED_DIR", "gather_inputs", "finish_step", "piddnn_step"]
+__all__ = ["PIDDNN", "PIDDNNKernel", "PRETRAINED_DIR", "GAINS_FORMATS", "read_gains", "gather_inputs", "finish_step",
+           "piddnn_step"]
 
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 
@@ -225,7 +226,7 @@ class PIDDNN(Policy):
         if not net_path.exists() or not gains_path.exists():
             raise ValueError(f"no pretrained PID-DNN named {name!r}; shipped: {sorted(_shipped_valves())}")
         network = DNN.load(net_path)
-        tuned = _read_gains(gains_path)
+        tuned = read_gains(gains_path)
         kwargs = {**tuned["parameters"], **tuned.get("fixed", {}), **overrides}
         policy = cls(network, **kwargs)
         policy.variant, policy.tuned_compensate_deadband = name, _tuned_valve(tuned, gains_path)
@@ -353,10 +354,24 @@ class PIDDNN(Policy):
         self.b1 += eta[:, None] * d2
 
 
-def _read_gains(path: Path) -> dict[str, Any]:
-    """A version-1 'pam-gym PID-DNN gains' file (``ValueError`` naming it otherwise)."""
-    tuned = read_json(path, "PID-DNN gains file")
-    check_header(tuned, str(path), "PID-DNN gains file", "pam-gym PID-DNN gains", 1, "gains file")
+#: The header of each controller's gains file (written by ``controllers.pid_dnn.pipeline.tune``).
+GAINS_FORMATS = {"PID-DNN": "pam-gym PID-DNN gains", "PID": "pam-gym PID gains"}
+
+
+def read_gains(path: str | Path, controller: str = "PID-DNN") -> dict[str, Any]:
+    """A version-1 gains file of ``controller`` ("PID-DNN" or "PID"): its ``parameters`` (finite numbers)
+    and ``fixed`` keywords checked; ``ValueError`` naming the file and what is wrong otherwise."""
+    if controller not in GAINS_FORMATS:
+        raise ValueError(f"controller = {controller!r}; allowed: {list(GAINS_FORMATS)}")
+    kind = f"{controller} gains file"
+    tuned = read_json(path, kind)
+    check_header(tuned, str(path), kind, GAINS_FORMATS[controller], 1, "gains file")
+    parameters, fixed = tuned.get("parameters"), tuned.get("fixed", {})
+    if not isinstance(parameters, dict) or not parameters or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in parameters.values()):
+        raise ValueError(f"{path}: 'parameters' must be an object of finite numbers (name: gain), got {parameters!r}")
+    if not isinstance(fixed, dict):
+        raise ValueError(f"{path}: 'fixed' must be an object of keyword: value, got {fixed!r}")
     return tuned
 
 
@@ -374,4 +389,4 @@ def _shipped_valves() -> dict[str, bool]:
     """Each shipped variant's name and the valve (``compensate_deadband``) its gains were tuned on."""
     gains = {p.stem: PRETRAINED_DIR / f"{p.stem}_gains.json" for p in PRETRAINED_DIR.glob("*.json")
              if not p.stem.endswith("_gains")}
-    return {name: _tuned_valve(_read_gains(path), path) for name, path in gains.items() if path.exists()}
+    return {name: _tuned_valve(read_gains(path), path) for name, path in gains.items() if path.exists()}

@@ -68,10 +68,21 @@ from pam_gym.recording import Recording
 from pam_gym.signals.excitations import Excitation
 
 __all__ = ["ExcitationPolicy", "record_excitation", "interval_steps", "lowpass_zero_phase", "default_cutoff",
-           "TrainingArrays", "training_arrays", "split_blocks", "INPUT_NAMES"]
+           "TrainingArrays", "training_arrays", "split_blocks", "INPUT_NAMES", "BLOCK_SECONDS", "VALIDATION_EVERY",
+           "VALIDATION_OFFSET", "TrainingDataError", "sample_span", "longest_interval", "shortest_recording"]
 
 #: The network's inputs in order (eq. 17), with units.
 INPUT_NAMES = ("u(k-1) [mm^2]", "u(k-2) [mm^2]", "r(k) [mm]", "y(k-1) [mm]", "y(k-2) [mm]")
+
+#: The default split of :func:`training_arrays`: blocks of BLOCK_SECONDS [s], every VALIDATION_EVERY-th
+#: (from block VALIDATION_OFFSET on) for validation.
+BLOCK_SECONDS = 10.0
+VALIDATION_EVERY = 5
+VALIDATION_OFFSET = 2
+
+
+class TrainingDataError(ValueError):
+    """Recordings that give no training or no validation samples (too short for the split)."""
 
 
 class ExcitationPolicy(Policy):
@@ -161,6 +172,27 @@ def default_cutoff(interval: float) -> float:
     return min(25.0, 0.5 / (2.0 * interval))
 
 
+def sample_span(interval: float, dt: float) -> float:
+    """[s] The recording time one network sample touches in :func:`training_arrays` with the default
+    cut-off: its three intervals and the filter's guard on each side; it must lie in one block."""
+    return 3.0 * interval + 2.0 * math.ceil(4.0 / default_cutoff(interval) / dt) * dt
+
+
+def longest_interval(dt: float, block_seconds: float = BLOCK_SECONDS) -> float:
+    """[s] The longest network interval k dt whose samples fit in a block of ``block_seconds``
+    (:func:`sample_span`); longer ones give no samples at all."""
+    k = 1
+    while sample_span((k + 1) * dt, dt) < block_seconds:
+        k += 1
+    return k * dt
+
+
+def shortest_recording(block_seconds: float = BLOCK_SECONDS, validation_offset: int = VALIDATION_OFFSET) -> float:
+    """[s] The shortest recording the default split draws validation samples from: it must hold the
+    first validation block whole."""
+    return (validation_offset + 1) * block_seconds
+
+
 def lowpass_zero_phase(x: np.ndarray, dt: float, cutoff: float, order: int = 4) -> np.ndarray:
     """Zero-phase Butterworth low-pass along the last axis (``sosfiltfilt``), cut-off [Hz].
 
@@ -221,8 +253,9 @@ def split_blocks(time: np.ndarray, block_seconds: float, validation_every: int,
 
 
 def training_arrays(recordings: Sequence[Recording | str | Path], interval: float, *,
-                    cutoff: float | None = None, block_seconds: float = 10.0, validation_every: int = 5,
-                    validation_offset: int = 2, guard_seconds: float | None = None,
+                    cutoff: float | None = None, block_seconds: float = BLOCK_SECONDS,
+                    validation_every: int = VALIDATION_EVERY, validation_offset: int = VALIDATION_OFFSET,
+                    guard_seconds: float | None = None,
                     stop_margin: float = 0.5e-3, skip_seconds: float = 0.5) -> TrainingArrays:
     """The series-parallel training set of eq. 17 from excitation recordings (module docstring).
 
@@ -286,6 +319,6 @@ def training_arrays(recordings: Sequence[Recording | str | Path], interval: floa
     info["train_samples"] = int(((~arrays.validation) & (block >= 0)).sum())
     info["validation_samples"] = int(arrays.validation.sum())
     if info["train_samples"] == 0 or info["validation_samples"] == 0:
-        raise ValueError(f"the split left {info['train_samples']} training and {info['validation_samples']} "
+        raise TrainingDataError(f"the split left {info['train_samples']} training and {info['validation_samples']} "
                          f"validation samples; record longer than {validation_every} blocks of {block_seconds:g} s")
     return arrays

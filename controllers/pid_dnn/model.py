@@ -37,6 +37,7 @@ import numba
 import numpy as np
 
 from controllers.pid_dnn.data import INPUT_NAMES
+from pam_gym.atomic import write_atomic
 from pam_gym.jsonfile import check_header, read_json
 
 __all__ = ["DNN", "PackedDNN", "forward_packed", "ModelFileError", "FORMAT", "VERSION"]
@@ -216,13 +217,7 @@ class DNN:
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the JSON file (atomically); returns the path."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        text = json.dumps(self.to_dict(), indent=1, sort_keys=True) + "\n"
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
-        return path
+        return write_atomic(path, json.dumps(self.to_dict(), indent=1, sort_keys=True) + "\n")
 
     @classmethod
     def from_dict(cls, data: Any, source: str = "<dict>") -> "DNN":

@@ -31,10 +31,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from pam_gym.atomic import write_atomic
 from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 
 __all__ = ["record", "train", "tune", "compare", "pipeline", "evaluation_scenarios", "ramp_settling_times",
-           "variant_files", "default_policies", "comparison_row", "format_rows", "recorded_with",
+           "variant_files", "default_policies", "comparison_row", "format_rows", "recording_mismatch",
+           "recording_settings", "network_key",
            "DEFAULT_INTERVAL", "RESULTS", "HARDWARE_NEUTRAL_SHIFT_THRESHOLD"]
 
 #: The network interval [s] picked by the interval study (``benchmarks/interval_study.py``).
@@ -103,12 +105,20 @@ def record(output_dir: str | Path = RESULTS / "data", *, preset: str = "bench", 
                              compensate_deadband=compensate_deadband, sensing=sensing)
         path = output_dir / f"{name}.npz"
         record_excitation(excitation, env, seed=seed, path=path,
-                          metadata={"name": name, "preset": preset, "mass_kg": mass, "seed": seed,
-                                    "compensate_deadband": compensate_deadband})
+                          metadata=recording_settings(name, seed, preset=preset, mass=mass, duration=duration,
+                                                      dt=dt, compensate_deadband=compensate_deadband))
         _say(f"  recorded {path} ({duration:g} s, {time.perf_counter() - start:.1f} s)")
         paths.append(path)
     return paths
 
+
+
+def recording_settings(name: str, seed: int, *, preset: str, mass: float, duration: float, dt: float,
+                       compensate_deadband: bool) -> dict[str, Any]:
+    """What made an excitation recording (its ``metadata["data"]``): :func:`recorded_with` reuses a
+    recording only when all of it matches. ``mass`` [kg], ``duration`` and ``dt`` [s]."""
+    return {"name": name, "preset": preset, "mass_kg": mass, "seed": seed, "duration_s": duration, "dt_s": dt,
+            "compensate_deadband": compensate_deadband}
 
 
 def _preset(preset: str, mass: float):
@@ -164,8 +174,8 @@ def _record_on_bench(output_dir: Path, hardware: str, *, preset: str, mass: floa
     try:
         for name, excitation, seed in _excitation_jobs(seeds, duration, eq21):
             start = time.perf_counter()
-            data = {"name": name, "preset": preset, "mass_kg": mass, "seed": seed, "hardware": hardware,
-                    "compensate_deadband": compensate_deadband}
+            data = {**recording_settings(name, seed, preset=preset, mass=mass, duration=duration, dt=dt,
+                                         compensate_deadband=compensate_deadband), "hardware": hardware}
             record_excitation(excitation, env, seed=seed, metadata=data)
             episode = env.unwrapped.last_recording_path
             rec = Recording.load(episode)  # the environment's own file: calibrated units, volts, timing
@@ -254,9 +264,7 @@ def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json"
         result = pso_tune(problem, swarm_size=swarm_size, iterations=iterations, seed=seed, progress=progress,
                           checkpoint=checkpoint, resume=resume, executor=executor)
     doc = _gains_document(result, controller, None if network is None else Path(network).name, fixed)
-    output = Path(output)
-    output.parent.mkdir(parents=True, exist_ok=True)
-    output.write_text(json.dumps(doc, indent=1) + "\n")
+    output = write_atomic(output, json.dumps(doc, indent=1) + "\n")
     _say(f"  {controller}: {result.parameters}  cost {result.cost:.3f}  ({result.seconds:.1f} s)  -> {output}")
     try:  # the paper's Fig. 6: the swarm's best and mean cost over the iterations
         from controllers.tuning import plot_convergence
@@ -329,11 +337,11 @@ def default_policies(pso_pid_gains: str | Path | None = None, compensate_deadban
     """The hand-tuned PID, the PSO-PID of ``pso_pid_gains`` (default: the shipped one) and the shipped
     PID-DNN, of the variant tuned with or without the dead band compensated."""
     from controllers import HAND_TUNED_GAINS, PID
-    from controllers.pid_dnn.controller import PIDDNN, PRETRAINED_DIR
+    from controllers.pid_dnn.controller import PIDDNN, PRETRAINED_DIR, read_gains
 
     network, _, pso_pid = variant_files(compensate_deadband)
     gains_file = Path(pso_pid_gains) if pso_pid_gains is not None else PRETRAINED_DIR / pso_pid
-    pso_gains = json.loads(gains_file.read_text())["parameters"]
+    pso_gains = read_gains(gains_file, "PID")["parameters"]
     return {"PID hand-tuned": PID(**HAND_TUNED_GAINS), "PID PSO": PID(**pso_gains),
             "PID-DNN": PIDDNN.pretrained(Path(network).stem)}
 
@@ -408,23 +416,55 @@ def format_rows(rows: list[dict[str, Any]], masses: Sequence[float]) -> str:
 def _same_tuning(path: Path, swarm_size: int, iterations: int, seed: int, duration: float,
                  compensate_deadband: bool) -> bool:
     """Whether ``path`` holds a PID tuning with this budget, seed and the bench scenarios."""
+    from controllers.pid_dnn.controller import read_gains
     from controllers.tuning import bench_scenarios
 
     if not path.exists():
         return False
-    record = json.loads(path.read_text()).get("tuning", {})
+    record = read_gains(path, "PID").get("tuning", {})
     scenarios = bench_scenarios(duration, compensate_deadband=compensate_deadband)
     return (record.get("swarm_size") == swarm_size and record.get("iterations") == iterations
             and record.get("seed") == seed
             and record.get("scenarios") == json.loads(json.dumps([s.describe() for s in scenarios])))
 
 
-def recorded_with(paths: Sequence[Path], compensate_deadband: bool) -> bool:
-    """Whether every recording exists and was made with this dead-band compensation."""
-    from pam_gym.recording import Recording
+def recording_mismatch(path: Path, *, duration: float, dt: float = 1e-3, preset: str = "bench", mass: float = 5.0,
+                       compensate_deadband: bool = False) -> str | None:
+    """Why the recording at ``path`` is not what the simulated :func:`record` makes with these settings
+    (the seed and excitation its name says, ``aprbs_<seed>`` or ``eq21``; ``duration`` and ``dt`` [s],
+    ``preset``, ``mass`` [kg], the valve), or None when it is."""
+    from pam_gym.recording import Recording, RecordingError
 
-    return all(p.exists() and Recording.load(p).metadata.get("data", {}).get("compensate_deadband", False)
-               == compensate_deadband for p in paths)
+    path = Path(path)
+    name = path.stem
+    seed = int(name.removeprefix("aprbs_")) if name.startswith("aprbs_") else 0
+    settings = recording_settings(name, seed, preset=preset, mass=mass, duration=duration, dt=dt,
+                                  compensate_deadband=compensate_deadband)
+    if not path.is_file():
+        return f"there is no {path}"
+    try:
+        rec = Recording.load(path)
+    except RecordingError as exc:
+        return str(exc)
+    made = rec.metadata.get("data", {})
+    differ = [f"{key} {made.get(key)!r} (this run: {value!r})" for key, value in settings.items()
+              if made.get(key) != value] + ([f"hardware {made['hardware']!r}"] if "hardware" in made else [])
+    samples = round(duration / dt) + 1
+    if not differ and rec.num_samples != samples:
+        differ.append(f"{rec.num_samples} samples (this run: {samples})")
+    return f"{path} was made with {', '.join(differ)}" if differ else None
+
+
+def network_key(path: str | Path) -> str:
+    """A short digest of the network in the file ``path``: its weights, scaling and interval, not its
+    training record (which holds the training's wall time), so that training again with the same
+    seed and data gives the same key."""
+    import hashlib
+
+    from controllers.pid_dnn.model import DNN
+
+    content = {k: v for k, v in DNN.load(path).to_dict().items() if k != "training"}
+    return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()[:12]
 
 
 def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float = DEFAULT_INTERVAL,
@@ -449,10 +489,13 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
     _say("[1/4] recording open-loop excitations")
     data_dir = out / "data"
     names = [data_dir / f"aprbs_{s}.npz" for s in (1, 2, 3)] + [data_dir / "eq21.npz"]
-    if recorded_with(names, compensate_deadband):
-        _say(f"  reusing {[str(p) for p in names]}")
+    mismatch = [recording_mismatch(p, duration=record_seconds, compensate_deadband=compensate_deadband)
+                for p in names]
+    if not any(mismatch):
+        _say(f"  reusing {[str(p) for p in names]} (made with these settings)")
     else:
-        record(data_dir, duration=record_seconds, compensate_deadband=compensate_deadband)
+        _say(f"  recording afresh: {next(m for m in mismatch if m)}")
+        record(data_dir, duration=record_seconds, dt=1e-3, compensate_deadband=compensate_deadband)
     timings["record_s"] = time.perf_counter() - t0
     _say("[2/4] training the network")
     t1 = time.perf_counter()
@@ -462,10 +505,9 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
     timings["train_s"] = time.perf_counter() - t1
     _say("[3/4] tuning the PID-DNN's gains, then the PSO-PID with the same budget")
     t2 = time.perf_counter()
-    # the checkpoint is named after the network's bytes: a checkpoint of another network never resumes here
-    import hashlib
-
-    ckpt = out / f"piddnn-{hashlib.sha256(network.read_bytes()).hexdigest()[:12]}.ckpt"
+    # named after the network's weights: a checkpoint of another network never resumes here, and one
+    # of this network does even though training again rewrote its file (with another wall time)
+    ckpt = out / f"piddnn-{network_key(network)}.ckpt"
     tune(network, out / gains_name, controller="PID-DNN", swarm_size=swarm_size, iterations=iterations,
          seed=seed, duration=duration, checkpoint=ckpt, resume=resume and ckpt.exists(), workers=workers,
          compensate_deadband=compensate_deadband)
@@ -488,10 +530,10 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
     if evaluate:
         _say("[4/4] comparison on the evaluation references")
         from controllers import HAND_TUNED_GAINS, PID
-        from controllers.pid_dnn.controller import PIDDNN
+        from controllers.pid_dnn.controller import PIDDNN, read_gains
 
-        pid_gains = json.loads(pid_file.read_text())["parameters"]
-        gains = json.loads((out / gains_name).read_text())
+        pid_gains = read_gains(pid_file, "PID")["parameters"]
+        gains = read_gains(out / gains_name)
         from controllers.pid_dnn.model import DNN
         piddnn = PIDDNN(DNN.load(network), **gains["parameters"], **gains["fixed"])
         compare({"PID hand-tuned": PID(**HAND_TUNED_GAINS), "PID PSO": PID(**pid_gains), "PID-DNN": piddnn},

@@ -27,12 +27,14 @@ import numpy as np
 from controllers.base import Policy
 from controllers.rl.config import read_json, write_json
 from controllers.rl.residual import make_pid, residual_opening
+from pam_gym.atomic import atomic_path
+from pam_gym.jsonfile import check_header
 from pam_gym.envs.interface import pam_interface
 from pam_gym.task import OBSERVATION
 from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 
 __all__ = ["ObservationNormaliser", "RLAgent", "load_agent", "save_agent", "pretrained", "ship", "PRETRAINED_DIR",
-           "AGENT_FORMAT"]
+           "AGENT_FORMAT", "read_metadata"]
 
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 AGENT_FORMAT = "pam-gym RL agent"
@@ -75,8 +77,15 @@ class ObservationNormaliser:
                 "count": self.count}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "ObservationNormaliser":
-        return cls(data["mean"], data["var"], clip=data["clip"], epsilon=data["epsilon"], count=data["count"])
+    def from_dict(cls, data: dict[str, Any], source: str = "<dict>") -> "ObservationNormaliser":
+        """What :meth:`to_dict` gave; a ``ValueError`` naming ``source`` and the fault otherwise."""
+        missing = [k for k in ("mean", "var", "clip", "epsilon", "count") if k not in data]
+        if missing:
+            raise ValueError(f"{source} is not an observation normaliser: it lacks {missing}")
+        try:
+            return cls(data["mean"], data["var"], clip=data["clip"], epsilon=data["epsilon"], count=data["count"])
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{source}: {exc}") from None
 
 
 class RLAgent(Policy):
@@ -186,13 +195,14 @@ def save_agent(folder: str | Path, model: Any, normaliser: ObservationNormaliser
     if missing:
         raise ValueError(f"agent metadata lacks {missing}")
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    model.save(folder / "model.zip")
+    with atomic_path(folder / "model.zip") as tmp:
+        model.save(tmp)
     if normaliser is not None:
         write_json(folder / "normaliser.json", normaliser.to_dict())
     elif (folder / "normaliser.json").exists():
         (folder / "normaliser.json").unlink()
-    write_json(folder / "metadata.json", {"format": AGENT_FORMAT, "version": 1, **metadata})
+    write_json(folder / "metadata.json", {"format": AGENT_FORMAT, "version": 1, **metadata,
+                                          "normalised_observation": normaliser is not None})
     return folder
 
 
@@ -207,18 +217,53 @@ def load_agent(folder: str | Path) -> RLAgent:
     meta_path = folder / "metadata.json"
     if not meta_path.is_file():
         raise FileNotFoundError(f"{folder} is not an agent folder: it has no metadata.json")
-    meta = read_json(meta_path)
-    if meta.get("format") != AGENT_FORMAT:
-        raise ValueError(f"{meta_path} is not a {AGENT_FORMAT!r} file (format {meta.get('format')!r})")
-    algorithm = str(meta["algorithm"]).upper()
-    if algorithm not in _SB3_CLASSES:
-        raise ValueError(f"{meta_path}: algorithm {meta['algorithm']!r} is not one of {list(_SB3_CLASSES)}")
-    model = getattr(stable_baselines3, _SB3_CLASSES[algorithm]).load(folder / "model.zip", device="cpu")
-    norm_path = folder / "normaliser.json"
-    normaliser = ObservationNormaliser.from_dict(read_json(norm_path)) if norm_path.is_file() else None
+    meta = read_metadata(meta_path)
+    algorithm = meta["algorithm"].upper()
+    model_path, norm_path = folder / "model.zip", folder / "normaliser.json"
+    if not model_path.is_file():
+        raise FileNotFoundError(f"{model_path} is missing: the agent's network is not there")
+    if meta["normalised_observation"] and not norm_path.is_file():  # acting on raw observations would be nonsense
+        raise FileNotFoundError(f"{norm_path} is missing: {meta_path} says the agent was trained on normalised "
+                                "observations")
+    normaliser = (ObservationNormaliser.from_dict(read_json(norm_path, "observation normaliser"), str(norm_path))
+                  if meta["normalised_observation"] else None)
+    try:
+        model = getattr(stable_baselines3, _SB3_CLASSES[algorithm]).load(model_path, device="cpu")
+    except Exception as exc:  # SB3 raises what its zip and pickle readers raise (BadZipFile, KeyError, EOFError ...)
+        raise ValueError(f"{model_path} is not a stable-baselines3 {algorithm} model: {type(exc).__name__}: {exc}") \
+            from None
     return RLAgent(model, dt=float(meta["dt"]), algorithm=algorithm, normaliser=normaliser,
                    action_limit=float(meta["action_limit"]), residual_gains=meta["residual_gains"],
                    valve_limit=float(meta["valve_limit"]), metadata=meta)
+
+
+def read_metadata(path: str | Path) -> dict[str, Any]:
+    """An agent folder's ``metadata.json``, its fields checked (``ValueError`` naming the file and the
+    field otherwise). ``normalised_observation`` is filled in for agents saved before it was written:
+    from the training environment's setting, else whether a ``normaliser.json`` lies beside it."""
+    meta = read_json(path, "RL agent metadata file")
+    check_header(meta, str(path), "RL agent metadata file", AGENT_FORMAT, 1, "agent metadata")
+    algorithm = meta.get("algorithm")
+    if not isinstance(algorithm, str) or algorithm.upper() not in _SB3_CLASSES:
+        raise ValueError(f"{path}: algorithm {algorithm!r} is not one of {list(_SB3_CLASSES)}")
+    for key in ("dt", "action_limit", "valve_limit"):
+        value = meta.get(key)
+        if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+                and value > 0):
+            raise ValueError(f"{path}: {key} = {value!r} must be a positive number ({'s' if key == 'dt' else 'mm^2'})")
+    gains = meta.get("residual_gains", "missing")
+    if gains is not None and not (isinstance(gains, dict) and set(gains) == {"kp", "ki", "kd"}
+                                  and all(isinstance(v, (int, float)) for v in gains.values())):
+        raise ValueError(f"{path}: residual_gains = {gains!r} must be null (a plain agent) or "
+                         '{"kp": ..., "ki": ..., "kd": ...}')
+    if "normalised_observation" not in meta:
+        environment = meta.get("environment")
+        meta["normalised_observation"] = (bool(environment["normalise_observation"])
+                                          if isinstance(environment, dict) and "normalise_observation" in environment
+                                          else (Path(path).parent / "normaliser.json").is_file())
+    elif not isinstance(meta["normalised_observation"], bool):
+        raise ValueError(f"{path}: normalised_observation = {meta['normalised_observation']!r} must be true or false")
+    return meta
 
 
 def pretrained() -> RLAgent:

@@ -22,12 +22,15 @@ Choices (measured on this plant, see ``docs/rl.md``):
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from controllers.pid import HAND_TUNED_GAINS
+from pam_gym import jsonfile
+from pam_gym.atomic import write_atomic
 from pam_gym.evaluation import Scenario
 from pam_gym.physics.params import PAMParams
 from pam_gym.signals.named import random_reference
@@ -76,14 +79,41 @@ DEFAULT_HYPERPARAMETERS: dict[str, dict[str, Any]] = {
 }
 
 
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _type_error(name: str, value: Any, default: Any) -> str | None:
+    """Why ``value`` cannot replace the hyper-parameter ``name`` whose default is ``default`` (None: it can)."""
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else "must be true or false"
+    if name == "ent_coef":  # SAC's: a number or "auto" (with "auto_<initial value>")
+        return None if _is_number(value) or (isinstance(value, str) and value.startswith("auto")) else \
+            'must be a number or "auto"'
+    if isinstance(default, int):
+        return None if isinstance(value, int) and not isinstance(value, bool) else "must be an integer"
+    if isinstance(default, float):
+        return None if _is_number(value) else "must be a finite number"
+    if isinstance(default, list):  # net_arch: layer widths
+        ok = isinstance(value, list) and value and all(isinstance(v, int) and not isinstance(v, bool) and v > 0
+                                                       for v in value)
+        return None if ok else "must be a list of positive integers (layer widths)"
+    return None if type(value) is type(default) else f"must be a {type(default).__name__}"
+
+
 def hyperparameters(algorithm: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The default hyper-parameters of ``algorithm`` with ``overrides`` (names checked)."""
+    """The default hyper-parameters of ``algorithm`` with ``overrides`` (names and types checked:
+    a ``ValueError`` names the first wrong one)."""
     if algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm = {algorithm!r} is not one of {list(ALGORITHMS)}")
     values = dict(DEFAULT_HYPERPARAMETERS[algorithm])
     unknown = sorted(set(overrides or {}) - set(values))
     if unknown:
         raise ValueError(f"unknown hyper-parameters {unknown} for {algorithm}; known: {sorted(values)}")
+    for name, value in (overrides or {}).items():
+        why = _type_error(name, value, values[name])
+        if why is not None:
+            raise ValueError(f"hyper-parameter {name} = {value!r} {why} (default {values[name]!r})")
     values.update(overrides or {})
     return values
 
@@ -150,12 +180,17 @@ def unseen_scenarios(duration: float = 30.0) -> list[Scenario]:
 
 
 def write_json(path: str | Path, data: dict[str, Any]) -> None:
-    """Write ``data`` as indented JSON (floats as Python's repr: they read back exactly)."""
+    """Write ``data`` as indented JSON, atomically (floats as Python's repr: they read back exactly)."""
+    write_atomic(path, json.dumps(data, indent=2) + "\n")
+
+
+def read_json(path: str | Path, kind: str) -> dict[str, Any]:
+    """The JSON object in the file ``path`` written by :func:`write_json` (``kind`` names it in the
+    ``ValueError`` about a file that is not one; a missing file is a ``FileNotFoundError`` naming it)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2) + "\n")
-
-
-def read_json(path: str | Path) -> dict[str, Any]:
-    """Read a JSON file written by :func:`write_json`."""
-    return json.loads(Path(path).read_text())
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing: the {kind} is not there")
+    data = jsonfile.read_json(path, kind)
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} is not a {kind}: a JSON {type(data).__name__}, not an object")
+    return data

@@ -37,14 +37,44 @@ from controllers.rl.config import (CONTROL_PERIOD, ENVIRONMENT, RESIDUAL_LIMIT, 
                                    read_json, training_plants, validation_scenarios, write_json)
 from controllers.rl.residual import ResidualPIDWrapper
 from pam_gym import __version__
+from pam_gym.atomic import atomic_path
 from pam_gym.evaluation import run_scenarios
 from pam_gym.signals.named import random_reference
 
-__all__ = ["train", "make_training_env", "validate", "torch_one_thread", "HYPERPARAMETERS_FILE"]
+__all__ = ["train", "make_training_env", "validate", "torch_one_thread", "HYPERPARAMETERS_FILE", "TrainingSetupError",
+           "CHECKPOINT_DIR", "has_checkpoint"]
 
 HYPERPARAMETERS_FILE = "hyperparameters.json"
 _CURVE_FILE = "learning_curve.csv"
 _SB3_NAMES = {"sac": "SAC", "td3": "TD3", "ppo": "PPO"}
+#: The run folder's checkpoint (model, replay buffer, normaliser, ``state.json`` written last).
+CHECKPOINT_DIR = "checkpoint"
+
+
+class TrainingSetupError(ValueError):
+    """A run that cannot start as asked (a resume under other settings, no checkpoint to resume, a
+    folder that already holds a run): refused before any training."""
+
+
+def has_checkpoint(out: str | Path) -> bool:
+    """Whether the run folder ``out`` holds a checkpoint that ``resume=True`` continues."""
+    return (Path(out) / CHECKPOINT_DIR / "state.json").is_file()
+
+
+def _run_file(path: Path, kind: str) -> dict[str, Any]:
+    """A JSON file of the run being resumed; one that is not what it should be refuses the resume."""
+    try:
+        return read_json(path, kind)
+    except ValueError as exc:
+        raise TrainingSetupError(f"resume: {exc}") from None
+
+
+def _differences(saved: Any, asked: Any, where: str) -> list[str]:
+    """The entries where a run's saved setting and this call's differ, as 'key: saved -> asked'."""
+    if isinstance(saved, dict) and isinstance(asked, dict):
+        return [d for key in sorted(set(saved) | set(asked), key=str)
+                for d in _differences(saved.get(key), asked.get(key), f"{where}.{key}")]
+    return [] if saved == asked else [f"{where}: {saved!r} -> {asked!r}"]
 
 
 def torch_one_thread() -> None:
@@ -143,8 +173,11 @@ class _Curve:
 
     @classmethod
     def read(cls, path: Path, scenario_names: list[str]) -> "_Curve":
-        with path.open(newline="") as f:
-            rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        try:
+            with path.open(newline="") as f:
+                rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        except (OSError, ValueError, TypeError) as exc:  # missing, or a row cut short (None) or not numbers
+            raise TrainingSetupError(f"{path} is not a learning curve of this run ({exc})") from None
         return cls(path, scenario_names, rows)
 
     def add(self, timesteps: int, wall: float, result: dict[str, Any]) -> None:
@@ -155,7 +188,7 @@ class _Curve:
         self.write(self.path)
 
     def write(self, path: Path) -> None:
-        with path.open("w", newline="") as f:
+        with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=self.columns)
             writer.writeheader()
             for row in self.rows:
@@ -196,7 +229,7 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
     _check_tensorboard(tensorboard)
     torch_one_thread()
     out = Path(out)
-    checkpoint = out / "checkpoint"
+    checkpoint = out / CHECKPOINT_DIR
     setup = dict(ENVIRONMENT if environment is None else environment)
     scenarios = validation_scenarios() if validation is None else list(validation)
     names = [s.name for s in scenarios]
@@ -208,13 +241,18 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
               "validation": [s.describe() for s in scenarios]}
 
     if resume:
-        if not (checkpoint / "state.json").is_file():
-            raise FileNotFoundError(f"resume: {checkpoint} holds no checkpoint (state.json); start without resume")
-        saved = read_json(out / HYPERPARAMETERS_FILE)
-        for key in ("algorithm", "residual", "hyperparameters", "environment"):
-            if saved[key] != config[key]:
-                raise ValueError(f"resume: the run in {out} has {key} = {saved[key]!r}, this call {config[key]!r}")
-        state = read_json(checkpoint / "state.json")
+        if not has_checkpoint(out):
+            raise TrainingSetupError(f"resume: {checkpoint} holds no checkpoint (state.json); start without resume")
+        saved = _run_file(out / HYPERPARAMETERS_FILE, "run's hyper-parameter file")
+        differ = [d for key in ("algorithm", "residual", "hyperparameters", "environment")
+                  for d in _differences(saved.get(key), config[key], key)]
+        if differ:
+            raise TrainingSetupError(f"resume: the run in {out} was made with other settings ({'; '.join(differ)}): "
+                                     "resume it with its own, or start a new run in another --out")
+        state = _run_file(checkpoint / "state.json", "training checkpoint state")
+        for name in ("model.zip", "vecnormalize.pkl"):
+            if not (checkpoint / name).is_file():
+                raise TrainingSetupError(f"resume: {checkpoint / name} is missing; the checkpoint cannot be resumed")
         config["seed"] = saved["seed"]
         venv = VecNormalize.load(str(checkpoint / "vecnormalize.pkl"),
                                  make_training_env(residual=residual, seed=saved["seed"] + state["timesteps"],
@@ -226,8 +264,8 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
         curve = _Curve.read(out / _CURVE_FILE, names)
         log(f"[train-rl] resuming {out} at {state['timesteps']} of {steps} steps")
     else:
-        if (checkpoint / "state.json").is_file():
-            raise FileExistsError(f"{out} already holds a run (checkpoint/state.json): pass resume=True "
+        if has_checkpoint(out):
+            raise TrainingSetupError(f"{out} already holds a run (checkpoint/state.json): pass resume=True "
                                   "(--resume) to continue it, or choose another folder")
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / HYPERPARAMETERS_FILE, config)
@@ -256,10 +294,14 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
             save_agent(out / "best", model, normaliser, meta)
             write_json(out / "best" / HYPERPARAMETERS_FILE, config)
         state.update(timesteps=timesteps, wall_seconds=wall)
-        model.save(checkpoint / "model.zip")
+        # each file whole (a Ctrl-C while writing leaves the previous one), state.json last
+        with atomic_path(checkpoint / "model.zip") as tmp:
+            model.save(tmp)
         if hasattr(model, "replay_buffer"):
-            model.save_replay_buffer(checkpoint / "replay_buffer.pkl")
-        venv.save(str(checkpoint / "vecnormalize.pkl"))
+            with atomic_path(checkpoint / "replay_buffer.pkl") as tmp:
+                model.save_replay_buffer(tmp)
+        with atomic_path(checkpoint / "vecnormalize.pkl") as tmp:
+            venv.save(str(tmp))
         write_json(checkpoint / "state.json", state)
         log(f"[train-rl] {timesteps} steps: validation RMS {result['score_mm']:.3f} mm "
             f"(best {state['best_score_mm']:.3f} mm at {state['best_timesteps']})")
@@ -295,7 +337,7 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
     if state["timesteps"] < model.num_timesteps or not curve.rows:
         evaluate_and_checkpoint(model.num_timesteps)
     curve.write(out / "best" / _CURVE_FILE)
-    summary = read_json(out / "best" / "metadata.json")
+    summary = read_json(out / "best" / "metadata.json", "agent metadata file")
     summary["total_wall_seconds"] = state["wall_seconds"]
     summary["total_steps"] = state["timesteps"]
     write_json(out / "best" / "metadata.json", summary)

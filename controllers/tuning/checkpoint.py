@@ -21,14 +21,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
 from controllers.tuning.swarm import Options, Swarm
+from pam_gym.atomic import write_atomic
 from pam_gym.jsonfile import check_header, read_json
 
 __all__ = ["CheckpointError", "FORMAT", "VERSION", "save_checkpoint", "read_checkpoint", "restore_swarm", "stored_seed"]
@@ -92,7 +91,7 @@ def _stopping(opts: Options) -> dict[str, Any]:
 
 
 def save_checkpoint(path: Path, swarm: Swarm, opts: Options, seconds: float) -> None:
-    """Write the state and the wall time so far [s] atomically: a temporary file in the same folder, then os.replace."""
+    """Write the state and the wall time so far [s] atomically (:func:`pam_gym.atomic.write_atomic`)."""
     leader = swarm.leader()
     document = {
         "format": FORMAT,
@@ -113,18 +112,7 @@ def save_checkpoint(path: Path, swarm: Swarm, opts: Options, seconds: float) -> 
                     "nfev": swarm.history_nfev},
         "rng": swarm.rng.bit_generator.state,
     }
-    text = json.dumps(document, indent=1, allow_nan=False)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    write_atomic(path, json.dumps(document, indent=1, allow_nan=False))
 
 
 def _require(path: Path, where: str, value: Any, keys: Sequence[str]) -> None:

@@ -28,6 +28,7 @@ from __future__ import annotations
 import concurrent.futures as futures
 import multiprocessing
 import os
+import signal
 import sys
 from abc import ABC, abstractmethod
 from typing import Any, Callable, Iterable, Sequence
@@ -55,6 +56,17 @@ def configure_worker_threads(threads: int = 1) -> None:
     torch = sys.modules.get("torch")
     if torch is not None:
         torch.set_num_threads(int(threads))
+
+
+def _quiet_on_ctrl_c(signum: int, frame: Any) -> None:
+    os._exit(128 + signum)  # no traceback: the parent, which got the same Ctrl-C, reports it in one line
+
+
+def _start_worker(threads: int) -> None:
+    """A pool worker's start: its threads, and Ctrl-C (sent to the whole terminal's process group)
+    ending it without a traceback; what its finished jobs returned is the parent's."""
+    signal.signal(signal.SIGINT, _quiet_on_ctrl_c)
+    configure_worker_threads(threads)
 
 
 class Executor(ABC):
@@ -125,7 +137,7 @@ class ProcessExecutor(Executor):
         self.threads = threads
         self._pool = futures.ProcessPoolExecutor(max_workers=workers,
                                                  mp_context=multiprocessing.get_context(start_method),
-                                                 initializer=configure_worker_threads, initargs=(threads,))
+                                                 initializer=_start_worker, initargs=(threads,))
 
     def map(self, function: Callable[[Any], Any], items: Iterable[Any],
             progress: Progress | None = None) -> list[Any]:
@@ -135,9 +147,11 @@ class ProcessExecutor(Executor):
                 if progress is not None:
                     progress(done)
             return [job.result() for job in jobs]
-        except BaseException:  # a failed job or Ctrl-C: drop the jobs not yet started
+        except BaseException as exc:  # a failed job or Ctrl-C: drop the jobs not yet started
             for job in jobs:
                 job.cancel()
+            if isinstance(exc, KeyboardInterrupt):  # do not wait for the running jobs either
+                self._pool.shutdown(wait=False, cancel_futures=True)
             raise
 
     def close(self) -> None:

@@ -112,13 +112,7 @@ class Scenario:
         except (TypeError, ValueError) as exc:
             raise type(exc)(f"{where}{exc}") from None
         if self.state is not None:
-            try:
-                x, v, p = (float(value) for value in self.state)
-            except (TypeError, ValueError):
-                raise ValueError(f"{where}state = {self.state!r} must be (x [m], v [m/s], P [Pa abs]) "
-                                 "or None") from None
-            if not 0.0 <= x <= self.params.stroke:
-                raise ValueError(f"{where}state x = {x!r} m is outside the stroke [0, {self.params.stroke:g}] m")
+            task.check_start_state(self.state, self.params, f"{where}state")
 
     def make_env(self, params: Sequence[PAMParams] | None = None, *, dt: float | None = None,
                  sensing: Sequence[task.Sensing] | None = None):

@@ -34,9 +34,12 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
+import hashlib
 import io
 import json
 import math
+import pickle
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +47,7 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
+from pam_gym.atomic import write_atomic
 from pam_gym.evaluation.executors import Executor, InProcessExecutor, split
 from pam_gym.evaluation.harness import METRICS_ALONE, Scenario, evaluate, recording_metrics, step_transition
 from pam_gym.evaluation.metrics import UNITS
@@ -52,7 +56,8 @@ from pam_gym.recording import CHANNELS, Recording
 from pam_gym.task import Sensing
 
 __all__ = ["RELATIVE_SPREAD", "SENSING_FIELDS", "PlantVariations", "default_ranges", "member_seed", "SweepJob",
-           "run_job", "rows_metrics", "auto_batch_size", "run_sweep", "SweepResult", "SUMMARY_METRICS", "QUANTILES"]
+           "run_job", "job_key", "rows_metrics", "auto_batch_size", "run_sweep", "SweepResult", "SUMMARY_METRICS",
+           "QUANTILES"]
 
 #: Half-widths of the default ranges, relative to the base plant's (or, for the noise, the base
 #: sensing's) value (uniform draws in ``value * (1 - s, 1 + s)``), each with its reason:
@@ -283,10 +288,36 @@ def auto_batch_size(variations: int, workers: int, largest: int = LARGEST_AUTO_B
     return max(1, min(largest, math.ceil(variations / max(1, workers))))
 
 
+def job_key(job: SweepJob) -> str:
+    """A name for ``job``'s result in a job store: the hash of everything that makes it (its policy
+    factory, plants, seeds, sensing, scenario and evaluator, as pickled)."""
+    return hashlib.sha256(pickle.dumps(job, protocol=4)).hexdigest()[:24]
+
+
+def _run_and_store(store: Path, keyed: tuple[str, SweepJob]) -> dict[str, np.ndarray]:
+    """:func:`run_job`, its result also written (atomically) to ``store/<key>.npz`` by the worker that ran it."""
+    key, job = keyed
+    out = run_job(job)
+    buffer = io.BytesIO()
+    np.savez(buffer, **out)
+    write_atomic(store / f"{key}.npz", buffer.getvalue())
+    return out
+
+
+def _stored(path: Path) -> dict[str, np.ndarray] | None:
+    """The result kept at ``path``, or None when there is none (or a damaged one: the job runs again)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {name: data[name] for name in data.files}
+    except (OSError, ValueError, EOFError):  # missing, truncated or not an npz
+        return None
+
+
 def run_sweep(policy_factories: Mapping[str, Callable[[], Any]], variations: Sequence[PAMParams],
               scenario: Scenario, *, executor: Executor | None = None, batch_size: int | None = None,
               progress: Callable[[int, int], None] | None = None,
-              evaluator: Callable[..., Mapping[str, Any]] | None = None) -> "SweepResult":
+              evaluator: Callable[..., Mapping[str, Any]] | None = None,
+              job_store: str | Path | None = None) -> "SweepResult":
     """Every policy on every plant variation; the per-variation metrics and their statistics.
 
     Args:
@@ -306,6 +337,9 @@ def run_sweep(policy_factories: Mapping[str, Callable[[], Any]], variations: Seq
             :func:`controllers.rollout.rollout`; the sweep then reports
             :data:`~pam_gym.evaluation.harness.METRICS_ALONE` for every policy. Default: the harness
             for all, with all its metrics.
+        job_store: a folder that keeps each finished job's result (``<job_key>.npz``): a sweep run
+            again with the same store (after Ctrl-C, a crash) runs only the jobs it lacks. The
+            workers write there, so on a cluster it must be a folder they share.
     """
     if not policy_factories:
         raise ValueError("run_sweep needs at least one policy factory")
@@ -333,7 +367,21 @@ def run_sweep(policy_factories: Mapping[str, Callable[[], Any]], variations: Seq
                      evaluator)
             for label, factory in policy_factories.items() for batch in batches]
     clock = time.perf_counter()
-    outputs = executor.map(run_job, jobs, None if progress is None else (lambda done: progress(done, len(jobs))))
+    outputs: list[dict[str, np.ndarray] | None] = [None] * len(jobs)
+    todo, function, items = list(range(len(jobs))), run_job, list(jobs)
+    if job_store is not None:
+        store = Path(job_store)
+        store.mkdir(parents=True, exist_ok=True)
+        keys = [job_key(job) for job in jobs]
+        outputs = [_stored(store / f"{key}.npz") for key in keys]
+        todo = [i for i, out in enumerate(outputs) if out is None]
+        function, items = functools.partial(_run_and_store, store), [(keys[i], jobs[i]) for i in todo]
+    kept = len(jobs) - len(todo)
+    if progress is not None and kept:
+        progress(kept, len(jobs))
+    for i, out in zip(todo, executor.map(function, items, None if progress is None
+                                         else (lambda done: progress(kept + done, len(jobs))))):
+        outputs[i] = out
     seconds = time.perf_counter() - clock
     metrics: dict[str, dict[str, np.ndarray]] = {}
     for job, out in zip(jobs, outputs):
@@ -343,7 +391,8 @@ def run_sweep(policy_factories: Mapping[str, Callable[[], Any]], variations: Seq
     metrics = {label: {name: np.concatenate(parts) for name, parts in m.items()} for label, m in metrics.items()}
     return SweepResult(metrics=metrics, variations=plants, scenario=scenario, seeds=seeds, sensing=sensing,
                        description=variations.describe() if isinstance(variations, PlantVariations) else None,
-                       run={**executor.describe(), "batch_size": batch_size, "jobs": len(jobs), "seconds": seconds})
+                       run={**executor.describe(), "batch_size": batch_size, "jobs": len(jobs), "jobs_kept": kept,
+                            "seconds": seconds})
 
 
 @dataclass

@@ -14,7 +14,8 @@ field at ``initial``. The parts:
 * :mod:`~pam_gym.identification.result`: :class:`IdentificationResult`, its table and its figure.
 """
 
-from pam_gym.identification.data import DEFAULT_DELAY_PERIODS, DEFAULT_POSITION_NOISE, DEFAULT_PRESSURE_NOISE
+from pam_gym.identification.data import (DEFAULT_DELAY_PERIODS, DEFAULT_POSITION_NOISE, DEFAULT_PRESSURE_NOISE,
+                                         check_finite)
 from pam_gym.identification.fields import FIT_BOUNDS, FIT_SCALES
 from pam_gym.identification.fit import identify
 from pam_gym.identification.replay import Prediction, nrmse, replay
@@ -22,4 +23,4 @@ from pam_gym.identification.result import IdentifiabilityError, IdentifiabilityW
 
 __all__ = ["identify", "IdentificationResult", "Prediction", "IdentifiabilityWarning", "IdentifiabilityError",
            "FIT_BOUNDS", "FIT_SCALES", "DEFAULT_POSITION_NOISE", "DEFAULT_PRESSURE_NOISE", "DEFAULT_DELAY_PERIODS",
-           "replay", "nrmse"]
+           "replay", "nrmse", "check_finite"]

@@ -109,15 +109,18 @@ def _spool_command(opening: np.ndarray, jumped: tuple[float, float, float] | Non
     return np.array([valve.deadband_jump(a, fill if a > 0.0 else vent, area) for a in opening.tolist()])
 
 
-def _check_finite(rec: Recording, what: str) -> None:
+def check_finite(rec: Recording, what: str) -> None:
+    """``ValueError`` naming ``what`` (the recording), the channel and the first bad sample unless every
+    channel identification replays is finite in every member."""
     for name in REPLAYED_CHANNELS:
-        values = getattr(rec, name)
-        bad = np.flatnonzero(~np.isfinite(values))
+        values = np.atleast_2d(getattr(rec, name))  # (members, samples)
+        bad = np.argwhere(~np.isfinite(values))
         if bad.size:
-            k = int(bad[0])
-            raise ValueError(f"{what}: channel {name} has {bad.size} non-finite sample(s), the first "
-                             f"{float(values[k])!r} at t = {float(rec.t[k]):g} s (sample {k}); identification "
-                             "replays finite recordings only")
+            member, k = (int(i) for i in bad[0])
+            where = f" member {member}" if values.shape[0] > 1 else ""
+            raise ValueError(f"{what}: channel {name}{where} has {len(bad)} non-finite sample(s), the first "
+                             f"{float(values[member, k])!r} at t = {float(rec.t[k]):g} s (sample {k}); "
+                             "identification replays finite recordings only")
 
 
 def read_tracks(recordings: Sequence[Recording], delay_periods: int) -> list[Track]:
@@ -134,7 +137,7 @@ def read_tracks(recordings: Sequence[Recording], delay_periods: int) -> list[Tra
         for member in range(rec.num_members):
             one = rec if rec.num_members == 1 else rec.member(member)
             what = f"recording {index}" + (f" member {member}" if rec.num_members > 1 else "")
-            _check_finite(one, what)
+            check_finite(one, what)
             dt = float(f"{one.dt:.12g}")  # the median step, without the rounding of t = k dt
             steps = np.diff(one.t)
             if np.max(np.abs(steps - dt)) > 1e-6 * dt:

@@ -39,6 +39,14 @@ def run(args: argparse.Namespace) -> int:
     if args.retune and args.tuned is not None:
         print("pam-gym bench: error: --retune makes its own tuned parameters; drop --tuned", file=sys.stderr)
         return 2
+    if args.tuned is not None:
+        from pam_experiment.tuning import read_tuned_folder
+
+        try:
+            read_tuned_folder(args.tuned)
+        except (OSError, ValueError) as exc:  # checked before the benchmark's minutes of work
+            print(f"pam-gym bench: error: --tuned {exc}", file=sys.stderr)
+            return 2
     run_benchmark(args.out, quick=args.quick, seed=args.seed, retune_now=args.retune, ship_tuned=args.ship,
                   tuned_folder=args.tuned, include_rl=not args.no_rl, figures=not args.no_figures)
     return 0

@@ -41,6 +41,9 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         daq = open_backend(args.backend, port=args.port, config=args.config)
+    except ValueError as exc:  # the --config file is not a card configuration: nothing was touched
+        print(f"pam-gym calibrate: error: --config {exc}", file=sys.stderr)
+        return 2
     except DaqError as exc:
         print(f"pam-gym calibrate: {exc}", file=sys.stderr)
         return 1

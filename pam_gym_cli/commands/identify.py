@@ -60,15 +60,17 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     import warnings
 
-    from pam_gym.identification import IdentifiabilityWarning, identify
+    from pam_gym.identification import IdentifiabilityWarning, check_finite, identify
     from pam_gym.physics.params import PAMParams
     from pam_gym.recording import Recording, RecordingError
 
     try:
         recordings = [Recording.load(path) for path in args.recordings]
         held_out = [Recording.load(path) for path in args.validate]
+        for path, rec in zip([*args.recordings, *args.validate], [*recordings, *held_out]):
+            check_finite(rec, str(path))  # the held-out ones too: found after the fit, the fit would be lost
         initial = PAMParams.load(args.initial) if args.initial is not None else None
-    except (RecordingError, ValueError) as err:  # both name the file
+    except (RecordingError, ValueError) as err:  # all name the file
         print(f"pam-gym identify: error: {err}", file=sys.stderr)
         return 2
     start = "the bench preset" if initial is None else str(args.initial)

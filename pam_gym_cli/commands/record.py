@@ -5,8 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pam_gym_cli.options import (duration, existing_file, integer, output_folder, positive, realtime_priority,
-                                 seeds)
+from pam_gym_cli.options import (duration, existing_file, integer, number, output_folder, positive,
+                                 realtime_priority, seeds)
+
+#: The longest control period [s] both the simulated and the hardware environment accept.
+MAX_DT = 1.0
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -30,8 +33,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                         help="port of the pam-gym emulator on 127.0.0.1 (--hardware remote)")
     parser.add_argument("--config", type=existing_file, default=None,
                         help="the card's channel configuration file (--hardware nidaqmx)")
-    parser.add_argument("--dt", type=positive("the control period", "s"), default=None,
-                        help="control period [s] (default 0.001 in simulation, 0.005 on a bench)")
+    parser.add_argument("--dt", type=number("the control period", "s", 0.0, MAX_DT, above=True), default=None,
+                        help="control period [s], in (0, 1] (default 0.001 in simulation, 0.005 on a bench)")
     parser.add_argument("--realtime-priority", type=realtime_priority, default=None,
                         help="on a bench: run each episode at Linux's SCHED_FIFO of this priority (1-99; needs "
                              "root or CAP_SYS_NICE; default: the default scheduling)")
@@ -42,7 +45,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from controllers.pid_dnn.pipeline import record
+    from pam_gym.hardware.backend import DaqNotFoundError
 
+    if args.dt is not None and args.dt > args.duration:
+        print(f"pam-gym record: error: --dt {args.dt:g} s is longer than a recording (--duration {args.duration:g} s)",
+              file=sys.stderr)
+        return 2
     if args.hardware == "nidaqmx" and args.config is None:
         print("pam-gym record: error: --hardware nidaqmx needs --config FILE (the card's channels)", file=sys.stderr)
         return 2
@@ -62,8 +70,12 @@ def run(args: argparse.Namespace) -> int:
         except OSError as exc:  # PermissionError among them
             print(f"pam-gym record: error: {exc}", file=sys.stderr)
             return 2
-    record(args.output_dir, preset=args.preset, mass=args.mass, seeds=args.seeds, duration=args.duration,
-           eq21=not args.no_eq21, dt=args.dt, hardware=args.hardware, calibration=args.calibration,
-           port=args.port, config=args.config, realtime_priority=args.realtime_priority,
-           compensate_deadband=args.compensate_deadband)
+    try:
+        record(args.output_dir, preset=args.preset, mass=args.mass, seeds=args.seeds, duration=args.duration,
+               eq21=not args.no_eq21, dt=args.dt, hardware=args.hardware, calibration=args.calibration,
+               port=args.port, config=args.config, realtime_priority=args.realtime_priority,
+               compensate_deadband=args.compensate_deadband)
+    except DaqNotFoundError as exc:  # no emulator at --port, no card: nothing was driven
+        print(f"pam-gym record: error: {exc}", file=sys.stderr)
+        return 2
     return 0

@@ -20,7 +20,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     parser.add_argument("--executor", choices=("inprocess", "processes", "ray"), default="processes",
                         help="where the batches run: this process, local worker processes, or Ray")
     parser.add_argument("--address", default=None,
-                        help="Ray cluster address (e.g. ray://head:10001; default: a local Ray instance)")
+                        help="Ray cluster address (auto, host:port or ray://head:10001; default: a local Ray "
+                             "instance); the sweep gives up when it does not accept a connection within 10 s")
     parser.add_argument("--workers", type=integer(1, "the workers"), default=None,
                         help="worker processes, or CPUs of a local Ray instance (default: all CPUs)")
     parser.add_argument("--batch-size", type=integer(1, "the batch size"), default=None,
@@ -30,7 +31,19 @@ def add_parser(sub) -> argparse.ArgumentParser:
                         help="folder for sweep.csv, sweep.json and sweep_boxplot.png")
     parser.add_argument("--no-rl", action="store_true", help="leave the shipped RL agent out")
     parser.add_argument("--no-plot", action="store_true", help="draw no box plot")
+    parser.set_defaults(resume_hint=resume_hint)
     return parser
+
+
+def resume_hint(args: argparse.Namespace) -> str | None:
+    """After Ctrl-C: where the finished jobs are and how to resume (None when none finished)."""
+    from pam_experiment.sweep import job_store
+
+    store = job_store(args.out)
+    kept = len(list(store.glob("*.npz"))) if store.is_dir() else 0
+    if not kept:
+        return None
+    return f"{kept} finished jobs are kept in {store}: run the same command again to resume"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,7 +57,11 @@ def run(args: argparse.Namespace) -> int:
     if args.executor == "ray" and importlib.util.find_spec("ray") is None:
         print('pam-gym sweep: error: --executor ray needs ray: pip install "pam-gym[ray]"', file=sys.stderr)
         return 2
-    sweep(variations=args.variations, duration=args.duration, reference=args.reference, seed=args.seed,
-          executor=args.executor, address=args.address, workers=args.workers, batch_size=args.batch_size,
-          out=args.out, rl=not args.no_rl, plot=not args.no_plot)
+    try:
+        sweep(variations=args.variations, duration=args.duration, reference=args.reference, seed=args.seed,
+              executor=args.executor, address=args.address, workers=args.workers, batch_size=args.batch_size,
+              out=args.out, rl=not args.no_rl, plot=not args.no_plot)
+    except ConnectionError as exc:  # no Ray cluster at --address: refused before any job
+        print(f"pam-gym sweep: error: {exc}", file=sys.stderr)
+        return 2
     return 0

@@ -8,25 +8,33 @@ best agent's validation figures and, with --ship, copies it into the package
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 from pathlib import Path
 from typing import Any
 
-from pam_gym_cli.options import integer, output_folder
+from pam_gym_cli.options import existing_file, integer, output_folder
 
 
-def _overrides(path: Path | None) -> dict[str, Any] | None:
-    """The hyper-parameters of the --hyperparameters file (None: the defaults); a bad file ends the job."""
+def _overrides(path: Path | None, algorithm: str) -> dict[str, Any] | None:
+    """The hyper-parameters of the --hyperparameters file (None: the defaults), names and types checked
+    against ``algorithm``'s (``TrainingSetupError`` naming the file otherwise)."""
+    from controllers.rl.config import hyperparameters, read_json
+    from controllers.rl.training import TrainingSetupError
+
     if path is None:
         return None
     try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as error:
-        raise SystemExit(f"pam-gym train-rl: --hyperparameters {path}: {error}") from None
-    if not isinstance(data, dict):
-        raise SystemExit(f"pam-gym train-rl: --hyperparameters {path} must hold a JSON object of "
-                         f"name: value pairs, got {type(data).__name__}")
-    return data.get("hyperparameters", data)  # a run's hyperparameters.json works too
+        data = read_json(path, "hyper-parameter file")  # its messages name the file
+    except ValueError as exc:
+        raise TrainingSetupError(f"--hyperparameters {exc}") from None
+    overrides = data.get("hyperparameters", data)  # a run's hyperparameters.json works too
+    try:
+        if not isinstance(overrides, dict):
+            raise ValueError("'hyperparameters' must be an object of name: value pairs")
+        hyperparameters(algorithm, overrides)
+    except ValueError as exc:
+        raise TrainingSetupError(f"--hyperparameters {path}: {exc}") from None
+    return overrides
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -48,24 +56,37 @@ def add_parser(sub) -> argparse.ArgumentParser:
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     parser.add_argument("--tensorboard", default=None, metavar="DIR",
                         help="write TensorBoard logs to DIR (needs the tensorboard package)")
-    parser.add_argument("--hyperparameters", type=Path, default=None, metavar="FILE",
+    parser.add_argument("--hyperparameters", type=existing_file, default=None, metavar="FILE",
                         help="JSON object of hyper-parameters replacing the defaults (controllers/rl/config.py)")
     parser.add_argument("--ship", action="store_true",
                         help="copy the best agent into the package (controllers/rl/pretrained)")
+    parser.set_defaults(resume_hint=resume_hint)
     return parser
+
+
+def resume_hint(args: argparse.Namespace) -> str | None:
+    """After Ctrl-C: the checkpoint of the last validation and how to continue from it."""
+    from controllers.rl.training import CHECKPOINT_DIR, has_checkpoint
+
+    if not has_checkpoint(args.out):
+        return None
+    again = "the same command again" if args.resume else "the same command again with --resume"
+    return f"{Path(args.out) / CHECKPOINT_DIR} holds the run at its last validation: run {again} to continue"
 
 
 def run(args: argparse.Namespace) -> int:
     """Train as ``args`` say; print the best agent's validation figures."""
     from controllers.rl.agent import ship
-    from controllers.rl.training import train
+    from controllers.rl.training import TrainingSetupError, train
 
     try:
+        overrides = _overrides(args.hyperparameters, args.algorithm)
         summary = train(args.out, algorithm=args.algorithm, residual=args.residual, steps=args.steps,
                         seed=args.seed, eval_every=args.eval_every, resume=args.resume,
-                        tensorboard=args.tensorboard, overrides=_overrides(args.hyperparameters))
-    except (FileExistsError, FileNotFoundError, ModuleNotFoundError) as error:  # the run could not start
-        raise SystemExit(f"pam-gym train-rl: {error}") from None
+                        tensorboard=args.tensorboard, overrides=overrides)
+    except (TrainingSetupError, FileNotFoundError, ModuleNotFoundError) as error:  # the run could not start
+        print(f"pam-gym train-rl: error: {error}", file=sys.stderr)
+        return 2
     validation = summary["validation"]
     print(f"{summary['name']}: best at {summary['training_steps']} of {summary['total_steps']} steps, "
           f"{summary['total_wall_seconds'] / 60:.1f} min; validation RMS error {summary['validation_score_mm']:.3f} mm")
