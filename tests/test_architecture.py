@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: modules and the parts of lower layers, never one of its own layer or above. "pam_gym" is the
 #: package's front (pam_gym/__init__.py: the envs' registration and the public names).
 PAM_GYM_LAYERS = (
-    {"jsonfile", "version"},
+    {"atomic", "jsonfile", "version"},
     {"physics"},
     {"signals", "recording"},
     {"task"},  # what both environments are: spaces, observation, reward, validation

@@ -228,3 +228,88 @@ def test_shipped_agent_runs_on_the_emulated_bench_as_in_simulation(shipped):
     # measured: 0.083 mm on the bench against 0.096 in simulation (the bench compensates the dead band)
     assert on_bench == pytest.approx(in_simulation, rel=0.2), (on_bench, in_simulation)
     hardware.close()
+
+
+# ----------------------------------------------------------------- refusals and damaged files (issue 26)
+def _cli_error(capsys, argv) -> str:
+    from pam_gym_cli.main import main
+
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert "Traceback" not in err and err.count("\n") == 1 and err.startswith("pam-gym train-rl: error: "), err
+    return err.strip()
+
+
+def _fake_run(out, **saved):
+    """A run folder as train writes it (its settings and a checkpoint's state), without training."""
+    from controllers.rl.config import hyperparameters, write_json
+
+    write_json(out / "hyperparameters.json", {"algorithm": "sac", "residual": False,
+                                              "hyperparameters": hyperparameters("sac"), "environment": ENVIRONMENT,
+                                              **saved})
+    write_json(out / "checkpoint" / "state.json", {"timesteps": 50_000})
+
+
+def test_train_rl_refuses_what_cannot_start_in_one_line(capsys, tmp_path):
+    _fake_run(tmp_path / "run", hyperparameters={**TINY_SAC, "gamma": 0.9})
+    line = _cli_error(capsys, ["train-rl", "--out", str(tmp_path / "run"), "--resume", "--residual"])
+    assert "other settings (residual: False -> True; hyperparameters.batch_size: 32 -> 256;" in line
+    for text, message in (('{"bogus": 1}', "unknown hyper-parameters ['bogus'] for sac"),
+                          ('{"learning_rate": "fast"}', "learning_rate = 'fast' must be a finite number"),
+                          ('{"batch_size": 32.5}', "batch_size = 32.5 must be an integer (default 256)"),
+                          ('{"net_arch": [64, 0]}', "net_arch = [64, 0] must be a list of positive integers"),
+                          ('{"gamma": 0.9', "is not a hyper-parameter file: not JSON (")):
+        (tmp_path / "hp.json").write_text(text)
+        line = _cli_error(capsys, ["train-rl", "--hyperparameters", str(tmp_path / "hp.json"), "--out",
+                                   str(tmp_path / "new")])
+        assert f"--hyperparameters {tmp_path / 'hp.json'}" in line and message in line, line
+    assert not (tmp_path / "new").exists()
+
+
+def test_ctrl_c_in_train_rl_says_how_to_resume(capsys, monkeypatch, tmp_path):
+    import controllers.rl.training
+    from pam_gym_cli.main import main
+
+    def interrupted(out, **kwargs):
+        _fake_run(out)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(controllers.rl.training, "train", interrupted)
+    assert main(["train-rl", "--out", str(tmp_path)]) == 130
+    assert capsys.readouterr().err == (f"pam-gym train-rl: interrupted; {tmp_path / 'checkpoint'} holds the run at "
+                                       "its last validation: run the same command again with --resume to continue\n")
+
+
+def test_damaged_agent_files_are_named_with_what_is_wrong(tmp_path):
+    import shutil
+
+    from controllers.rl import PRETRAINED_DIR
+
+    def damaged(name, change):
+        folder = tmp_path / name
+        shutil.copytree(PRETRAINED_DIR, folder)
+        change(folder)
+        return folder
+
+    def cut(path):
+        path.write_text(path.read_text()[:40])
+
+    def edit(path, **fields):
+        path.write_text(json.dumps({**json.loads(path.read_text()), **fields}))
+
+    cases = [
+        (damaged("cut", lambda f: cut(f / "metadata.json")), ValueError, "cut/metadata.json is not a RL agent "
+                                                                         "metadata file: not JSON ("),
+        (damaged("dt", lambda f: edit(f / "metadata.json", dt="1 ms")), ValueError, "dt = '1 ms' must be a positive"),
+        (damaged("version", lambda f: edit(f / "metadata.json", version=2)), ValueError, "agent metadata version 2"),
+        (damaged("model", lambda f: (f / "model.zip").unlink()), FileNotFoundError, "model/model.zip is missing"),
+        (damaged("norm", lambda f: (f / "normaliser.json").unlink()), FileNotFoundError,
+         "norm/normaliser.json is missing: "),
+        (damaged("normcut", lambda f: cut(f / "normaliser.json")), ValueError, "normcut/normaliser.json is not a"),
+        (damaged("zip", lambda f: (f / "model.zip").write_bytes(b"PK")), ValueError,
+         "zip/model.zip is not a stable-baselines3 SAC model"),
+    ]
+    for folder, error, message in cases:
+        with pytest.raises(error) as caught:
+            load_agent(folder)
+        assert message in str(caught.value) and "\n" not in str(caught.value), (folder.name, caught.value)

@@ -336,3 +336,59 @@ def test_the_rl_factory_keeps_the_agent_it_was_made_with(tmp_path):
     obs[:, 0] = 0.4
     assert after.name == before.name and after.dt == before.dt
     assert np.array_equal(after.predict(obs)[0], before.predict(obs)[0])
+
+
+# Ctrl-C at a terminal reaches the whole process group: the driver and every worker.
+_CTRL_C_SCRIPT = """
+import os, signal, sys, time
+from pam_gym.evaluation.executors import ProcessExecutor
+
+def ctrl_c(done):  # the first job is done: the worker is up and takes the next one
+    os.killpg(os.getpgid(0), signal.SIGINT)
+
+with ProcessExecutor(1) as executor:
+    try:
+        executor.map(time.sleep, [0.0, 60.0], progress=ctrl_c)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        sys.exit(130)
+"""
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "killpg"), reason="process groups are POSIX")
+def test_ctrl_c_ends_the_process_pool_at_once_and_without_worker_tracebacks():
+    import subprocess
+    import time
+
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, "-c", _CTRL_C_SCRIPT], capture_output=True, text=True, timeout=60,
+                          start_new_session=True)
+    assert (done.returncode, done.stderr) == (130, "interrupted\n")
+    assert time.perf_counter() - start < 30.0  # not after the running job's 60 s
+
+
+def test_a_sweep_with_a_job_store_resumes_with_the_same_result(tmp_path):
+    """The store keeps each finished job; a sweep run again runs only the others, to the same numbers."""
+    import pam_gym.evaluation.sweep as sweep_module
+
+    factories = {"PID": functools.partial(PID, **HAND_TUNED_GAINS)}
+    plants, scenario = PlantVariations(3, seed=1), Scenario("s", "sine", duration=0.2, seed=1)
+    whole = run_sweep(factories, plants, scenario, batch_size=1)
+    ran = []
+
+    def stop_after_two(done, total):
+        if done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(factories, plants, scenario, batch_size=1, job_store=tmp_path, progress=stop_after_two)
+    assert len(list(tmp_path.glob("*.npz"))) == 2
+    original = sweep_module.run_job
+    sweep_module.run_job = lambda job: ran.append(job.start) or original(job)
+    try:
+        resumed = run_sweep(factories, plants, scenario, batch_size=1, job_store=tmp_path)
+    finally:
+        sweep_module.run_job = original
+    assert ran == [2] and resumed.run["jobs_kept"] == 2
+    for name, values in whole.metrics["PID"].items():
+        assert np.array_equal(resumed.metrics["PID"][name], values, equal_nan=True), name

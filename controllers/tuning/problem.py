@@ -38,6 +38,7 @@ import numpy as np
 from controllers.pid import PID
 from controllers.rollout import rollout
 from controllers.tuning.pso import CONSTRICTION, ProgressPrinter, PSOHistory, minimize
+from pam_gym.atomic import write_atomic
 from pam_gym.evaluation import Scenario, evaluate
 from pam_gym.jsonfile import check_header, read_json
 
@@ -247,10 +248,8 @@ def tune(problem: TuningProblem, *, swarm_size: int = 30, iterations: int = 50, 
 
 def save_tuned(result: TuningResult, path: str | Path) -> None:
     """Write the tuned parameters and their provenance as JSON (human readable)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"format": TUNED_FORMAT, "version": TUNED_VERSION, **result.__dict__},
-                               indent=2) + "\n")
+    write_atomic(path, json.dumps({"format": TUNED_FORMAT, "version": TUNED_VERSION, **result.__dict__},
+                                  indent=2) + "\n")
 
 
 def load_tuned(path: str | Path) -> TuningResult:

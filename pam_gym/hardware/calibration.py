@@ -56,6 +56,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from pam_gym.atomic import write_atomic
 from pam_gym.hardware.backend import DaqBackend, DaqError, DaqSample
 from pam_gym.jsonfile import check_header, read_fields, read_json
 from pam_gym.physics import formulas
@@ -280,10 +281,7 @@ class Calibration:
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the calibration as readable JSON (floats by ``repr``: :meth:`load` gives it back exactly)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_json(), indent=2) + "\n", encoding="utf-8")
-        return path
+        return write_atomic(path, json.dumps(self.to_json(), indent=2) + "\n")
 
     @classmethod
     def from_json(cls, data: Any, source: str = "calibration") -> "Calibration":

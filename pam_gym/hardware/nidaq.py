@@ -62,6 +62,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from pam_gym.atomic import write_atomic
 from pam_gym.hardware.backend import (DaqBackend, DaqDisconnectedError, DaqError, DaqNotFoundError, DaqSample,
                                       DaqTimeoutError, DaqUnsupportedError, DaqWatchdogError, MonotonicClock)
 from pam_gym.jsonfile import check_header, read_json
@@ -268,10 +269,7 @@ class NidaqConfig:
              "watchdog_device": null, "allow_no_device_watchdog": false, "io_timeout_s": 0.05,
              "sample_clock_rate_Hz": null}
         """
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
-        return path
+        return write_atomic(path, json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "NidaqConfig":

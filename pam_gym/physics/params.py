@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pam_gym.atomic import write_atomic
 from pam_gym.jsonfile import check_header, read_fields, read_json
 from pam_gym.physics import formulas
 
@@ -198,9 +199,7 @@ class PAMParams:
         path = Path(path)
         fields = {name: {"value": value, "unit": UNITS[name]} for name, value in self.to_dict().items()}
         text = json.dumps({"format": PARAMS_FORMAT, "version": PARAMS_VERSION, "fields": fields}, indent=2)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text + "\n", encoding="utf-8")
-        return path
+        return write_atomic(path, text + "\n")
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "PAMParams":
