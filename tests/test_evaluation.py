@@ -133,7 +133,7 @@ def test_classical_comparison_runs_every_policy_on_every_scenario(tmp_path, caps
     ({"settle_band": 0.0}, r"settle_band = 0.0 m is outside the allowed range \(0, inf\) m"),
     ({"state": (0.2, 0.0, 2e5)}, r"state x = 0.2 m is outside the stroke \[0, 0.1\] m"),
     ({"state": (0.05, float("nan"), 2e5)}, r"state v = nan m/s is outside the allowed range \[-10, 10\] m/s"),
-    ({"state": (0.05, 0.0, 7e5)}, r"state P = 700000.0 Pa is outside the allowed range \[50662.5, 600000\] Pa"),
+    ({"state": (0.05, 0.0, 7e5)}, r"state P = 700000.0 Pa is outside the allowed range \[50500, 600000\] Pa absolute"),
     ({"state": (0.05, 0.0)}, r"state = \(0.05, 0.0\) must be \(x \[m\], v \[m/s\], P \[Pa abs\]\)"),
 ])
 def test_a_scenario_checks_its_fields_when_made(fields, message):
