@@ -31,7 +31,9 @@ from pathlib import Path
 
 from controllers import HAND_TUNED_GAINS, PID
 from controllers.pid_dnn import PRETRAINED_DIR as PID_DNN_DIR
+from controllers.pid_dnn.controller import read_gains
 from controllers.rl import PRETRAINED_DIR, load_agent
+from controllers.rl.agent import read_metadata
 from controllers.rl.config import CONTROL_PERIOD, judged_scenarios, unseen_scenarios
 from pam_gym import PAMParams, Sensing
 from pam_gym.evaluation import Scenario, run_scenarios
@@ -55,7 +57,7 @@ def degradation(duration: float) -> list[Scenario]:
 
 
 def policies(agent_dirs: list[Path]) -> dict:
-    gains = json.loads((PID_DNN_DIR / "pso_pid_gains.json").read_text())["parameters"]
+    gains = read_gains(PID_DNN_DIR / "pso_pid_gains.json", "PID")["parameters"]
     out = {}
     for folder in agent_dirs:
         agent = load_agent(folder)
@@ -89,7 +91,7 @@ def plot_curves(agent_dirs: list[Path], path: Path) -> bool:
             continue
         with (folder / "learning_curve.csv").open(newline="") as f:
             rows = list(csv.DictReader(f))
-        meta = json.loads((folder / "metadata.json").read_text())
+        meta = read_metadata(folder / "metadata.json")
         ax.plot([float(r["timesteps"]) for r in rows], [float(r["score_mm"]) for r in rows], "o-", label=meta["name"])
     ax.set_xlabel("environment steps (1 ms each)")
     ax.set_ylabel("validation RMS error [mm] (mean of 10 scenarios)")

@@ -282,7 +282,7 @@ def test_record_with_the_dead_band_compensated(tmp_path):
 @pytest.mark.parametrize("argv, message", [
     (["record", "--mass", "0"], "--mass: 0 kg is outside the allowed range (0, inf)"),
     (["record", "--seeds", "1,-2"], "--seeds: 1,-2: seeds must be integers"),
-    (["train-dnn", "--interval", "-0.1"], "--interval: -0.1 s is outside the allowed range (0, inf)"),
+    (["train-dnn", "--interval", "-0.1"], "--interval: -0.1 s is outside the allowed range k * 1 ms, from 0.001 to"),
     (["train-dnn", "--epochs", "0"], "--epochs: 0 is outside the allowed range [1, inf)"),
 ])
 def test_pid_dnn_commands_reject_bad_values(argv, message, capsys):

@@ -279,3 +279,25 @@ def test_the_comparison_takes_another_sine_for_its_sine_scenarios():
     assert [s.name for s in chosen] == [s.name for s in default] == ["sine 3.5 kg", "trapezoid 3.5 kg"]
     assert chosen[0].reference is other and default[0].reference.frequency == 0.04
     assert repr(chosen[1].reference) == repr(default[1].reference)  # the trapezoid is the same
+
+
+def test_a_damaged_gains_file_is_named_with_what_is_wrong(tmp_path):
+    import json
+
+    from controllers.pid_dnn.controller import PRETRAINED_DIR, read_gains
+
+    shipped = json.loads((PRETRAINED_DIR / "default_gains.json").read_text())
+    cases = {"cut": (PRETRAINED_DIR / "default_gains.json").read_text()[:50],
+             "text": json.dumps({**shipped, "parameters": {"kp": "2.0"}}),
+             "none": json.dumps({k: v for k, v in shipped.items() if k != "parameters"}),
+             "fixed": json.dumps({**shipped, "fixed": [1]}),
+             "pid": json.dumps({**shipped, "format": "pam-gym PID gains"})}
+    messages = {"cut": "is not a PID-DNN gains file: not JSON (", "text": "'parameters' must be an object of finite "
+                "numbers", "none": "'parameters' must be an object", "fixed": "'fixed' must be an object",
+                "pid": "is not a PID-DNN gains file: format 'pam-gym PID gains'"}
+    for name, text in cases.items():
+        (tmp_path / f"{name}.json").write_text(text)
+        with pytest.raises(ValueError) as caught:
+            read_gains(tmp_path / f"{name}.json")
+        assert str(caught.value).startswith(str(tmp_path / f"{name}.json")) and messages[name] in str(caught.value)
+    assert read_gains(PRETRAINED_DIR / "pso_pid_gains.json", "PID")["parameters"].keys() == {"kp", "ki", "kd"}
