@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib.metadata
 import json
 import re
@@ -370,13 +371,14 @@ def test_the_longest_interval_is_where_a_sample_and_its_guards_still_fit_a_block
 
 def _fake_training(monkeypatch, calls):
     """The pipeline's training and tuning stages replaced: training writes a network whose file holds
-    the wall time (as the real one does); the PID-DNN tuning, the first time, writes its checkpoint
-    and is interrupted."""
+    the wall time (as the real one does); each tuning, the first time, writes its checkpoint and is
+    interrupted, and the second time finishes with a gains file as the real one writes it."""
     import time
     from types import SimpleNamespace
 
     from controllers.pid_dnn import pipeline
     from controllers.pid_dnn.model import DNN
+    from controllers.tuning import bench_scenarios
 
     def train(recordings, output, **kwargs):
         network = DNN.random(0.1, seed=0)
@@ -384,31 +386,42 @@ def _fake_training(monkeypatch, calls):
         network.save(output)
         return SimpleNamespace(report={})
 
-    def tune(network, output, *, controller, checkpoint, resume, **kwargs):
+    def tune(network, output, *, controller, checkpoint, resume, swarm_size, iterations, seed, duration,
+             compensate_deadband, **kwargs):
         calls.append((controller, Path(checkpoint).name, resume))
-        if controller == "PID-DNN" and not Path(checkpoint).exists():
+        if not Path(checkpoint).exists():
             Path(checkpoint).write_text("{}")
             raise KeyboardInterrupt
+        scenarios = [s.describe() for s in bench_scenarios(duration, compensate_deadband=compensate_deadband)]
+        result = SimpleNamespace(parameters={"kp": 1.0}, swarm_size=swarm_size, iterations=iterations, seed=seed,
+                                 scenarios=scenarios)
+        doc = pipeline._gains_document(result, controller, None if network is None else Path(network), {})
+        Path(output).write_text(json.dumps(doc))
 
     monkeypatch.setattr(pipeline, "train", train)
     monkeypatch.setattr(pipeline, "tune", tune)
 
 
-def test_the_pipeline_reuses_only_matching_recordings_and_resumes_its_piddnn_stage(capsys, monkeypatch, tmp_path):
+def test_the_pipeline_reuses_what_matches_and_resumes_each_tuning_stage(capsys, monkeypatch, tmp_path):
     from controllers.pid_dnn.pipeline import pipeline
 
     calls: list = []
     _fake_training(monkeypatch, calls)
+    run = functools.partial(pipeline, tmp_path, swarm_size=2, iterations=1, duration=0.1, evaluate=False)
     with pytest.raises(KeyboardInterrupt):
-        pipeline(tmp_path, record_seconds=0.1, evaluate=False)
+        run(record_seconds=0.1)  # Ctrl-C in the PID-DNN's tuning
     assert "recording afresh: there is no" in capsys.readouterr().out
-    pipeline(tmp_path, record_seconds=0.1, evaluate=False)  # the network is trained again: a new file, same weights
+    with pytest.raises(KeyboardInterrupt):
+        run(record_seconds=0.1)  # the network is trained again: a new file, the same weights; Ctrl-C in the PID's
     assert "reusing" in capsys.readouterr().out
-    (first, _, fresh), (again, ckpt, resumed) = calls[0], calls[1]
-    assert first == again == "PID-DNN" and ckpt == calls[0][1] and not fresh and resumed
-    assert not (tmp_path / ckpt).exists()  # finished: nothing left to resume
-    with pytest.raises(KeyboardInterrupt):  # the fake tuning again
-        pipeline(tmp_path, record_seconds=0.2, evaluate=False)
+    run(record_seconds=0.1)
+    out = capsys.readouterr().out
+    assert f"reusing {tmp_path / 'default_gains.json'} (this network, the same budget" in out
+    piddnn = [c for c in calls if c[0] == "PID-DNN"]
+    assert len(piddnn) == 2 and piddnn[0][1] == piddnn[1][1] and [c[2] for c in piddnn] == [False, True]
+    assert [c[2] for c in calls if c[0] == "PID"] == [False, True]
+    assert not list(tmp_path.glob("*.ckpt"))  # finished: nothing left to resume
+    run(record_seconds=0.2)
     assert (f"recording afresh: {tmp_path / 'data' / 'aprbs_1.npz'} was made with duration_s 0.1 (this run: 0.2)"
             in capsys.readouterr().out)
 

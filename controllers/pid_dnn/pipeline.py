@@ -221,10 +221,11 @@ def train(recordings: Sequence[str | Path], output: str | Path = RESULTS / "netw
 
 
 # ---------------------------------------------------------------------- 3. tuning
-def _gains_document(result, controller: str, network: str | None, fixed: dict[str, Any]) -> dict[str, Any]:
+def _gains_document(result, controller: str, network: Path | None, fixed: dict[str, Any]) -> dict[str, Any]:
     return {"format": "pam-gym PID-DNN gains" if controller == "PID-DNN" else "pam-gym PID gains", "version": 1,
-            "controller": controller, "network_file": network, "parameters": result.parameters, "fixed": fixed,
-            "tuning": result.__dict__}
+            "controller": controller, "network_file": None if network is None else network.name,
+            "network_key": None if network is None else network_key(network), "parameters": result.parameters,
+            "fixed": fixed, "tuning": result.__dict__}
 
 
 def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json", *, controller: str = "PID-DNN",
@@ -263,7 +264,7 @@ def tune(network: str | Path | None, output: str | Path = RESULTS / "gains.json"
     with ProcessExecutor(workers) if workers > 1 else contextlib.nullcontext() as executor:
         result = pso_tune(problem, swarm_size=swarm_size, iterations=iterations, seed=seed, progress=progress,
                           checkpoint=checkpoint, resume=resume, executor=executor)
-    doc = _gains_document(result, controller, None if network is None else Path(network).name, fixed)
+    doc = _gains_document(result, controller, None if network is None else Path(network), fixed)
     output = write_atomic(output, json.dumps(doc, indent=1) + "\n")
     _say(f"  {controller}: {result.parameters}  cost {result.cost:.3f}  ({result.seconds:.1f} s)  -> {output}")
     try:  # the paper's Fig. 6: the swarm's best and mean cost over the iterations
@@ -414,14 +415,18 @@ def format_rows(rows: list[dict[str, Any]], masses: Sequence[float]) -> str:
 
 # ---------------------------------------------------------------------- everything
 def _same_tuning(path: Path, swarm_size: int, iterations: int, seed: int, duration: float,
-                 compensate_deadband: bool) -> bool:
-    """Whether ``path`` holds a PID tuning with this budget, seed and the bench scenarios."""
+                 compensate_deadband: bool, network: Path | None = None) -> bool:
+    """Whether ``path`` holds a tuning with this budget, seed and the bench scenarios: of the PID, or with
+    ``network`` of the PID-DNN around that network's weights (:func:`network_key`)."""
     from controllers.pid_dnn.controller import read_gains
     from controllers.tuning import bench_scenarios
 
     if not path.exists():
         return False
-    record = read_gains(path, "PID").get("tuning", {})
+    document = read_gains(path, "PID" if network is None else "PID-DNN")
+    if network is not None and document.get("network_key") != network_key(network):
+        return False
+    record = document.get("tuning", {})
     scenarios = bench_scenarios(duration, compensate_deadband=compensate_deadband)
     return (record.get("swarm_size") == swarm_size and record.get("iterations") == iterations
             and record.get("seed") == seed
@@ -508,10 +513,13 @@ def pipeline(output_dir: str | Path = RESULTS, *, seed: int = 0, interval: float
     # named after the network's weights: a checkpoint of another network never resumes here, and one
     # of this network does even though training again rewrote its file (with another wall time)
     ckpt = out / f"piddnn-{network_key(network)}.ckpt"
-    tune(network, out / gains_name, controller="PID-DNN", swarm_size=swarm_size, iterations=iterations,
-         seed=seed, duration=duration, checkpoint=ckpt, resume=resume and ckpt.exists(), workers=workers,
-         compensate_deadband=compensate_deadband)
-    ckpt.unlink(missing_ok=True)  # finished: nothing to resume
+    if _same_tuning(out / gains_name, swarm_size, iterations, seed, duration, compensate_deadband, network):
+        _say(f"  reusing {out / gains_name} (this network, the same budget, seed and scenarios)")
+    else:
+        tune(network, out / gains_name, controller="PID-DNN", swarm_size=swarm_size, iterations=iterations,
+             seed=seed, duration=duration, checkpoint=ckpt, resume=resume and ckpt.exists(), workers=workers,
+             compensate_deadband=compensate_deadband)
+        ckpt.unlink(missing_ok=True)  # finished: nothing to resume
     timings["tune_piddnn_s"] = time.perf_counter() - t2
     t3 = time.perf_counter()
     pid_file = out / pso_pid_name
