@@ -6,7 +6,7 @@ entry point for ``gym.make_vec(..., vectorization_mode="vector_entry_point")``).
 Layers, each importing only those before it:
 
 * :mod:`pam_gym.physics`: parameters, formulas, the compiled plant core, limits;
-* :mod:`pam_gym.signals`: references and valve excitations;
+* :mod:`pam_gym.signals`: references, valve excitations and load disturbances;
 * :mod:`pam_gym.task`: what both environments are (spaces, observation, reward, the loop's
   :class:`~pam_gym.task.Sensing`, argument rules);
 * :mod:`pam_gym.simulation`: the simulated bench behind the environments;
@@ -18,6 +18,8 @@ The controllers (package ``controllers``) and the command line (``pam_gym_cli``)
 build on this package; it never imports them.
 """
 
+import logging
+
 from gymnasium.envs.registration import register, registry
 
 from pam_gym.envs import PAMPositionEnv, PAMPositionVectorEnv
@@ -25,6 +27,9 @@ from pam_gym.physics.params import PAMParams
 from pam_gym.recording import Recording
 from pam_gym.task import Sensing
 from pam_gym.version import __version__
+
+# silent unless the application configures logging (pam-gym's --verbose / --quiet)
+logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 __all__ = ["PAMParams", "PAMPositionEnv", "PAMPositionVectorEnv", "Recording", "Sensing", "__version__"]
 

@@ -30,6 +30,7 @@ from controllers.rl.residual import make_pid, residual_opening
 from pam_gym.atomic import atomic_path
 from pam_gym.jsonfile import check_header
 from pam_gym.envs.interface import pam_interface
+from pam_gym.extras import require
 from pam_gym.task import OBSERVATION
 from pam_gym.physics.params import PAPER_MAX_VALVE_AREA
 
@@ -208,9 +209,9 @@ def save_agent(folder: str | Path, model: Any, normaliser: ObservationNormaliser
 
 def load_agent(folder: str | Path) -> RLAgent:
     """The agent saved in ``folder`` (by :func:`save_agent` / ``pam-gym train-rl``)."""
-    import stable_baselines3
-
     from controllers.rl.training import torch_one_thread
+
+    stable_baselines3 = require("stable_baselines3", "loading an RL agent")
 
     torch_one_thread()
     folder = Path(folder)

@@ -88,6 +88,11 @@ def resume_hint(args: argparse.Namespace) -> str | None:
     return None
 
 
+def needs(args: argparse.Namespace) -> list[tuple[str, str, str | None]]:
+    """The optional modules the pipeline needs (module, what for, how to do without), checked before it starts."""
+    return [("torch", "training the network", None), ("matplotlib", "drawing the figures (Figs. 6 and 8)", None)]
+
+
 def run(args: argparse.Namespace) -> int:
     from controllers.pid_dnn.data import TrainingDataError
     from controllers.pid_dnn.pipeline import pipeline
