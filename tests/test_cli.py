@@ -403,20 +403,28 @@ def _fake_training(monkeypatch, calls):
     monkeypatch.setattr(pipeline, "tune", tune)
 
 
-def test_the_pipeline_reuses_what_matches_and_resumes_each_tuning_stage(capsys, monkeypatch, tmp_path):
+def test_the_pipeline_reuses_what_matches_and_resumes_each_tuning_stage(caplog, monkeypatch, tmp_path):
+    import logging
+
     from controllers.pid_dnn.pipeline import pipeline
 
+    def said() -> str:
+        text = caplog.text
+        caplog.clear()
+        return text
+
+    caplog.set_level(logging.INFO, logger="controllers.pid_dnn.pipeline")
     calls: list = []
     _fake_training(monkeypatch, calls)
     run = functools.partial(pipeline, tmp_path, swarm_size=2, iterations=1, duration=0.1, evaluate=False)
     with pytest.raises(KeyboardInterrupt):
         run(record_seconds=0.1)  # Ctrl-C in the PID-DNN's tuning
-    assert "recording afresh: there is no" in capsys.readouterr().out
+    assert "recording afresh: there is no" in said()
     with pytest.raises(KeyboardInterrupt):
         run(record_seconds=0.1)  # the network is trained again: a new file, the same weights; Ctrl-C in the PID's
-    assert "reusing" in capsys.readouterr().out
+    assert "reusing" in said()
     run(record_seconds=0.1)
-    out = capsys.readouterr().out
+    out = said()
     assert f"reusing {tmp_path / 'default_gains.json'} (this network, the same budget" in out
     piddnn = [c for c in calls if c[0] == "PID-DNN"]
     assert len(piddnn) == 2 and piddnn[0][1] == piddnn[1][1] and [c[2] for c in piddnn] == [False, True]
@@ -424,7 +432,7 @@ def test_the_pipeline_reuses_what_matches_and_resumes_each_tuning_stage(capsys, 
     assert not list(tmp_path.glob("*.ckpt"))  # finished: nothing left to resume
     run(record_seconds=0.2)
     assert (f"recording afresh: {tmp_path / 'data' / 'aprbs_1.npz'} was made with duration_s 0.1 (this run: 0.2)"
-            in capsys.readouterr().out)
+            in said())
 
 
 def test_the_network_key_is_its_weights_not_its_training_record(tmp_path):
