@@ -11,6 +11,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from pam_gym.envs.rendering import steps_per_frame, video_fps
 from pam_gym.physics.params import PAMParams
 from pam_gym.signals.references import RandomReference, Reference
 from pam_gym.simulation import Simulation
@@ -111,7 +112,8 @@ _COMMON_DOC = """
     | disturbance          | None               | external force on the mass [N, positive lifting] as a      |
     |                      |                    | function of the time since reset [s]: a ``Disturbance`` of |
     |                      |                    | ``pam_gym.signals.disturbances`` or a callable of a float  |
-    | render_mode          | None               | ``"human"`` or ``"rgb_array"``                             |
+    | render_mode          | None               | ``"human"`` or ``"rgb_array"`` (``render_fps`` = 1 / dt, a |
+    |                      |                    | frame a step; a new picture every 20 ms simulated)         |
 
     Numbers may be numpy scalars. A bad argument raises ``TypeError`` (wrong
     type) or ``ValueError`` (out of range) naming the value, unit and range.
@@ -162,7 +164,8 @@ def _render_mode(render_mode: str | None, modes: list[str]) -> str | None:
 class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     __doc__ = "Position control of one pneumatic artificial muscle (``PAMPosition-v0``).\n" + _COMMON_DOC
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    # render_fps: a frame per step at the default dt (each instance sets its own, 1 / dt)
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 1000}
 
     def __init__(self, params: PAMParams | None = None, dt: float = 1e-3,
                  reference: str | Reference | RandomReference = "sine", episode_seconds: float = 20.0,
@@ -190,6 +193,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.episode_steps = episode_steps(episode_seconds, self.dt)
         self.episode_seconds = self.episode_steps * self.dt
         self.render_mode = _render_mode(render_mode, self.metadata["render_modes"])
+        self.metadata = {**type(self).metadata, "render_fps": video_fps(self.dt)}
         self.action_space = action_space(self.params.max_valve_area)
         self.observation_space = observation_space(self.params)
         self.observation_names = OBSERVATION.names
@@ -201,7 +205,8 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         self.compensate_deadband = self.sim.compensate_deadband  # as PAMPositionHardware-v0 names it
         self._action = np.zeros(1)
         self._renderer = None
-        self._last_frame_time = -math.inf
+        self._frame: np.ndarray | None = None
+        self._frame_step: int | None = None  # the step the last picture shows (None: draw at the next render)
 
     has_true_state = True
 
@@ -233,7 +238,7 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         start = self.sim.check_reset_options(0, options)  # a bad option raises before the generator is reseeded
         super().reset(seed=seed)
         self.sim.start_member(0, self.np_random, start)
-        self._last_frame_time = -math.inf
+        self._frame_step = None
         if self.render_mode == "human":
             self.render()
         return self.sim.obs[0].copy(), self._info()
@@ -253,19 +258,24 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
-        from pam_gym.envs.rendering import MuscleRenderer
+        from pam_gym.envs.rendering import MuscleRenderer  # (pygame only when drawing)
 
+        every = steps_per_frame(self.dt)
         if self._renderer is None:
-            self._renderer = MuscleRenderer(self.params, human=self.render_mode == "human",
-                                            fps=self.metadata["render_fps"])
-        t = float(self.sim.steps[0]) * self.dt
-        if self.render_mode == "human":
-            # At 1 kHz control a frame per step would be far slower than real time.
-            if t - self._last_frame_time < 1.0 / self.metadata["render_fps"]:
-                return None
-            self._last_frame_time = t
+            self._renderer = MuscleRenderer(self.params, human=self.render_mode == "human", fps=1.0 / (every * self.dt))
+        step = int(self.sim.steps[0])
+        # A picture every few steps (drawing each 1 ms step would be far slower than real time); in between,
+        # rgb_array returns the last one again: a recorder's frame per step at render_fps = 1 / dt keeps time.
+        if self._frame_step is not None and 0 <= step - self._frame_step < every:
+            return self._frame if self.render_mode == "rgb_array" else None
+        self._frame_step = step
         s = self.sim.state[0]
-        return self._renderer.draw(x=s[0], p=s[2], reference=self.sim.ref[0, 0], action=self.sim.applied[0], t=t)
+        frame = self._renderer.draw(x=s[0], p=s[2], reference=self.sim.ref[0, 0], action=self.sim.applied[0],
+                                    t=step * self.dt)
+        if frame is not None:
+            frame.flags.writeable = False  # returned for several steps: one picture, shared
+        self._frame = frame
+        return frame
 
     def close(self):
         if self._renderer is not None:
@@ -275,33 +285,47 @@ class PAMPositionEnv(gym.Env[np.ndarray, np.ndarray]):
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_renderer"] = None  # a pygame surface or window belongs to one env: a copy draws its own
+        state["_frame"], state["_frame_step"] = None, None
         return state
 
 
 class PAMPositionVectorEnv(VectorEnv):
     __doc__ = ("N muscles in one batched simulation (the native vector version of ``PAMPosition-v0``).\n\n"
                "    Sub-environment i reset with ``seed`` follows exactly the trajectory of the scalar\n"
-               "    environment reset with ``seed + i`` (as with Gymnasium's SyncVectorEnv). Autoreset is\n"
-               "    ``NEXT_STEP``: the step after a truncation resets that sub-environment and ignores its\n"
-               "    action. ``params`` may also be a list of N parameter sets (a scenario grid).\n"
+               "    environment reset with ``seed + i`` (as with Gymnasium's SyncVectorEnv, in each of its\n"
+               "    ``autoreset_mode``s). ``NEXT_STEP`` (the default): the step after a truncation resets that\n"
+               "    sub-environment and ignores its action. ``SAME_STEP``: the truncating step resets it and\n"
+               "    returns the reset observation, the last one in ``info[\"final_obs\"]`` and its info in\n"
+               "    ``info[\"final_info\"]``. ``DISABLED``: the caller resets it with\n"
+               "    ``reset(options={\"reset_mask\": ...})``; stepping it before raises ``RuntimeError``.\n"
+               "    ``params`` may also be a list of N parameter sets (a scenario grid), ``reference`` a list of\n"
+               "    N references.\n"
                "    ``info`` holds arrays of shape (N,) with the keys of the scalar env. Reset options\n"
                "    apply to every sub-environment; ``options={\"per_env\": [dict, ...]}`` gives each its\n"
                "    own, and ``\"reset_mask\"`` resets only some. A reset is all or nothing: a bad option\n"
-               "    or seed for any sub-environment raises before any is reset. With a list of\n"
+               "    or seed for any sub-environment raises before any is reset (a seed of None keeps that\n"
+               "    sub-environment's generator). ``info`` after a partial reset holds\n"
+               "    every member's current values (masks all True). With a list of\n"
                "    ``params`` the observation space is the union of their bounds; ``sensing`` may be a\n"
                "    list of N too, and so may ``disturbance`` (one per member, None for none; a single one is\n"
                "    every member's, each evaluating it at its own episode time and drawing its own realisation\n"
                "    of a random one).\n" + _COMMON_DOC)
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 50, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 1000, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, params: PAMParams | list[PAMParams] | None = None, dt: float = 1e-3,
-                 reference: str | Reference | RandomReference = "sine", episode_seconds: float = 20.0,
+                 reference: str | Reference | RandomReference | list[str | Reference | RandomReference] = "sine",
+                 episode_seconds: float = 20.0,
                  render_mode: str | None = None, mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None, physics_dt: float | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
                  compensate_deadband: bool = False, sensing: Sensing | list[Sensing] | None = None,
-                 disturbance=None) -> None:
+                 disturbance=None, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP) -> None:
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(f"autoreset_mode = {autoreset_mode!r} is not one of "
+                             f"{[m.value for m in AutoresetMode]}") from None
         if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer)):
             raise TypeError(f"num_envs = {num_envs!r} must be a positive integer, got {type(num_envs).__name__}")
         if num_envs < 1:
@@ -318,6 +342,7 @@ class PAMPositionVectorEnv(VectorEnv):
         self.episode_steps = episode_steps(episode_seconds, self.dt)
         self.episode_seconds = self.episode_steps * self.dt
         self.render_mode = _render_mode(render_mode, self.metadata["render_modes"])
+        self.metadata = {**type(self).metadata, "render_fps": video_fps(self.dt), "autoreset_mode": self.autoreset_mode}
         self.single_action_space = action_space(min(p.max_valve_area for p in self.sim.nominal))
         self.single_observation_space = observation_space(list(set(self.sim.nominal)))
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -381,7 +406,7 @@ class PAMPositionVectorEnv(VectorEnv):
                 raise TypeError(f"seed = {seed!r} must be an int, a list of {self.num_envs} ints (or None) or None")
             if len(seeds) != self.num_envs:
                 raise ValueError(f"{len(seeds)} seeds given for {self.num_envs} sub-environments")
-            rngs = [seeding.np_random(seeds[i])[0] for i in members]
+            rngs = [rng if seeds[i] is None else seeding.np_random(seeds[i])[0] for i, rng in zip(members, rngs)]
         per_env = options.pop("per_env", None)
         if per_env is not None:
             if not isinstance(per_env, (list, tuple)):
@@ -421,16 +446,37 @@ class PAMPositionVectorEnv(VectorEnv):
             raise ValueError(f"actions[{i}] = {float(actions[i])!r} mm^2 is not finite; valve openings must be "
                              f"numbers in [{-self._limit:g}, {self._limit:g}] mm^2 (values outside are saturated)")
         sim = self.sim
+        mode = self.autoreset_mode
+        pending = np.count_nonzero(self._needs_reset)  # (cheaper than .any() on small arrays)
+        if pending and mode is AutoresetMode.DISABLED:
+            raise RuntimeError(f"sub-environments {np.flatnonzero(self._needs_reset).tolist()} are truncated; "
+                               "reset them with reset(options={'reset_mask': ...}) before step() "
+                               "(autoreset_mode DISABLED)")
         sim.step(actions)
         rewards = sim.rewards.copy()
         truncated = sim.steps >= self.episode_steps
-        if np.count_nonzero(self._needs_reset):  # (cheaper than .any() on small arrays)
+        if pending:  # NEXT_STEP: the members truncated last step start again, their action ignored
             for i in np.flatnonzero(self._needs_reset):
                 sim.reset_member(int(i), self._rngs[i])
             rewards[self._needs_reset] = 0.0
             truncated[self._needs_reset] = False
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        if mode is AutoresetMode.SAME_STEP and np.count_nonzero(truncated):
+            # as SyncVectorEnv: the last observation and info under "final_obs" and "final_info", masked by
+            # the members that ended; the info is the reset one for those, the step's for the others
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(truncated).tolist():
+                final_obs[i] = sim.obs[i].copy()
+            final_info = self._info()
+            final_info.update({key: truncated.copy() for key in self._info_masks})
+            for i in np.flatnonzero(truncated).tolist():
+                sim.reset_member(i, self._rngs[i])
+            info = self._info()
+            info.update(final_obs=final_obs, _final_obs=truncated.copy(), final_info=final_info,
+                        _final_info=truncated.copy())
+            return sim.obs.copy(), rewards, terminated, truncated, info
         self._needs_reset = truncated.copy()
-        return sim.obs.copy(), rewards, np.zeros(self.num_envs, dtype=bool), truncated, self._info()
+        return sim.obs.copy(), rewards, terminated, truncated, self._info()
 
     def render(self):
         if self.render_mode is None:
