@@ -33,8 +33,9 @@ def as_batch(observation: np.ndarray) -> tuple[np.ndarray, bool]:
 
 
 def gains_array(name: str, value: float | np.ndarray, unit: str, *, nonneg: bool = True) -> np.ndarray:
-    """A gain as a float64 array (scalar, or one per batch member), validated."""
-    arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
+    """A gain as a float64 array (scalar, or one per batch member), validated: a contiguous copy, so
+    that a column of a swarm's parameters compiles the same kernels as any other gains."""
+    arr = np.array(value, dtype=np.float64, ndmin=1)
     if arr.ndim != 1:
         raise ValueError(f"{name} must be a number or a 1-D array of one value per batch member, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)) or (nonneg and np.any(arr < 0)):
