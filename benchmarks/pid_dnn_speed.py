@@ -5,7 +5,7 @@ tuning of its gains (30 particles x 50 iterations on the 3 bench sines of 20 s, 
     python benchmarks/pid_dnn_speed.py                   # all three, full size
     python benchmarks/pid_dnn_speed.py --parts tuning    # only the tuning
     python benchmarks/pid_dnn_speed.py --parts tuning --workers 2   # the swarm split over 2 processes
-    python benchmarks/pid_dnn_speed.py --quick           # 1,000 epochs on a short recording; 4 x 2 on 1 s
+    python benchmarks/pid_dnn_speed.py --quick           # 200 epochs on a 30 s recording; 4 x 2 on 1 s
 
 Targets of issue 8: single step under 20 us, batch of 1,024 under 100 us, training under 2 minutes,
 tuning under 2 minutes. The full tuning also checks that it reproduces the shipped gains.
@@ -40,7 +40,7 @@ def _per_call(fn, calls: int, repeats: int = 7) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true",
-                        help="1,000 training epochs on one 60 s recording instead of 10,000 on the pipeline's "
+                        help="200 training epochs on one 30 s recording instead of 10,000 on the pipeline's "
                              "three of 120 s")
     parser.add_argument("--parts", default="forward,training,tuning",
                         help="comma-separated parts to run: forward, training, tuning (default: all)")
@@ -79,8 +79,8 @@ def training(quick: bool) -> None:
     seeds = (1,) if quick else (1, 2, 3)
     files = [data / f"aprbs_{s}.npz" for s in seeds]
     if not all(f.exists() for f in files):
-        record(data, eq21=False, seeds=seeds, duration=60.0 if quick else 120.0)
-    epochs = 1_000 if quick else 10_000
+        record(data, eq21=False, seeds=seeds, duration=30.0 if quick else 120.0)
+    epochs = 200 if quick else 10_000
     start = time.perf_counter()
     result = train(files, Path("results/pid_dnn/benchmark_network.json"), interval=DEFAULT_INTERVAL, epochs=epochs,
                    progress=False)

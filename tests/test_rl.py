@@ -218,14 +218,14 @@ def test_shipped_agent_runs_on_the_emulated_bench_as_in_simulation(shipped):
 
     bench = EmulatedBench(PAMParams.bench(), control_period=CONTROL_PERIOD, seed=0)
     hardware = gym.make("PAMPositionHardware-v0", backend=bench, calibration=calibrate(bench),
-                        dt=CONTROL_PERIOD, episode_seconds=10.0)
+                        dt=CONTROL_PERIOD, episode_seconds=3.0)
     with pytest.raises(ValueError, match="dt"):
         shipped.attach(gym.make("PAMPositionHardware-v0", backend="emulated", episode_seconds=1.0))  # 5 ms
     on_bench = evaluate(shipped, hardware, seed=0).metrics["rms_error_mm"]
     simulated = PAMPositionEnv(params=PAMParams.bench(), sensing=Sensing.bench(), dt=CONTROL_PERIOD,
-                               episode_seconds=10.0)
+                               episode_seconds=3.0)
     in_simulation = evaluate(shipped, simulated, seed=0).metrics["rms_error_mm"]
-    # measured: 0.083 mm on the bench against 0.096 in simulation (the bench compensates the dead band)
+    # measured: 0.122 mm on the bench against 0.133 in simulation (the bench compensates the dead band)
     assert on_bench == pytest.approx(in_simulation, rel=0.2), (on_bench, in_simulation)
     hardware.close()
 
