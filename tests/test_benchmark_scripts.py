@@ -44,7 +44,7 @@ def installed(module: str) -> bool:
 #: The scripts the tests below run: a new script needs its quick test here.
 TESTED = {"env_throughput.py", "plant_accuracy.py", "pso_vs_libraries.py", "tuning_speed.py", "pid_dnn_speed.py",
           "identification_speed.py", "sweep_speed.py", "hardware_timing.py", "rl_training.py", "sine_study.py",
-          "adaptation_study.py", "interval_study.py", "rollout_speed.py", "rl_throughput.py"}
+          "adaptation_study.py", "interval_study.py", "rollout_speed.py", "rl_throughput.py", "plant_step.py"}
 
 
 def test_every_script_is_covered():
@@ -84,6 +84,16 @@ def test_plant_accuracy(tmp_path):
     assert len(rows) == 1
     dx, dx_tolerance, dp, dp_tolerance = (float(rows[0][k]) for k in (3, 4, 6, 7))
     assert 0 < dx < dx_tolerance and 0 < dp < dp_tolerance
+
+
+def test_plant_step(tmp_path, capsys):
+    """In-process (no interpreter start): every case timed and its share printed."""
+    assert load_script("plant_step.py").main(["--quick", "--output", str(tmp_path / "step.json")]) == 0
+    per_step = json.loads((tmp_path / "step.json").read_text())["ns_per_member_step"]
+    assert set(per_step) == {"bench", "bench without Coulomb friction", "bench without spool lag",
+                             "bench without dead band", "default"}
+    assert all(ns > 0 for ns in per_step.values())
+    assert "its share of the bench step" in capsys.readouterr().out
 
 
 def test_pso_vs_libraries_skips_missing_peers(tmp_path):
