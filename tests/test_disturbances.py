@@ -2,6 +2,8 @@
 
 The plant's integration of the force against the independent solver is in tests/test_physics.py."""
 
+import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -9,10 +11,13 @@ import pytest
 
 from controllers import PID
 from controllers.rollout import METRIC_NAMES, SUM_RTOL, rollout
-from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv, Recording
+from controllers.tuning import TuningProblem
+from pam_gym import PAMParams, PAMPositionEnv, PAMPositionVectorEnv, Recording, Sensing
 from pam_gym.evaluation import Scenario, evaluate, run_scenarios
-from pam_gym.signals.disturbances import (MAX_FORCE, BandLimitedForce, Function, SineForce, SineSum, StepForce, Sum,
+from pam_gym.evaluation.sweep import run_sweep
+from pam_gym.signals.disturbances import (BandLimitedForce, Function, SineForce, SineSum, StepForce, Sum,
                                           as_disturbance)
+from pam_gym.signals.references import Constant
 
 DT = 1e-3
 
@@ -89,12 +94,12 @@ def test_band_limited_force_has_its_std_and_no_power_above_the_cutoff():
     t = np.arange(int(60.0 * fs)) / fs
     rng = np.random.default_rng(0)
     runs = np.array([d.sample(rng)(t) for _ in range(40)])
-    # measured 0.982 (40 realisations of 60 s); the estimate's own spread is about 2 %
-    assert np.sqrt(np.mean(runs**2)) / std == pytest.approx(1.0, abs=0.05)
+    assert np.sqrt(np.mean(runs**2)) / std == pytest.approx(1.0, abs=0.02)  # measured 1.0004
     power = np.abs(np.fft.rfft(runs * np.hanning(t.size), axis=1)) ** 2
     f = np.fft.rfftfreq(t.size, 1.0 / fs)
-    above = power[:, f > 1.2 * cutoff].sum() / power.sum()
-    assert above < 1e-6, f"{above:.2e} of the power lies above 1.2 x the cutoff"  # measured 4e-9
+    above = power[:, f > cutoff + 4.0 / t[-1]].sum() / power.sum()  # 4 bins past the cutoff: the window's leakage
+    assert above < 1e-6, f"{above:.2e} of the power lies above the cutoff"  # measured 3.5e-8
+    assert all(d.sample(rng).frequencies.max() <= cutoff for _ in range(20))  # by construction
     below = power[:, (f > 0.1) & (f < 0.9 * cutoff)].sum() / power.sum()
     assert below > 0.8  # the band is filled, not one line
 
@@ -147,8 +152,10 @@ def test_random_force_draws_from_the_reset_seed():
 
     first = forces(3)
     assert forces(3) == first and forces(4) != first
-    plain = PAMPositionEnv(episode_seconds=0.3)  # drawn after everything else: the noise stream is the same
-    assert plain.reset(seed=3)[0].tolist() == env.reset(seed=3)[0].tolist()
+    # drawn after everything else: the sensor noise (in the reset's observation) is that of the same seed without
+    noisy = [PAMPositionEnv(episode_seconds=0.3, sensing=Sensing.bench(), disturbance=d)
+             for d in (None, BandLimitedForce(10.0, 5.0))]
+    assert noisy[0].reset(seed=3)[0].tolist() == noisy[1].reset(seed=3)[0].tolist()
 
 
 def test_reset_option_replaces_the_default_and_is_checked():
@@ -208,5 +215,21 @@ def test_rollout_and_harness_agree_under_disturbances():
     assert len({round(float(v), 9) for v in fast["itae"]}) == 3
 
 
-def test_force_limit_matches_the_docstring():
-    assert MAX_FORCE == 1.0e4
+def test_sweep_and_tuning_cost_carry_the_scenarios_disturbance():
+    """The sweep (harness and rollout paths) and the tuning cost judge a scenario with its force: each
+    equals that scenario's plant run through the harness alone, and differs from it without."""
+    hold = (0.04, 0.0, PAMParams().holding_pressure(0.04))  # at rest mid-stroke: the push is what moves it
+    push = Scenario("push", Constant(0.04), duration=0.4, state=hold, disturbance=StepForce(0.1, -30.0))
+    plants = [PAMParams(mass=4.0), PAMParams(mass=6.0)]
+    alone = np.array([run_scenarios(PID(2.0, 6.0, 0.1), [dataclasses.replace(push, params=p)])[1]["push"]
+                      .metrics["itae"] for p in plants])
+    factory = {"PID": functools.partial(PID, 2.0, 6.0, 0.1)}
+    np.testing.assert_allclose(run_sweep(factory, plants, push).metrics["PID"]["itae"], alone, rtol=SUM_RTOL)
+    np.testing.assert_allclose(run_sweep(factory, plants, push, evaluator=rollout).metrics["PID"]["itae"], alone,
+                               rtol=SUM_RTOL)
+    unpushed = run_sweep(factory, plants, dataclasses.replace(push, disturbance=None)).metrics["PID"]["itae"]
+    assert np.all(np.abs(unpushed / alone - 1.0) > 1e-3)
+    problem = TuningProblem("PID", lambda x: PID(kp=x[:, 0], ki=x[:, 1], kd=x[:, 2]), ("kp", "ki", "kd"),
+                            np.zeros(3), np.full(3, 20.0), [dataclasses.replace(push, params=plants[0])])
+    cost = problem.cost_function()(np.array([[2.0, 6.0, 0.1], [3.0, 1.0, 0.0]]))
+    assert cost[0] == pytest.approx(alone[0], rel=SUM_RTOL)

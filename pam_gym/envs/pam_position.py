@@ -333,6 +333,8 @@ class PAMPositionVectorEnv(VectorEnv):
         self._needs_reset = np.zeros(self.num_envs, dtype=bool)
         self._all_true = np.ones(self.num_envs, dtype=bool)
         self._all_true.flags.writeable = False
+        self._no_force = np.zeros(self.num_envs)  # info["disturbance"] without one (shared, so read-only)
+        self._no_force.flags.writeable = False
         self._action_shapes = ((self.num_envs, 1), (self.num_envs,))
         # Gymnasium's vector-env convention: "_key" marks the members each info entry is valid for
         self._info_masks = {"_" + key: self._all_true
@@ -357,7 +359,8 @@ class PAMPositionVectorEnv(VectorEnv):
         sim = self.sim
         x, v, p = sim.state[:, :3].T.copy()  # one copy, three contiguous rows
         info = {"x": x, "v": v, "p": p, "reference": sim.ref[:, 0].copy(), "action_applied": sim.applied.copy(),
-                "t": sim.steps * self.dt, "contact": sim.contact.astype(np.int64), "disturbance": sim.force.copy()}
+                "t": sim.steps * self.dt, "contact": sim.contact.astype(np.int64),
+                "disturbance": sim.force.copy() if sim.disturbed else self._no_force}
         info.update(self._info_masks)
         return info
 
@@ -458,3 +461,4 @@ class PAMPositionVectorEnv(VectorEnv):
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._all_true.flags.writeable = False  # shared by every info dict; copies come back writeable
+        self._no_force.flags.writeable = False
