@@ -539,6 +539,8 @@ class Simulation:
         """Advance every member by one control period; ``action`` (N,) [mm^2], finite."""
         if self._plan is None:
             self._plan = self._evaluation_plan()
+        if self._num_disturbed:  # first: a user's function that raises leaves every member as it was
+            self._draw_forces()
         self.action[:] = action
         self.head = (self.head + 1) % self.fifo.shape[1]
         self.steps += 1
@@ -556,8 +558,6 @@ class Simulation:
                 ref.evaluate_into(self._times[members], out)
                 self.ref[members] = out
         self._draw_noise()
-        if self._num_disturbed:
-            self._draw_forces()
         plants = self.plants
         arrays = (self.step_values, self.sensing, self.constants, plants.rows, self.fifo, self.delay_steps, self.head,
                   self.n_substeps, plants.state, plants.contact, self.obs)

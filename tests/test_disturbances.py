@@ -168,6 +168,17 @@ def test_reset_option_replaces_the_default_and_is_checked():
         env.reset(seed=0, options={"disturbance": "push"})
 
 
+def test_a_function_that_fails_mid_episode_raises_naming_t_and_changes_nothing():
+    env = PAMPositionEnv(episode_seconds=1.0, disturbance=lambda t: 0.0 if t < 0.3 else math.inf)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"at t = 0.3 s returned inf: it must be a real number of newtons"):
+        for _ in range(env.episode_steps):
+            before = (env.sim.steps.copy(), env.sim.state.copy(), env.sim.obs.copy())
+            env.step(np.array([1.0], dtype=np.float32))
+    after = (env.sim.steps, env.sim.state, env.sim.obs)
+    assert all(np.array_equal(a, b) for a, b in zip(before, after))  # evaluated ahead: it fails before 0.3 s
+
+
 def test_recording_carries_the_force_and_loads_without_it(tmp_path):
     d = StepForce(0.05, 12.0)
     result = evaluate(PID(2.0, 6.0, 0.1), PAMPositionEnv(episode_seconds=0.1, disturbance=d), seed=0)
