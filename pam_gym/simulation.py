@@ -115,6 +115,17 @@ def member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, hea
 
 
 @numba.njit(cache=True, nogil=True)
+def _hold_forces(step_values, block, cursor):
+    """Each member's next force of its block into ``step_values``; whether some block is now used up."""
+    due = False
+    for i in range(cursor.shape[0]):
+        step_values[i, FORCE] = block[i, cursor[i]]
+        cursor[i] += 1
+        due |= cursor[i] >= block.shape[1]
+    return due
+
+
+@numba.njit(cache=True, nogil=True)
 def _control_step(step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs):
     """A control period of every member in one compiled call."""
     for i in range(state.shape[0]):
@@ -237,7 +248,7 @@ class Simulation:
         self._force_block = np.zeros((self.num_members, _FORCE_BLOCK))
         self._force_cursor = np.full(self.num_members, _FORCE_BLOCK, dtype=np.int64)
         self._force_next = np.zeros(self.num_members, dtype=np.int64)  # period of the next block's first force
-        self._members = np.arange(self.num_members)
+        self._forces_due = True  # some member's block is used up
         self._bind_views()
         self._times = np.zeros(self.num_members)
         self.constants = np.array([self.physics_dt, velocity_alpha(self.velocity_filter, self.dt), 1.0 / self.dt,
@@ -377,6 +388,7 @@ class Simulation:
         self.disturbances[i] = disturbance
         self._force_cursor[i] = _FORCE_BLOCK
         self._force_next[i] = 0
+        self._forces_due = True
         self.force[i] = 0.0  # none has acted yet
         self.steps[i] = 0
         self._synchronous = None
@@ -472,24 +484,23 @@ class Simulation:
         """Whether any member has an external force this episode."""
         return self._num_disturbed > 0
 
-    def _next_force_block(self, i: int) -> None:
-        """Member i's forces [N] of its next block of control periods (held from each period's start)."""
-        d = self.disturbances[i]
-        k0 = int(self._force_next[i])
-        if d is None:
-            self._force_block[i] = 0.0
-        else:
-            self._force_block[i] = d.forces(np.arange(k0, k0 + _FORCE_BLOCK) * self.dt)
-        self._force_cursor[i] = 0
-        self._force_next[i] = k0 + _FORCE_BLOCK
+    def _next_force_blocks(self, members: np.ndarray) -> None:
+        """The forces [N] of the next block of control periods (held from each period's start) of
+        ``members``; those that share a disturbance and its periods share one evaluation."""
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i in members.tolist():
+            groups.setdefault((id(self.disturbances[i]), self._force_next.item(i)), []).append(i)
+        for (_, k0), rows in groups.items():
+            d = self.disturbances[rows[0]]
+            self._force_block[rows] = 0.0 if d is None else d.forces(np.arange(k0, k0 + _FORCE_BLOCK) * self.dt)
+        self._force_cursor[members] = 0
+        self._force_next[members] += _FORCE_BLOCK
 
     def _draw_forces(self) -> None:
         """Every member's force for the period being stepped into ``force``."""
-        cursor = self._force_cursor
-        for i in np.flatnonzero(cursor >= _FORCE_BLOCK):
-            self._next_force_block(int(i))
-        self.force[:] = self._force_block[self._members, cursor]
-        cursor += 1
+        if self._forces_due:
+            self._next_force_blocks(np.flatnonzero(self._force_cursor >= _FORCE_BLOCK))
+        self._forces_due = _hold_forces(self.step_values, self._force_block, self._force_cursor)
 
     def take_forces(self, out: np.ndarray) -> None:
         """The external forces [N] of every member's next ``out.shape[1]`` control periods into ``out``
@@ -502,12 +513,13 @@ class Simulation:
             done = 0
             while done < out.shape[1]:
                 if self._force_cursor[i] >= _FORCE_BLOCK:
-                    self._next_force_block(i)
+                    self._next_force_blocks(np.array([i]))
                 c = int(self._force_cursor[i])
                 take = min(out.shape[1] - done, _FORCE_BLOCK - c)
                 out[i, done:done + take] = self._force_block[i, c:c + take]
                 self._force_cursor[i] += take
                 done += take
+        self._forces_due = bool(np.any(self._force_cursor >= _FORCE_BLOCK))
 
     def _evaluation_plan(self) -> list[tuple[np.ndarray, Reference, bool]]:
         """Group members by shared reference; stack the unshared MultiSines into one.
