@@ -40,8 +40,8 @@ from pam_gym.physics.plant import PlantBatch
 from pam_gym.signals.disturbances import Disturbance, as_disturbance
 from pam_gym.signals.references import MultiSine, RandomReference, Reference
 from pam_gym.task import (OBSERVATION, Sensing, TrackingReward, as_real, check_disturbances, check_flag, check_range,
-                          check_reward, check_sensing, check_velocity_filter, observe, per_member, resolve_reference,
-                          short_repr, tracking_reward, velocity_alpha)
+                          check_reward, check_sensing, check_start_state, check_velocity_filter, observe, per_member,
+                          resolve_reference, short_repr, tracking_reward, velocity_alpha)
 
 __all__ = ["Simulation", "member_step"]
 
@@ -160,7 +160,8 @@ class Simulation:
         num_members: N.
         dt: control period [s], in (0, 1].
         physics_dt: RK4 step [s]; ``dt`` must be a whole multiple of it (default: ``dt``).
-        reference: a built-in name, a ``Reference`` or a ``RandomReference`` (shared by all members).
+        reference: a built-in name, a ``Reference`` or a ``RandomReference`` (shared by all members),
+            or a list of one per member.
         mass_range: (low, high) [kg], 0 < low <= high, to draw the mass from at every reset, or None.
         start_position_range: (low, high) [m] within the stroke to draw the start position from
             (at rest, pressure at equilibrium), or None for the paper's start (lower stop, Patm).
@@ -180,7 +181,8 @@ class Simulation:
     """
 
     def __init__(self, params: PAMParams | Sequence[PAMParams], num_members: int, dt: float = 1e-3,
-                 physics_dt: float | None = None, reference: str | Reference | RandomReference = "sine",
+                 physics_dt: float | None = None,
+                 reference: str | Reference | RandomReference | Sequence[str | Reference | RandomReference] = "sine",
                  mass_range: tuple[float, float] | None = None,
                  start_position_range: tuple[float, float] | None = None,
                  velocity_filter: float = 0.0, reward: TrackingReward | None = None,
@@ -218,13 +220,12 @@ class Simulation:
             what="the stroke")
         self.velocity_filter = velocity_filter
         self._named: dict[tuple[str, float], Reference | RandomReference] = {}
-        if isinstance(reference, str):  # a name is scaled to each member's own plant
-            self.default_references = [self._named_reference(reference, p) for p in nominal]
-        else:
-            resolved = resolve_reference(reference, nominal[0])
-            for p in nominal[1:]:
-                resolve_reference(resolved, p)
-            self.default_references = [resolved] * self.num_members
+        references = list(reference) if isinstance(reference, (list, tuple)) else [reference] * self.num_members
+        if len(references) != self.num_members:
+            raise ValueError(f"{len(references)} references given for {self.num_members} members")
+        # a name is scaled to each member's own plant; an object is checked against it (and stays one object)
+        self.default_references = [self._named_reference(r, p) if isinstance(r, str) else resolve_reference(r, p)
+                                   for r, p in zip(references, nominal)]
 
         self.delay_steps = np.array([s.command_delay_periods for s in self.nominal_sensing], dtype=np.int64)
         self.plants = PlantBatch(nominal, physics_dt=self.physics_dt)
@@ -315,7 +316,7 @@ class Simulation:
                              "'disturbance'")
         nominal = self.nominal[i]
         params = self._check_mass(options["mass"], nominal) if "mass" in options else None
-        state = self._check_state(options["state"], nominal) if "state" in options else None
+        state = check_start_state(options["state"], nominal, "options['state']") if "state" in options else None
         reference = None
         if "reference" in options:
             spec = options["reference"]
@@ -417,21 +418,6 @@ class Simulation:
         except ValueError as exc:
             raise ValueError(f"options['mass'] = {mass!r} kg: {exc}") from None
         return params
-
-    @staticmethod
-    def _check_state(state, params: PAMParams) -> tuple[float, float, float]:
-        try:
-            x, v, p = (float(s) for s in state)
-        except (TypeError, ValueError):
-            raise ValueError(f"options['state'] = {state!r} must be (x [m], v [m/s], P [Pa abs])") from None
-        if not (0.0 <= x <= params.stroke):
-            raise ValueError(f"options['state'] x = {x!r} m is outside the stroke [0, {params.stroke:g}] m")
-        if not math.isfinite(v) or abs(v) > 10.0:
-            raise ValueError(f"options['state'] v = {v!r} m/s is outside the allowed range [-10, 10] m/s")
-        if not (0.5 * params.atmospheric_pressure <= p <= params.supply_pressure):
-            raise ValueError(f"options['state'] P = {p!r} Pa is outside the allowed range "
-                             f"[{0.5 * params.atmospheric_pressure:g}, {params.supply_pressure:g}] Pa absolute")
-        return x, v, p
 
     # ------------------------------------------------------------------- step
     def _draw_noise(self, members: np.ndarray | None = None) -> None:

@@ -1,9 +1,10 @@
 """Training of the SB3 agents on ``PAMPosition-v0``: one call (``pam-gym train-rl`` runs it).
 
 :func:`train` builds the training environments of :mod:`controllers.rl.config`
-(scalar PAM envs in an SB3 ``DummyVecEnv``, alternating nominal and bench plants,
-random feasible references and masses; actions in [-1, 1] through
-``RescaleAction`` or, for the residual agent, :class:`ResidualPIDWrapper`;
+(one native PAM vector env behind :class:`pam_gym.envs.sb3.SB3VecEnv`, its members
+alternating nominal and bench plants, random feasible references and masses; actions in
+[-1, 1] through Gymnasium's vector ``RescaleAction`` or, for the residual agent,
+:class:`ResidualPIDVectorWrapper`;
 observations and rewards normalised by ``VecNormalize``), trains the chosen
 algorithm with torch on one thread, and every ``eval_every`` steps:
 
@@ -35,18 +36,48 @@ import numpy as np
 from controllers.rl.agent import ObservationNormaliser, RLAgent, save_agent
 from controllers.rl.config import (CONTROL_PERIOD, ENVIRONMENT, RESIDUAL_LIMIT, RESIDUAL_PID_GAINS, hyperparameters,
                                    read_json, training_plants, validation_scenarios, write_json)
-from controllers.rl.residual import ResidualPIDWrapper
+from controllers.rl.residual import ResidualPIDVectorWrapper
 from pam_gym import __version__
+from pam_gym.atomic import atomic_path
 from pam_gym.evaluation import run_scenarios
 from pam_gym.extras import require
 from pam_gym.signals.named import random_reference
 
-__all__ = ["train", "make_training_env", "validate", "torch_one_thread", "HYPERPARAMETERS_FILE"]
+__all__ = ["train", "make_training_env", "validate", "torch_one_thread", "HYPERPARAMETERS_FILE", "TrainingSetupError",
+           "CHECKPOINT_DIR", "has_checkpoint"]
 
 HYPERPARAMETERS_FILE = "hyperparameters.json"
 _CURVE_FILE = "learning_curve.csv"
 _log = logging.getLogger(__name__)
 _SB3_NAMES = {"sac": "SAC", "td3": "TD3", "ppo": "PPO"}
+#: The run folder's checkpoint (model, replay buffer, normaliser, ``state.json`` written last).
+CHECKPOINT_DIR = "checkpoint"
+
+
+class TrainingSetupError(ValueError):
+    """A run that cannot start as asked (a resume under other settings, no checkpoint to resume, a
+    folder that already holds a run): refused before any training."""
+
+
+def has_checkpoint(out: str | Path) -> bool:
+    """Whether the run folder ``out`` holds a checkpoint that ``resume=True`` continues."""
+    return (Path(out) / CHECKPOINT_DIR / "state.json").is_file()
+
+
+def _run_file(path: Path, kind: str) -> dict[str, Any]:
+    """A JSON file of the run being resumed; one that is not what it should be refuses the resume."""
+    try:
+        return read_json(path, kind)
+    except ValueError as exc:
+        raise TrainingSetupError(f"resume: {exc}") from None
+
+
+def _differences(saved: Any, asked: Any, where: str) -> list[str]:
+    """The entries where a run's saved setting and this call's differ, as 'key: saved -> asked'."""
+    if isinstance(saved, dict) and isinstance(asked, dict):
+        return [d for key in sorted(set(saved) | set(asked), key=str)
+                for d in _differences(saved.get(key), asked.get(key), f"{where}.{key}")]
+    return [] if saved == asked else [f"{where}: {saved!r} -> {asked!r}"]
 
 
 def torch_one_thread() -> None:
@@ -55,32 +86,33 @@ def torch_one_thread() -> None:
 
 
 def make_training_env(*, residual: bool, seed: int, gamma: float, environment: dict[str, Any] | None = None):
-    """The SB3 training environments: ``VecNormalize(DummyVecEnv([...]))``, seeded with ``seed``."""
+    """The SB3 training environments, seeded with ``seed``: ``VecNormalize(VecMonitor(SB3VecEnv(...)))`` over
+    one native vector env of ``n_envs`` members (each member as the scalar env it replaces, bit for bit)."""
     require("stable_baselines3", "training an RL agent")
     import gymnasium as gym
-    from stable_baselines3.common.monitor import Monitor
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from pam_gym.envs import PAMPositionEnv
+    from pam_gym.envs import PAMPositionVectorEnv
+    from pam_gym.envs.sb3 import SB3VecEnv
 
     setup = dict(ENVIRONMENT if environment is None else environment)
     plants = training_plants()
     names = list(setup["plants"])
+    members = [names[i % len(names)] for i in range(int(setup["n_envs"]))]
+    references = {name: random_reference(plants[name][0]) for name in names}
+    strokes = sorted({plants[name][0].stroke for name in names})
+    if len(strokes) != 1:  # the start positions are drawn from one range for all members
+        raise ValueError(f"the training plants {names} have strokes {strokes} m; start_position_fraction needs one")
     low, high = setup["start_position_fraction"]
-
-    def factory(i: int) -> Callable[[], gym.Env]:
-        def make() -> gym.Env:
-            params, sensing = plants[names[i % len(names)]]
-            env = PAMPositionEnv(params=params, sensing=sensing, dt=setup["dt"], physics_dt=setup["physics_dt"],
-                                 reference=random_reference(params), episode_seconds=setup["episode_seconds"],
-                                 mass_range=tuple(setup["mass_range"]),
-                                 start_position_range=(low * params.stroke, high * params.stroke))
-            env = (ResidualPIDWrapper(env, RESIDUAL_PID_GAINS, RESIDUAL_LIMIT) if residual
-                   else gym.wrappers.RescaleAction(env, -1.0, 1.0))
-            return Monitor(env)
-        return make
-
-    venv = DummyVecEnv([factory(i) for i in range(int(setup["n_envs"]))])
+    env = PAMPositionVectorEnv(len(members), params=[plants[m][0] for m in members],
+                               sensing=[plants[m][1] for m in members], dt=setup["dt"], physics_dt=setup["physics_dt"],
+                               reference=[references[m] for m in members], episode_seconds=setup["episode_seconds"],
+                               mass_range=tuple(setup["mass_range"]),
+                               start_position_range=(low * strokes[0], high * strokes[0]),
+                               autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    env = (ResidualPIDVectorWrapper(env, RESIDUAL_PID_GAINS, RESIDUAL_LIMIT) if residual
+           else gym.wrappers.vector.RescaleAction(env, np.float32(-1.0), np.float32(1.0)))
+    venv = VecMonitor(SB3VecEnv(env))
     venv.seed(seed)
     return VecNormalize(venv, norm_obs=setup["normalise_observation"], norm_reward=setup["normalise_reward"],
                         clip_obs=setup["clip_observation"], gamma=gamma)
@@ -144,8 +176,11 @@ class _Curve:
 
     @classmethod
     def read(cls, path: Path, scenario_names: list[str]) -> "_Curve":
-        with path.open(newline="") as f:
-            rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        try:
+            with path.open(newline="") as f:
+                rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        except (OSError, ValueError, TypeError) as exc:  # missing, or a row cut short (None) or not numbers
+            raise TrainingSetupError(f"{path} is not a learning curve of this run ({exc})") from None
         return cls(path, scenario_names, rows)
 
     def add(self, timesteps: int, wall: float, result: dict[str, Any]) -> None:
@@ -156,7 +191,7 @@ class _Curve:
         self.write(self.path)
 
     def write(self, path: Path) -> None:
-        with path.open("w", newline="") as f:
+        with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=self.columns)
             writer.writeheader()
             for row in self.rows:
@@ -197,7 +232,7 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
     _check_tensorboard(tensorboard)
     torch_one_thread()
     out = Path(out)
-    checkpoint = out / "checkpoint"
+    checkpoint = out / CHECKPOINT_DIR
     setup = dict(ENVIRONMENT if environment is None else environment)
     scenarios = validation_scenarios() if validation is None else list(validation)
     names = [s.name for s in scenarios]
@@ -209,13 +244,18 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
               "validation": [s.describe() for s in scenarios]}
 
     if resume:
-        if not (checkpoint / "state.json").is_file():
-            raise FileNotFoundError(f"resume: {checkpoint} holds no checkpoint (state.json); start without resume")
-        saved = read_json(out / HYPERPARAMETERS_FILE)
-        for key in ("algorithm", "residual", "hyperparameters", "environment"):
-            if saved[key] != config[key]:
-                raise ValueError(f"resume: the run in {out} has {key} = {saved[key]!r}, this call {config[key]!r}")
-        state = read_json(checkpoint / "state.json")
+        if not has_checkpoint(out):
+            raise TrainingSetupError(f"resume: {checkpoint} holds no checkpoint (state.json); start without resume")
+        saved = _run_file(out / HYPERPARAMETERS_FILE, "run's hyper-parameter file")
+        differ = [d for key in ("algorithm", "residual", "hyperparameters", "environment")
+                  for d in _differences(saved.get(key), config[key], key)]
+        if differ:
+            raise TrainingSetupError(f"resume: the run in {out} was made with other settings ({'; '.join(differ)}): "
+                                     "resume it with its own, or start a new run in another --out")
+        state = _run_file(checkpoint / "state.json", "training checkpoint state")
+        for name in ("model.zip", "vecnormalize.pkl"):
+            if not (checkpoint / name).is_file():
+                raise TrainingSetupError(f"resume: {checkpoint / name} is missing; the checkpoint cannot be resumed")
         config["seed"] = saved["seed"]
         venv = VecNormalize.load(str(checkpoint / "vecnormalize.pkl"),
                                  make_training_env(residual=residual, seed=saved["seed"] + state["timesteps"],
@@ -227,8 +267,8 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
         curve = _Curve.read(out / _CURVE_FILE, names)
         log(f"[train-rl] resuming {out} at {state['timesteps']} of {steps} steps")
     else:
-        if (checkpoint / "state.json").is_file():
-            raise FileExistsError(f"{out} already holds a run (checkpoint/state.json): pass resume=True "
+        if has_checkpoint(out):
+            raise TrainingSetupError(f"{out} already holds a run (checkpoint/state.json): pass resume=True "
                                   "(--resume) to continue it, or choose another folder")
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / HYPERPARAMETERS_FILE, config)
@@ -257,10 +297,14 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
             save_agent(out / "best", model, normaliser, meta)
             write_json(out / "best" / HYPERPARAMETERS_FILE, config)
         state.update(timesteps=timesteps, wall_seconds=wall)
-        model.save(checkpoint / "model.zip")
+        # each file whole (a Ctrl-C while writing leaves the previous one), state.json last
+        with atomic_path(checkpoint / "model.zip") as tmp:
+            model.save(tmp)
         if hasattr(model, "replay_buffer"):
-            model.save_replay_buffer(checkpoint / "replay_buffer.pkl")
-        venv.save(str(checkpoint / "vecnormalize.pkl"))
+            with atomic_path(checkpoint / "replay_buffer.pkl") as tmp:
+                model.save_replay_buffer(tmp)
+        with atomic_path(checkpoint / "vecnormalize.pkl") as tmp:
+            venv.save(str(tmp))
         write_json(checkpoint / "state.json", state)
         log(f"[train-rl] {timesteps} steps: validation RMS {result['score_mm']:.3f} mm "
             f"(best {state['best_score_mm']:.3f} mm at {state['best_timesteps']})")
@@ -296,7 +340,7 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
     if state["timesteps"] < model.num_timesteps or not curve.rows:
         evaluate_and_checkpoint(model.num_timesteps)
     curve.write(out / "best" / _CURVE_FILE)
-    summary = read_json(out / "best" / "metadata.json")
+    summary = read_json(out / "best" / "metadata.json", "agent metadata file")
     summary["total_wall_seconds"] = state["wall_seconds"]
     summary["total_steps"] = state["timesteps"]
     write_json(out / "best" / "metadata.json", summary)
