@@ -11,7 +11,9 @@ tolerance the test uses (the tolerances are about 5 times these):
   unequal pressure exponents; with the share of free-motion samples and the
   range covered;
 * stop contacts (open-loop piecewise commands resting on the upper stop, a
-  descent onto the lower stop and lift-off), the extensions, sub-stepping.
+  descent onto the lower stop and lift-off), external forces (step forces on the
+  free-motion loop, a force lifting the mass off the lower stop), the extensions,
+  sub-stepping.
 
 Then, for the free-motion runs, the same commands replayed into the bare
 core at RK4 steps of 1, 0.5 and 0.25 ms: the error falls about 16-fold per
@@ -78,6 +80,18 @@ def main(quick: bool = False) -> None:
         row(f"lower stop and lift-off, {preset}",
             T.max_errors(T.run_plant(params, cmds, x0=x0, p0=p0),
                          ReferencePlant(params).simulate(cmds, 1e-3, x0=x0, p0=p0)), T.DESCENT_TOLERANCES[preset])
+    params, delay, tx, tp = T.FREE_MOTION_CASES["default"]
+    cmds, xs, ps, forces = T.step_force_loop(params, delay)
+    row("free motion, default, step forces", T.max_errors(np.column_stack([xs, np.zeros_like(xs), ps]),
+                                                           ReferencePlant(params, delay).simulate(cmds, 1e-3,
+                                                                                                  forces=forces)),
+        (tx, tp))
+    params = T.PRESETS["default"]
+    forces = T.lift_forces(params)
+    row("lifted off by a force, default", T.max_errors(T.run_plant(params, T.LIFT_COMMANDS, forces=forces),
+                                                       ReferencePlant(params).simulate(T.LIFT_COMMANDS, 1e-3,
+                                                                                       forces=forces)),
+        T.DESCENT_TOLERANCES["default"])
     params = T.EXTENSIONS
     cmds = T.piecewise_commands(3)
     row("extensions, open loop", T.max_errors(T.run_plant(params, cmds), ReferencePlant(params).simulate(cmds, 1e-3)),

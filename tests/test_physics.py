@@ -181,35 +181,52 @@ def test_extensions_match_tight_solver():
 # ------------------------------------------------------------ external forces
 # A force on the mass enters the force balance where the weight does: held over each control
 # period from its start, it is checked against the solver at the tolerances of the runs without.
+# The free-motion PD loop for 2.5 s, pushed down by 20 N from 0.6 s (rising) and pulled up by 50 N
+# more from 1.6 s (descending); measured 3.9e-10 m, 3.8e-4 Pa (as without the forces)
+FORCE_STEPS = ((0.6, -20.0), (1.6, 50.0))  # (time [s], force [N])
+FORCE_SECONDS = 2.5
+
+
+def step_force_loop(params, delay):
+    """The PD loop under the env's StepForces of FORCE_STEPS: (commands [m^2], x [m], P [Pa], the forces
+    [N] held over each period from their definition, for the solver)."""
+    cmds, xs, ps = pd_closed_loop(params, delay, seconds=FORCE_SECONDS,
+                                  disturbance=sum(StepForce(t, f) for t, f in FORCE_STEPS))
+    t = np.arange(len(cmds)) * 1e-3  # each period's start
+    return cmds, xs, ps, sum(np.where(t >= time, force, 0.0) for time, force in FORCE_STEPS)
+
+
 def test_step_forces_in_free_motion_match_tight_solver():
-    """The free-motion PD loop on the default plant for 2.5 s, pushed down by 20 N from 0.6 s (rising)
-    and pulled up by 50 N more from 1.6 s (descending) by the env's StepForces; the solver gets the
-    forces from their definition, held from each period's start."""
+    """The env's StepForces (FORCE_STEPS) on the free-motion PD loop of the default plant: the solver,
+    given the forces from their definition, agrees to the tolerance of the run without them."""
     params, delay, tol_x, tol_p = FREE_MOTION_CASES["default"]
-    cmds, xs, ps = pd_closed_loop(params, delay, seconds=2.5,
-                                  disturbance=StepForce(0.6, -20.0) + StepForce(1.6, 50.0))
+    cmds, xs, ps, forces = step_force_loop(params, delay)
     free, span = free_motion_coverage(xs, params.stroke)
     assert free > 0.7 and span > 0.6, f"only {free:.0%} of samples free, range {span:.0%} of the stroke"
-    t = np.arange(len(cmds)) * 1e-3  # each period's start
-    forces = np.where(t >= 0.6, -20.0, 0.0) + np.where(t >= 1.6, 50.0, 0.0)
     ours = np.column_stack([xs, np.zeros_like(xs), ps])
     assert_matches(ours, ReferencePlant(params, delay).simulate(cmds, 1e-3, forces=forces), tol_x, tol_p)
     # the forces matter: the loop without them runs far from this one
-    assert np.max(np.abs(pd_closed_loop(params, delay, seconds=2.5)[1] - xs)) > 1e4 * tol_x
+    assert np.max(np.abs(pd_closed_loop(params, delay, seconds=FORCE_SECONDS)[1] - xs)) > 1e4 * tol_x
 
 
+# Valve closed at Patm: 15 N more than the weight lifts the mass off the lower stop at 0.1 s; released at
+# 0.4 s it falls back and rests; then the muscle fills and vents against 30 N pushing down. Measured on
+# the default plant 1.7e-10 m, 2.3e-4 Pa: held to the descent test's tolerances
 LIFT_COMMANDS = np.concatenate([np.zeros(800), np.full(300, 3e-6), np.full(500, -2e-6)])
 
 
-def test_lifting_force_lifts_off_the_lower_stop_matches_solver():
-    """On the default plant with the valve closed at Patm, 15 N more than the weight lifts the mass off
-    the lower stop at 0.1 s; released at 0.4 s it falls back and rests; then the muscle fills and
-    vents against 30 N pushing down. The contact logic sees the force as it sees the weight: the
-    tolerances of the descent and lift-off test without a force."""
-    params = PRESETS["default"]
+def lift_forces(params):
+    """The external forces [N] of each period of LIFT_COMMANDS."""
     forces = np.zeros(LIFT_COMMANDS.size)
     forces[100:400] = params.mass * params.gravity + 15.0
     forces[1100:] = -30.0
+    return forces
+
+
+def test_lifting_force_lifts_off_the_lower_stop_matches_solver():
+    """The contact logic sees the force as it sees the weight (LIFT_COMMANDS, lift_forces)."""
+    params = PRESETS["default"]
+    forces = lift_forces(params)
     ours = run_plant(params, LIFT_COMMANDS, forces=forces)
     truth = ReferencePlant(params).simulate(LIFT_COMMANDS, 1e-3, forces=forces)
     assert_matches(ours, truth, *DESCENT_TOLERANCES["default"])
