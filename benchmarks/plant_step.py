@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     steps, repeats = (200, 2) if args.quick else (4000, 7)
     best = {name: float("inf") for name in cases()}
-    for name, params in cases().items():
+    for params in cases().values():
         time_case(params, 10)  # compiled and warm
     for _ in range(repeats):
         for name, params in cases().items():

@@ -215,7 +215,7 @@ def test_record_cli_writes_bench_recordings_that_identify_reads(tmp_path, capsys
 
     assert main(["record", "--hardware", "emulated", "--output-dir", str(tmp_path), "--seeds", "5", "--duration",
                  "2", "--no-eq21"]) == 0
-    assert "on the emulated bench (2 s at 5 ms" in capsys.readouterr().out
+    assert "on the emulated bench (2 s at 5 ms" in capsys.readouterr().err  # a status line
     rec, episode = Recording.load(tmp_path / "aprbs_5.npz"), Recording.load(tmp_path / "episodes" / "episode_0001.npz")
     assert rec.metadata["environment"]["env"] == "PAMPositionHardware-v0"
     assert rec.metadata["data"]["hardware"] == "emulated"

@@ -99,6 +99,7 @@ def test_the_core_dependencies_hold_no_heavy_package_and_each_extra_brings_its_o
 
 def test_require_names_the_extra_and_keeps_a_dependency_error_of_its_own(monkeypatch):
     monkeypatch.setitem(sys.modules, "matplotlib", None)
+    monkeypatch.setitem(sys.modules, "matplotlib.figure", None)  # also where an earlier test imported it
     with pytest.raises(MissingExtraError, match=r'^the plot needs matplotlib, which is not installed: '
                                                 r'pip install "pam-gym\[plot\]"$'):
         require("matplotlib.figure", "the plot")

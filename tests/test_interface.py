@@ -283,12 +283,14 @@ def test_no_module_imports_another_modules_private_names():
 
 
 def test_no_module_reads_private_attributes_of_other_objects():
-    """``obj._name`` only on ``self`` or ``cls``: another class's internals are not an interface."""
+    """``obj._name`` only on ``self`` or ``cls``: another class's internals are not an interface
+    (``os._exit`` is the documented exit without clean-up, not an internal)."""
     for package in ("pam_gym", "controllers", "pam_experiment", "pam_gym_cli"):
         for path in (ROOT / package).rglob("*.py"):
             for node in ast.walk(ast.parse(path.read_text())):
                 if (isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__")
-                        and not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"))):
+                        and not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls"))
+                        and ast.unparse(node) != "os._exit"):
                     raise AssertionError(f"{path}:{node.lineno} reads {ast.unparse(node)}")
 
 

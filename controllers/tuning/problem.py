@@ -150,9 +150,9 @@ class SwarmCost:
         found: list[tuple[dict[str, np.ndarray], int]] = []
         if self.executor is None and _shares(k, len(scen), numba.get_num_threads()) > 1 and compiles(policy):
             threads.chooser("swarm rollout", k * len(scen)).run(
-                lambda: found.append(self._one_rollout(x, policy)), lambda: found.append(self._split_rollout(x)))
+                lambda: found.append(self.rollout_metrics(x, policy)), lambda: found.append(self._split_rollout(x)))
         else:
-            found.append(self._one_rollout(x, policy))
+            found.append(self.rollout_metrics(x, policy))
         metrics, member_steps = found[0]
         self.evaluations += k
         self.plant_steps += member_steps
@@ -164,11 +164,11 @@ class SwarmCost:
         while len(self._shares) < len(parts):
             self._shares.append(SwarmCost(self.problem))
         with ThreadPoolExecutor(len(parts), thread_name_prefix="swarm-rollout") as pool:
-            found = list(pool.map(SwarmCost._one_rollout, self._shares[:len(parts)], parts))
+            found = list(pool.map(lambda share, part: share.rollout_metrics(part), self._shares, parts))
         return ({key: np.concatenate([m[key] for m, _ in found]) for key in found[0][0]},
                 sum(steps for _, steps in found))
 
-    def _one_rollout(self, x: np.ndarray, policy: Any = None) -> tuple[dict[str, np.ndarray], int]:
+    def rollout_metrics(self, x: np.ndarray, policy: Any = None) -> tuple[dict[str, np.ndarray], int]:
         """Metrics (K, S) of particles ``x`` in one rollout of this cost's env, and its member-steps."""
         k, scen = x.shape[0], self.problem.scenarios
         env = self._env_for(k)
