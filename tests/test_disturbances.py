@@ -52,7 +52,8 @@ def test_one_time_gives_the_same_bits_alone_and_in_an_array():
 
 
 @pytest.mark.parametrize("make, match", [
-    (lambda: StepForce(-1.0, 5.0), r"StepForce: time = -1.0 s is outside the allowed range \[0, inf\] s"),
+    (lambda: StepForce(-1.0, 5.0), r"StepForce: time = -1.0 s is outside the allowed range \[0, inf\) s"),
+    (lambda: SineForce(1.0, 1.0, phase=math.inf), r"phase = inf rad is outside the allowed range \(-inf, inf\) rad"),
     (lambda: StepForce(0.0, 2e4), r"force = 20000.0 N is outside the allowed range \[-10000, 10000\] N"),
     (lambda: SineForce(5.0, -1.0), r"SineForce: frequency = -1.0 Hz is outside the allowed range \[0, 1000\] Hz"),
     (lambda: SineForce(-5.0, 1.0), r"amplitude = -5.0 N is outside the allowed range"),

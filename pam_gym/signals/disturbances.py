@@ -43,14 +43,16 @@ MAX_COMPONENTS = 4096
 
 
 def _real(cls: str, name: str, value, unit: str, low: float, high: float, open_low: bool = False) -> float:
-    """``value`` as a float in [low, high] (``(low, high]`` if ``open_low``), or the one-line error naming it."""
+    """``value`` as a finite float in [low, high] (``(low, high]`` if ``open_low``; an infinite bound is
+    open), or the one-line error naming it and the range."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise TypeError(f"{cls}: {name} = {value!r} must be a real number in {unit}, got {type(value).__name__}")
     value = float(value)
-    inside = (low < value if open_low else low <= value) and value <= high
-    if not inside:
+    if not (math.isfinite(value) and (low < value if open_low else low <= value) and value <= high):
+        left = "(" if open_low or math.isinf(low) else "["
+        right = ")" if math.isinf(high) else "]"
         raise ValueError(f"{cls}: {name} = {value!r} {unit} is outside the allowed range "
-                         f"{'(' if open_low else '['}{low:g}, {high:g}] {unit}")
+                         f"{left}{low:g}, {high:g}{right} {unit}")
     return value
 
 
@@ -121,8 +123,6 @@ class StepForce(Disturbance):
 
     def __init__(self, time: float, force: float) -> None:
         self.time = _real("StepForce", "time", time, "s", 0.0, math.inf)
-        if math.isinf(self.time):
-            raise ValueError(f"StepForce: time = {time!r} s is outside the allowed range [0, inf) s")
         self.force = _real("StepForce", "force", force, "N", -MAX_FORCE, MAX_FORCE)
 
     def forces(self, t):
@@ -187,8 +187,6 @@ class SineForce(SineSum):
         self.amplitude = _real("SineForce", "amplitude", amplitude, "N", 0.0, MAX_FORCE)
         self.frequency = _real("SineForce", "frequency", frequency, "Hz", 0.0, MAX_FREQUENCY)
         self.phase = _real("SineForce", "phase", phase, "rad", -math.inf, math.inf)
-        if not math.isfinite(self.phase):
-            raise ValueError(f"SineForce: phase = {phase!r} rad is outside the allowed range (-inf, inf) rad")
         super().__init__([self.amplitude], [self.frequency], [self.phase], offset)
 
     def __repr__(self) -> str:
