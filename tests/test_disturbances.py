@@ -161,7 +161,6 @@ def test_random_force_draws_from_the_reset_seed():
 
 def test_reset_option_replaces_the_default_and_is_checked():
     env = PAMPositionEnv(episode_seconds=0.01, disturbance=StepForce(0.0, 5.0))
-    env.reset(seed=0, options={"disturbance": None})
     assert env.step(np.zeros(1, dtype=np.float32))[4]["disturbance"] == 0.0
     env.reset(seed=0, options={"disturbance": lambda t: -2.0})
     assert env.step(np.zeros(1, dtype=np.float32))[4]["disturbance"] == -2.0
@@ -191,6 +190,17 @@ def test_recording_carries_the_force_and_loads_without_it(tmp_path):
                                                              "pressure_measured", "action", "action_applied")})
     loaded = Recording.load(old.save(tmp_path / "old.npz"))  # as a bench or an older pam-gym writes it
     assert loaded.disturbance is None and loaded == old
+
+
+def test_identification_refuses_a_recording_made_under_a_force():
+    from pam_gym.identification.data import read_tracks
+
+    env = PAMPositionEnv(episode_seconds=0.05, disturbance=StepForce(0.02, 8.0))
+    rec = evaluate(PID(2.0, 6.0, 0.1), env, seed=0).recording
+    with pytest.raises(ValueError, match=r"recording 0 was recorded under an external force .* reaches 8 N"):
+        read_tracks([rec], 0)
+    assert len(read_tracks([evaluate(PID(2.0, 6.0, 0.1), PAMPositionEnv(episode_seconds=0.05), seed=0).recording],
+                           0)) == 1  # a zero channel is no force
 
 
 # ------------------------------------------------------------------ scenarios, the harness, the rollout

@@ -138,6 +138,10 @@ def read_tracks(recordings: Sequence[Recording], delay_periods: int) -> list[Tra
             one = rec if rec.num_members == 1 else rec.member(member)
             what = f"recording {index}" + (f" member {member}" if rec.num_members > 1 else "")
             check_finite(one, what)
+            if one.disturbance is not None and np.any(one.disturbance != 0.0):
+                raise ValueError(f"{what} was recorded under an external force (its disturbance channel reaches "
+                                 f"{np.max(np.abs(one.disturbance)):g} N; allowed: 0 N): the replay plays the valve "
+                                 "commands only and would fit the force into the plant")
             dt = float(f"{one.dt:.12g}")  # the median step, without the rounding of t = k dt
             steps = np.diff(one.t)
             if np.max(np.abs(steps - dt)) > 1e-6 * dt:
