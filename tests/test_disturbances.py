@@ -161,6 +161,7 @@ def test_random_force_draws_from_the_reset_seed():
 
 def test_reset_option_replaces_the_default_and_is_checked():
     env = PAMPositionEnv(episode_seconds=0.01, disturbance=StepForce(0.0, 5.0))
+    env.reset(seed=0, options={"disturbance": None})
     assert env.step(np.zeros(1, dtype=np.float32))[4]["disturbance"] == 0.0
     env.reset(seed=0, options={"disturbance": lambda t: -2.0})
     assert env.step(np.zeros(1, dtype=np.float32))[4]["disturbance"] == -2.0
