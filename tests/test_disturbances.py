@@ -52,7 +52,8 @@ def test_one_time_gives_the_same_bits_alone_and_in_an_array():
 
 
 @pytest.mark.parametrize("make, match", [
-    (lambda: StepForce(-1.0, 5.0), r"StepForce: time = -1.0 s is outside the allowed range \[0, inf\] s"),
+    (lambda: StepForce(-1.0, 5.0), r"StepForce: time = -1.0 s is outside the allowed range \[0, inf\) s"),
+    (lambda: SineForce(1.0, 1.0, phase=math.inf), r"phase = inf rad is outside the allowed range \(-inf, inf\) rad"),
     (lambda: StepForce(0.0, 2e4), r"force = 20000.0 N is outside the allowed range \[-10000, 10000\] N"),
     (lambda: SineForce(5.0, -1.0), r"SineForce: frequency = -1.0 Hz is outside the allowed range \[0, 1000\] Hz"),
     (lambda: SineForce(-5.0, 1.0), r"amplitude = -5.0 N is outside the allowed range"),
@@ -190,6 +191,17 @@ def test_recording_carries_the_force_and_loads_without_it(tmp_path):
                                                              "pressure_measured", "action", "action_applied")})
     loaded = Recording.load(old.save(tmp_path / "old.npz"))  # as a bench or an older pam-gym writes it
     assert loaded.disturbance is None and loaded == old
+
+
+def test_identification_refuses_a_recording_made_under_a_force():
+    from pam_gym.identification.data import read_tracks
+
+    env = PAMPositionEnv(episode_seconds=0.05, disturbance=StepForce(0.02, 8.0))
+    rec = evaluate(PID(2.0, 6.0, 0.1), env, seed=0).recording
+    with pytest.raises(ValueError, match=r"recording 0 was recorded under an external force .* reaches 8 N"):
+        read_tracks([rec], 0)
+    assert len(read_tracks([evaluate(PID(2.0, 6.0, 0.1), PAMPositionEnv(episode_seconds=0.05), seed=0).recording],
+                           0)) == 1  # a zero channel is no force
 
 
 # ------------------------------------------------------------------ scenarios, the harness, the rollout
