@@ -1,14 +1,15 @@
 """Speed of the PID-DNN: one forward pass of its network (numpy) for one control step and for a
 batch of 1,024 members, the full offline training (10,000 epochs, torch, one thread), and the PSO
-tuning of its gains (30 particles x 50 iterations on the 3 bench sines of 20 s, one process).
+tuning of its gains (30 particles x 50 iterations on the 3 bench sines of 20 s) in this process, on one
+thread and with the swarm split over threads where the chooser measures it faster, side by side.
 
     python benchmarks/pid_dnn_speed.py                   # all three, full size
     python benchmarks/pid_dnn_speed.py --parts tuning    # only the tuning
     python benchmarks/pid_dnn_speed.py --parts tuning --workers 2   # the swarm split over 2 processes
     python benchmarks/pid_dnn_speed.py --quick           # 200 epochs on a 30 s recording; 4 x 2 on 1 s
 
-Targets of issue 8: single step under 20 us, batch of 1,024 under 100 us, training under 2 minutes,
-tuning under 2 minutes. The full tuning also checks that it reproduces the shipped gains.
+Targets: single step under 20 us, batch of 1,024 under 100 us, training under 2 minutes, tuning
+under 1 minute. The full tuning also checks that it reproduces the shipped gains.
 The training data are the pipeline's recordings (``results/pid_dnn/data``), recorded first if missing.
 Each forward figure is the median of 7 repeats of a timed loop.
 """
@@ -90,22 +91,38 @@ def training(quick: bool) -> None:
 
 
 def tuning(shipped: PIDDNN, quick: bool, workers: int) -> None:
+    """The tuning in this process on one thread and with the swarm split over threads as the
+    chooser finds faster (or over ``workers`` processes), side by side, the same gains from each."""
+    import numba
+
     from controllers.tuning import COST_WEIGHTS, bench_scenarios, piddnn_problem, tune
     from pam_gym.evaluation.executors import ProcessExecutor
+    from pam_gym.physics.threads import fixed_threads
 
     swarm, iterations, duration = (4, 2, 1.0) if quick else (30, 50, 20.0)
     problem = piddnn_problem(shipped.network, bench_scenarios(duration), **COST_WEIGHTS)
-    start = time.perf_counter()  # the workers' start-up included
-    with ProcessExecutor(workers) if workers > 1 else contextlib.nullcontext() as executor:
-        result = tune(problem, swarm_size=swarm, iterations=iterations, seed=0, executor=executor)
-    seconds = time.perf_counter() - start
-    steps = result.nfev * len(problem.scenarios) * round(duration / problem.scenarios[0].dt)
-    print(f"PSO tuning, {swarm} particles x {iterations} iterations on 3 scenarios of {duration:g} s, {workers} "
-          f"process(es): {seconds:.1f} s, "
-          f"{seconds / steps * 1e6:.2f} us a member-step   (target < 120 s)")
-    if not quick:
-        same = all(result.parameters[k] == getattr(shipped, k)[0] for k in ("kp", "ki", "kd"))
-        print(f"  gains {result.parameters}: {'the shipped ones, bit for bit' if same else 'NOT the shipped ones'}")
+    if workers > 1:
+        paths = {f"{workers} processes": lambda: ProcessExecutor(workers)}
+    else:
+        paths = {"one thread": lambda: fixed_threads(1), f"threads as chosen (of {numba.get_num_threads()})":
+                 contextlib.nullcontext}
+    found = {}
+    for label, context in paths.items():
+        start = time.perf_counter()  # the workers' start-up included
+        with context() as executor:
+            result = tune(problem, swarm_size=swarm, iterations=iterations, seed=0,
+                          executor=executor if workers > 1 else None)
+        seconds = time.perf_counter() - start
+        steps = result.nfev * len(problem.scenarios) * round(duration / problem.scenarios[0].dt)
+        found[label] = (seconds, result.parameters)
+        print(f"PSO tuning, {swarm} particles x {iterations} iterations on 3 scenarios of {duration:g} s, {label}: "
+              f"{seconds:.1f} s, {seconds / steps * 1e6:.2f} us a member-step   (target < 60 s)")
+        if not quick:
+            same = all(result.parameters[k] == getattr(shipped, k)[0] for k in ("kp", "ki", "kd"))
+            print(f"  gains {result.parameters}: {'the shipped ones, bit for bit' if same else 'NOT the shipped ones'}")
+    if len(found) == 2:
+        (serial, gains), (chosen, chosen_gains) = found.values()
+        print(f"  one thread / as chosen: {serial / chosen:.2f}x; the same gains: {gains == chosen_gains}")
 
 
 if __name__ == "__main__":

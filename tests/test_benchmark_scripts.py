@@ -150,7 +150,8 @@ def test_pid_dnn_speed(tmp_path):
     done = run_quick(tmp_path, "pid_dnn_speed.py")
     assert "forward, one control step" in done.stdout and "batch of 1,024" in done.stdout
     assert "offline training, 200 epochs" in done.stdout
-    assert "PSO tuning, 4 particles x 2 iterations on 3 scenarios of 1 s, 1 process(es)" in done.stdout
+    assert "PSO tuning, 4 particles x 2 iterations on 3 scenarios of 1 s, one thread" in done.stdout
+    assert "PSO tuning, 4 particles x 2 iterations on 3 scenarios of 1 s, threads as chosen" in done.stdout
     assert (tmp_path / "results/pid_dnn/quick_data/aprbs_1.npz").exists()
 
 
