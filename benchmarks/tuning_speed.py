@@ -89,7 +89,7 @@ def naive_time_to_target(scenarios, target, swarm, lower, upper, seed, max_secon
 #: The runs of the full benchmark and of --quick (a smoke test): scenario duration [s], swarm size,
 #: iterations, the iteration whose best cost is the target, and the naive path's time limit [s].
 FULL = {"duration": 20.0, "swarm": 30, "iterations": 50, "target_iteration": 3, "max_naive_seconds": 1200.0}
-QUICK = {"duration": 1.0, "swarm": 6, "iterations": 3, "target_iteration": 2, "max_naive_seconds": 30.0}
+QUICK = {"duration": 1.0, "swarm": 6, "iterations": 3, "target_iteration": 2, "max_naive_seconds": 3.0}
 
 
 def parse_args() -> argparse.Namespace:
