@@ -408,9 +408,14 @@ def format_judging(report: dict) -> str:
     return "\n".join(lines)
 
 
-if __name__ == "__main__":
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true",
                         help="4 swarm evaluations, 2 seeds, 2 candidates (a smoke test)")
     parser.add_argument("--output", type=Path, default=Path("results/pso_vs_libraries.json"), help="JSON file")
-    run(parser.parse_args().quick, parser.parse_args().output)
+    args = parser.parse_args(argv)
+    run(args.quick, args.output)
+
+
+if __name__ == "__main__":
+    main()

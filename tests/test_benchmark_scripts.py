@@ -4,7 +4,9 @@ the benchmarks' own business, never an assertion here: this machine's speed drif
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
+import io
 import json
 import os
 import subprocess
@@ -19,10 +21,29 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 HANG_SECONDS = 300.0
 
 
-def run_quick(tmp_path: Path, script: str, *args: str) -> subprocess.CompletedProcess:
-    """Run ``benchmarks/script --quick args`` in ``tmp_path`` (so that nothing lands in the checkout)."""
-    done = subprocess.run([sys.executable, str(BENCHMARKS / script), "--quick", *args], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=HANG_SECONDS)
+def run_quick(tmp_path: Path, script: str, *args: str, isolated: bool = False) -> subprocess.CompletedProcess:
+    """Run ``benchmarks/script --quick args`` in ``tmp_path`` (so that nothing lands in the checkout): in
+    this process (no interpreter start and imports of its own), or in a process of its own where the
+    script changes what it runs on (``isolated``: its scheduling, numba's threads and their chooser)."""
+    argv = [str(BENCHMARKS / script), "--quick", *args]
+    if isolated:
+        done = subprocess.run([sys.executable, *argv], cwd=tmp_path, capture_output=True, text=True,
+                              timeout=HANG_SECONDS)
+    else:
+        module = load_script(script)
+        out, err, before = io.StringIO(), io.StringIO(), (os.getcwd(), sys.argv)
+        try:
+            os.chdir(tmp_path)
+            sys.argv = argv
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                try:
+                    code = module.main()
+                except SystemExit as exit_:
+                    code = exit_.code
+        finally:
+            os.chdir(before[0])
+            sys.argv = before[1]
+        done = subprocess.CompletedProcess(argv, code or 0, out.getvalue(), err.getvalue())
     assert done.returncode == 0, done.stderr
     assert "Traceback" not in done.stderr
     return done
@@ -53,7 +74,7 @@ def test_every_script_is_covered():
 
 
 def test_env_throughput(tmp_path):
-    done = run_quick(tmp_path, "env_throughput.py", "--output", "throughput.json")
+    done = run_quick(tmp_path, "env_throughput.py", "--output", "throughput.json", isolated=True)
     report = json.loads((tmp_path / "throughput.json").read_text())
     rows = report["peers"]
     assert [r["case"] for r in rows] == ["scalar gym.make", "vector N=1", "vector N=16", "vector N=256",
@@ -80,7 +101,7 @@ def test_rollout_speed(tmp_path):
 
 def test_plant_accuracy(tmp_path):
     done = run_quick(tmp_path, "plant_accuracy.py")
-    rows = [line.split() for line in done.stdout.splitlines() if line.startswith("free motion, default")]
+    rows = [line.split() for line in done.stdout.splitlines() if line.startswith("free motion, default ")]
     assert len(rows) == 1
     dx, dx_tolerance, dp, dp_tolerance = (float(rows[0][k]) for k in (3, 4, 6, 7))
     assert 0 < dx < dx_tolerance and 0 < dp < dp_tolerance
@@ -180,7 +201,7 @@ def test_sweep_speed(tmp_path):
 def test_hardware_timing(tmp_path):
     """The loop runs against a `pam-gym emulator` process and reports its timing (the figures
     themselves depend on the machine's load: the target is checked on an idle machine)."""
-    done = run_quick(tmp_path, "hardware_timing.py", "--output", "timing.json")
+    done = run_quick(tmp_path, "hardware_timing.py", "--output", "timing.json", isolated=True)
     report = json.loads((tmp_path / "timing.json").read_text())
     assert report["steps"] == 600 and report["dt"] == 0.005 and report["fault"] is None
     assert 0 <= report["period_error_s"]["median"] <= report["period_error_s"]["p99"] <= report["period_error_s"]["max"]
@@ -194,7 +215,7 @@ def test_hardware_timing(tmp_path):
 def test_hardware_timing_peer_loop(tmp_path):
     """The machine's floor: the same loop without pam_gym, with and without polling."""
     for extra in ((), ("--no-poll",)):
-        done = run_quick(tmp_path, "hardware_timing.py", "--peer", *extra, "--output", "peer.json")
+        done = run_quick(tmp_path, "hardware_timing.py", "--peer", *extra, "--output", "peer.json", isolated=True)
         report = json.loads((tmp_path / "peer.json").read_text())
         assert report["steps"] == 600 and report["poll"] is not bool(extra) and report["missed_deadlines"] >= 0
         assert report["slack_s"]["min"] <= report["slack_s"]["median"] < report["dt"]
