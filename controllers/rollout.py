@@ -1,7 +1,8 @@
 """Compiled closed-loop rollouts: policy, plant and metrics in one compiled loop.
 
 :func:`rollout` runs a controller whose step is a fixed formula (:class:`controllers.PID`,
-:class:`controllers.SMC`, :class:`controllers.pid_dnn.PIDDNN` without online learning, an
+:class:`controllers.SMC`, :class:`controllers.pid_dnn.PIDDNN` without online learning, its linear
+ablation :class:`controllers.pid_dnn.linear.PIDLinear`, an
 open-loop :class:`controllers.pid_dnn.data.ExcitationPolicy` or an array of openings) on
 the simulated env over all members and all control periods, and accumulates the tracking
 metrics inside the loop, so a swarm's evaluation is one call. It is the harness path
@@ -19,7 +20,7 @@ Agreement with the harness path:
   ``max_error_mm`` too. The integrals and sums (ITAE, ISE, IAE, RMS error, action variation,
   RMS action) add the harness's own terms in time order where numpy sums pairwise: they
   agree to a relative 1e-12 (:data:`SUM_RTOL`).
-* PID-DNN and SMC: their numpy steps (``np.tanh``, BLAS) round differently from the
+* PID-DNN, PIDLinear and SMC: their numpy steps (``np.tanh``, BLAS) round differently from the
   compiled ones in the last bit, so the trajectories agree to :data:`MODEL_RTOL` relative
   on every metric (tests/test_rollout.py checks it on the default and bench presets).
 
@@ -43,6 +44,7 @@ from controllers.base import Policy
 from controllers.pid import PID, pid_step
 from controllers.pid_dnn.controller import PIDDNN, piddnn_step
 from controllers.pid_dnn.data import ExcitationPolicy
+from controllers.pid_dnn.linear import PIDLinear, linear_step
 from controllers.smc import SMC, smc_opening
 from pam_gym.envs.interface import pam_interface
 from pam_gym.evaluation import Scenario
@@ -186,6 +188,21 @@ def _piddnn_chunk(k0, k1, head, kernel, step_values, sensing, constants, rows, f
 
 
 @numba.njit(cache=True, nogil=True)
+def _linear_chunk(k0, k1, head, kernel, weights, bias, step_values, sensing, constants, rows, fifo, delay_steps, n_sub,
+                  state, contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
+    period = fifo.shape[1]
+    limit = kernel.law.valve_limit
+    for k in range(k0, k1):
+        linear_step(kernel, weights, bias, obs)
+        for i in range(state.shape[0]):
+            _send(step_values, i, kernel.out[i], limit)
+        head = (head + 1) % period
+        _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
+                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
+    return head
+
+
+@numba.njit(cache=True, nogil=True)
 def _smc_chunk(k0, k1, head, kernel, limit, step_values, sensing, constants, rows, fifo, delay_steps, n_sub, state,
                contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
     period = fifo.shape[1]
@@ -262,8 +279,8 @@ def _metrics(acc: np.ndarray, tau: np.ndarray, warmup: np.ndarray, window_k: np.
 def _check_policy(policy) -> None:
     if isinstance(policy, np.ndarray):
         return
-    if type(policy) not in (PID, PIDDNN, SMC, ExcitationPolicy):
-        raise TypeError(f"rollout compiles PID, SMC, PIDDNN, ExcitationPolicy and arrays of openings, not "
+    if type(policy) not in (PID, PIDDNN, PIDLinear, SMC, ExcitationPolicy):
+        raise TypeError(f"rollout compiles PID, SMC, PIDDNN, PIDLinear, ExcitationPolicy and arrays of openings, not "
                         f"{type(policy).__name__}: run it through pam_gym.evaluation.evaluate")
     if isinstance(policy, PIDDNN) and policy.adaptive:
         raise TypeError("rollout does not compile the PID-DNN's online learning (eta > 0): run it through "
@@ -349,6 +366,9 @@ def _kernel(policy, sim: Simulation, n: int, steps: int, dt: float):
                                  f"({steps},) or ({n}, {steps}) [mm^2]")
         commands = np.ascontiguousarray(commands)
         return lambda k0, k1, head, *rest: _open_loop_chunk(k0, k1, head, commands, *rest)
+    if isinstance(policy, PIDLinear):
+        kernel, weights, bias = policy.linear_kernel(n)
+        return lambda k0, k1, head, *rest: _linear_chunk(k0, k1, head, kernel, weights, bias, *rest)
     kernel = policy.kernel_state(n)  # the policy's own memory, fresh as for a first predict
     if isinstance(policy, PID):
         i_err = policy.layout.index("error")

@@ -173,6 +173,9 @@ class PIDDNN(Policy):
         dt: control period [s] (else from the env in :meth:`attach`).
     """
 
+    #: the model of u from the five inputs (a subclass swaps it: the linear ablation)
+    network_type: type = DNN
+
     def __init__(self, network: DNN, kp: float | np.ndarray, ki: float | np.ndarray = 0.0,
                  kd: float | np.ndarray = 0.0, *, eta: float | np.ndarray = 0.0,
                  dnn_gain: float | np.ndarray = 1.0, derivative_filter: float = 0.005,
@@ -180,8 +183,9 @@ class PIDDNN(Policy):
                  reference_lookahead: bool = True, u_history: str = "command", dt: float | None = None,
                  valve_limit: float = PAPER_MAX_VALVE_AREA * 1e6) -> None:
         super().__init__(dt=dt, valve_limit=valve_limit)
-        if not isinstance(network, DNN):
-            raise TypeError(f"network must be a controllers.pid_dnn.DNN, got {type(network).__name__}")
+        if not isinstance(network, self.network_type):
+            raise TypeError(f"network must be a {self.network_type.__module__}.{self.network_type.__name__}, got "
+                            f"{type(network).__name__}")
         self.network = network
         self.kp = gains_array("kp", kp, "mm^2/mm")
         self.ki = gains_array("ki", ki, "mm^2/(mm s)")
@@ -310,7 +314,10 @@ class PIDDNN(Policy):
         return PIDDNNKernel(self._columns, self._scales, self.reference_lookahead, self.network.interval, self._m,
                             self._pointer, self.u_line, self.y_line, self._u_sum1, self._u_sum2, self._started,
                             self._inputs, self._error, self._ff, self._out, self.dnn_gain,
-                            self.u_history == "command", self.network.packed, pid_law(self, self._pid))
+                            self.u_history == "command", self._packed_network(), pid_law(self, self._pid))
+
+    def _packed_network(self) -> PackedDNN:
+        return self.network.packed
 
     def kernel_state(self, num_members: int) -> PIDDNNKernel:
         """:meth:`kernel` of a fresh batch of ``num_members`` (memory allocated and cleared as the first
