@@ -105,8 +105,14 @@ def _action_sample(acc, i, k, a, window_k, threshold):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _measure(acc, i, k, steps, e, applied, tau, window_k, window_x):
-    """Member i after step k (1..T): its error e [m] at t_k and the opening that acted on [t_k-1, t_k)."""
+def _measure(acc, i, k, steps, e, applied, tau, window_k, window_x, trace):
+    """Member i after step k (1..T): its error e [m] at t_k and the opening that acted on [t_k-1, t_k)
+    (into ``trace`` (N, T + 1, 2) too, unless it is the (1, 1, 2) placeholder)."""
+    if trace.shape[1] > 1:
+        trace[i, k, 0] = e
+        trace[i, k - 1, 1] = applied
+        if k == steps:
+            trace[i, k, 1] = applied
     if k == window_k[i, S_NODE_K]:  # the window's start, interpolated as the harness does
         w = window_x[i, START_W]
         _node(acc, i, window_x[i, START], acc[i, LAST_E] * (1.0 - w) + e * w)
@@ -121,7 +127,7 @@ def _measure(acc, i, k, steps, e, applied, tau, window_k, window_x):
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _periods(k, c, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs,
-             noise, refs, ref_index, acc, steps, tau, window_k, window_x):
+             noise, refs, ref_index, acc, steps, tau, window_k, window_x, trace):
     """Step k (chunk column c) of every member, its actions already in ``step_values``."""
     for i in range(state.shape[0]):
         sensing[i, NOISE_X] = noise[i, c, 0]
@@ -131,7 +137,8 @@ def _periods(k, c, step_values, sensing, constants, rows, fifo, delay_steps, hea
         sensing[i, REF_V] = refs[r, c, 1]
         sensing[i, REF_A] = refs[r, c, 2]
         member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs)
-        _measure(acc, i, k, steps, sensing[i, REF] - state[i, 0], step_values[i, APPLIED], tau, window_k, window_x)
+        _measure(acc, i, k, steps, sensing[i, REF] - state[i, 0], step_values[i, APPLIED], tau, window_k, window_x,
+                 trace)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -143,7 +150,7 @@ def _send(step_values, i, u, limit):
 # ------------------------------------------------------------------ one kernel per policy
 @numba.njit(cache=True, nogil=True)
 def _open_loop_chunk(k0, k1, head, commands, step_values, sensing, constants, rows, fifo, delay_steps, n_sub, state,
-                     contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
+                     contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x, trace):
     period = fifo.shape[1]
     per_member = commands.shape[0] > 1
     for k in range(k0, k1):
@@ -151,13 +158,14 @@ def _open_loop_chunk(k0, k1, head, commands, step_values, sensing, constants, ro
             step_values[i, ACTION] = commands[i if per_member else 0, k - 1]
         head = (head + 1) % period
         _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
-                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
+                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x, trace)
     return head
 
 
 @numba.njit(cache=True, nogil=True)
 def _pid_chunk(k0, k1, head, law, i_err, s_err, error_mm, zeros, out, step_values, sensing, constants, rows, fifo,
-               delay_steps, n_sub, state, contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
+               delay_steps, n_sub, state, contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x,
+               trace):
     period = fifo.shape[1]
     n = state.shape[0]
     for k in range(k0, k1):
@@ -168,13 +176,13 @@ def _pid_chunk(k0, k1, head, law, i_err, s_err, error_mm, zeros, out, step_value
             _send(step_values, i, out[i], law.valve_limit)
         head = (head + 1) % period
         _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
-                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
+                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x, trace)
     return head
 
 
 @numba.njit(cache=True, nogil=True)
 def _piddnn_chunk(k0, k1, head, kernel, step_values, sensing, constants, rows, fifo, delay_steps, n_sub, state,
-                  contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
+                  contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x, trace):
     period = fifo.shape[1]
     limit = kernel.law.valve_limit
     for k in range(k0, k1):
@@ -183,13 +191,13 @@ def _piddnn_chunk(k0, k1, head, kernel, step_values, sensing, constants, rows, f
             _send(step_values, i, kernel.out[i], limit)
         head = (head + 1) % period
         _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
-                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
+                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x, trace)
     return head
 
 
 @numba.njit(cache=True, nogil=True)
 def _linear_chunk(k0, k1, head, kernel, weights, bias, step_values, sensing, constants, rows, fifo, delay_steps, n_sub,
-                  state, contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
+                  state, contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x, trace):
     period = fifo.shape[1]
     limit = kernel.law.valve_limit
     for k in range(k0, k1):
@@ -198,20 +206,20 @@ def _linear_chunk(k0, k1, head, kernel, weights, bias, step_values, sensing, con
             _send(step_values, i, kernel.out[i], limit)
         head = (head + 1) % period
         _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
-                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
+                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x, trace)
     return head
 
 
 @numba.njit(cache=True, nogil=True)
 def _smc_chunk(k0, k1, head, kernel, limit, step_values, sensing, constants, rows, fifo, delay_steps, n_sub, state,
-               contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x):
+               contact, obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x, trace):
     period = fifo.shape[1]
     for k in range(k0, k1):
         for i in range(state.shape[0]):
             _send(step_values, i, smc_opening(kernel, obs, i), limit)
         head = (head + 1) % period
         _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
-                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x)
+                 obs, noise, refs, ref_index, acc, steps, tau, window_k, window_x, trace)
     return head
 
 
@@ -288,7 +296,7 @@ def _check_policy(policy) -> None:
 
 
 def rollout(policy, target, *, seed: int | list[int] | None = None, options: dict | None = None,
-            warmup: float | Sequence[float] | None = None) -> dict[str, np.ndarray]:
+            warmup: float | Sequence[float] | None = None, trace: bool = False) -> dict[str, np.ndarray]:
     """One episode of ``policy`` on every member in one compiled loop; the metrics per member.
 
     Args:
@@ -300,6 +308,9 @@ def rollout(policy, target, *, seed: int | list[int] | None = None, options: dic
             or native vector), reset here with ``seed`` and ``options`` as ``evaluate`` does.
         warmup: [s] the metrics skip [0, warmup) (a number or one per member); default: each
             scenario's, or 0 for an env.
+        trace: also return ``"error"``, the tracking error r - x [m] at t_k = k dt, and
+            ``"action_applied"``, the opening [mm^2] that acted on [t_k, t_k+1) (the last repeated),
+            each (N, T + 1): what a harness recording holds of them.
 
     Returns:
         :data:`METRIC_NAMES` -> arrays of shape (N,), in the harness's units. The policy is
@@ -332,6 +343,9 @@ def rollout(policy, target, *, seed: int | list[int] | None = None, options: dic
               sim.plants.contact, sim.obs)
     noise = np.zeros((n, _CHUNK, 2))
     refs = np.empty((len(distinct), _CHUNK, 3))
+    traced = np.zeros((n, steps + 1, 2) if trace else (1, 1, 2))
+    if trace:
+        traced[:, 0, 0] = acc[:, LAST_E]
     head = sim.head
     for k0 in range(0, steps + 1, _CHUNK):  # the steps of one noise block each (step k: draw k)
         first = max(k0, 1)
@@ -342,10 +356,13 @@ def rollout(policy, target, *, seed: int | list[int] | None = None, options: dic
         for j, ref in enumerate(distinct):
             ref.evaluate_into(times, refs[j])
         head = kernel(first, k1, head, *arrays, noise[:, c0:] if c0 else noise, refs[:, c0:] if c0 else refs,
-                      ref_index, acc, steps, tau, window_k, window_x)
+                      ref_index, acc, steps, tau, window_k, window_x, traced)
     sim.head = head
     sim.steps[:] = steps
-    return _metrics(acc, tau, warmups, window_k)
+    metrics = _metrics(acc, tau, warmups, window_k)
+    if trace:
+        metrics.update(error=traced[:, :, 0], action_applied=traced[:, :, 1])
+    return metrics
 
 
 def _kernel(policy, sim: Simulation, n: int, steps: int, dt: float):

@@ -14,6 +14,13 @@
 ``docs/benchmark.md`` describes what it runs and how to read it.
 """
 
-from pam_experiment.runner import BenchmarkRun, run_benchmark
-
 __all__ = ["BenchmarkRun", "run_benchmark"]
+
+
+def __getattr__(name: str):
+    # the runner on first use: the tuning and the suite import without the tables and figures
+    if name in __all__:
+        from pam_experiment import runner
+
+        return getattr(runner, name)
+    raise AttributeError(f"module 'pam_experiment' has no attribute {name!r}")

@@ -1,29 +1,29 @@
 """The benchmark's figures (PNG, matplotlib's Agg backend) and ``report.md``.
 
-Figures, named after the paper's: tracking of the trapezoid and the sine
-(Figs. 9, 10) on both plants with a zoom on a corner, tracking errors
-(Fig. 11), control signals (Fig. 12), PSO convergence of every tuned
-controller (Fig. 6), the network's training (Fig. 8), robustness box plots
-and the stress case (beyond feasibility).
+Figures, named after the paper's where they stand for one: PSO convergence of every tuned
+controller (Fig. 6), the network's training (Fig. 8), tracking with a zoom on a corner
+(Figs. 9, 10), tracking errors one panel per contestant so that none hides another (Fig. 11),
+control signals (Fig. 12), and, for the statistics, every judged case's mean ITAE with its
+95 % interval and the paired differences behind each verdict; the stress case apart.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from pam_experiment import results as tables
-from pam_experiment.suite import PLANTS, ROBUSTNESS_GROUPS, SIGNALS, WARMUP
+from pam_experiment.suite import PLANTS
 
 __all__ = ["COLOURS", "write_report", "draw_figures"]
 
 #: One colour per contestant, the same in every figure; the reference is black and dashed.
-COLOURS = {"PID": "#7f7f7f", "PID (Table 2)": "#bcbd22", "PSO-PID": "#1f77b4", "SMC": "#ff7f0e",
-           "PID-DNN": "#2ca02c"}
+COLOURS = {"PSO-PID": "#1f77b4", "PID+LinFF": "#d62728", "SMC": "#ff7f0e", "PID-DNN": "#2ca02c",
+           "DNN off": "#8c564b", "PID (Table 2)": "#bcbd22"}
 _RL_COLOUR = "#9467bd"
-_REFERENCE = {"color": "black", "linestyle": (0, (4, 2)), "linewidth": 2.2, "label": "reference", "zorder": 5}
+_REFERENCE = {"color": "black", "linestyle": (0, (4, 2)), "linewidth": 1.6, "label": "reference", "zorder": 5}
 
 
 def _colour(label: str) -> str:
@@ -47,96 +47,114 @@ def _legend_below(fig, ax) -> None:
 
 
 def _save(fig, path: Path) -> Path:
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=90)
     return path
 
 
-def _zoom_window(signal: str, t: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
-    """A few seconds around the corner a reader wants to see: the end of the trapezoid's first rise,
-    the sine's first crest after the warm-up."""
-    if signal == "trapezoid":
-        corner = SIGNALS["trapezoid"].low_dwell + SIGNALS["trapezoid"].rise_time
-        return corner - 1.5, corner + 3.0
-    keep = t >= WARMUP
-    crest = float(t[keep][np.argmax(reference[keep])])
-    return crest - 2.5, crest + 2.5
+def _recorded(run, case: str) -> list[str]:
+    return [e.label for e in run.entries if (e.label, case) in run.recordings]
 
 
-def _tracking(run, signal: str, path: Path) -> Path:
-    labels = [e.label for e in run.entries]
-    fig, axes = _figure(len(PLANTS), 2, (11, 7))
-    for i, plant in enumerate(PLANTS):
-        scenario = f"{signal}, {plant}"
-        first = run.recordings[(labels[0], scenario)]
-        for j in range(2):
-            ax = axes[i, j]
-            for label in labels:
-                rec = run.recordings[(label, scenario)]
-                ax.plot(rec.t, rec.position * 1e3, color=_colour(label), lw=1.3, label=label)
-            ax.plot(first.t, first.reference * 1e3, **_REFERENCE)
+def _case(run, name: str):
+    return next(c for c in run.cases if c.name == name)
+
+
+def _zoom_window(run, name: str, rec) -> tuple[float, float]:
+    """A few seconds around a corner: the end of the trapezoid's first rise after the warm-up,
+    the sine's first crest after it."""
+    scenario = _case(run, name).episodes[0]
+    reference = scenario.reference
+    if hasattr(reference, "rise_time"):
+        corner = reference.low_dwell + reference.rise_time
+        return corner - 1.0, corner + 2.5
+    keep = rec.t >= scenario.warmup
+    crest = float(rec.t[keep][np.argmax(rec.reference[keep])])
+    return crest - 2.0, crest + 2.0
+
+
+def _tracking(run, names: list[str], number: int, path: Path) -> Path | None:
+    names = [n for n in names if _recorded(run, n)]
+    if not names:
+        return None
+    fig, axes = _figure(len(names), 2, (11, 3.4 * len(names) + 0.8))
+    for i, name in enumerate(names):
+        labels = _recorded(run, name)
+        first = run.recordings[(labels[0], name)]
+        lo, hi = _zoom_window(run, name, first)
+        lo, hi = max(lo, float(first.t[0])), min(hi, float(first.t[-1]))
+        keep = (first.t >= lo) & (first.t <= hi)
+        for label in labels:
+            rec = run.recordings[(label, name)]
+            axes[i, 0].plot(rec.t, rec.position * 1e3, color=_colour(label), lw=1.0, label=label)
+            axes[i, 1].plot(rec.t[keep], rec.position[keep] * 1e3, color=_colour(label), lw=1.4, label=label)
+        axes[i, 0].plot(first.t, first.reference * 1e3, **_REFERENCE)
+        axes[i, 1].plot(first.t[keep], first.reference[keep] * 1e3, **_REFERENCE)
+        axes[i, 0].axvspan(lo, hi, color="0.85", zorder=0)
+        axes[i, 0].set_title(f"{name}, first episode (shaded: the zoom)")
+        axes[i, 1].set_title("zoom (true position)")
+        for ax in axes[i]:
             ax.set_xlabel("time [s]")
             ax.set_ylabel("position [mm]")
             ax.grid(alpha=0.3)
-        lo, hi = _zoom_window(signal, first.t, first.reference)
-        lo, hi = max(lo, float(first.t[0])), min(hi, float(first.t[-1]))
-        axes[i, 0].axvspan(lo, hi, color="0.85", zorder=0)
-        axes[i, 0].set_title(f"{signal}, {plant} plant (shaded: the zoom on the right)")
-        keep = (first.t >= lo) & (first.t <= hi)
-        axes[i, 1].set_xlim(lo, hi)
-        span = first.reference[keep] * 1e3
-        # the zoom shows the reference's range there plus the largest deviation, at most 5 mm
-        deviation = max(float(np.max(np.abs(run.recordings[(label, scenario)].tracking_error()[keep]))) * 1e3
-                        for label in labels)
-        margin = min(deviation, 5.0) + 0.3
-        axes[i, 1].set_ylim(span.min() - margin, span.max() + margin)
-        axes[i, 1].set_title(f"zoom, {plant} plant")
-    number = 9 if signal == "trapezoid" else 10
-    fig.suptitle(f"Fig. {number}: tracking of the {signal} (true position; cf. the paper's Fig. {number})")
-    _legend_below(fig, axes[0, 0])
+    fig.suptitle(f"Fig. {number}: tracking (cf. the paper's Fig. {number}); the errors are in Fig. 11")
+    _legend_below(fig, axes[0, 1])
     return _save(fig, path)
 
 
-def _errors(run, path: Path) -> Path:
-    labels = [e.label for e in run.entries]
-    fig, axes = _figure(2, len(PLANTS), (11, 7))
-    for i, signal in enumerate(("trapezoid", "sine")):
-        for j, plant in enumerate(PLANTS):
-            ax = axes[i, j]
-            scenario = f"{signal}, {plant}"
-            for label in labels:
-                rec = run.recordings[(label, scenario)]
-                ax.plot(rec.t, rec.tracking_error() * 1e3, color=_colour(label), lw=1.0, label=label)
-            ax.axvspan(0, WARMUP, color="0.9", zorder=0)
-            ax.set_title(f"{signal}, {plant} plant (shaded: warm-up, not scored)")
-            ax.set_xlabel("time [s]")
-            ax.set_ylabel("error r - x [mm] (= % of stroke)")
-            ax.grid(alpha=0.3)
-            # the start from the stop is off the scale: show the scored window's range
-            scored = [np.abs(run.recordings[(label, scenario)].tracking_error()[
-                run.recordings[(label, scenario)].t >= WARMUP]).max() * 1e3 for label in labels]
-            limit = 1.1 * float(np.max(scored))
-            ax.set_ylim(-limit, limit)
-    fig.suptitle("Fig. 11: tracking errors (cf. the paper's Fig. 11; the start from the stop is off the scale)")
-    _legend_below(fig, axes[0, 0])
-    return _save(fig, path)
-
-
-def _controls(run, path: Path) -> Path:
-    labels = [e.label for e in run.entries]
-    fig, axes = _figure(len(labels), 2, (11, 1.7 * len(labels) + 1.0))
-    for j, signal in enumerate(("trapezoid", "sine")):
+def _errors(run, names: list[str], path: Path) -> Path | None:
+    """Tracking error, one row per contestant and one column per case, each column on one scale."""
+    names = [n for n in names if _recorded(run, n)]
+    if not names:
+        return None
+    labels = [e.label for e in run.entries if any((e.label, n) in run.recordings for n in names)]
+    fig, axes = _figure(len(labels), len(names), (11, 1.35 * len(labels) + 1.2))
+    for j, name in enumerate(names):
+        warmup = _case(run, name).episodes[0].warmup
+        limit = 0.0
+        for label in labels:
+            rec = run.recordings.get((label, name))
+            if rec is not None:
+                limit = max(limit, float(np.max(np.abs(rec.tracking_error()[rec.t >= warmup]))) * 1e3)
         for i, label in enumerate(labels):
             ax = axes[i, j]
-            rec = run.recordings[(label, f"{signal}, bench")]
-            limit = float(rec.metadata["valve_limit_mm2"])
-            ax.plot(rec.t, rec.action_applied, color=_colour(label), lw=0.6, label=label)
-            ax.axhline(limit, color="red", lw=0.8, ls=":")
-            ax.axhline(-limit, color="red", lw=0.8, ls=":")
-            ax.set_ylim(-1.15 * limit, 1.15 * limit)
-            ax.set_ylabel("[mm^2]")
-            ax.legend(loc="upper right", fontsize=8)
+            rec = run.recordings.get((label, name))
+            if rec is not None:
+                keep = rec.t >= warmup
+                ax.plot(rec.t[keep], rec.tracking_error()[keep] * 1e3, color=_colour(label), lw=0.7)
+            ax.axhline(0.0, color="black", lw=0.5)
+            ax.set_ylim(-1.05 * limit, 1.05 * limit)
             ax.grid(alpha=0.3)
-        axes[0, j].set_title(f"{signal}, bench plant (dotted: the valve limit)")
+            if j == 0:
+                ax.set_ylabel(f"{label}\n[mm]", fontsize=8)
+        axes[0, j].set_title(f"{name}", fontsize=9)
+        axes[-1, j].set_xlabel("time [s] (the scored window)")
+    fig.suptitle("Fig. 11: tracking error r - x [mm] (= % of the 100 mm stroke), one row per contestant, "
+                 "one scale per column")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _controls(run, names: list[str], path: Path) -> Path | None:
+    names = [n for n in names if _recorded(run, n)]
+    if not names:
+        return None
+    labels = [e.label for e in run.entries if any((e.label, n) in run.recordings for n in names)]
+    fig, axes = _figure(len(labels), len(names), (11, 1.35 * len(labels) + 1.2))
+    for j, name in enumerate(names):
+        for i, label in enumerate(labels):
+            ax = axes[i, j]
+            rec = run.recordings.get((label, name))
+            if rec is None:
+                continue
+            limit = rec.valve_limit
+            ax.plot(rec.t, rec.action_applied, color=_colour(label), lw=0.5)
+            for sign in (1, -1):
+                ax.axhline(sign * limit, color="red", lw=0.8, ls=":")
+            ax.set_ylim(-1.15 * limit, 1.15 * limit)
+            ax.grid(alpha=0.3)
+            if j == 0:
+                ax.set_ylabel(f"{label}\n[mm^2]", fontsize=8)
+        axes[0, j].set_title(f"{name} (dotted: the valve limit)", fontsize=9)
         axes[-1, j].set_xlabel("time [s]")
     fig.suptitle("Fig. 12: control signals, applied valve opening (cf. the paper's Fig. 12)")
     fig.tight_layout()
@@ -157,7 +175,7 @@ def _convergence(run, path: Path) -> Path:
         ax.set_yscale("log")
         ax.set_xlabel("PSO iteration")
         ax.set_ylabel("cost (ITAE [mm s^2] + penalties)")
-        ax.set_title(f"tuned on the {plant} plant")
+        ax.set_title(f"tuned on the {plant} plant's tuning set")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=8)
     fig.suptitle("Fig. 6: PSO convergence of every tuned controller, same budget and cost (cf. the paper's Fig. 6)")
@@ -192,48 +210,110 @@ def _network(run, path: Path) -> Path | None:
     return _save(fig, path)
 
 
-def _robustness(run, path: Path) -> Path:
-    summary = tables.robustness_summary(run.rows)
-    labels = [e.label for e in run.entries]
-    groups = [g for g in ROBUSTNESS_GROUPS if any(s["group"] == g for s in summary)]
-    panels = (("itae", "ITAE [mm s^2]"), ("max_error_mm", "max error [mm]"),
-              ("action_variation_per_second", "action variation [mm^2/s]"))
-    fig, axes = _figure(len(panels), 1, (11, 10))
-    width = 0.8 / len(labels)
-    for ax, (metric, title) in zip(axes[:, 0], panels):
-        for k, label in enumerate(labels):
-            data = [next((s[metric]["values"] for s in summary if s["group"] == g and s["policy"] == label), [])
-                    for g in groups]
-            positions = np.arange(len(groups)) + (k - (len(labels) - 1) / 2) * width
-            box = ax.boxplot(data, positions=positions, widths=0.9 * width, patch_artist=True, whis=(0, 100),
-                             medianprops={"color": "black", "linewidth": 1.5}, showfliers=False)
-            for patch in box["boxes"]:
-                patch.set_facecolor(_colour(label))
-                patch.set_alpha(0.6)
-            # the seeds themselves: over noise seeds the spread is often smaller than the box's line
-            for x, values in zip(positions, data):
-                ax.plot(np.full(len(values), x), values, "o", ms=4, color=_colour(label), mec="black", mew=0.4)
-            ax.plot([], [], "o", ms=7, color=_colour(label), mec="black", mew=0.4, label=label)
-        for boundary in np.arange(len(groups) - 1) + 0.5:
-            ax.axvline(boundary, color="0.8", lw=0.8)
-        ax.set_xticks(np.arange(len(groups)), groups)
-        ax.set_yscale("log")
-        ax.set_ylabel(title)
-        ax.grid(alpha=0.3, axis="y", which="both")
-    seeds = len(summary[0]["seeds"]) if summary else 0
-    fig.suptitle(f"Robustness on the bench plant, sine (the controllers' nominal mass: 5 kg)\n{seeds} noise seeds "
-                 "a box; dots: the seeds; whiskers: min and max")
-    _legend_below(fig, axes[0, 0])
+def _network(run, path: Path) -> Path | None:
+    history = run.tuned.network_history()
+    if history is None:
+        return None
+    fig, axes = _figure(1, 2, (11, 4.0))
+    epochs = np.array(history["epochs"])
+    ax = axes[0, 0]
+    ax.plot(epochs, history["train_mse_scaled"], label="training blocks")
+    ax.plot(epochs, history["validation_mse_scaled"], label="validation blocks", ls="--")
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("mean squared error (scaled output, -)")
+    ax.set_title("inverse model error")
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    ax = axes[0, 1]
+    ax.plot(epochs, np.array(history["parameters"]), lw=0.7)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("weight or bias (-)")
+    ax.set_title(f"the {history['inputs']}-{history['hidden']}-1 network's {len(history['parameters'][0])} "
+                 "weights and biases")
+    ax.grid(alpha=0.3)
+    fig.suptitle("Fig. 8: training of the PID-DNN's network (cf. the paper's Fig. 8)")
+    fig.tight_layout()
     return _save(fig, path)
 
 
-def _stress(run, path: Path) -> Path:
+def _intervals(run, path: Path) -> Path | None:
+    """Every case: each contestant's mean ITAE with its 95 % interval (bar) and worst episode (cross)."""
+    cases = list(run.kinds)
+    if not cases:
+        return None
     labels = [e.label for e in run.entries]
+    cols = 3
+    rows = math.ceil(len(cases) / cols)
+    fig, axes = _figure(rows, cols, (11, 1.9 * rows + 1.0))
+    stats_of = {(s["case"], s["policy"]): s["itae"] for s in run.statistics}
+    for k, case in enumerate(cases):
+        ax = axes[k // cols, k % cols]
+        for y, label in enumerate(labels):
+            it = stats_of.get((case, label))
+            if it is None:
+                continue
+            low = it["low"] if math.isfinite(it["low"]) else it["mean"]
+            high = it["high"] if math.isfinite(it["high"]) else it["mean"]
+            ax.plot([max(low, 1e-6), high], [y, y], color=_colour(label), lw=3.0, solid_capstyle="butt")
+            ax.plot([it["mean"]], [y], "o", color=_colour(label), mec="black", mew=0.5, ms=4)
+            ax.plot([it["worst"]], [y], "x", color="black", ms=4)
+        ax.set_yticks(range(len(labels)), labels if k % cols == 0 else [""] * len(labels), fontsize=7)
+        ax.set_xscale("log")
+        ax.invert_yaxis()
+        kind = run.kinds[case]
+        ax.set_title(case + ("" if kind == "judged" else f" [{kind}]"), fontsize=8)
+        ax.grid(alpha=0.3, axis="x", which="both")
+        ax.tick_params(axis="x", labelsize=7)
+    for k in range(len(cases), rows * cols):
+        axes[k // cols, k % cols].set_visible(False)
+    fig.suptitle("ITAE [mm s^2] per case: mean (dot), 95 % t interval (bar), worst episode (x); log scale")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _paired(run, path: Path) -> Path | None:
+    """Each comparison's paired difference A - B per judged case, relative to B's mean, with its interval."""
+    items = [c for c in run.comparisons if c["metric"] == "itae" and c["kind"] == "judged"]
+    pairs = list(dict.fromkeys((c["a"], c["b"]) for c in items))
+    if not pairs:
+        return None
+    cases = list(dict.fromkeys(c["case"] for c in items))
+    fig, axes = _figure(1, len(pairs), (11, 0.32 * len(cases) + 1.8))
+    for j, (a, b) in enumerate(pairs):
+        ax = axes[0, j]
+        for y, case in enumerate(cases):
+            c = next((c for c in items if (c["a"], c["b"], c["case"]) == (a, b, case)), None)
+            if c is None or not c["mean_b"]:
+                continue
+            scale = 100.0 / abs(c["mean_b"])
+            colour = {"holds": "#2ca02c", "fails": "#d62728", "tie": "0.5"}[c["verdict"]]
+            low = c["low"] if math.isfinite(c["low"]) else c["mean_difference"]
+            high = c["high"] if math.isfinite(c["high"]) else c["mean_difference"]
+            ax.plot([low * scale, high * scale], [y, y], color=colour, lw=2.5)
+            ax.plot([c["mean_difference"] * scale], [y], "o", color=colour, ms=3)
+        ax.axvline(0.0, color="black", lw=0.8)
+        ax.set_yticks(range(len(cases)), cases if j == 0 else [""] * len(cases), fontsize=7)
+        ax.invert_yaxis()
+        ax.set_title(f"{a} - {b}", fontsize=8)
+        ax.set_xlabel(f"ITAE difference [% of {b}'s mean]", fontsize=7)
+        ax.tick_params(axis="x", labelsize=7)
+        ax.grid(alpha=0.3, axis="x")
+    fig.suptitle("Paired ITAE differences 'A - B' on the same episodes, 95 % t interval: green holds (A below B), "
+                 "red fails, grey tie", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _stress(run, name: str, path: Path) -> Path | None:
+    labels = _recorded(run, name)
+    if not labels:
+        return None
     fig, axes = _figure(2, 1, (11, 7))
-    first = run.recordings[(labels[0], "stress, bench")]
+    first = run.recordings[(labels[0], name)]
     end = 6.0
     for label in labels:
-        rec = run.recordings[(label, "stress, bench")]
+        rec = run.recordings[(label, name)]
         keep = rec.t <= end
         axes[0, 0].plot(rec.t[keep], rec.position[keep] * 1e3, color=_colour(label), lw=1.2, label=label)
         axes[1, 0].plot(rec.t[keep], rec.action_applied[keep], color=_colour(label), lw=0.8, label=label)
@@ -244,135 +324,175 @@ def _stress(run, path: Path) -> Path:
     for ax in axes[:, 0]:
         ax.set_xlabel("time [s]")
         ax.grid(alpha=0.3)
-    ratio = next(r["speed_ratio"] for r in run.feasibility if r["signal"] == "stress" and r["plant"] == "bench")
-    fig.suptitle(f"Stress: full-stroke sine at 0.5 Hz on the bench plant, {ratio:.1f}x the speed the valve allows "
+    ratio = _case(run, name).feasibility[0]["speed_ratio"]
+    fig.suptitle(f"Stress (apart): full-stroke sine at 0.5 Hz, {ratio:.1f}x the speed the valve allows "
                  f"(first {end:g} s)")
     _legend_below(fig, axes[0, 0])
     return _save(fig, path)
 
 
 def draw_figures(run, folder: Path) -> dict[str, Path]:
-    """Every figure of the report into ``folder``; name -> path."""
+    """Every figure of the report into ``folder``; name -> path (figures without data are left out)."""
     folder.mkdir(parents=True, exist_ok=True)
-    figures = {"fig09": _tracking(run, "trapezoid", folder / "fig09_tracking_trapezoid.png"),
-               "fig10": _tracking(run, "sine", folder / "fig10_tracking_sine.png"),
-               "fig11": _errors(run, folder / "fig11_tracking_errors.png"),
-               "fig12": _controls(run, folder / "fig12_control_signals.png"),
-               "fig06": _convergence(run, folder / "fig06_pso_convergence.png"),
-               "robustness": _robustness(run, folder / "robustness_boxplots.png"),
-               "stress": _stress(run, folder / "stress_0p5hz.png")}
-    network = _network(run, folder / "fig08_network_training.png")
-    if network is not None:
-        figures["fig08"] = network
-    return figures
+    bench = ["sine, bench, 5.5 kg", "trapezoid, bench, 5.5 kg", "random, bench, 5.5 kg"]
+    figures = {"fig06": _convergence(run, folder / "fig06_pso_convergence.png"),
+               "fig08": _network(run, folder / "fig08_network_training.png"),
+               "fig09": _tracking(run, ["trapezoid, bench, 5.5 kg", "trapezoid, default, 5.5 kg"], 9,
+                                  folder / "fig09_tracking_trapezoid.png"),
+               "fig10": _tracking(run, ["sine, bench, 5.5 kg", "random, bench, 5.5 kg"], 10,
+                                  folder / "fig10_tracking_sine.png"),
+               "fig11": _errors(run, bench, folder / "fig11_tracking_errors.png"),
+               "fig12": _controls(run, bench, folder / "fig12_control_signals.png"),
+               "intervals": _intervals(run, folder / "itae_intervals.png"),
+               "paired": _paired(run, folder / "paired_differences.png"),
+               "stress": _stress(run, "stress, bench, 5.5 kg", folder / "stress_0p5hz.png")}
+    return {k: v for k, v in figures.items() if v is not None}
 
 
 # ------------------------------------------------------------------ report.md
-def _markdown_ordering(verdicts: list[dict[str, Any]]) -> list[str]:
-    lines = ["| case | ITAE | ISE | IAE |", "|---|---|---|---|"]
-    for v in verdicts:
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def _number(value: float | None) -> str:
+    return tables.format_number(value, 8)
+
+
+def _markdown_protocol(run) -> list[str]:
+    p = run.protocol
+    tuning, judged = p["tuning"], p["judged"]
+    lines = ["| | tuning set | judged set |", "|---|---|---|",
+             f"| masses [kg] | {', '.join(f'{m:g}' for m in tuning['masses_kg'])} | "
+             f"{', '.join(f'{m:g}' for m in judged['masses_kg'])} |",
+             f"| references | built-in {', '.join(tuning['reference_names'])} | "
+             + "; ".join(f"`{r}`" for r in judged["references"] if not r.startswith("MultiSine")) +
+             f"; {sum(r.startswith('MultiSine') for r in judged['references'])} random draws |",
+             f"| plant variations | {tuning['plant_variations']} | "
+             + ", ".join(f"{k} x{lo:g}-{hi:g}" for k, (lo, hi) in judged["plant_variations"].items()) + " |",
+             f"| seeds | {', '.join(map(str, tuning['seeds']))} | {judged['seeds'][0]}-{judged['seeds'][-1]} "
+             f"({judged['episodes_per_case']} episodes a case) |"]
+    return lines
+
+
+def _markdown_ordering(run) -> list[str]:
+    rows = []
+    for v in run.ordering:
         cells = []
-        for m in ("itae", "ise", "iae"):
-            if v[m]["holds"]:
-                cells.append("holds")
-            else:
-                cells.append("**fails**: " + " < ".join(v[m]["observed_order"]))
-        lines.append(f"| {v['case']} | " + " | ".join(cells) + " |")
-    return lines
+        for m in tables.CRITERIA:
+            word = v[m]["verdict"]
+            cells.append(f"**{word}**" if word == "fails" else word)
+        rows.append([v["case"] + ("" if v["kind"] == "judged" else f" ({v['kind']}, not counted)"), *cells])
+    return _table(["case", "ITAE", "ISE", "IAE"], rows)
 
 
-def _markdown_ratios(ratios: list[dict[str, Any]]) -> list[str]:
-    cases = [k for k in ratios[0] if k not in ("metric", "paper")] if ratios else []
-    head = "| criterion | paper: SMC / PID-DNN | paper: PSO-PID / PID-DNN | " + " | ".join(
-        f"{c}: SMC / PID-DNN | {c}: PSO-PID / PID-DNN" for c in cases) + " |"
-    lines = [head, "|" + "---|" * (3 + 2 * len(cases))]
-    for r in ratios:
+def _markdown_comparisons(run) -> list[str]:
+    rows = []
+    for a, b in dict.fromkeys((c["a"], c["b"]) for c in run.comparisons):
+        cells = []
+        for m in (*tables.CRITERIA, "max_error_mm"):
+            n = tables.verdict_counts([c for c in run.comparisons if (c["a"], c["b"], c["metric"]) == (a, b, m)])
+            cells.append(f"{n['holds']} / {n['fails']} / {n['tie']}")
+        rows.append([f"{a} below {b}", *cells])
+    return _table(["comparison (holds / fails / tie)", "ITAE", "ISE", "IAE", "max error"], rows)
+
+
+def _markdown_paper(run) -> list[str]:
+    m = run.paper_measures
+    labels = [e.label for e in run.entries]
+    lo, hi = tables.PAPER_CLAIMS["max_error_percent_stroke"]
+    rows = []
+    for where, per in m["max_error_percent_stroke"].items():
+        rows.append([where, *(f"{per[label]['mean']:.2f} ({per[label]['worst']:.2f})" if label in per else "-"
+                              for label in labels)])
+    lines = [f"Largest error [% of the stroke], mean over the judged cases of the case means (worst episode); "
+             f"the paper: {lo:g} % and {hi:g} %:", "", *_table(["reference, plant", *labels], rows), ""]
+    rows = []
+    for name, per in m["settling_after_ramp_s"].items():
+        rows.append([name, *(_number(per[label]["mean"]) + (f" ({per[label]['never_settled']} never)"
+                                                               if per[label]["never_settled"] else "")
+                              if label in per else "-" for label in labels)])
+    lines += [f"Settling time to 1 mm after the END of each ramp [s], mean over the ramps of the first episode "
+              f"(\"never\": ramps after which the error did not stay within 1 mm before the next ramp); the "
+              f"paper: {tables.PAPER_CLAIMS['settling_after_ramp_s']:g} s:", "",
+              *_table(["case", *labels], rows), ""]
+    rows = []
+    for r in tables.paper_ratios(run.statistics, run.kinds):
         cells = [f"{r['paper']['SMC']:.3g}", f"{r['paper']['PSO-PID']:.3g}"]
-        for c in cases:
-            cells += [f"{r[c]['SMC']:.3g}", f"{r[c]['PSO-PID']:.3g}"]
-        lines.append(f"| {r['metric'].upper()} | " + " | ".join(cells) + " |")
+        for p in ("SMC", "PSO-PID"):
+            span = r["ours"][p]
+            cells.append("-" if span is None else f"{span[0]:.2g} to {span[1]:.2g}")
+        rows.append([r["metric"].upper(), *cells])
+    lines += ["Table 4 as ratios to the PID-DNN (its absolute values have mixed, unstated units), ours over the "
+              "judged cases:", "",
+              *_table(["criterion", "paper SMC / PID-DNN", "paper PSO-PID / PID-DNN", "ours SMC / PID-DNN",
+                       "ours PSO-PID / PID-DNN"], rows)]
     return lines
 
 
-def _ratio_sentence(ratios: list[dict[str, Any]]) -> str:
-    """The paper's ratios to the PID-DNN against ours, as one sentence from the numbers."""
-    paper = [v for r in ratios for v in r["paper"].values()]
-    ours = [v for r in ratios for k, case in r.items() if k not in ("metric", "paper") for v in case.values()]
-    if not ours:
-        return "No ratios: the PID-DNN, the SMC or the PSO-PID is missing."
-    return (f"In the paper the SMC and the optimal PID score {min(paper):.3g} to {max(paper):.3g} times the PID-DNN; "
-            f"here, every controller tuned with the same budget and cost on the plant it is judged on, "
-            f"{min(ours):.2g} to {max(ours):.2g} times.")
+def _markdown_budgets(run) -> list[str]:
+    b = run.budgets
+    pso = b["pso_plant_steps"]
+    lines = [f"Each PSO tuning simulated {min(pso.values()):,} to {max(pso.values()):,} plant steps "
+             "(evaluations x tuning scenarios x steps)."]
+    rl = b.get("rl")
+    if rl and rl.get("training_steps"):
+        lines.append(f"The {rl['label']} agent's shipped checkpoint saw {rl['training_steps']:,} plant steps "
+                     f"(of {rl['planned_steps']:,} planned): about 1/{rl['pso_steps_per_rl_step']:.0f} of one "
+                     "PSO tuning. It is under-trained by that factor against the tuned rows, and it is a +-2 mm^2 "
+                     "correction on a hand-picked PID: read its row as context, not as a peer.")
+    return lines
 
 
 def _markdown_tuning(run) -> list[str]:
-    lines = ["| controller | plant | tuned parameters | cost |", "|---|---|---|---|"]
-    for (controller, plant), doc in run.tuned.documents.items():
-        params = ", ".join(f"{k} {v:.4g}" for k, v in doc["tuning"]["parameters"].items())
-        lines.append(f"| {controller} | {plant} | {params} | {doc['tuning']['cost']:.3f} |")
-    return lines
+    rows = [[c, p, ", ".join(f"{k} {v:.4g}" for k, v in doc["tuning"]["parameters"].items()),
+             f"{doc['tuning']['cost']:.3f}"] for (c, p), doc in run.tuned.documents.items()]
+    return _table(["controller", "plant", "tuned parameters", "cost"], rows)
 
 
 def write_report(run, output: Path) -> dict[str, Path]:
     """The figures (``output/figures``) and ``output/report.md``; name -> path."""
     figures = draw_figures(run, output / "figures")
-    order = [e.label for e in run.entries]
-    verdicts = tables.ordering_verdicts(run.rows)
-    fair = run.tuned.manifest().get("fair_tuning") or {}
-    holds = sum(v[m]["holds"] for v in verdicts for m in ("itae", "ise", "iae"))
-    best = sum(v[m]["piddnn_best"] for v in verdicts for m in ("itae", "ise", "iae"))
-    beats = sum(v[m]["piddnn_beats_pso_pid"] for v in verdicts for m in ("itae", "ise", "iae"))
-    total = 3 * len(verdicts)
-    c = run.config
     rel = {name: path.relative_to(output).as_posix() for name, path in figures.items()}
+    fair = run.tuned.manifest().get("fair_tuning") or {}
+    items = [{"kind": v["kind"], "verdict": v[m]["verdict"]} for v in run.ordering for m in tables.CRITERIA]
+    n = tables.verdict_counts(items)
+    c = run.config
+
+    def figure(name: str) -> list[str]:
+        return [f"![{name}]({rel[name]})", ""] if name in rel else []
+
     lines = [
         "# pam-gym bench: the controller comparison", "",
-        f"Command: `pam-gym bench{' --quick' if c['quick'] else ''} --seed {c['seed']}`; {c['duration_s']:g} s a "
-        f"scenario at 1 ms control period (the RL agent: its own), metrics after {c['warmup_s']:g} s of warm-up. "
-        "What it runs and how to read it: `docs/benchmark.md`.", "",
+        f"Command: `pam-gym bench{' --quick' if c['quick'] else ''} --seed {c['seed']}`; {c['duration_s']:g} s "
+        f"episodes at 1 ms, {c['episodes_per_case']} a case. What it runs and how to read it: `docs/benchmark.md`.",
+        "", "## Protocol", "",
+        "Tuning and judged sets share no mass, reference, plant or seed (`bench.json`: `protocol`). Periodic "
+        "references are scored over whole periods. Reported apart and not counted: "
+        + "; ".join(f"{a['case']} ({a['kind']})" for a in run.protocol["apart"]) + ".", "",
+        *_markdown_protocol(run), "",
         "## Contestants", "",
-        *[f"* **{e.label}**: {e.source}" for e in run.entries],
-        *[f"* **{name}**: absent: {reason}. No numbers are shown for it." for name, reason in run.absent.items()],
-        "", "## The comparison (Table 4)", "",
-        "Lower is better in every column; `*` marks the best of each column in its scenario. The sine is "
-        "5-95 mm at 0.04 Hz, the trapezoid 5-95 mm (rise 4 s, dwell 3 s, fall 12 s, dwell 5 s); settling time "
-        "(to 1 mm) and overshoot are those of the trapezoid's first rise; effort is the RMS valve opening, "
-        "chatter the mean |d(opening)/dt|, sat. the share of time at the valve limit.", "",
-        "```text", tables.format_main_table(run.rows, order), "```", "",
-        f"![Fig. 9]({rel['fig09']})", "", f"![Fig. 10]({rel['fig10']})", "", f"![Fig. 11]({rel['fig11']})", "",
-        f"![Fig. 12]({rel['fig12']})", "",
+        *[f"* **{e.label}** ({'verdict' if e.role == 'verdict' else 'report only'}): {e.source}"
+          for e in run.entries],
+        *[f"* **{name}**: absent: {reason}." for name, reason in run.absent.items()],
+        "", "## Per case", "",
+        "```text", tables.format_case_table(run.statistics, run.kinds, [e.label for e in run.entries]), "```", "",
+        *figure("intervals"),
+        "## Comparisons", "", tables.format_comparisons(run.comparisons).splitlines()[0] + ":", "",
+        *_markdown_comparisons(run), "", *figure("paired"),
         "## The paper's ordering, tested", "",
-        f"The paper claims PID-DNN < SMC < optimal (PSO) PID on ITAE, ISE and IAE. Here it holds in **{holds} of "
-        f"{total}** (case, criterion) pairs; the PID-DNN is best of the three in {best} of {total} and below the "
-        f"PSO-PID (the paper's optimal PID) in {beats} of {total}.", "",
-        *_markdown_ordering(verdicts), "",
-        "## Beside the paper's Table 4", "",
-        "Table 4 (PID-DNN, SMC, optimal PID): ITAE 0.01158, 0.8926, 0.9744; ISE 0.081803, 0.5619, 0.8792; "
-        "IAE 0.001615, 0.7108, 0.9601, with no units. Its absolute values cannot be compared with ours: its "
-        "ISE exceeds its IAE while its IAE is tiny (mixed units, `docs/model.md`), its time windows are not "
-        "given, and its simulated plant, the model as printed, has no damping at all (no linear PID is stable "
-        "on it). What can be compared are ratios to the PID-DNN and the ordering:", "",
-        *_markdown_ratios(tables.paper_ratios(run.rows)), "",
-        _ratio_sentence(tables.paper_ratios(run.rows)), "",
-        "## Robustness", "",
-        "```text", tables.format_robustness_table(tables.robustness_summary(run.rows), order), "```", "",
-        f"![robustness]({rel['robustness']})", "",
-        "## Stress: beyond feasibility", "",
-        "A full-stroke sine at 0.5 Hz asks for about 9 times the speed the valve can give "
-        "(`pam_gym.physics.analysis.check_feasible`); every controller saturates and the table's `stress` rows "
-        "show how each degrades.", "", f"![stress]({rel['stress']})", "",
+        f"PID-DNN < SMC < PSO-PID on ITAE, ISE and IAE over {sum(n.values())} judged (case, criterion) pairs: "
+        f"**holds {n['holds']}, fails {n['fails']}, tie within the interval {n['tie']}**.", "",
+        *_markdown_ordering(run), "",
+        "## The paper's measures beside ours", "", *_markdown_paper(run), "",
+        "## Budgets", "", *_markdown_budgets(run), "",
+        "## Figures", "", *figure("fig09"), *figure("fig10"), *figure("fig11"), *figure("fig12"),
+        *figure("stress"),
         "## The fair tuning", "",
-        f"Every tunable controller: {fair.get('swarm_size')} particles x {fair.get('iterations')} PSO iterations, "
-        f"seed {fair.get('seed')}, on the built-in sine (0-80 mm, 0.05 Hz, {fair.get('duration')} s) at "
-        f"{fair.get('masses')} kg of the plant it is judged on; cost = mean over those of ITAE [mm s^2] + "
+        f"Every tuned controller: {fair.get('swarm_size')} particles x {fair.get('iterations')} PSO iterations, "
+        f"seed {fair.get('seed')}, on the tuning set of the plant it is judged on; cost = mean of ITAE [mm s^2] + "
         f"{fair.get('saturation_weight')} x saturation fraction + {fair.get('chattering_weight')} x action "
-        "variation [mm^2/s]. Parameters (from `" + str(run.tuned.folder) + "`):", "",
-        *_markdown_tuning(run), "", f"![Fig. 6]({rel['fig06']})", ""]
-    if "fig08" in rel:
-        lines += ["## The network's training", "", f"![Fig. 8]({rel['fig08']})", ""]
-    lines += ["## Feasibility of the signals", "", "| signal | plant | feasible | speed / limit |", "|---|---|---|---|",
-              *[f"| {r['signal']} | {r['plant']} | {'yes' if r['feasible'] else 'no'} | {r['speed_ratio']:.2f} |"
-                for r in run.feasibility if r["plant"] in PLANTS], ""]
+        f"variation [mm^2/s]. Parameters (from `{run.tuned.folder}`):", "",
+        *_markdown_tuning(run), "", *figure("fig06"), *figure("fig08")]
     path = output / "report.md"
-    path.write_text("\n".join(lines))
+    path.write_text("\n".join(lines) + "\n")
     return {"report": path, **{f"figure {k}": v for k, v in figures.items()}}

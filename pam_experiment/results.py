@@ -1,9 +1,21 @@
-"""The benchmark's tables: the Table 4-like comparison, robustness statistics, the paper's ordering.
+"""The benchmark's statistics, verdicts, tables and files.
 
-Every number comes from the rows the runner measured (one per policy and
-scenario: the harness's metrics plus signal, plant, robustness group, seed).
-Lower is better in every column, so the best entry of a column is its minimum
-(marked ``*``). The terminal tables fit 100 columns.
+Every number comes from the rows the runner measured: one per contestant, case and
+episode (the metrics of the harness, or of the compiled rollout that equals it).
+
+* Per contestant and case: the mean over the episodes, its 95 % interval (Student's t on
+  n - 1 degrees of freedom, :func:`t_interval`) and the worst episode.
+* A comparison "A below B" is the paired difference A - B on the same episodes (same seed,
+  plant, reference, noise), its mean and 95 % t interval: it **holds** when the whole
+  interval is below 0, **fails** when it is above 0, and is a **tie** otherwise
+  (:func:`verdict`).
+* The paper's ordering PID-DNN < SMC < PSO-PID holds in a (case, criterion) when its
+  three pairs hold, fails when one of them fails, and is a tie otherwise.
+* Only judged cases count; the infeasible and oracle cases, and any judged case where
+  every verdict contestant spends more than :data:`SATURATED` of the window at the valve
+  limit, are reported apart.
+
+Lower is better in every column. The terminal tables fit 100 columns.
 """
 
 from __future__ import annotations
@@ -16,28 +28,34 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+from scipy import stats
 
 from pam_gym.evaluation.metrics import UNITS
-from pam_experiment.suite import PLANTS, ROBUSTNESS_GROUPS, SIGNALS
 
-__all__ = ["TABLE_COLUMNS", "PAPER_TABLE4", "PAPER_ORDER", "format_number", "main_rows", "best_marks",
-           "format_main_table", "robustness_summary", "format_robustness_table", "ordering_verdicts",
-           "format_ordering", "paper_ratios", "benchmark_document", "write_tables"]
+__all__ = ["PAPER_TABLE4", "PAPER_ORDER", "PAPER_CLAIMS", "COMPARISONS", "CRITERIA", "SATURATED", "LEVEL",
+           "format_number", "t_interval", "verdict", "case_kinds", "case_statistics", "paired_comparisons",
+           "ordering_verdicts", "verdict_counts", "paper_ratios", "format_case_table", "format_comparisons",
+           "format_ordering", "benchmark_document", "write_tables"]
 
-#: (metric, short header, unit) of the main table; step metrics only exist on the trapezoid.
-TABLE_COLUMNS = (("itae", "ITAE", "mm s^2"), ("ise", "ISE", "mm^2 s"), ("iae", "IAE", "mm s"),
-                 ("rms_error_mm", "RMS e", "mm"), ("max_error_mm", "max e", "mm"),
-                 ("settling_time", "settle", "s"), ("overshoot_percent", "o.s.", "%"),
-                 ("rms_action", "effort", "mm^2"), ("action_variation_per_second", "chatter", "mm^2/s"),
-                 ("saturation_fraction", "sat.", "%"))
 #: The paper's Table 4 (units not given; its ISE exceeds its IAE, so they are mixed: docs/model.md).
 PAPER_TABLE4 = {"PID-DNN": {"itae": 0.01158, "ise": 8.1803e-2, "iae": 1.615e-3},
                 "SMC": {"itae": 0.8926, "ise": 0.5619, "iae": 0.7108},
                 "PSO-PID": {"itae": 0.9744, "ise": 0.8792, "iae": 0.9601}}
+#: The paper's other figures as issue 25 quotes them: largest error [% of stroke], settling after a ramp [s].
+PAPER_CLAIMS = {"max_error_percent_stroke": (2.3, 5.1), "settling_after_ramp_s": 1.4}
 #: The ordering the paper claims on ITAE, ISE and IAE, best first ("optimal PID" is the PSO-PID).
 PAPER_ORDER = ("PID-DNN", "SMC", "PSO-PID")
-_ORDER_METRICS = ("itae", "ise", "iae")
-_POLICY_WIDTH = 13
+#: The paired comparisons "A below B" every judged case reports.
+COMPARISONS = (("PID-DNN", "PSO-PID"), ("PID-DNN", "PID+LinFF"), ("PID+LinFF", "PSO-PID"), ("PID-DNN", "SMC"),
+               ("SMC", "PSO-PID"))
+#: The criteria of the verdicts (the paper's eq. 22) and the other metrics the statistics cover.
+CRITERIA = ("itae", "ise", "iae")
+STAT_METRICS = (*CRITERIA, "rms_error_mm", "max_error_mm", "max_error_percent_stroke", "action_variation_per_second",
+                "saturation_fraction")
+#: A judged case where every verdict contestant is at the valve limit more than this share of the window is apart.
+SATURATED = 0.25
+#: The confidence level of every interval.
+LEVEL = 0.95
 
 
 def format_number(value: float | None, width: int = 6) -> str:
@@ -54,182 +72,217 @@ def format_number(value: float | None, width: int = 6) -> str:
     return f"{value:.0e}".replace("e-0", "e-").replace("e+0", "e+")
 
 
-def _shown(row: dict[str, Any], metric: str) -> float | None:
-    value = row.get(metric)
+# ------------------------------------------------------------------ statistics
+def t_interval(values: Sequence[float], level: float = LEVEL) -> tuple[float, float, float]:
+    """(mean, low, high): the mean of ``values`` and its Student-t interval at ``level``
+    (infinite with fewer than two values, a point where they are all equal)."""
+    x = np.asarray(values, dtype=float)
+    if x.size == 0:
+        raise ValueError("t_interval needs at least one value")
+    mean = float(np.mean(x))
+    if x.size < 2:
+        return mean, -math.inf, math.inf
+    half = float(stats.t.ppf(0.5 + level / 2.0, x.size - 1) * np.std(x, ddof=1) / math.sqrt(x.size))
+    return mean, mean - half, mean + half
+
+
+def verdict(low: float, high: float) -> str:
+    """"holds" (the difference A - B is below 0 over its whole interval), "fails" (above 0) or "tie"."""
+    if high < 0.0:
+        return "holds"
+    if low > 0.0:
+        return "fails"
+    return "tie"
+
+
+def _by(rows: Sequence[dict[str, Any]], case: str, policy: str, metric: str) -> dict[int, float]:
+    return {r["seed"]: float(r[metric]) for r in rows if r["case"] == case and r["policy"] == policy
+            and r.get(metric) is not None}
+
+
+def case_kinds(rows: Sequence[dict[str, Any]], verdict_policies: Sequence[str]) -> dict[str, str]:
+    """case -> "judged", "infeasible", "oracle" or "saturated" (a judged case where every verdict
+    contestant saturates more than :data:`SATURATED` of the window on average)."""
+    kinds: dict[str, str] = {}
+    for case in dict.fromkeys(r["case"] for r in rows):
+        kind = next(r["kind"] for r in rows if r["case"] == case)
+        if kind == "judged":
+            shares = [np.mean(list(_by(rows, case, p, "saturation_fraction").values()) or [0.0])
+                      for p in verdict_policies]
+            if shares and min(shares) > SATURATED:
+                kind = "saturated"
+        kinds[case] = kind
+    return kinds
+
+
+def case_statistics(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per case and contestant: for each metric of ``STAT_METRICS``, n, mean, the 95 % interval and the worst."""
+    out = []
+    for case in dict.fromkeys(r["case"] for r in rows):
+        for policy in dict.fromkeys(r["policy"] for r in rows if r["case"] == case):
+            entry: dict[str, Any] = {"case": case, "policy": policy}
+            for metric in STAT_METRICS:
+                values = list(_by(rows, case, policy, metric).values())
+                if not values:
+                    continue
+                mean, low, high = t_interval(values)
+                entry[metric] = {"n": len(values), "mean": mean, "low": low, "high": high,
+                                 "worst": float(np.max(values))}
+            out.append(entry)
+    return out
+
+
+def _paired(rows, case: str, a: str, b: str, metric: str) -> dict[str, Any] | None:
+    va, vb = _by(rows, case, a, metric), _by(rows, case, b, metric)
+    seeds = sorted(set(va) & set(vb))
+    if not seeds:
+        return None
+    diff = [va[s] - vb[s] for s in seeds]
+    mean, low, high = t_interval(diff)
+    return {"n": len(seeds), "mean_difference": mean, "low": low, "high": high, "verdict": verdict(low, high),
+            "mean_a": float(np.mean([va[s] for s in seeds])), "mean_b": float(np.mean([vb[s] for s in seeds]))}
+
+
+def paired_comparisons(rows: Sequence[dict[str, Any]], kinds: dict[str, str],
+                       comparisons: Sequence[tuple[str, str]] = COMPARISONS,
+                       metrics: Sequence[str] = (*CRITERIA, "max_error_mm")) -> list[dict[str, Any]]:
+    """Every comparison "A below B" on every case and metric: the paired difference's mean and
+    interval and its verdict (module docstring); ``kind`` says whether the case counts."""
+    out = []
+    for case, kind in kinds.items():
+        for a, b in comparisons:
+            for metric in metrics:
+                result = _paired(rows, case, a, b, metric)
+                if result is not None:
+                    out.append({"case": case, "kind": kind, "a": a, "b": b, "metric": metric, **result})
+    return out
+
+
+def ordering_verdicts(rows: Sequence[dict[str, Any]], kinds: dict[str, str]) -> list[dict[str, Any]]:
+    """The paper's ordering PID-DNN < SMC < PSO-PID per case and criterion: the three pairs and the verdict."""
+    pairs = ((PAPER_ORDER[0], PAPER_ORDER[1]), (PAPER_ORDER[1], PAPER_ORDER[2]), (PAPER_ORDER[0], PAPER_ORDER[2]))
+    out = []
+    for case, kind in kinds.items():
+        entry: dict[str, Any] = {"case": case, "kind": kind}
+        for metric in CRITERIA:
+            found = [_paired(rows, case, a, b, metric) for a, b in pairs]
+            if any(f is None for f in found):
+                break
+            words = [f["verdict"] for f in found]
+            overall = "fails" if "fails" in words else "holds" if all(w == "holds" for w in words) else "tie"
+            entry[metric] = {"verdict": overall,
+                             "pairs": [{"a": a, "b": b, **f} for (a, b), f in zip(pairs, found)]}
+        else:
+            out.append(entry)
+    return out
+
+
+def verdict_counts(items: Sequence[dict[str, Any]]) -> dict[str, int]:
+    """holds / fails / tie counts of judged items (each with ``kind`` and ``verdict``)."""
+    counts = {"holds": 0, "fails": 0, "tie": 0}
+    for item in items:
+        if item["kind"] == "judged":
+            counts[item["verdict"]] += 1
+    return counts
+
+
+def paper_ratios(statistics: Sequence[dict[str, Any]], kinds: dict[str, str]) -> list[dict[str, Any]]:
+    """SMC / PID-DNN and PSO-PID / PID-DNN of the case means on ITAE, ISE, IAE: the paper's Table 4
+    and ours, per judged case (their range)."""
+    means = {(s["case"], s["policy"]): s for s in statistics}
+    out = []
+    for metric in CRITERIA:
+        paper = {p: PAPER_TABLE4[p][metric] / PAPER_TABLE4["PID-DNN"][metric] for p in ("SMC", "PSO-PID")}
+        ours: dict[str, list[float]] = {"SMC": [], "PSO-PID": []}
+        for case, kind in kinds.items():
+            base = means.get((case, "PID-DNN"))
+            if kind != "judged" or base is None:
+                continue
+            for p in ours:
+                if (case, p) in means:
+                    ours[p].append(means[(case, p)][metric]["mean"] / base[metric]["mean"])
+        out.append({"metric": metric, "paper": paper,
+                    "ours": {p: [min(v), max(v)] if v else None for p, v in ours.items()}})
+    return out
+
+
+# ------------------------------------------------------------------ tables
+_POLICY_WIDTH = 13
+_CASE_COLUMNS = (("itae", "ITAE", "mm s^2"), ("iae", "IAE", "mm s"), ("max_error_percent_stroke", "max e", "%"),
+                 ("action_variation_per_second", "chatter", "mm^2/s"), ("saturation_fraction", "sat.", "%"))
+
+
+def _shown(value: float | None, metric: str) -> float | None:
     if value is None or not math.isfinite(value):
         return None
     return 100.0 * value if metric == "saturation_fraction" else value
 
 
-def main_rows(rows: Sequence[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
-    """The rows of the main scenarios (no robustness group), by scenario, in suite order."""
-    out: dict[str, list[dict[str, Any]]] = {}
-    for plant in PLANTS:
-        for signal in SIGNALS:
-            name = f"{signal}, {plant}"
-            picked = [r for r in rows if r["scenario"] == name]
-            if picked:
-                out[name] = picked
-    return out
-
-
-def best_marks(rows: Sequence[dict[str, Any]], metrics: Sequence[str]) -> dict[str, set[str]]:
-    """metric -> the policies holding its minimum among ``rows`` (ties share it)."""
-    marks = {}
-    for metric in metrics:
-        values = {r["policy"]: _shown(r, metric) for r in rows}
-        finite = [v for v in values.values() if v is not None]
-        marks[metric] = {p for p, v in values.items() if finite and v is not None and v == min(finite)}
-    return marks
-
-
-def _header(first: list[tuple[str, int]], columns: Sequence[tuple[str, str]]) -> list[str]:
-    names = "".join(text.ljust(w) for text, w in first) + "".join(f"{h:>7} " for h, _ in columns)
-    units = "".join(" " * w for _, w in first) + "".join(f"{u:>7} " for _, u in columns)
-    return [names.rstrip(), units.rstrip()]
-
-
-def _cells(values: Sequence[float | None], marked: Sequence[bool]) -> str:
-    return "".join(f"{format_number(v):>6}{'*' if m else ' '} " for v, m in zip(values, marked))
-
-
-def format_main_table(rows: Sequence[dict[str, Any]], order: Sequence[str]) -> str:
-    """The Table 4-like comparison, one block per scenario, best of each column marked ``*``."""
-    metrics = [m for m, _, _ in TABLE_COLUMNS]
-    lines = ["Controller comparison (metrics after the warm-up; * best of the column in its scenario;",
-             "errors in mm are also % of the 100 mm stroke; sat. = time at the valve limit)"]
-    lines += _header([("policy", _POLICY_WIDTH + 1)], [(h, u) for _, h, u in TABLE_COLUMNS])
-    for scenario, picked in main_rows(rows).items():
-        picked = sorted(picked, key=lambda r: order.index(r["policy"]) if r["policy"] in order else len(order))
-        lines.append(f"-- {scenario}" + (" (infeasible: beyond the valve's speed)" if scenario.startswith("stress")
-                                         else ""))
-        marks = best_marks(picked, metrics)
-        for r in picked:
-            values = [_shown(r, m) for m in metrics]
-            lines.append(f"{r['policy'][:_POLICY_WIDTH]:<{_POLICY_WIDTH + 1}}"
-                         + _cells(values, [r["policy"] in marks[m] for m in metrics]).rstrip())
-    return "\n".join(lines)
-
-
-# ------------------------------------------------------------------ robustness
-_ROBUST_METRICS = ("itae", "rms_error_mm", "max_error_mm", "action_variation_per_second", "saturation_fraction")
-
-
-def robustness_summary(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per policy and robustness group: mean, standard deviation and worst (largest) of each
-    metric over the seeds, and the values themselves (for box plots)."""
-    out = []
-    policies = list(dict.fromkeys(r["policy"] for r in rows))
-    for group in ROBUSTNESS_GROUPS:
-        for policy in policies:
-            picked = [r for r in rows if r["policy"] == policy and r["group"] == group]
-            if not picked:
-                continue
-            entry: dict[str, Any] = {"policy": policy, "group": group, "seeds": [r["seed"] for r in picked]}
-            for metric in _ROBUST_METRICS:
-                values = np.array([r[metric] for r in picked], dtype=float)
-                entry[metric] = {"mean": float(np.mean(values)), "std": float(np.std(values)),
-                                 "worst": float(np.max(values)), "values": values.tolist()}
-            out.append(entry)
-    return out
-
-
-def format_robustness_table(summary: Sequence[dict[str, Any]], order: Sequence[str]) -> str:
-    """Mean, spread (standard deviation) and worst over the seeds, per robustness group."""
-    if not summary:
-        return "Robustness: no runs"
-    seeds = len(summary[0]["seeds"])
-    columns = [("ITAE", "mm s^2"), ("+-", "mm s^2"), ("worst", "mm s^2"), ("RMS e", "mm"), ("worst", "mm"),
-               ("max e", "mm"), ("chatter", "mm^2/s"), ("sat.", "%")]
-    lines = [f"Robustness on the bench plant, sine, {seeds} noise seeds each (mean, standard deviation, worst)"]
-    lines += _header([("policy", _POLICY_WIDTH + 1)], columns)
-    for group in ROBUSTNESS_GROUPS:
-        picked = sorted((s for s in summary if s["group"] == group),
+def format_case_table(statistics: Sequence[dict[str, Any]], kinds: dict[str, str], order: Sequence[str]) -> str:
+    """Per case: each contestant's mean +- the interval's half width of ITAE, the worst ITAE, IAE,
+    the largest error [% of stroke], chattering and saturation; ``*``: the lowest mean ITAE."""
+    head = f"{'policy':<{_POLICY_WIDTH + 1}}{'ITAE':>7} {'+-95%':>7} {'worst':>7} " + "".join(
+        f"{h:>7} " for _, h, _ in _CASE_COLUMNS[1:])
+    units = f"{'':<{_POLICY_WIDTH + 1}}{'mm s^2':>7} {'':>7} {'mm s^2':>7} " + "".join(
+        f"{u:>7} " for _, _, u in _CASE_COLUMNS[1:])
+    lines = [f"Per case: mean over the episodes, its {LEVEL:.0%} t interval's half width and the worst episode",
+             head.rstrip(), units.rstrip()]
+    for case, kind in kinds.items():
+        picked = sorted((s for s in statistics if s["case"] == case),
                         key=lambda s: order.index(s["policy"]) if s["policy"] in order else len(order))
         if not picked:
             continue
-        lines.append(f"-- {group}" + (" (the controllers' nominal plant)" if group == "mass 5 kg" else ""))
-        values = [[s["itae"]["mean"], s["itae"]["std"], s["itae"]["worst"], s["rms_error_mm"]["mean"],
-                   s["rms_error_mm"]["worst"], s["max_error_mm"]["worst"], s["action_variation_per_second"]["mean"],
-                   100 * s["saturation_fraction"]["mean"]] for s in picked]
-        best = [min(col) if j != 1 else None for j, col in enumerate(zip(*values))]  # no "best" spread
-        for s, vals in zip(picked, values):
+        n = picked[0]["itae"]["n"]
+        note = "" if kind == "judged" else f" [{kind}: reported apart]"
+        lines.append(f"-- {case} (n = {n}){note}")
+        best = min(s["itae"]["mean"] for s in picked)
+        for s in picked:
+            it = s["itae"]
+            cells = [it["mean"], (it["high"] - it["low"]) / 2.0, it["worst"]]
+            cells += [_shown(s[m]["mean"], m) if m in s else None for m, _, _ in _CASE_COLUMNS[1:]]
+            mark = "*" if it["mean"] == best else " "
             lines.append(f"{s['policy'][:_POLICY_WIDTH]:<{_POLICY_WIDTH + 1}}"
-                         + _cells(vals, [b is not None and v == b for v, b in zip(vals, best)]).rstrip())
+                         + "".join(f"{format_number(v):>6}{mark if j == 0 else ' '} " for j, v in enumerate(cells))
+                         .rstrip())
     return "\n".join(lines)
 
 
-# ------------------------------------------------------------------ the paper's claim
-def ordering_verdicts(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Whether PID-DNN < SMC < PSO-PID holds on ITAE, ISE and IAE, per main scenario and per
-    robustness group (its mean over the seeds): the observed order, best first, and a verdict."""
-    cases: list[tuple[str, dict[str, dict[str, float]]]] = []
-    for scenario, picked in main_rows(rows).items():
-        cases.append((scenario, {r["policy"]: r for r in picked}))
-    for s_group in ROBUSTNESS_GROUPS:
-        picked = [r for r in rows if r["group"] == s_group]
-        if picked:
-            means = {p: {m: float(np.mean([r[m] for r in picked if r["policy"] == p])) for m in _ORDER_METRICS}
-                     for p in dict.fromkeys(r["policy"] for r in picked)}
-            cases.append((f"sine, bench, {s_group} (seed mean)", means))
-    verdicts = []
-    for case, by_policy in cases:
-        if not all(p in by_policy for p in PAPER_ORDER):
-            continue
-        entry: dict[str, Any] = {"case": case}
-        for metric in _ORDER_METRICS:
-            values = {p: float(by_policy[p][metric]) for p in PAPER_ORDER}
-            observed = sorted(PAPER_ORDER, key=lambda p: values[p])
-            entry[metric] = {"values": values, "observed_order": observed,
-                             "holds": tuple(observed) == PAPER_ORDER,
-                             "piddnn_best": observed[0] == "PID-DNN",
-                             "piddnn_beats_pso_pid": values["PID-DNN"] < values["PSO-PID"]}
-        verdicts.append(entry)
-    return verdicts
+def format_comparisons(comparisons: Sequence[dict[str, Any]]) -> str:
+    """Per comparison and criterion: the counts of holds / fails / tie over the judged cases."""
+    lines = [f"Paired comparisons 'A below B' over the judged cases (difference A - B per episode, {LEVEL:.0%} t "
+             "interval): holds / fails / tie"]
+    for a, b in dict.fromkeys((c["a"], c["b"]) for c in comparisons):
+        parts = []
+        for metric in dict.fromkeys(c["metric"] for c in comparisons):
+            n = verdict_counts([c for c in comparisons if (c["a"], c["b"], c["metric"]) == (a, b, metric)])
+            parts.append(f"{metric.upper().replace('MAX_ERROR_MM', 'max e')} {n['holds']}/{n['fails']}/{n['tie']}")
+        lines.append(f"  {a + ' < ' + b:<24}" + "; ".join(parts))
+    return "\n".join(lines)
 
 
 def format_ordering(verdicts: Sequence[dict[str, Any]]) -> str:
-    """One line per case: the paper's order PID-DNN < SMC < PSO-PID holds or the observed order."""
+    """The paper's ordering over the judged (case, criterion) pairs, and each case's words."""
     if not verdicts:
         return "The paper's ordering: not tested (PID-DNN, SMC or PSO-PID missing)"
-    holds = sum(v[m]["holds"] for v in verdicts for m in _ORDER_METRICS)
-    total = len(verdicts) * len(_ORDER_METRICS)
-    lines = [f"The paper's ordering PID-DNN < SMC < PSO-PID (Table 4): holds in {holds} of {total} "
-             "(case, criterion) pairs"]
+    items = [{"kind": v["kind"], "verdict": v[m]["verdict"]} for v in verdicts for m in CRITERIA]
+    n = verdict_counts(items)
+    total = sum(n.values())
+    lines = [f"The paper's ordering PID-DNN < SMC < PSO-PID over {total} judged (case, criterion) pairs: holds "
+             f"{n['holds']}, fails {n['fails']}, tie within the interval {n['tie']}"]
     for v in verdicts:
-        parts = []
-        for m in _ORDER_METRICS:
-            order = "holds" if v[m]["holds"] else "<".join(_short(p) for p in v[m]["observed_order"])
-            parts.append(f"{m.upper()} {order}")
-        lines.append(f"  {v['case']:<42}" + "; ".join(parts))
+        note = "" if v["kind"] == "judged" else f"  [{v['kind']}, not counted]"
+        lines.append(f"  {v['case']:<36}" + "; ".join(f"{m.upper()} {v[m]['verdict']}" for m in CRITERIA) + note)
     return "\n".join(lines)
-
-
-def _short(policy: str) -> str:
-    return {"PID-DNN": "DNN", "PSO-PID": "PSO"}.get(policy, policy)
-
-
-def paper_ratios(rows: Sequence[dict[str, Any]], scenarios: Sequence[str] = ("sine, bench", "trapezoid, bench")
-                 ) -> list[dict[str, Any]]:
-    """SMC / PID-DNN and PSO-PID / PID-DNN on ITAE, ISE, IAE: the paper's Table 4 and ours."""
-    out = []
-    for metric in _ORDER_METRICS:
-        paper = PAPER_TABLE4
-        entry: dict[str, Any] = {"metric": metric,
-                                 "paper": {p: paper[p][metric] / paper["PID-DNN"][metric] for p in ("SMC", "PSO-PID")}}
-        for scenario in scenarios:
-            picked = {r["policy"]: r for r in rows if r["scenario"] == scenario}
-            if all(p in picked for p in PAPER_ORDER):
-                entry[scenario] = {p: picked[p][metric] / picked["PID-DNN"][metric] for p in ("SMC", "PSO-PID")}
-        out.append(entry)
-    return out
 
 
 # ------------------------------------------------------------------ files
 def _clean(value: Any) -> Any:
-    """JSON-ready: NaN and infinities become None (JSON has none), tuples lists."""
-    if isinstance(value, float):
+    """JSON-ready: NaN and infinities become None (JSON has none), tuples lists, numpy scalars floats."""
+    if isinstance(value, (float, np.floating)):
+        value = float(value)
         return value if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
     if isinstance(value, dict):
         return {str(k): _clean(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -241,27 +294,27 @@ def benchmark_document(run) -> dict[str, Any]:
     """The JSON document of a run: everything measured and how, nothing that depends on the
     machine's speed (timings go to ``timing.json``), so the same seed gives the same bytes."""
     return _clean({
-        "format": "pam-gym benchmark", "version": 1, "config": run.config,
-        "units": {**UNITS, "saturation_fraction": "- (fraction of the window)"},
-        "policies": [{"label": e.label, "dt_s": e.dt, "source": e.source} for e in run.entries],
-        "absent": run.absent, "feasibility": run.feasibility,
+        "format": "pam-gym benchmark", "version": 2, "config": run.config, "protocol": run.protocol,
+        "statistics_method": f"Student's t interval at {LEVEL:.0%} on n - 1 degrees of freedom; comparisons are "
+                             "paired differences on the same episodes; a verdict holds when the interval is below "
+                             "0, fails when above, and is a tie otherwise",
+        "units": {**UNITS, "saturation_fraction": "- (fraction of the window)", "max_error_percent_stroke": "%"},
+        "policies": [{"label": e.label, "dt_s": e.dt, "source": e.source, "role": e.role} for e in run.entries],
+        "absent": run.absent, "case_kinds": run.kinds,
         "tuning": {f"{c} {p}": {"parameters": run.tuned.parameters(c, p),
                                 "cost": run.tuned.documents[(c, p)]["tuning"]["cost"]}
                    for c, p in run.tuned.documents},
-        "fair_tuning": run.tuned.manifest().get("fair_tuning"),
-        "rows": run.rows, "robustness": robustness_summary(run.rows), "ordering": ordering_verdicts(run.rows),
-        "paper_table4": PAPER_TABLE4, "ratios_to_piddnn": paper_ratios(run.rows)})
+        "fair_tuning": run.tuned.manifest().get("fair_tuning"), "budgets": run.budgets,
+        "statistics": run.statistics, "comparisons": run.comparisons, "ordering": run.ordering,
+        "paper_measures": run.paper_measures, "paper_table4": PAPER_TABLE4, "paper_claims": PAPER_CLAIMS,
+        "ratios_to_piddnn": paper_ratios(run.statistics, run.kinds), "rows": run.rows})
 
 
 def write_tables(run, output: Path) -> dict[str, Path]:
-    """``table.txt`` (the terminal tables), ``bench.csv`` (one row per policy and scenario) and
-    ``bench.json`` (:func:`benchmark_document`) in ``output``."""
-    order = [e.label for e in run.entries]
-    text = "\n\n".join([format_main_table(run.rows, order),
-                        format_robustness_table(robustness_summary(run.rows), order),
-                        format_ordering(ordering_verdicts(run.rows))]) + "\n"
+    """``table.txt`` (the terminal tables), ``bench.csv`` (one row per contestant, case and
+    episode) and ``bench.json`` (:func:`benchmark_document`) in ``output``."""
     paths = {"table": output / "table.txt", "csv": output / "bench.csv", "json": output / "bench.json"}
-    paths["table"].write_text(text)
+    paths["table"].write_text(run.text + "\n")
     columns: list[str] = []
     for row in run.rows:
         columns.extend(k for k in row if k not in columns)

@@ -1,15 +1,18 @@
-"""Run the suite: every policy on every scenario through the harness, with a progress bar.
+"""Run the protocol: every contestant on every episode of every case, then the statistics.
 
-One :func:`pam_gym.evaluation.run_scenarios` call runs every contestant that
-shares a control period on every scenario (main signals and the stress sine on
-both plants, every robustness variation and seed on the bench plant) as one
-batched native vector environment, each contestant on its own members
-(:class:`PolicyBank`). The same seed gives the same numbers bit for bit.
+A contestant the compiled rollout runs (:func:`controllers.rollout.rollout`: PID, PID+LinFF,
+SMC, PID-DNN) plays all the episodes of one plant in one compiled loop, with the harness's
+metrics; any other (the RL agent, a user's policy) runs through
+:func:`pam_gym.evaluation.run_scenarios`, every such contestant that shares a control period
+in one batched vector environment (:class:`PolicyBank`). The first episode of the figure
+cases is recorded through the harness for every contestant (the figures, the settling time
+after a ramp). The same seed gives the same numbers bit for bit.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from dataclasses import dataclass, field, replace
@@ -18,18 +21,24 @@ from typing import Any, Callable, Sequence, TextIO
 
 import numpy as np
 
+from controllers.rollout import rollout
 from pam_gym.evaluation import run_scenarios
 from pam_experiment import results as tables
-from pam_experiment.suite import (DURATION, PLANTS, QUICK_DURATION, PolicyEntry, main_scenarios,
-                                         policy_entries, rl_entry, robustness_scenarios, scenario_group,
-                                         signal_feasibility)
+from pam_experiment.suite import (DURATION, EPISODES, FIRST_JUDGED_SEED, JUDGED_MASSES, PLANTS, QUICK_DURATION,
+                                  QUICK_EPISODES, TUNING, Case, PolicyEntry, apart_cases, judged_cases,
+                                  policy_entries, protocol, rl_entry)
 from pam_experiment.tuning import FairTuning, TunedSet, retune, ship
 
-__all__ = ["BenchmarkRun", "PolicyBank", "ProgressBar", "run_benchmark", "evaluate_entries", "DEFAULT_OUTPUT"]
+__all__ = ["BenchmarkRun", "PolicyBank", "ProgressBar", "Trace", "run_benchmark", "evaluate_entries",
+           "record_figure_cases",
+           "paper_measures", "FIGURE_CASES", "DEFAULT_OUTPUT"]
 
 DEFAULT_OUTPUT = Path("results/bench")
 #: The PSO budget of ``--retune --quick`` (a smoke run of the tuning, not for shipping).
 QUICK_TUNING = FairTuning(swarm_size=4, iterations=2, duration=3.0)
+#: The cases whose first episode every contestant also plays through the harness, recorded (figures, settling).
+FIGURE_CASES = ("sine, bench, 5.5 kg", "trapezoid, bench, 5.5 kg", "trapezoid, default, 5.5 kg",
+                "random, bench, 5.5 kg", "stress, bench, 5.5 kg")
 
 
 class ProgressBar:
@@ -62,16 +71,25 @@ class ProgressBar:
 
 @dataclass
 class BenchmarkRun:
-    """Everything one run measured: the rows, the recordings of the main scenarios, the
-    contestants, the absent ones with why, the feasibility checks and the tuned set used."""
+    """Everything one run measured: the rows (one per contestant, case and episode), the cases,
+    the recordings of the figure cases, the contestants, the absent ones with why, the tuned set
+    used, the statistics and verdicts, and the terminal text."""
 
     rows: list[dict[str, Any]]
+    cases: list[Case]
     recordings: dict[tuple[str, str], Any]
     entries: list[PolicyEntry]
     absent: dict[str, str]
-    feasibility: list[dict[str, Any]]
     tuned: TunedSet
     config: dict[str, Any]
+    protocol: dict[str, Any] = field(default_factory=dict)
+    kinds: dict[str, str] = field(default_factory=dict)
+    statistics: list[dict[str, Any]] = field(default_factory=list)
+    comparisons: list[dict[str, Any]] = field(default_factory=list)
+    ordering: list[dict[str, Any]] = field(default_factory=list)
+    paper_measures: dict[str, Any] = field(default_factory=dict)
+    budgets: dict[str, Any] = field(default_factory=dict)
+    text: str = ""
     seconds: float = 0.0
     files: dict[str, Path] = field(default_factory=dict)
 
@@ -120,69 +138,198 @@ class PolicyBank:
 _SEPARATOR = " | "
 
 
-def evaluate_entries(entries: list[PolicyEntry], *, duration: float, seed: int, robustness_seeds: tuple[int, ...],
-                     progress: ProgressBar | None = None) -> tuple[list[dict[str, Any]], dict[tuple[str, str], Any]]:
-    """Every entry on every plant's scenarios; (rows, {(policy, main scenario): Recording}).
+def _row(entry: PolicyEntry, case: Case, scenario, metrics: dict[str, Any]) -> dict[str, Any]:
+    values = {k: float(v) for k, v in metrics.items() if np.ndim(v) == 0}
+    values["max_error_percent_stroke"] = 100.0 * values["max_error_mm"] / (1e3 * scenario.params.stroke)
+    return {"policy": entry.label, "case": case.name, "kind": case.kind, "signal": case.signal, "plant": case.plant,
+            "mass_kg": case.mass, "seed": scenario.seed, "dt": entry.dt, **values}
 
-    Entries that share a control period run as one :class:`PolicyBank` through
-    :func:`pam_gym.evaluation.run_scenarios` (one vector environment); the scenario
-    names carry the entry's label (``"label | scenario"``) while they run."""
-    rows, recordings = [], {}
-    by_period: dict[float, list[PolicyEntry]] = {}
+
+def evaluate_entries(entries: list[PolicyEntry], cases: list[Case], *,
+                     progress: ProgressBar | None = None) -> list[dict[str, Any]]:
+    """Every entry on every episode of every case; one row each (module docstring: the compiled
+    rollout where it applies, else the harness, one vector environment per control period)."""
+    rows: list[dict[str, Any]] = []
+    by_plant = {plant: [(c, s) for c in cases if c.plant == plant for s in c.episodes] for plant in PLANTS}
+    harness: list[PolicyEntry] = []
     for entry in entries:
+        for plant, episodes in by_plant.items():
+            if not episodes:
+                continue
+            policy = entry.build(plant)
+            try:
+                metrics = rollout(policy, [s for _, s in episodes])
+            except TypeError:  # not a compiled controller: the harness runs it below
+                harness.append(entry)
+                break
+            rows += [_row(entry, c, s, {k: v[i] for k, v in metrics.items()}) for i, (c, s) in enumerate(episodes)]
+            if progress is not None:
+                progress.advance(f"{entry.label}, {plant}: {len(episodes)} episodes")
+    by_period: dict[float, list[PolicyEntry]] = {}
+    for entry in harness:
         by_period.setdefault(entry.dt, []).append(entry)
     for dt, group in by_period.items():
-        labels = f"{len(group)} contestants at {dt * 1e3:g} ms"
-        steps = int(round(duration / dt))
+        scenarios, owners, policies, sizes = [], [], [], []
+        for entry in group:
+            for plant, episodes in by_plant.items():
+                if episodes:
+                    scenarios += [replace(s, name=entry.label + _SEPARATOR + s.name, dt=dt) for _, s in episodes]
+                    owners += [(entry, c, s) for c, s in episodes]
+                    policies.append(entry.build(plant))
+                    sizes.append(len(episodes))
+        _, results = run_scenarios(PolicyBank(policies, sizes), scenarios, name="bench")
+        rows += [_row(entry, c, s, results[name].metrics) for (entry, c, s), name in
+                 zip(owners, (sc.name for sc in scenarios))]
+        if progress is not None:
+            progress.advance(f"{len(group)} contestant(s) at {dt * 1e3:g} ms through the harness")
+    order = {e.label: k for k, e in enumerate(entries)}
+    place = {c.name: k for k, c in enumerate(cases)}
+    rows.sort(key=lambda r: (order[r["policy"]], place[r["case"]], r["seed"]))
+    return rows
+
+
+@dataclass
+class Trace:
+    """What the figures and the settling times read of one episode: t [s], the reference [m], the
+    tracking error r - x [m] and the applied opening [mm^2] (a harness recording's, or the
+    compiled rollout's trace, which equals it)."""
+
+    t: np.ndarray
+    reference: np.ndarray
+    error: np.ndarray
+    action_applied: np.ndarray
+    valve_limit: float  # [mm^2]
+
+    @property
+    def position(self) -> np.ndarray:
+        """The true position [m]."""
+        return self.reference - self.error
+
+    def tracking_error(self) -> np.ndarray:
+        return self.error
+
+
+def record_figure_cases(entries: list[PolicyEntry], cases: list[Case], names=FIGURE_CASES
+                        ) -> dict[tuple[str, str], Trace]:
+    """The first episode of each case in ``names`` for every entry: {(label, case): Trace}. The
+    compiled controllers trace it in the rollout; the others run through the harness (entries that
+    share a control period in one vector env)."""
+    picked = [c for c in cases if c.name in names]
+    traces: dict[tuple[str, str], Trace] = {}
+    harness: dict[float, list[PolicyEntry]] = {}
+    for entry in entries:
+        for plant in PLANTS:
+            mine = [c for c in picked if c.plant == plant]
+            if not mine:
+                continue
+            try:
+                out = rollout(entry.build(plant), [c.episodes[0] for c in mine], trace=True)
+            except TypeError:  # not compiled: through the harness below
+                harness.setdefault(entry.dt, []).append(entry)
+                break
+            for i, case in enumerate(mine):
+                scenario = case.episodes[0]
+                t = np.arange(out["error"].shape[1]) * scenario.dt
+                traces[(entry.label, case.name)] = Trace(t, np.asarray(scenario.reference.evaluate(t)[0]),
+                                                         out["error"][i], out["action_applied"][i],
+                                                         scenario.params.max_valve_area * 1e6)
+    for dt, group in harness.items():
         scenarios, policies, sizes = [], [], []
         for entry in group:
             for plant in PLANTS:
-                mine = main_scenarios(plant, dt=dt, duration=duration, seed=seed)
-                if plant == "bench":
-                    mine += robustness_scenarios(seeds=robustness_seeds, dt=dt, duration=duration)
-                scenarios += [replace(s, name=entry.label + _SEPARATOR + s.name) for s in mine]
-                policies.append(entry.build(plant))
-                sizes.append(len(mine))
-
-        def on_step(k: int, labels=labels, steps=steps, dt=dt) -> None:
-            if progress is not None and k % max(1, steps // 100) == 0 and k // max(1, steps // 100) <= 100:
-                progress.advance(f"{labels}: {k * dt:.1f} of {duration:g} s simulated")
-
-        _, results = run_scenarios(PolicyBank(policies, sizes, on_step), scenarios, name="bench")
+                mine = [c for c in picked if c.plant == plant]
+                if mine:
+                    scenarios += [replace(c.episodes[0], name=entry.label + _SEPARATOR + c.name, dt=dt) for c in mine]
+                    policies.append(entry.build(plant))
+                    sizes.append(len(mine))
+        _, results = run_scenarios(PolicyBank(policies, sizes), scenarios, name="bench")
         for scenario in scenarios:
             label, name = scenario.name.split(_SEPARATOR)
-            signal, plant, robustness = scenario_group(name)
-            result = results[scenario.name]
-            rows.append({"policy": label, "scenario": name, "signal": signal, "plant": plant, "group": robustness,
-                         "seed": scenario.seed, "dt": dt,
-                         **{k: float(v) for k, v in result.metrics.items() if np.ndim(v) == 0}})
-            if not robustness:
-                result.recording.metadata["policy"] = label
-                recordings[(label, name)] = result.recording
-    return rows, recordings
+            rec = results[scenario.name].recording
+            traces[(label, name)] = Trace(rec.t, rec.reference, rec.tracking_error(), rec.action_applied,
+                                          float(np.max(rec.metadata["valve_limit_mm2"])))
+    return traces
+
+
+def paper_measures(run: BenchmarkRun) -> dict[str, Any]:
+    """The paper's measures beside ours: the largest error [% of stroke] per judged reference (mean
+    of the case means and the worst episode), the settling time after the end of each ramp of the
+    recorded trapezoids [s] (to 1 mm), and ITAE/ISE/IAE against Table 4 (``ratios_to_piddnn``)."""
+    from controllers.pid_dnn.pipeline import ramp_settling_times
+
+    out: dict[str, Any] = {"max_error_percent_stroke": {}, "settling_after_ramp_s": {}}
+    for s in run.statistics:
+        if run.kinds.get(s["case"]) != "judged":
+            continue
+        signal = next(c.signal for c in run.cases if c.name == s["case"])
+        plant = next(c.plant for c in run.cases if c.name == s["case"])
+        entry = out["max_error_percent_stroke"].setdefault(f"{signal}, {plant}", {}).setdefault(
+            s["policy"], {"mean": [], "worst": 0.0})
+        entry["mean"].append(s["max_error_percent_stroke"]["mean"])
+        entry["worst"] = max(entry["worst"], s["max_error_percent_stroke"]["worst"])
+    for per_policy in out["max_error_percent_stroke"].values():
+        for entry in per_policy.values():
+            entry["mean"] = float(np.mean(entry["mean"]))
+    for (label, name), recording in run.recordings.items():
+        case = next(c for c in run.cases if c.name == name)
+        if case.signal != "trapezoid":
+            continue
+        times = ramp_settling_times(recording, case.episodes[0].reference)
+        scored = [t for t in times if math.isfinite(t)]
+        out["settling_after_ramp_s"].setdefault(name, {})[label] = {
+            "each_ramp": times, "mean": float(np.mean(scored)) if scored else None,
+            "never_settled": sum(not math.isfinite(t) for t in times)}
+    return out
+
+
+def _budgets(tuned: TunedSet, entries: list[PolicyEntry]) -> dict[str, Any]:
+    """Simulated plant steps of each PSO tuning (evaluations x tuning scenarios x steps) beside
+    the RL agent's training steps."""
+    pso = {}
+    for (controller, plant), doc in tuned.documents.items():
+        t = doc["tuning"]
+        steps = sum(round(s["duration"] / s["dt"]) for s in t["scenarios"])
+        pso[f"{controller} {plant}"] = int(t["nfev"] * steps)
+    out: dict[str, Any] = {"pso_plant_steps": pso}
+    rl = next((e for e in entries if e.label.startswith("RL (")), None)
+    if rl is not None:
+        agent = rl.build("bench")
+        meta = getattr(agent, "metadata", {}) or {}
+        trained = meta.get("training_steps")
+        out["rl"] = {"label": rl.label, "training_steps": trained, "planned_steps": meta.get("planned_steps")}
+        if trained:
+            out["rl"]["pso_steps_per_rl_step"] = float(np.median(list(pso.values())) / trained)
+    return out
 
 
 def run_benchmark(output: str | Path = DEFAULT_OUTPUT, *, quick: bool = False, seed: int = 0, retune_now: bool = False,
                   ship_tuned: bool = False, tuned_folder: str | Path | None = None, include_rl: bool = True,
-                  figures: bool = True, progress: bool = True) -> BenchmarkRun:
-    """The whole benchmark: (re)tune if asked, run, print the tables, write CSV, JSON and the report.
+                  figures: bool = True, progress: bool = True, episodes: int | None = None,
+                  masses: tuple[float, ...] | None = None, duration: float | None = None) -> BenchmarkRun:
+    """The whole benchmark: (re)tune if asked, run the protocol, print the tables, write CSV, JSON and the report.
 
     Args:
         output: folder for ``bench.csv``, ``bench.json``, ``table.txt``, ``report.md`` and ``figures/``.
-        quick: 14 s scenarios and two robustness seeds (and, with ``retune_now``, a tiny PSO budget).
-        seed: base seed: the main scenarios use it, the robustness runs ``seed .. seed + 4``.
-        retune_now: train the network and PSO-tune every controller afresh into ``output/tuned``.
+        quick: 6 s episodes, 3 per case, at one judged mass (and, with ``retune_now``, a tiny PSO budget).
+        seed: shifts the judged episodes' seeds (``1000 + seed`` on) and is the PSO's seed of ``--retune``.
+        retune_now: train the network, fit the linear feedforward and PSO-tune every controller
+            afresh into ``output/tuned``.
         ship_tuned: copy the retuned files into the package (only with ``retune_now``).
         tuned_folder: read tuned parameters from here (default: the shipped ones).
         include_rl: look for the shipped RL agent (``controllers.rl``).
         figures: draw the figures (needs matplotlib); the report lists them.
+        episodes, masses [kg], duration [s]: override the protocol's (tests run a tiny one).
     """
     start = time.perf_counter()
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
-    duration = QUICK_DURATION if quick else DURATION
-    robustness_seeds = tuple(seed + k for k in range(2 if quick else 5))
-    feasibility = signal_feasibility(duration)
+    duration = duration if duration is not None else QUICK_DURATION if quick else DURATION
+    episodes = episodes if episodes is not None else QUICK_EPISODES if quick else EPISODES
+    masses = masses if masses is not None else JUDGED_MASSES[1:2] if quick else JUDGED_MASSES
+    first_seed = FIRST_JUDGED_SEED + seed
+    judged = judged_cases(episodes=episodes, duration=duration, masses=masses, first_seed=first_seed)
+    apart = apart_cases(episodes=episodes, duration=duration, first_seed=first_seed)
+    cases = judged + apart
     if retune_now:
         fair = QUICK_TUNING if quick else FairTuning(seed=seed)
         command = "pam-gym bench --retune" + (" --quick" if quick else "") + f" --seed {seed} --out {output}"
@@ -202,21 +349,28 @@ def run_benchmark(output: str | Path = DEFAULT_OUTPUT, *, quick: bool = False, s
             entries.append(rl)
     else:
         absent["RL"] = "not requested (--no-rl)"
-    bar = ProgressBar(100 * len({e.dt for e in entries})) if progress else None  # a percent of each batch
-    rows, recordings = evaluate_entries(entries, duration=duration, seed=seed, robustness_seeds=robustness_seeds,
-                                        progress=bar)
+    bar = ProgressBar(len(entries) * len(PLANTS) + 2) if progress else None
+    rows = evaluate_entries(entries, cases, progress=bar)
+    recordings = record_figure_cases(entries, cases)
     if bar is not None:
+        bar.advance("figure cases recorded")
         bar.finish()
-    config = {"quick": quick, "seed": seed, "duration_s": duration, "warmup_s": main_scenarios("default")[0].warmup,
-              "robustness_seeds": list(robustness_seeds), "tuned_folder": str(tuned.folder),
-              "retuned": retune_now}
-    run = BenchmarkRun(rows=rows, recordings=recordings, entries=entries, absent=absent, feasibility=feasibility,
-                       tuned=tuned, config=config)
-    print(tables.format_main_table(rows, [e.label for e in entries]))
-    print()
-    print(tables.format_robustness_table(tables.robustness_summary(rows), [e.label for e in entries]))
-    print()
-    print(tables.format_ordering(tables.ordering_verdicts(rows)))
+    config = {"quick": quick, "seed": seed, "duration_s": duration, "episodes_per_case": episodes,
+              "first_judged_seed": first_seed, "tuned_folder": str(tuned.folder), "retuned": retune_now,
+              "tuning_set": {k: list(v) if isinstance(v, tuple) else v for k, v in TUNING.items()}}
+    run = BenchmarkRun(rows=rows, cases=cases, recordings=recordings, entries=entries, absent=absent, tuned=tuned,
+                       config=config, protocol=protocol(judged, apart))
+    verdict_labels = [e.label for e in entries if e.role == "verdict"]
+    run.kinds = tables.case_kinds(rows, verdict_labels)
+    run.statistics = tables.case_statistics(rows)
+    run.comparisons = tables.paired_comparisons(rows, run.kinds)
+    run.ordering = tables.ordering_verdicts(rows, run.kinds)
+    run.paper_measures = paper_measures(run)
+    run.budgets = _budgets(tuned, entries)
+    order = [e.label for e in entries]
+    run.text = "\n\n".join([tables.format_case_table(run.statistics, run.kinds, order),
+                             tables.format_comparisons(run.comparisons), tables.format_ordering(run.ordering)])
+    print(run.text)
     for name, reason in absent.items():
         print(f"{name}: absent, {reason}")
     run.files.update(tables.write_tables(run, output))

@@ -1,151 +1,251 @@
-"""The benchmark's scenario suite and its policies.
+"""The benchmark's protocol: a tuning set, a disjoint judged set, the cases reported apart, the contestants.
 
-Plants: the default plant ``PAMParams()`` (with an ideal loop) and the bench
-preset ``PAMParams.bench()`` (valve lag and dead band, friction) with the bench's
-loop ``Sensing.bench()`` (sensor noise, one period of command delay), the
-controllers' nominal mass 5 kg on both.
+Plants: the default plant ``PAMParams()`` (ideal loop) and the bench preset
+``PAMParams.bench()`` (valve lag and dead band, friction) with the bench's loop
+``Sensing.bench()`` (sensor noise, one period of command delay). The
+controllers' nominal model is each preset at :data:`NOMINAL_MASS`.
 
-Signals (the paper's Section 5.2, over 90 % of the 100 mm stroke; neither is
-used in tuning, which runs on the built-in 0-80 mm sine):
+:data:`TUNING` (what every tuned controller is tuned on, :mod:`pam_experiment.tuning`):
+the built-in sine (0-80 mm, 0.05 Hz) and trapezoid (5-85 mm; rise 4 s, dwell 3 s,
+fall 8 s, dwell 5 s), 20 s each, on the nominal preset at 3, 5 and 7 kg, seed 0.
 
-* ``sine``: 5 to 95 mm at 0.04 Hz;
-* ``trapezoid``: 5 to 95 mm, rise 4 s, dwell 3 s, fall 12 s, dwell 5 s (the
-  fall is slower than the rise: venting is about 11 times slower than filling);
-* ``stress``: the full stroke (0 to 100 mm) at 0.5 Hz, about 10 times faster
-  than the plant can follow (:func:`signal_feasibility` says by how much): it
-  shows how each controller degrades in saturation.
+The judged set (what the verdicts count), every case over :data:`EPISODES` episodes:
 
-Every scenario lasts :data:`DURATION` (a whole trapezoid period) with metrics
-after a :data:`WARMUP` (the start from the lower stop). Robustness
-(:func:`robustness_scenarios`): the sine on the bench plant with the mass at 3,
-5 and 7 kg against the controllers' nominal 5 kg, 4x the sensor noise, 3x the
-valve lag, a 15 % dead band (against 8 %), each over several noise seeds.
+* references no tuning used: a 20-80 mm sine at 1/33 Hz, a 15-85 mm trapezoid
+  (dwell 3 s, rise 3 s, dwell 2.5 s, fall 8 s) and references drawn by
+  :func:`pam_gym.signals.named.random_reference` (a new draw per episode, each
+  checked with :func:`~pam_gym.physics.analysis.check_feasible`);
+* masses 3.5, 5.5 and 6.5 kg (none a tuning mass);
+* plant variations drawn per episode (:func:`vary_plant`: damping, discharge
+  coefficient, friction, valve lag and dead band), so the SMC's nominal model is
+  never the judged plant, and each episode has its own seed (noise, variation,
+  reference draw) from 1000 on (tuning: 0).
+
+Periodic references are scored over whole periods (:func:`scored_window`).
+Reported apart, outside the verdicts (:func:`apart_cases`): the stress sine (full
+stroke at 0.5 Hz, infeasible), and the oracle case (the default plant at the
+nominal mass, no variation: the SMC's model is the plant itself).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable
+
+import numpy as np
 
 from pam_gym.evaluation import Scenario
 from pam_gym.physics.analysis import check_feasible
 from pam_gym.physics.params import PAMParams
+from pam_gym.signals.named import named_reference, random_reference
 from pam_gym.signals.references import Reference, Sine, Trapezoid
 from pam_gym.task import Sensing
 
-__all__ = ["PLANTS", "SENSING", "SIGNALS", "FEASIBLE_SIGNALS", "DURATION", "WARMUP", "QUICK_DURATION",
-           "ROBUSTNESS_GROUPS", "PolicyEntry", "plant_params", "signal_feasibility", "main_scenarios",
-           "robustness_scenarios", "scenario_group", "policy_entries", "rl_entry"]
+__all__ = ["PLANTS", "SENSING", "NOMINAL_MASS", "WARMUP", "DURATION", "QUICK_DURATION", "EPISODES", "QUICK_EPISODES",
+           "JUDGED_SIGNALS", "JUDGED_MASSES", "TUNING", "STRESS", "VARIATIONS", "FIRST_JUDGED_SEED", "Case",
+           "PolicyEntry", "plant_params", "tuning_scenarios", "vary_plant", "scored_window", "judged_cases",
+           "apart_cases", "protocol", "policy_entries", "rl_entry"]
 
-#: The plants, by the name used in scenario labels; the controllers' nominal model is each at 5 kg.
+#: The plants, by the name used in case labels; the controllers' nominal model is each at NOMINAL_MASS.
 PLANTS: dict[str, PAMParams] = {"default": PAMParams(), "bench": PAMParams.bench()}
 #: The loop of each plant: the command delay and the sensor noise.
 SENSING: dict[str, Sensing] = {"default": Sensing.ideal(), "bench": Sensing.bench()}
-#: The signals of the suite (module docstring).
-SIGNALS: dict[str, Reference] = {
-    "sine": Sine(amplitude=0.045, frequency=0.04, offset=0.05),
-    "trapezoid": Trapezoid(low=0.005, high=0.095, rise_time=4.0, high_dwell=3.0, fall_time=12.0, low_dwell=5.0),
-    "stress": Sine(amplitude=0.05, frequency=0.5, offset=0.05),
-}
-#: The signals that must be feasible on every plant and mass of the suite (the stress case must not).
-FEASIBLE_SIGNALS = ("sine", "trapezoid")
-#: Seconds per scenario (a trapezoid period and the start of the next rise) and the warm-up the metrics skip [s].
-DURATION, WARMUP = 30.0, 2.0
-#: Seconds per scenario in a ``--quick`` run: past the trapezoid's first high dwell (its step metrics).
-QUICK_DURATION = 14.0
-#: Robustness variations of the bench: group name -> what changes (on top of the bench preset and its
-#: loop): ``(params, sensing) -> (params, sensing)``.
-ROBUSTNESS_GROUPS: dict[str, Callable[[PAMParams, Sensing], tuple[PAMParams, Sensing]]] = {
-    "mass 3 kg": lambda p, s: (p.replace(mass=3.0), s),
-    "mass 5 kg": lambda p, s: (p, s),
-    "mass 7 kg": lambda p, s: (p.replace(mass=7.0), s),
-    "noise x4": lambda p, s: (p, s.replace(position_noise=4 * s.position_noise, pressure_noise=4 * s.pressure_noise)),
-    "valve lag x3": lambda p, s: (p.replace(valve_time_constant=3 * p.valve_time_constant), s),
-    "dead band 15 %": lambda p, s: (p.replace(valve_deadband=0.15), s),
-}
+#: The controllers' nominal mass [kg] (the SMC's model).
+NOMINAL_MASS = 5.0
+#: The warm-up the metrics skip at least (the start from the lower stop) [s] and a judged episode [s]:
+#: 2 s + one period of the sine (33 s) = two periods of the trapezoid (16.5 s).
+WARMUP, DURATION = 2.0, 35.0
+#: A ``--quick`` episode [s] (a smoke run: no whole period of the sine fits; the window says so).
+QUICK_DURATION = 6.0
+#: Episodes per judged case (a 95 % t interval on 9 degrees of freedom) and in a quick run.
+EPISODES, QUICK_EPISODES = 10, 3
+#: The judged episodes' seeds start here; every tuning scenario has seed 0.
+FIRST_JUDGED_SEED = 1000
 
-
-def signal_feasibility(duration: float = DURATION) -> list[dict[str, Any]]:
-    """:func:`pam_gym.physics.analysis.check_feasible` of every signal on every plant and
-    robustness variation (the lightest mass descends slowest). Raises ``ValueError`` when a
-    signal of :data:`FEASIBLE_SIGNALS` is not feasible; returns one row per check."""
-    rows = []
-    variations = {f"{plant}": params for plant, params in PLANTS.items()}
-    variations.update({f"bench, {group}": change(PLANTS["bench"], SENSING["bench"])[0]
-                       for group, change in ROBUSTNESS_GROUPS.items()})
-    for where, params in variations.items():
-        for name, reference in SIGNALS.items():
-            verdict = check_feasible(reference, params, duration)
-            rows.append({"signal": name, "plant": where, "feasible": bool(verdict.feasible),
-                         "speed_ratio": float(verdict.worst_speed_ratio), "message": verdict.message})
-            if name in FEASIBLE_SIGNALS and not verdict.feasible:
-                raise ValueError(f"the benchmark's {name} is not feasible on the {where} plant: {verdict.message}")
-    return rows
+#: The judged references (module docstring); "random" is drawn per episode.
+JUDGED_SIGNALS: dict[str, Reference | str] = {
+    "sine": Sine(amplitude=0.030, frequency=1.0 / 33.0, offset=0.050),
+    "trapezoid": Trapezoid(low=0.015, high=0.085, rise_time=3.0, high_dwell=2.5, fall_time=8.0, low_dwell=3.0),
+    "random": "random",
+}
+#: The judged masses [kg].
+JUDGED_MASSES = (3.5, 5.5, 6.5)
+#: The tuning set (module docstring): references by their built-in names, masses [kg], seeds, seconds.
+TUNING: dict[str, Any] = {"references": ("sine", "trapezoid"), "masses": (3.0, 5.0, 7.0), "seeds": (0,),
+                          "duration_s": 20.0, "plant_variations": "none (the nominal preset)"}
+#: The stress sine: the full stroke at 0.5 Hz, about 9 times faster than the valve allows.
+STRESS = Sine(amplitude=0.05, frequency=0.5, offset=0.05)
+#: Relative ranges of the per-episode plant variations (uniform, drawn from the episode's seed).
+VARIATIONS: dict[str, tuple[float, float]] = {"damping": (0.8, 1.25), "discharge_coefficient": (0.9, 1.1),
+                                              "coulomb_friction": (0.5, 1.5), "valve_time_constant": (0.7, 1.5),
+                                              "valve_deadband": (0.75, 1.25)}
 
 
 def plant_params(plant: str) -> tuple[PAMParams, Sensing]:
-    """The plant ``plant`` (a key of :data:`PLANTS`) and its loop's sensing (the delay in control
-    periods: it follows any control period)."""
+    """The plant ``plant`` (a key of :data:`PLANTS`) and its loop's sensing."""
     if plant not in PLANTS:
         raise ValueError(f"plant = {plant!r}; allowed: {list(PLANTS)}")
     return PLANTS[plant], SENSING[plant]
 
 
-def scenario_group(name: str) -> tuple[str, str, str]:
-    """(signal, plant, robustness group or "") of a scenario name of this suite."""
-    parts = name.split(", ")
-    return parts[0], parts[1], parts[2] if len(parts) > 2 else ""
-
-
-def main_scenarios(plant: str, *, dt: float = 1e-3, duration: float = DURATION, seed: int = 0) -> list[Scenario]:
-    """The sine, the trapezoid and the stress sine on ``plant`` (a key of :data:`PLANTS`)."""
+def tuning_scenarios(plant: str, *, duration: float = TUNING["duration_s"]) -> list[Scenario]:
+    """The tuning set on ``plant``: each reference of :data:`TUNING` at each of its masses."""
     params, sensing = plant_params(plant)
-    return [Scenario(f"{signal}, {plant}", SIGNALS[signal], params, seed=seed, duration=duration, dt=dt,
-                     warmup=WARMUP, sensing=sensing) for signal in SIGNALS]
+    return [Scenario(f"tuning {ref} {m:g} kg", ref, params.replace(mass=float(m)), seed=TUNING["seeds"][0],
+                     duration=duration, sensing=sensing) for ref in TUNING["references"] for m in TUNING["masses"]]
 
 
-def robustness_scenarios(*, seeds: tuple[int, ...] = (0, 1, 2, 3, 4), dt: float = 1e-3,
-                         duration: float = DURATION) -> list[Scenario]:
-    """The sine on every :data:`ROBUSTNESS_GROUPS` variation of the bench plant, once per noise seed."""
-    bench = plant_params("bench")
-    return [Scenario(f"sine, bench, {group}, seed {seed}", SIGNALS["sine"], params, seed=seed,
-                     duration=duration, dt=dt, warmup=WARMUP, sensing=sensing)
-            for group, change in ROBUSTNESS_GROUPS.items() for params, sensing in [change(*bench)]
-            for seed in seeds]
+def vary_plant(params: PAMParams, rng: np.random.Generator) -> PAMParams:
+    """``params`` with each field of :data:`VARIATIONS` scaled by a uniform draw from ``rng``."""
+    return params.replace(**{name: getattr(params, name) * rng.uniform(lo, hi)
+                             for name, (lo, hi) in VARIATIONS.items()})
+
+
+def scored_window(reference: Reference, duration: float) -> tuple[float, bool]:
+    """(warm-up [s], whole periods): the window [warm-up, duration] holds as many whole periods of
+    a periodic reference as fit after :data:`WARMUP`; other references (or none fitting) from WARMUP."""
+    period = getattr(reference, "period", None)
+    if period is None and isinstance(reference, Sine) and reference.frequency > 0:
+        period = 1.0 / reference.frequency
+    if period is None or duration - WARMUP < period:
+        return WARMUP, False
+    whole = math.floor((duration - WARMUP) / period + 1e-9)
+    return duration - whole * period, True
+
+
+@dataclass
+class Case:
+    """One judged (or apart) case: a reference on a plant at a mass, over several episodes.
+
+    ``kind``: "judged", "infeasible" or "oracle" (the last two are reported apart)."""
+
+    name: str
+    signal: str
+    plant: str
+    mass: float
+    kind: str = "judged"
+    vary: bool = True
+    episodes: list[Scenario] = field(default_factory=list)
+    feasibility: list[dict[str, Any]] = field(default_factory=list)
+    whole_periods: bool = False
+
+    def describe(self) -> dict[str, Any]:
+        first = self.episodes[0]
+        return {"case": self.name, "kind": self.kind, "signal": self.signal, "plant": self.plant, "mass_kg": self.mass,
+                "plant_variations": dict(VARIATIONS) if self.vary else "none",
+                "references": sorted({repr(s.reference) for s in self.episodes}) if self.signal == "random"
+                else [repr(first.reference)],
+                "seeds": [s.seed for s in self.episodes], "duration_s": first.duration,
+                "window_s": [first.warmup, first.duration], "whole_periods": self.whole_periods}
+
+
+def _random_draw(params: PAMParams, rng: np.random.Generator, duration: float) -> Reference:
+    """A reference of :func:`random_reference` the plant ``params`` can follow (redrawn until
+    :func:`check_feasible` agrees; the generator's own bound makes the first draw pass)."""
+    generator = random_reference(params)
+    for _ in range(20):
+        reference = generator.sample(rng)
+        if check_feasible(reference, params, duration).feasible:
+            return reference
+    raise ValueError(f"no feasible random reference in 20 draws on {params!r}")
+
+
+def _case(name: str, signal: str, plant: str, mass: float, reference: Reference | str, *, kind: str, vary: bool,
+          episodes: int, duration: float, first_seed: int) -> Case:
+    base, sensing = plant_params(plant)
+    case = Case(name, signal, plant, mass, kind=kind, vary=vary)
+    for k in range(episodes):
+        seed = first_seed + k
+        rng = np.random.default_rng([seed, int(round(mass * 1000)), list(PLANTS).index(plant)])
+        params = base.replace(mass=float(mass))
+        if vary:
+            params = vary_plant(params, rng)
+        ref = _random_draw(params, rng, duration) if reference == "random" else reference
+        warmup, whole = scored_window(ref, duration)
+        case.whole_periods = whole
+        verdict = check_feasible(ref, params, duration)
+        case.feasibility.append({"seed": seed, "feasible": bool(verdict.feasible),
+                                 "speed_ratio": float(verdict.worst_speed_ratio)})
+        if kind == "judged" and not verdict.feasible:
+            raise ValueError(f"the judged case {name!r} (seed {seed}) is not feasible: {verdict.message}")
+        case.episodes.append(Scenario(f"{name} #{seed}", ref, params, seed=seed, duration=duration, warmup=warmup,
+                                      sensing=sensing))
+    return case
+
+
+def judged_cases(*, episodes: int = EPISODES, duration: float = DURATION, masses=JUDGED_MASSES,
+                 first_seed: int = FIRST_JUDGED_SEED) -> list[Case]:
+    """Every judged reference on both plants at every judged mass, ``episodes`` each."""
+    return [_case(f"{signal}, {plant}, {m:g} kg", signal, plant, m, reference, kind="judged", vary=True,
+                  episodes=episodes, duration=duration, first_seed=first_seed)
+            for plant in PLANTS for signal, reference in JUDGED_SIGNALS.items() for m in masses]
+
+
+def apart_cases(*, episodes: int = EPISODES, duration: float = DURATION,
+                first_seed: int = FIRST_JUDGED_SEED) -> list[Case]:
+    """The cases reported apart: the infeasible stress sine (bench, 5.5 kg, varied plants) and the
+    oracle (the judged sine on the default plant at the nominal mass, unvaried)."""
+    return [_case("stress, bench, 5.5 kg", "stress", "bench", 5.5, STRESS, kind="infeasible", vary=True,
+                  episodes=episodes, duration=duration, first_seed=first_seed),
+            _case(f"sine, default, {NOMINAL_MASS:g} kg (oracle)", "sine", "default", NOMINAL_MASS,
+                  JUDGED_SIGNALS["sine"], kind="oracle", vary=False, episodes=episodes, duration=duration,
+                  first_seed=first_seed)]
+
+
+def protocol(judged: list[Case], apart: list[Case]) -> dict[str, Any]:
+    """The protocol as ``bench.json`` states it: tuning and judged sets (masses [kg], references,
+    seeds, plant variations) and the cases apart."""
+    tuning_refs = {plant: [repr(named_reference(r, PLANTS[plant])) for r in TUNING["references"]] for plant in PLANTS}
+    return {
+        "tuning": {"masses_kg": list(TUNING["masses"]), "references": tuning_refs, "seeds": list(TUNING["seeds"]),
+                   "duration_s": TUNING["duration_s"], "plant_variations": TUNING["plant_variations"],
+                   "reference_names": list(TUNING["references"])},
+        "judged": {"masses_kg": sorted({c.mass for c in judged}),
+                   "references": sorted({ref for c in judged for ref in c.describe()["references"]}),
+                   "seeds": sorted({s.seed for c in judged for s in c.episodes}),
+                   "plant_variations": {k: list(v) for k, v in VARIATIONS.items()},
+                   "episodes_per_case": len(judged[0].episodes) if judged else 0,
+                   "cases": [c.describe() for c in judged]},
+        "apart": [c.describe() for c in apart],
+    }
 
 
 @dataclass(frozen=True)
 class PolicyEntry:
     """One contestant: its label, how to build it for a plant (a key of :data:`PLANTS`), its
-    control period [s] and a one-line description of where its parameters come from."""
+    control period [s], where its parameters come from, and its role: "verdict" (in the
+    paper's ordering and the comparisons), "report" (context only)."""
 
     label: str
     build: Callable[[str], Any]
     dt: float
     source: str
+    role: str = "verdict"
 
 
 def policy_entries(tuned) -> list[PolicyEntry]:
-    """The classical contestants and the PID-DNN; ``tuned`` is a
-    :class:`pam_experiment.tuning.TunedSet` (per plant: PSO-PID gains, SMC
-    parameters, the PID-DNN's network and gains)."""
-    from controllers import HAND_TUNED_GAINS, PID
+    """The tuned contestants and the report-only rows; ``tuned`` is a
+    :class:`pam_experiment.tuning.TunedSet`."""
+    from controllers import PID
 
     return [
-        PolicyEntry("PID", lambda plant: PID(**HAND_TUNED_GAINS), 1e-3,
-                    f"hand-tuned gains {HAND_TUNED_GAINS} (controllers.HAND_TUNED_GAINS)"),
-        PolicyEntry("PID (Table 2)", lambda plant: PID.paper_table2(), 1e-3, "the paper's Table 2 gains (context)"),
-        PolicyEntry("PSO-PID", tuned.pso_pid, 1e-3, "PSO-tuned gains, per plant (fair tuning)"),
-        PolicyEntry("SMC", tuned.smc, 1e-3, "PSO-tuned surface, gains and boundary layer on each plant's "
-                                           "nominal 5 kg model"),
+        PolicyEntry("PSO-PID", tuned.pso_pid, 1e-3, "PSO-tuned gains, per plant (the paper's optimal PID)"),
+        PolicyEntry("PID+LinFF", tuned.pid_linear, 1e-3, "PID + a least-squares linear map of the PID-DNN's five "
+                                                        "inputs (same data, same lookahead), gains PSO-tuned"),
+        PolicyEntry("SMC", tuned.smc, 1e-3, "nominal 5 kg model, filtered state estimate; surface, gains, "
+                                           "boundary layer and filter PSO-tuned per plant"),
         PolicyEntry("PID-DNN", tuned.piddnn, 1e-3, "the network trained on bench recordings, its PID gains "
                                                   "PSO-tuned per plant"),
+        PolicyEntry("DNN off", tuned.piddnn_network_off, 1e-3, "the PID-DNN's tuned gains with the network's "
+                                                              "output times 0 (report only)", role="report"),
+        PolicyEntry("PID (Table 2)", lambda plant: PID.paper_table2(), 1e-3, "the paper's Table 2 gains "
+                                                                            "(report only)", role="report"),
     ]
 
 
 def rl_entry() -> tuple[PolicyEntry | None, str]:
-    """The shipped RL agent as an entry, or None and the reason it is absent.
+    """The shipped RL agent as a report-only entry, or None and the reason it is absent.
 
     Present when ``controllers.rl`` imports and ``controllers.rl.pretrained()`` loads; its
     control period is the agent's own ``dt``."""
@@ -165,4 +265,5 @@ def rl_entry() -> tuple[PolicyEntry | None, str]:
     label = f"RL ({agent.algorithm})"
     # a fresh agent per plant: each keeps its own per-member memory (a residual agent's PID)
     return PolicyEntry(label, lambda plant: rl.pretrained(), dt, f"{getattr(agent, 'name', label)}: the shipped "
-                                                                 f"trained agent, control period {dt * 1e3:g} ms"), ""
+                                                                 f"trained agent, control period {dt * 1e3:g} ms",
+                       role="report"), ""

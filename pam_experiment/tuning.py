@@ -1,25 +1,28 @@
 """The fair fight: every tunable controller tuned with one PSO budget and one cost, per plant.
 
 :class:`FairTuning` holds the budget (particles, iterations, seed) and the cost
-(objective and penalty weights, tuning scenarios); :meth:`FairTuning.problem`
-builds the :class:`controllers.tuning.TuningProblem` of each controller from
-it, so the PSO-PID, the SMC and the PID-DNN see the same swarm and the same
-cost on the plant they are judged on:
+(objective and penalty weights, the tuning scenarios of
+:data:`pam_experiment.suite.TUNING`); :meth:`FairTuning.problem` builds the
+:class:`controllers.tuning.TuningProblem` of each controller from it, so the
+PSO-PID, the PID with a linear feedforward, the SMC and the PID-DNN see the
+same swarm and the same cost on the plant they are judged on:
 
-    cost = mean over the built-in sine (0-80 mm, 0.05 Hz, 20 s) at 3, 5, 7 kg of
+    cost = mean over the tuning set (built-in sine and trapezoid, 20 s, at 3, 5, 7 kg
+           of the nominal preset, seed 0) of
            ITAE [mm s^2] + 10 x saturation fraction + 0.01 x action variation [mm^2/s]
 
-(:data:`controllers.tuning.COST_WEIGHTS`, the PID-DNN pipeline's cost:
-chattering and saturation are part of the score). The benchmark's signals are
-other references (5-95 mm), so no controller is judged on what it was tuned on.
+(:data:`controllers.tuning.COST_WEIGHTS`: chattering and saturation are part of
+the score). The judged set (:mod:`pam_experiment.suite`) shares no reference,
+mass, plant or seed with it.
 
-Tuned parameters: PID kp, ki, kd (log scale, the bounds of
-:data:`controllers.tuning.PID_BOUNDS`); SMC surface bandwidth lam,
-switching gain, boundary layer and reaching rate (:data:`SMC_BOUNDS`, log
-scale) on each plant's nominal 5 kg model; the PID-DNN's kp, ki, kd around
-the network. The network itself is trained (not tuned) by the PID-DNN
-pipeline (:func:`controllers.pid_dnn.pipeline.record`, :func:`controllers.pid_dnn.pipeline.train`)
-on bench recordings at 5 kg.
+Tuned parameters: PID kp, ki, kd (log scale, :data:`controllers.tuning.PID_BOUNDS`),
+the same three for the PID + linear feedforward and the PID-DNN around their
+fixed maps; SMC surface bandwidth, switching gain, boundary layer, reaching
+rate and the state estimate's filter time (:data:`SMC_BOUNDS`, log scale) on
+each plant's nominal 5 kg model. The network is trained (not tuned) by the
+PID-DNN pipeline on bench recordings at 5 kg; the linear feedforward is the
+least-squares fit to the same training samples
+(:meth:`controllers.pid_dnn.linear.LinearModel.fit`).
 
 The shipped results live in ``tuned/`` beside this module (``pam-gym bench
 --retune --ship`` rewrote them); :class:`TunedSet` reads a folder of them.
@@ -38,45 +41,49 @@ import numpy as np
 
 from controllers.tuning import COST_WEIGHTS, PID_BOUNDS
 from pam_gym.evaluation import Scenario
-from pam_experiment.suite import PLANTS, SENSING
+from pam_experiment.suite import PLANTS, tuning_scenarios
 
 __all__ = ["FairTuning", "TunedSet", "SMC_BOUNDS", "SHIPPED_DIR", "TUNED_CONTROLLERS", "smc_factory", "retune",
-           "ship"]
+           "ship", "tuned_file_name"]
 
 #: The shipped tuned parameters (package data).
 SHIPPED_DIR = Path(__file__).resolve().parent / "tuned"
 #: The controllers PSO tunes, by the label they carry in the benchmark.
-TUNED_CONTROLLERS = ("PSO-PID", "SMC", "PID-DNN")
-#: SMC parameters: lam [1/s], gain K [m/s^3], boundary_layer phi [m/s^2], reaching_rate eta [1/s].
-SMC_BOUNDS = {"names": ("lam", "gain", "boundary_layer", "reaching_rate"),
-              "lower": (3.0, 0.1, 0.05, 1.0), "upper": (300.0, 1000.0, 500.0, 300.0)}
+TUNED_CONTROLLERS = ("PSO-PID", "PID+LinFF", "SMC", "PID-DNN")
+#: SMC parameters: lam [1/s], gain K [m/s^3], boundary_layer phi [m/s^2], reaching_rate eta [1/s],
+#: filter_time tf [s] of the state estimate (from half a control period to 50 of them).
+SMC_BOUNDS = {"names": ("lam", "gain", "boundary_layer", "reaching_rate", "filter_time"),
+              "lower": (3.0, 0.1, 0.05, 1.0, 5e-4), "upper": (300.0, 1000.0, 500.0, 300.0, 0.05)}
 _FILE_FORMAT = "pam-gym benchmark tuned parameters"
 
 
 def smc_factory(nominal) -> Callable[[np.ndarray], Any]:
-    """(K, 4) SMC parameters -> one SMC on ``nominal`` holding K parameter sets.
-
-    The SMC's constructor takes one parameter set; its control law broadcasts every
-    parameter over the batch, so the per-member arrays replace the scalars after
-    construction (checked: each value positive and finite, as the constructor checks).
-    The surface coefficients are those of the integral surface, (3 lam, 3 lam^2, lam^3)."""
+    """(K, 5) SMC parameters (:data:`SMC_BOUNDS` order) -> one SMC on ``nominal`` holding K parameter sets."""
     from controllers import SMC
 
     def build(x: np.ndarray) -> SMC:
         x = np.atleast_2d(np.asarray(x, dtype=float))
-        for j, name in enumerate(SMC_BOUNDS["names"]):
-            bad = ~(np.isfinite(x[:, j]) & (x[:, j] > 0))
-            if np.any(bad):
-                raise ValueError(f"SMC {name} = {float(x[bad, j][0])!r} is outside the allowed range (0, inf)")
-        smc = SMC(nominal, lam=float(x[0, 0]), gain=float(x[0, 1]), boundary_layer=float(x[0, 2]),
-                  reaching_rate=float(x[0, 3]), integral=True)
-        if x.shape[0] > 1:
-            lam = x[:, 0]
-            smc.lam, smc.gain, smc.boundary_layer, smc.reaching_rate = lam, x[:, 1], x[:, 2], x[:, 3]
-            smc.coefficients = (3.0 * lam, 3.0 * lam ** 2, lam ** 3)
-        return smc
+        return SMC(nominal, **{name: x[:, j] for j, name in enumerate(SMC_BOUNDS["names"])}, integral=True)
 
     return build
+
+
+def tuned_file_name(controller: str, plant: str) -> str:
+    """``<controller>_<plant>.json`` with the label made a file name (``PID+LinFF`` -> ``pid_linff``)."""
+    return f"{controller.lower().replace('-', '_').replace('+', '_')}_{plant}.json"
+
+
+class _LinearFactory:
+    """(K, 3) kp, ki, kd -> a PIDLinear holding K gain sets around a fixed linear model."""
+
+    def __init__(self, model) -> None:
+        self.model = model
+
+    def __call__(self, x: np.ndarray):
+        from controllers.pid_dnn.linear import PIDLinear
+
+        x = np.atleast_2d(x)
+        return PIDLinear(self.model, kp=x[:, 0], ki=x[:, 1], kd=x[:, 2])
 
 
 @dataclass(frozen=True)
@@ -92,30 +99,33 @@ class FairTuning:
     iterations: int = 30
     seed: int = 0
     duration: float = 20.0
-    masses: tuple[float, ...] = (3.0, 5.0, 7.0)
     objective: str = "itae"
     saturation_weight: float = COST_WEIGHTS["saturation_weight"]
     chattering_weight: float = COST_WEIGHTS["chattering_weight"]
 
     def scenarios(self, plant: str) -> list[Scenario]:
         """The tuning scenarios on ``plant`` (a key of :data:`~pam_experiment.suite.PLANTS`)."""
-        if plant not in PLANTS:
-            raise ValueError(f"plant = {plant!r}; allowed: {list(PLANTS)}")
-        return [Scenario(f"tuning sine {m:g} kg", "sine", PLANTS[plant].replace(mass=float(m)),
-                         duration=self.duration, sensing=SENSING[plant]) for m in self.masses]
+        return tuning_scenarios(plant, duration=self.duration)
 
     def cost_keywords(self) -> dict[str, Any]:
         return {"objective": self.objective, "saturation_weight": self.saturation_weight,
                 "chattering_weight": self.chattering_weight}
 
-    def problem(self, controller: str, plant: str, network=None):
+    def problem(self, controller: str, plant: str, network=None, linear=None):
         """The tuning problem of ``controller`` (one of :data:`TUNED_CONTROLLERS`) on ``plant``;
-        the PID-DNN needs its ``network`` (a :class:`controllers.pid_dnn.DNN`)."""
+        the PID-DNN needs its ``network`` (a :class:`controllers.pid_dnn.DNN`), the PID+LinFF its
+        ``linear`` model (a :class:`controllers.pid_dnn.linear.LinearModel`)."""
         from controllers.tuning import TuningProblem, pid_problem, piddnn_problem
 
         scenarios = self.scenarios(plant)
+        pid_bounds = {"lower": np.array(PID_BOUNDS["lower"]), "upper": np.array(PID_BOUNDS["upper"])}
         if controller == "PSO-PID":
             return pid_problem(scenarios, **PID_BOUNDS, scale="log", **self.cost_keywords())
+        if controller == "PID+LinFF":
+            if linear is None:
+                raise ValueError("the PID+LinFF's tuning problem needs its linear model")
+            return TuningProblem("PID+LinFF", _LinearFactory(linear), ("kp", "ki", "kd"), **pid_bounds,
+                                 scenarios=scenarios, scale="log", **self.cost_keywords())
         if controller == "SMC":
             return TuningProblem("SMC", smc_factory(PLANTS[plant]), SMC_BOUNDS["names"],
                                  np.array(SMC_BOUNDS["lower"]), np.array(SMC_BOUNDS["upper"]), scenarios=scenarios,
@@ -127,7 +137,7 @@ class FairTuning:
         raise ValueError(f"controller = {controller!r}; allowed: {list(TUNED_CONTROLLERS)}")
 
     def describe(self) -> dict[str, Any]:
-        return {**asdict(self), "masses": list(self.masses)}
+        return {**asdict(self), "tuning_set": "pam_experiment.suite.TUNING"}
 
 
 class TunedSet:
@@ -148,9 +158,10 @@ class TunedSet:
             if doc.get("format") != _FILE_FORMAT:
                 raise ValueError(f"{self.file(*key)} is not a {_FILE_FORMAT!r} file")
         self._network = None
+        self._linear = None
 
     def file(self, controller: str, plant: str) -> Path:
-        return self.folder / f"{controller.lower().replace('-', '_')}_{plant}.json"
+        return self.folder / tuned_file_name(controller, plant)
 
     def parameters(self, controller: str, plant: str) -> dict[str, float]:
         return dict(self.documents[(controller, plant)]["tuning"]["parameters"])
@@ -169,6 +180,14 @@ class TunedSet:
         if self._network is None:
             self._network = DNN.load(self.network_file(self.folder))
         return self._network
+
+    def linear(self):
+        """The PID+LinFF's linear model (``linear_feedforward.json``)."""
+        from controllers.pid_dnn.linear import LinearModel
+
+        if self._linear is None:
+            self._linear = LinearModel.load(self.folder / "linear_feedforward.json")
+        return self._linear
 
     def network_history(self) -> dict[str, Any] | None:
         path = self.folder / "network_history.json"
@@ -193,19 +212,32 @@ class TunedSet:
         p = self.parameters("SMC", plant)
         return smc_factory(PLANTS[plant])(np.array([[p[name] for name in SMC_BOUNDS["names"]]]))
 
+    def pid_linear(self, plant: str):
+        return _LinearFactory(self.linear())(np.array([[self.parameters("PID+LinFF", plant)[k]
+                                                         for k in ("kp", "ki", "kd")]]))
+
     def piddnn(self, plant: str):
         from controllers import PIDDNN
 
         return PIDDNN(self.network(), **self.parameters("PID-DNN", plant))
+
+    def piddnn_network_off(self, plant: str):
+        """The PID-DNN's PID alone: its tuned gains, the network's output times 0."""
+        from controllers import PIDDNN
+
+        return PIDDNN(self.network(), **self.parameters("PID-DNN", plant), dnn_gain=0.0)
 
 
 def _say(text: str) -> None:
     print(text, flush=True)
 
 
-def _train_network(folder: Path, data_folder: Path, quick: bool):
-    """Record the bench excitations and train the network with the PID-DNN pipeline's defaults."""
+def _train_maps(folder: Path, data_folder: Path, quick: bool):
+    """Record the bench excitations, train the network with the PID-DNN pipeline's defaults and
+    fit the linear feedforward to the same training samples; (network, linear model)."""
     from controllers.pid_dnn import pipeline
+    from controllers.pid_dnn.data import training_arrays
+    from controllers.pid_dnn.linear import LinearModel
 
     # quick: the shortest recordings the time-block split accepts (6 blocks of 10 s)
     recordings = pipeline.record(data_folder, duration=60.0 if quick else 120.0, eq21=False)
@@ -219,19 +251,24 @@ def _train_network(folder: Path, data_folder: Path, quick: bool):
                "parameters": result.history_parameters[::step].tolist(),
                "hidden": result.network.hidden, "inputs": result.network.num_inputs, "report": result.report}
     (folder / "network_history.json").write_text(json.dumps(history) + "\n")
-    return result.network
+    linear = LinearModel.fit(training_arrays([str(p) for p in recordings], result.network.interval))
+    linear.save(folder / "linear_feedforward.json")
+    return result.network, linear
 
 
 def retune(folder: str | Path, fair: FairTuning = FairTuning(), *, quick: bool = False,
            data_folder: str | Path | None = None, command: str = "pam-gym bench --retune",
            train_network: bool = True) -> "TunedSet":
-    """Train the PID-DNN's network, then PSO-tune every controller of :data:`TUNED_CONTROLLERS`
-    on every plant with ``fair``; write the files :class:`TunedSet` reads into ``folder``.
+    """Train the PID-DNN's network and fit the linear feedforward, then PSO-tune every controller
+    of :data:`TUNED_CONTROLLERS` on every plant with ``fair``; write the files :class:`TunedSet`
+    reads into ``folder``.
 
     ``quick``: a short recording and 200 epochs (a smoke run; ``fair`` sets the PSO budget).
     ``data_folder``: where the excitation recordings go (default ``folder/../retune_data``).
-    ``train_network=False``: keep the shipped network (copied into ``folder``) and tune only."""
+    ``train_network=False``: keep the shipped network and linear model (copied into ``folder``)
+    and tune only."""
     from controllers.pid_dnn import DNN
+    from controllers.pid_dnn.linear import LinearModel
     from controllers.tuning import tune
 
     folder = Path(folder)
@@ -239,33 +276,38 @@ def retune(folder: str | Path, fair: FairTuning = FairTuning(), *, quick: bool =
     data_folder = Path(data_folder) if data_folder is not None else folder.parent / "retune_data"
     start = time.perf_counter()
     if train_network:
-        _say(f"retune: training the PID-DNN's network on bench recordings ({'quick' if quick else 'full'})")
-        network = _train_network(folder, data_folder, quick)
+        _say(f"retune: training the PID-DNN's network and fitting the linear feedforward on bench recordings "
+             f"({'quick' if quick else 'full'})")
+        network, linear = _train_maps(folder, data_folder, quick)
     else:
-        shipped = TunedSet.network_file(SHIPPED_DIR)
-        shutil.copyfile(shipped, folder / "network.json")
-        if (SHIPPED_DIR / "network_history.json").is_file():
-            shutil.copyfile(SHIPPED_DIR / "network_history.json", folder / "network_history.json")
-        network = DNN.load(folder / "network.json")
-    seconds = {"network": time.perf_counter() - start}
+        shutil.copyfile(TunedSet.network_file(SHIPPED_DIR), folder / "network.json")
+        for name in ("network_history.json", "linear_feedforward.json"):
+            if (SHIPPED_DIR / name).is_file():
+                shutil.copyfile(SHIPPED_DIR / name, folder / name)
+        network, linear = DNN.load(folder / "network.json"), LinearModel.load(folder / "linear_feedforward.json")
+    seconds = {"network and linear model": time.perf_counter() - start}
+    plant_steps = {}
     for plant in PLANTS:
         for controller in TUNED_CONTROLLERS:
-            problem = fair.problem(controller, plant, network)
+            problem = fair.problem(controller, plant, network, linear)
             _say(f"retune: {controller} on the {plant} plant, {fair.swarm_size} particles x {fair.iterations} "
                  f"iterations, seed {fair.seed}")
             result = tune(problem, swarm_size=fair.swarm_size, iterations=fair.iterations, seed=fair.seed,
                           progress=10)
             doc = {"format": _FILE_FORMAT, "version": 1, "controller": controller, "plant": plant,
                    "problem": problem.describe(), "budget": fair.describe(), "tuning": result.__dict__}
-            path = folder / f"{controller.lower().replace('-', '_')}_{plant}.json"
+            path = folder / tuned_file_name(controller, plant)
             path.write_text(json.dumps(doc, indent=1) + "\n")
             seconds[f"{controller} {plant}"] = result.seconds
+            steps = round(fair.duration / problem.scenarios[0].dt)
+            plant_steps[f"{controller} {plant}"] = result.nfev * len(problem.scenarios) * steps
             _say(f"retune:   {result.parameters}  cost {result.cost:.3f}  ({result.seconds:.0f} s) -> {path}")
     manifest = {"command": command, "made_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
                 "fair_tuning": fair.describe(), "quick": quick, "seconds": seconds,
-                "network_trained": train_network,
+                "plant_steps": plant_steps, "network_trained": train_network,
                 "network": "network.json (trained by controllers.pid_dnn.pipeline.train on APRBS seeds 1-3 of "
-                           "PAMParams.bench() at 5 kg, 100 ms interval, seed 0)"}
+                           "PAMParams.bench() at 5 kg, 100 ms interval, seed 0)",
+                "linear_feedforward": "linear_feedforward.json (least squares on the network's training samples)"}
     (folder / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
     _say(f"retune: done in {time.perf_counter() - start:.0f} s")
     return TunedSet(folder)

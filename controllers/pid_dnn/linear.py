@@ -41,7 +41,7 @@ class LinearModel:
     weights: np.ndarray  # (5,) in mm^2 per unit of each input
     bias: float  # [mm^2]
     interval: float  # [s]
-    metadata: dict[str, Any] = field(default_factory=dict)
+    metadata: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         self.weights = np.asarray(self.weights, dtype=np.float64).reshape(-1)
@@ -68,7 +68,7 @@ class LinearModel:
                           "train_samples": int(len(x)), "validation_samples": int(len(xv)),
                           "validation_rms_error_mm2": float(np.sqrt(np.mean(error**2))),
                           "validation_max_error_mm2": float(np.max(np.abs(error))),
-                          "data": dict(data.info)}
+                          "data": {**data.info, "recordings": [Path(r).name for r in data.info["recordings"]]}}
         return model
 
     def forward_batch(self, x: np.ndarray) -> np.ndarray:
