@@ -31,10 +31,14 @@ from pathlib import Path
 
 from controllers import HAND_TUNED_GAINS, PID
 from controllers.pid_dnn import PRETRAINED_DIR as PID_DNN_DIR
+from controllers.pid_dnn.controller import read_gains
 from controllers.rl import PRETRAINED_DIR, load_agent
+from controllers.rl.agent import read_metadata
 from controllers.rl.config import CONTROL_PERIOD, judged_scenarios, unseen_scenarios
 from pam_gym import PAMParams, Sensing
 from pam_gym.evaluation import Scenario, run_scenarios
+from pam_gym.extras import MissingExtraError
+from pam_gym.plotting import figure
 
 METRICS = (("rms_error_mm", "RMS mm", 1.0, "{:.3f}"), ("action_variation_per_second", "chatter mm^2/s", 1.0,
            "{:.0f}"), ("saturation_fraction", "sat %", 100.0, "{:.1f}"))
@@ -55,7 +59,7 @@ def degradation(duration: float) -> list[Scenario]:
 
 
 def policies(agent_dirs: list[Path]) -> dict:
-    gains = json.loads((PID_DNN_DIR / "pso_pid_gains.json").read_text())["parameters"]
+    gains = read_gains(PID_DNN_DIR / "pso_pid_gains.json", "PID")["parameters"]
     out = {}
     for folder in agent_dirs:
         agent = load_agent(folder)
@@ -76,20 +80,18 @@ def markdown(group: str, names: list[str], figures: dict) -> str:
 
 def plot_curves(agent_dirs: list[Path], path: Path) -> bool:
     try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        print("matplotlib is not installed: no learning-curve figure", file=sys.stderr)
+        fig = figure(7, 4, "the learning-curve figure")
+    except MissingExtraError as error:
+        print(f"no learning-curve figure: {error}", file=sys.stderr)
         return False
-    fig, ax = plt.subplots(figsize=(7, 4))
+    ax = fig.add_subplot()
     for folder in agent_dirs:
         if not (folder / "learning_curve.csv").is_file():
             print(f"{folder} has no learning_curve.csv: left out of the figure", file=sys.stderr)
             continue
         with (folder / "learning_curve.csv").open(newline="") as f:
             rows = list(csv.DictReader(f))
-        meta = json.loads((folder / "metadata.json").read_text())
+        meta = read_metadata(folder / "metadata.json")
         ax.plot([float(r["timesteps"]) for r in rows], [float(r["score_mm"]) for r in rows], "o-", label=meta["name"])
     ax.set_xlabel("environment steps (1 ms each)")
     ax.set_ylabel("validation RMS error [mm] (mean of 10 scenarios)")
@@ -99,7 +101,6 @@ def plot_curves(agent_dirs: list[Path], path: Path) -> bool:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return True
 
 

@@ -13,23 +13,23 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Sequence, TextIO
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from controllers.rollout import rollout
 from pam_gym.evaluation import run_scenarios
+from pam_gym.progress import ProgressBar
 from pam_experiment import results as tables
 from pam_experiment.suite import (DURATION, EPISODES, FIRST_JUDGED_SEED, JUDGED_MASSES, PLANTS, QUICK_DURATION,
                                   QUICK_EPISODES, TUNING, Case, PolicyEntry, apart_cases, judged_cases,
                                   policy_entries, protocol, rl_entry)
 from pam_experiment.tuning import FairTuning, TunedSet, retune, ship
 
-__all__ = ["BenchmarkRun", "PolicyBank", "ProgressBar", "Trace", "run_benchmark", "evaluate_entries",
+__all__ = ["BenchmarkRun", "PolicyBank", "Trace", "run_benchmark", "evaluate_entries",
            "record_figure_cases",
            "paper_measures", "FIGURE_CASES", "DEFAULT_OUTPUT"]
 
@@ -39,34 +39,6 @@ QUICK_TUNING = FairTuning(swarm_size=4, iterations=2, duration=3.0)
 #: The cases whose first episode every contestant also plays through the harness, recorded (figures, settling).
 FIGURE_CASES = ("sine, bench, 5.5 kg", "trapezoid, bench, 5.5 kg", "trapezoid, default, 5.5 kg",
                 "random, bench, 5.5 kg", "stress, bench, 5.5 kg")
-
-
-class ProgressBar:
-    """A one-line progress bar on ``stream`` (stderr): ``[#####-----] 5/12 label``."""
-
-    def __init__(self, total: int, stream: TextIO | None = None, width: int = 30) -> None:
-        self.total, self.done, self.width = int(total), 0, width
-        self.stream = sys.stderr if stream is None else stream
-        self.start = time.perf_counter()
-
-    def show(self, label: str) -> None:
-        filled = self.width * self.done // max(1, self.total)
-        elapsed = time.perf_counter() - self.start
-        line = f"[{'#' * filled}{'-' * (self.width - filled)}] {self.done}/{self.total} {elapsed:5.0f} s  {label}"
-        if self.stream.isatty():  # redraw in place
-            self.stream.write("\r" + line[:99].ljust(99))
-        elif self.done % max(1, self.total // 10) == 0:  # a log file: a line every tenth
-            self.stream.write(line[:99] + "\n")
-        self.stream.flush()
-
-    def advance(self, label: str) -> None:
-        self.done = min(self.done + 1, self.total)
-        self.show(label)
-
-    def finish(self) -> None:
-        if self.stream.isatty():
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 @dataclass
@@ -146,12 +118,14 @@ def _row(entry: PolicyEntry, case: Case, scenario, metrics: dict[str, Any]) -> d
 
 
 def evaluate_entries(entries: list[PolicyEntry], cases: list[Case], *,
-                     progress: ProgressBar | None = None) -> list[dict[str, Any]]:
+                     progress: Callable[[int, int, str], None] | None = None) -> list[dict[str, Any]]:
     """Every entry on every episode of every case; one row each (module docstring: the compiled
-    rollout where it applies, else the harness, one vector environment per control period)."""
+    rollout where it applies, else the harness, one vector environment per control period).
+    ``progress(done, total, status)``: after each contestant and plant."""
     rows: list[dict[str, Any]] = []
     by_plant = {plant: [(c, s) for c in cases if c.plant == plant for s in c.episodes] for plant in PLANTS}
     harness: list[PolicyEntry] = []
+    total, done = len(entries) * len(PLANTS), 0
     for entry in entries:
         for plant, episodes in by_plant.items():
             if not episodes:
@@ -163,8 +137,9 @@ def evaluate_entries(entries: list[PolicyEntry], cases: list[Case], *,
                 harness.append(entry)
                 break
             rows += [_row(entry, c, s, {k: v[i] for k, v in metrics.items()}) for i, (c, s) in enumerate(episodes)]
+            done += 1
             if progress is not None:
-                progress.advance(f"{entry.label}, {plant}: {len(episodes)} episodes")
+                progress(done, total, f"{entry.label}, {plant}: {len(episodes)} episodes")
     by_period: dict[float, list[PolicyEntry]] = {}
     for entry in harness:
         by_period.setdefault(entry.dt, []).append(entry)
@@ -180,8 +155,9 @@ def evaluate_entries(entries: list[PolicyEntry], cases: list[Case], *,
         _, results = run_scenarios(PolicyBank(policies, sizes), scenarios, name="bench")
         rows += [_row(entry, c, s, results[name].metrics) for (entry, c, s), name in
                  zip(owners, (sc.name for sc in scenarios))]
+        done += len(group) * len(PLANTS)
         if progress is not None:
-            progress.advance(f"{len(group)} contestant(s) at {dt * 1e3:g} ms through the harness")
+            progress(min(done, total), total, f"{len(group)} contestant(s) at {dt * 1e3:g} ms through the harness")
     order = {e.label: k for k, e in enumerate(entries)}
     place = {c.name: k for k, c in enumerate(cases)}
     rows.sort(key=lambda r: (order[r["policy"]], place[r["case"]], r["seed"]))
@@ -349,12 +325,9 @@ def run_benchmark(output: str | Path = DEFAULT_OUTPUT, *, quick: bool = False, s
             entries.append(rl)
     else:
         absent["RL"] = "not requested (--no-rl)"
-    bar = ProgressBar(len(entries) * len(PLANTS) + 2) if progress else None
-    rows = evaluate_entries(entries, cases, progress=bar)
+    with ProgressBar("bench", unit="run") as bar:  # a contestant on a plant's episodes
+        rows = evaluate_entries(entries, cases, progress=bar if progress else None)
     recordings = record_figure_cases(entries, cases)
-    if bar is not None:
-        bar.advance("figure cases recorded")
-        bar.finish()
     config = {"quick": quick, "seed": seed, "duration_s": duration, "episodes_per_case": episodes,
               "first_judged_seed": first_seed, "tuned_folder": str(tuned.folder), "retuned": retune_now,
               "tuning_set": {k: list(v) if isinstance(v, tuple) else v for k, v in TUNING.items()}}

@@ -31,6 +31,7 @@ The shipped results live in ``tuned/`` beside this module (``pam-gym bench
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -41,10 +42,13 @@ import numpy as np
 
 from controllers.tuning import COST_WEIGHTS, PID_BOUNDS
 from pam_gym.evaluation import Scenario
+from pam_gym.jsonfile import read_json
 from pam_experiment.suite import PLANTS, tuning_scenarios
 
-__all__ = ["FairTuning", "TunedSet", "SMC_BOUNDS", "SHIPPED_DIR", "TUNED_CONTROLLERS", "smc_factory", "retune",
-           "ship", "tuned_file_name"]
+_log = logging.getLogger(__name__)
+
+__all__ = ["FairTuning", "TunedSet", "read_tuned_folder", "SMC_BOUNDS", "SHIPPED_DIR", "TUNED_CONTROLLERS",
+           "smc_factory", "retune", "ship", "tuned_file_name"]
 
 #: The shipped tuned parameters (package data).
 SHIPPED_DIR = Path(__file__).resolve().parent / "tuned"
@@ -140,6 +144,32 @@ class FairTuning:
         return {**asdict(self), "tuning_set": "pam_experiment.suite.TUNING"}
 
 
+def read_tuned_folder(folder: Path) -> dict[tuple[str, str], dict[str, Any]]:
+    """The tuned-parameter documents of ``folder`` by (controller, plant); ``FileNotFoundError`` or
+    ``ValueError`` naming the folder or the file and what is wrong (``pam-gym bench --tuned`` checks
+    its folder with this before any work)."""
+    from pam_gym.jsonfile import check_header
+
+    advice = "run pam-gym bench --retune to make them"
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder} is not a folder of tuned parameter files; {advice}")
+    files = {(c, p): folder / tuned_file_name(c, p) for c in TUNED_CONTROLLERS for p in PLANTS}
+    missing = [path.name for path in files.values() if not path.is_file()]
+    if not (folder / "linear_feedforward.json").is_file():
+        missing.append("linear_feedforward.json")
+    if missing:
+        raise FileNotFoundError(f"{folder} lacks the tuned parameter files {missing}; {advice}")
+    documents = {}
+    for key, path in files.items():
+        documents[key] = read_json(path, "tuned-parameter file", advice=advice)
+        check_header(documents[key], str(path), "tuned-parameter file", _FILE_FORMAT, 1, "tuned-parameter file",
+                     advice=advice)
+        parameters = documents[key].get("tuning", {}).get("parameters")
+        if not isinstance(parameters, dict) or not all(isinstance(v, (int, float)) for v in parameters.values()):
+            raise ValueError(f"{path}: 'tuning.parameters' must be an object of numbers, got {parameters!r}")
+    return documents
+
+
 class TunedSet:
     """The tuned parameters of a folder (default: the shipped ones) as policies per plant.
 
@@ -149,14 +179,7 @@ class TunedSet:
 
     def __init__(self, folder: str | Path = SHIPPED_DIR) -> None:
         self.folder = Path(folder)
-        missing = [self.file(c, p).name for c in TUNED_CONTROLLERS for p in PLANTS if not self.file(c, p).is_file()]
-        if missing:
-            raise FileNotFoundError(f"{self.folder} lacks the tuned parameter files {missing}; run "
-                                    "pam-gym bench --retune to make them")
-        self.documents = {(c, p): json.loads(self.file(c, p).read_text()) for c in TUNED_CONTROLLERS for p in PLANTS}
-        for key, doc in self.documents.items():
-            if doc.get("format") != _FILE_FORMAT:
-                raise ValueError(f"{self.file(*key)} is not a {_FILE_FORMAT!r} file")
+        self.documents = read_tuned_folder(self.folder)
         self._network = None
         self._linear = None
 
@@ -191,11 +214,11 @@ class TunedSet:
 
     def network_history(self) -> dict[str, Any] | None:
         path = self.folder / "network_history.json"
-        return json.loads(path.read_text()) if path.is_file() else None
+        return read_json(path, "network training history") if path.is_file() else None
 
     def manifest(self) -> dict[str, Any]:
         path = self.folder / "manifest.json"
-        return json.loads(path.read_text()) if path.is_file() else {}
+        return read_json(path, "tuned-parameter manifest") if path.is_file() else {}
 
     def histories(self) -> dict[tuple[str, str], Any]:
         """(controller, plant) -> :class:`controllers.tuning.PSOHistory` of its tuning (Fig. 6)."""
@@ -226,10 +249,6 @@ class TunedSet:
         from controllers import PIDDNN
 
         return PIDDNN(self.network(), **self.parameters("PID-DNN", plant), dnn_gain=0.0)
-
-
-def _say(text: str) -> None:
-    print(text, flush=True)
 
 
 def _train_maps(folder: Path, data_folder: Path, quick: bool):
@@ -276,7 +295,7 @@ def retune(folder: str | Path, fair: FairTuning = FairTuning(), *, quick: bool =
     data_folder = Path(data_folder) if data_folder is not None else folder.parent / "retune_data"
     start = time.perf_counter()
     if train_network:
-        _say(f"retune: training the PID-DNN's network and fitting the linear feedforward on bench recordings "
+        _log.info(f"retune: training the PID-DNN's network and fitting the linear feedforward on bench recordings "
              f"({'quick' if quick else 'full'})")
         network, linear = _train_maps(folder, data_folder, quick)
     else:
@@ -290,10 +309,10 @@ def retune(folder: str | Path, fair: FairTuning = FairTuning(), *, quick: bool =
     for plant in PLANTS:
         for controller in TUNED_CONTROLLERS:
             problem = fair.problem(controller, plant, network, linear)
-            _say(f"retune: {controller} on the {plant} plant, {fair.swarm_size} particles x {fair.iterations} "
+            _log.info(f"retune: {controller} on the {plant} plant, {fair.swarm_size} particles x {fair.iterations} "
                  f"iterations, seed {fair.seed}")
             result = tune(problem, swarm_size=fair.swarm_size, iterations=fair.iterations, seed=fair.seed,
-                          progress=10)
+                          progress=True)
             doc = {"format": _FILE_FORMAT, "version": 1, "controller": controller, "plant": plant,
                    "problem": problem.describe(), "budget": fair.describe(), "tuning": result.__dict__}
             path = folder / tuned_file_name(controller, plant)
@@ -301,7 +320,7 @@ def retune(folder: str | Path, fair: FairTuning = FairTuning(), *, quick: bool =
             seconds[f"{controller} {plant}"] = result.seconds
             steps = round(fair.duration / problem.scenarios[0].dt)
             plant_steps[f"{controller} {plant}"] = result.nfev * len(problem.scenarios) * steps
-            _say(f"retune:   {result.parameters}  cost {result.cost:.3f}  ({result.seconds:.0f} s) -> {path}")
+            _log.info(f"retune:   {result.parameters}  cost {result.cost:.3f}  ({result.seconds:.0f} s) -> {path}")
     manifest = {"command": command, "made_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
                 "fair_tuning": fair.describe(), "quick": quick, "seconds": seconds,
                 "plant_steps": plant_steps, "network_trained": train_network,
@@ -309,7 +328,7 @@ def retune(folder: str | Path, fair: FairTuning = FairTuning(), *, quick: bool =
                            "PAMParams.bench() at 5 kg, 100 ms interval, seed 0)",
                 "linear_feedforward": "linear_feedforward.json (least squares on the network's training samples)"}
     (folder / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
-    _say(f"retune: done in {time.perf_counter() - start:.0f} s")
+    _log.info(f"retune: done in {time.perf_counter() - start:.0f} s")
     return TunedSet(folder)
 
 

@@ -6,10 +6,28 @@ import math
 
 import numpy as np
 
+from pam_gym.extras import require
 from pam_gym.physics import formulas
 from pam_gym.physics.params import PAMParams
 
 _WIDTH, _HEIGHT = 360, 540
+
+#: [frames per simulated second] how often a picture is drawn: smooth to the eye, and at a 1 kHz control
+#: rate a drawing every 20th step.
+DRAW_RATE = 50.0
+
+
+def steps_per_frame(dt: float) -> int:
+    """Control periods between two drawn pictures: about ``1 / (DRAW_RATE dt)``, at least 1 (``dt`` in s)."""
+    return max(1, round(1.0 / (DRAW_RATE * dt)))
+
+
+def video_fps(dt: float) -> float:
+    """``metadata["render_fps"]``: one frame per control period ``dt`` [s], as Gymnasium's ``RecordVideo``
+    and SB3's ``VecVideoRecorder`` capture them (a frame after every step), so that a video plays at
+    simulated speed (an int where ``1 / dt`` is one)."""
+    fps = 1.0 / dt
+    return round(fps) if math.isclose(fps, round(fps), rel_tol=1e-9) else fps
 
 
 class MuscleRenderer:
@@ -18,10 +36,7 @@ class MuscleRenderer:
     where the top of the mass should be), a pressure bar and a valve bar."""
 
     def __init__(self, params: PAMParams, human: bool = False, fps: int = 50) -> None:
-        try:
-            import pygame
-        except ImportError as exc:  # pragma: no cover - pygame is a dependency
-            raise ImportError("rendering needs pygame: pip install pygame") from exc
+        pygame = require("pygame", "rendering")
         self.pygame = pygame
         self.params = params
         self.human = human
