@@ -24,6 +24,8 @@ __all__ = ["COLOURS", "write_report", "draw_figures"]
 COLOURS = {"PSO-PID": "#1f77b4", "PID+LinFF": "#d62728", "SMC": "#ff7f0e", "PID-DNN": "#2ca02c",
            "DNN off": "#8c564b", "PID (Table 2)": "#bcbd22"}
 _RL_COLOUR = "#9467bd"
+#: Samples per point of the long line plots (1 ms samples: a 5 ms line is smooth at a figure's width).
+_EVERY = 5
 _REFERENCE = {"color": "black", "linestyle": (0, (4, 2)), "linewidth": 1.6, "label": "reference", "zorder": 5}
 
 
@@ -82,9 +84,9 @@ def _tracking(run, names: list[str], number: int, path: Path) -> Path | None:
         keep = (first.t >= lo) & (first.t <= hi)
         for label in labels:
             rec = run.recordings[(label, name)]
-            axes[i, 0].plot(rec.t, rec.position * 1e3, color=_colour(label), lw=1.0, label=label)
+            axes[i, 0].plot(rec.t[::_EVERY], rec.position[::_EVERY] * 1e3, color=_colour(label), lw=1.0, label=label)
             axes[i, 1].plot(rec.t[keep], rec.position[keep] * 1e3, color=_colour(label), lw=1.4, label=label)
-        axes[i, 0].plot(first.t, first.reference * 1e3, **_REFERENCE)
+        axes[i, 0].plot(first.t[::_EVERY], first.reference[::_EVERY] * 1e3, **_REFERENCE)
         axes[i, 1].plot(first.t[keep], first.reference[keep] * 1e3, **_REFERENCE)
         axes[i, 0].axvspan(lo, hi, color="0.85", zorder=0)
         axes[i, 0].set_title(f"{name}, first episode (shaded: the zoom)")
@@ -98,7 +100,7 @@ def _tracking(run, names: list[str], number: int, path: Path) -> Path | None:
     return _save(fig, path)
 
 
-def _errors(run, names: list[str], path: Path) -> Path | None:
+def _errors(run, names: list[str], path: Path, title: str = "Fig. 11") -> Path | None:
     """Tracking error, one row per contestant and one column per case, each column on one scale."""
     names = [n for n in names if _recorded(run, n)]
     if not names:
@@ -117,7 +119,8 @@ def _errors(run, names: list[str], path: Path) -> Path | None:
             rec = run.recordings.get((label, name))
             if rec is not None:
                 keep = rec.t >= warmup
-                ax.plot(rec.t[keep], rec.tracking_error()[keep] * 1e3, color=_colour(label), lw=0.7)
+                ax.plot(rec.t[keep][::_EVERY], rec.tracking_error()[keep][::_EVERY] * 1e3, color=_colour(label),
+                        lw=0.7)
             ax.axhline(0.0, color="black", lw=0.5)
             ax.set_ylim(-1.05 * limit, 1.05 * limit)
             ax.grid(alpha=0.3)
@@ -125,7 +128,7 @@ def _errors(run, names: list[str], path: Path) -> Path | None:
                 ax.set_ylabel(f"{label}\n[mm]", fontsize=8)
         axes[0, j].set_title(f"{name}", fontsize=9)
         axes[-1, j].set_xlabel("time [s] (the scored window)")
-    fig.suptitle("Fig. 11: tracking error r - x [mm] (= % of the 100 mm stroke), one row per contestant, "
+    fig.suptitle(f"{title}: tracking error r - x [mm] (= % of the 100 mm stroke), one row per contestant, "
                  "one scale per column")
     fig.tight_layout()
     return _save(fig, path)
@@ -235,37 +238,41 @@ def _network(run, path: Path) -> Path | None:
 
 
 def _intervals(run, path: Path) -> Path | None:
-    """Every case: each contestant's mean ITAE with its 95 % interval (bar) and worst episode (cross)."""
+    """Every case, one panel per plant: each contestant's mean ITAE (dot) with its 95 % interval
+    (bar) and worst episode (cross), the contestants side by side within a case's row."""
     cases = list(run.kinds)
     if not cases:
         return None
     labels = [e.label for e in run.entries]
-    cols = 3
-    rows = math.ceil(len(cases) / cols)
-    fig, axes = _figure(rows, cols, (11, 1.9 * rows + 1.0))
+    plants = [p for p in PLANTS if any(_case(run, c).plant == p for c in cases)]
+    rows = max(sum(_case(run, c).plant == p for c in cases) for p in plants)
+    fig, axes = _figure(1, len(plants), (11, 0.45 * rows + 1.6))
     stats_of = {(s["case"], s["policy"]): s["itae"] for s in run.statistics}
-    for k, case in enumerate(cases):
-        ax = axes[k // cols, k % cols]
-        for y, label in enumerate(labels):
-            it = stats_of.get((case, label))
-            if it is None:
-                continue
-            low = it["low"] if math.isfinite(it["low"]) else it["mean"]
-            high = it["high"] if math.isfinite(it["high"]) else it["mean"]
-            ax.plot([max(low, 1e-6), high], [y, y], color=_colour(label), lw=3.0, solid_capstyle="butt")
-            ax.plot([it["mean"]], [y], "o", color=_colour(label), mec="black", mew=0.5, ms=4)
-            ax.plot([it["worst"]], [y], "x", color="black", ms=4)
-        ax.set_yticks(range(len(labels)), labels if k % cols == 0 else [""] * len(labels), fontsize=7)
+    offsets = (np.arange(len(labels)) - (len(labels) - 1) / 2) * 0.8 / len(labels)
+    for j, plant in enumerate(plants):
+        ax = axes[0, j]
+        mine = [c for c in cases if _case(run, c).plant == plant]
+        for y, case in enumerate(mine):
+            for k, label in enumerate(labels):
+                it = stats_of.get((case, label))
+                if it is None:
+                    continue
+                low = it["low"] if it["low"] is not None and math.isfinite(it["low"]) else it["mean"]
+                high = it["high"] if it["high"] is not None and math.isfinite(it["high"]) else it["mean"]
+                yy = y + offsets[k]
+                ax.plot([max(low, 1e-6), high], [yy, yy], color=_colour(label), lw=2.0, solid_capstyle="butt")
+                ax.plot([it["mean"]], [yy], "o", color=_colour(label), ms=2.5,
+                        label=label if y == 0 else None)
+                ax.plot([it["worst"]], [yy], "x", color=_colour(label), ms=3)
+        names = [c + ("" if run.kinds[c] == "judged" else f" [{run.kinds[c]}]") for c in mine]
+        ax.set_yticks(range(len(mine)), names, fontsize=7)
+        ax.set_ylim(len(mine) - 0.5, -0.5)
         ax.set_xscale("log")
-        ax.invert_yaxis()
-        kind = run.kinds[case]
-        ax.set_title(case + ("" if kind == "judged" else f" [{kind}]"), fontsize=8)
+        ax.set_xlabel("ITAE [mm s^2]")
+        ax.set_title(f"{plant} plant", fontsize=9)
         ax.grid(alpha=0.3, axis="x", which="both")
-        ax.tick_params(axis="x", labelsize=7)
-    for k in range(len(cases), rows * cols):
-        axes[k // cols, k % cols].set_visible(False)
-    fig.suptitle("ITAE [mm s^2] per case: mean (dot), 95 % t interval (bar), worst episode (x); log scale")
-    fig.tight_layout()
+    fig.suptitle("ITAE per case: mean (dot), 95 % t interval (bar), worst episode (x); log scale", fontsize=10)
+    _legend_below(fig, axes[0, 0])
     return _save(fig, path)
 
 
@@ -342,6 +349,8 @@ def draw_figures(run, folder: Path) -> dict[str, Path]:
                "fig12": _controls(run, bench, folder / "fig12_control_signals.png"),
                "intervals": _intervals(run, folder / "itae_intervals.png"),
                "paired": _paired(run, folder / "paired_differences.png"),
+               "disturbance": _errors(run, ["step push, bench, 5.5 kg", "rehabilitation, bench, 5.5 kg"],
+                                      folder / "disturbance_errors.png", "Disturbances"),
                "stress": _stress(run, "stress, bench, 5.5 kg", folder / "stress_0p5hz.png")}
     return {k: v for k, v in figures.items() if v is not None}
 
@@ -413,6 +422,23 @@ def _markdown_paper(run) -> list[str]:
               f"paper: {tables.PAPER_CLAIMS['settling_after_ramp_s']:g} s:", "",
               *_table(["case", *labels], rows), ""]
     rows = []
+    for name, per in m.get("disturbance_rejection", {}).items():
+        for label, steps in per.items():
+            cells = []
+            for step in steps.values():
+                peak, rec = step["peak_mm"], step["recovery_s"]
+                cells.append(f"{_number(peak['mean'])} [{_number(peak['low'])}, {_number(peak['high'])}]")
+                cells.append("-" if rec is None else f"{_number(rec['mean'])} [{_number(rec['low'])}, "
+                             f"{_number(rec['high'])}]" + (f" ({step['not_recovered']} never)"
+                                                          if step["not_recovered"] else ""))
+            rows.append([name, label, *cells])
+    if rows:
+        lines += ["Disturbance rejection, the step push (+20 N, then removed; `bench.json` has the times): peak "
+                  "deviation [mm] and recovery time to 1 mm [s] after each step, mean [95 % interval] over the "
+                  "episodes:", "",
+                  *_table(["case", "contestant", "peak after the push", "recovery", "peak after the release",
+                           "recovery"], rows), ""]
+    rows = []
     for r in tables.paper_ratios(run.statistics, run.kinds):
         cells = [f"{r['paper']['SMC']:.3g}", f"{r['paper']['PSO-PID']:.3g}"]
         for p in ("SMC", "PSO-PID"):
@@ -482,8 +508,8 @@ def write_report(run, output: Path) -> dict[str, Path]:
         *_markdown_ordering(run), "",
         "## The paper's measures beside ours", "", *_markdown_paper(run), "",
         "## Budgets", "", *_markdown_budgets(run), "",
-        "## Figures", "", *figure("fig09"), *figure("fig10"), *figure("fig11"), *figure("fig12"),
-        *figure("stress"),
+        "## Figures", "", *figure("fig09"), *figure("fig10"), *figure("fig11"), *figure("disturbance"),
+        *figure("fig12"), *figure("stress"),
         "## The fair tuning", "",
         f"Every tuned controller: {fair.get('swarm_size')} particles x {fair.get('iterations')} PSO iterations, "
         f"seed {fair.get('seed')}, on the tuning set of the plant it is judged on; cost = mean of ITAE [mm s^2] + "

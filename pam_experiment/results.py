@@ -249,8 +249,8 @@ def format_case_table(statistics: Sequence[dict[str, Any]], kinds: dict[str, str
 
 def format_comparisons(comparisons: Sequence[dict[str, Any]]) -> str:
     """Per comparison and criterion: the counts of holds / fails / tie over the judged cases."""
-    lines = [f"Paired comparisons 'A below B' over the judged cases (difference A - B per episode, {LEVEL:.0%} t "
-             "interval): holds / fails / tie"]
+    lines = [f"Paired comparisons 'A below B' over the judged cases (A - B per episode, {LEVEL:.0%} t interval): "
+             "holds/fails/tie"]
     for a, b in dict.fromkeys((c["a"], c["b"]) for c in comparisons):
         parts = []
         for metric in dict.fromkeys(c["metric"] for c in comparisons):
@@ -267,8 +267,8 @@ def format_ordering(verdicts: Sequence[dict[str, Any]]) -> str:
     items = [{"kind": v["kind"], "verdict": v[m]["verdict"]} for v in verdicts for m in CRITERIA]
     n = verdict_counts(items)
     total = sum(n.values())
-    lines = [f"The paper's ordering PID-DNN < SMC < PSO-PID over {total} judged (case, criterion) pairs: holds "
-             f"{n['holds']}, fails {n['fails']}, tie within the interval {n['tie']}"]
+    lines = [f"The paper's ordering PID-DNN < SMC < PSO-PID over {total} judged (case, criterion) pairs:",
+             f"  holds {n['holds']}, fails {n['fails']}, tie within the interval {n['tie']}"]
     for v in verdicts:
         note = "" if v["kind"] == "judged" else f"  [{v['kind']}, not counted]"
         lines.append(f"  {v['case']:<36}" + "; ".join(f"{m.upper()} {v[m]['verdict']}" for m in CRITERIA) + note)

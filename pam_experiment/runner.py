@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -25,7 +27,8 @@ from pam_gym.evaluation import run_scenarios
 from pam_gym.progress import ProgressBar
 from pam_experiment import results as tables
 from pam_experiment.suite import (DURATION, EPISODES, FIRST_JUDGED_SEED, JUDGED_MASSES, PLANTS, QUICK_DURATION,
-                                  QUICK_EPISODES, TUNING, Case, PolicyEntry, apart_cases, judged_cases,
+                                  QUICK_EPISODES, TUNING, Case, PolicyEntry, apart_cases,
+                                  disturbed_cases, judged_cases,
                                   policy_entries, protocol, rl_entry)
 from pam_experiment.tuning import FairTuning, TunedSet, retune, ship
 
@@ -38,7 +41,12 @@ DEFAULT_OUTPUT = Path("results/bench")
 QUICK_TUNING = FairTuning(swarm_size=4, iterations=2, duration=3.0)
 #: The cases whose first episode every contestant also plays through the harness, recorded (figures, settling).
 FIGURE_CASES = ("sine, bench, 5.5 kg", "trapezoid, bench, 5.5 kg", "trapezoid, default, 5.5 kg",
-                "random, bench, 5.5 kg", "stress, bench, 5.5 kg")
+                "random, bench, 5.5 kg", "stress, bench, 5.5 kg", "step push, bench, 5.5 kg",
+                "rehabilitation, bench, 5.5 kg")
+#: Threads that run compiled rollouts side by side (each rollout is one thread's compiled loop).
+ROLLOUT_THREADS = max(1, min(2, os.cpu_count() or 1))
+#: The band [m] of the recovery time after a step force (as the settling band).
+RECOVERY_BAND = 1e-3
 
 
 @dataclass
@@ -117,53 +125,6 @@ def _row(entry: PolicyEntry, case: Case, scenario, metrics: dict[str, Any]) -> d
             "mass_kg": case.mass, "seed": scenario.seed, "dt": entry.dt, **values}
 
 
-def evaluate_entries(entries: list[PolicyEntry], cases: list[Case], *,
-                     progress: Callable[[int, int, str], None] | None = None) -> list[dict[str, Any]]:
-    """Every entry on every episode of every case; one row each (module docstring: the compiled
-    rollout where it applies, else the harness, one vector environment per control period).
-    ``progress(done, total, status)``: after each contestant and plant."""
-    rows: list[dict[str, Any]] = []
-    by_plant = {plant: [(c, s) for c in cases if c.plant == plant for s in c.episodes] for plant in PLANTS}
-    harness: list[PolicyEntry] = []
-    total, done = len(entries) * len(PLANTS), 0
-    for entry in entries:
-        for plant, episodes in by_plant.items():
-            if not episodes:
-                continue
-            policy = entry.build(plant)
-            try:
-                metrics = rollout(policy, [s for _, s in episodes])
-            except TypeError:  # not a compiled controller: the harness runs it below
-                harness.append(entry)
-                break
-            rows += [_row(entry, c, s, {k: v[i] for k, v in metrics.items()}) for i, (c, s) in enumerate(episodes)]
-            done += 1
-            if progress is not None:
-                progress(done, total, f"{entry.label}, {plant}: {len(episodes)} episodes")
-    by_period: dict[float, list[PolicyEntry]] = {}
-    for entry in harness:
-        by_period.setdefault(entry.dt, []).append(entry)
-    for dt, group in by_period.items():
-        scenarios, owners, policies, sizes = [], [], [], []
-        for entry in group:
-            for plant, episodes in by_plant.items():
-                if episodes:
-                    scenarios += [replace(s, name=entry.label + _SEPARATOR + s.name, dt=dt) for _, s in episodes]
-                    owners += [(entry, c, s) for c, s in episodes]
-                    policies.append(entry.build(plant))
-                    sizes.append(len(episodes))
-        _, results = run_scenarios(PolicyBank(policies, sizes), scenarios, name="bench")
-        rows += [_row(entry, c, s, results[name].metrics) for (entry, c, s), name in
-                 zip(owners, (sc.name for sc in scenarios))]
-        done += len(group) * len(PLANTS)
-        if progress is not None:
-            progress(min(done, total), total, f"{len(group)} contestant(s) at {dt * 1e3:g} ms through the harness")
-    order = {e.label: k for k, e in enumerate(entries)}
-    place = {c.name: k for k, c in enumerate(cases)}
-    rows.sort(key=lambda r: (order[r["policy"]], place[r["case"]], r["seed"]))
-    return rows
-
-
 @dataclass
 class Trace:
     """What the figures and the settling times read of one episode: t [s], the reference [m], the
@@ -185,14 +146,74 @@ class Trace:
         return self.error
 
 
+def _trace(rec) -> Trace:
+    return Trace(rec.t, rec.reference, rec.tracking_error(), rec.action_applied,
+                 float(np.max(rec.metadata["valve_limit_mm2"])))
+
+
+def evaluate_entries(entries: list[PolicyEntry], cases: list[Case], *,
+                     progress: Callable[[int, int, str], None] | None = None
+                     ) -> tuple[list[dict[str, Any]], dict[tuple[str, str], Trace]]:
+    """Every entry on every episode of every case (an entry with ``episodes`` set: the first that
+    many of each case); one row each (module docstring: the compiled rollout where it applies, else
+    the harness, one vector environment per control period), and the traces of the harness
+    entries' first episodes of :data:`FIGURE_CASES` (the compiled ones' come from
+    :func:`record_figure_cases`). ``progress(done, total, status)``: after each contestant and plant."""
+    rows: list[dict[str, Any]] = []
+    by_plant = {plant: [(c, s) for c in cases if c.plant == plant for s in c.episodes] for plant in PLANTS}
+    jobs = [(entry, plant, episodes) for entry in entries for plant, episodes in by_plant.items() if episodes]
+    harness: list[PolicyEntry] = []
+    total, done = len(jobs), 0
+    # the compiled rollouts release the GIL: one thread per core runs them side by side
+    with ThreadPoolExecutor(max_workers=ROLLOUT_THREADS) as pool:
+        futures = [pool.submit(rollout, entry.build(plant), [s for _, s in episodes])
+                   for entry, plant, episodes in jobs]
+        for (entry, plant, episodes), future in zip(jobs, futures):
+            try:
+                metrics = future.result()
+            except TypeError:  # not a compiled controller: the harness runs it below
+                if entry not in harness:
+                    harness.append(entry)
+                continue
+            rows += [_row(entry, c, s, {k: v[i] for k, v in metrics.items()}) for i, (c, s) in enumerate(episodes)]
+            done += 1
+            if progress is not None:
+                progress(done, total, f"{entry.label}, {plant}: {len(episodes)} episodes")
+    traces: dict[tuple[str, str], Trace] = {}
+    by_period: dict[float, list[PolicyEntry]] = {}
+    for entry in harness:
+        by_period.setdefault(entry.dt, []).append(entry)
+    for dt, group in by_period.items():
+        scenarios, owners, policies, sizes = [], [], [], []
+        for entry in group:
+            for plant in PLANTS:
+                mine = [(c, s) for c in cases if c.plant == plant for s in c.episodes[:entry.episodes]]
+                if mine:
+                    scenarios += [replace(s, name=entry.label + _SEPARATOR + s.name, dt=dt) for _, s in mine]
+                    owners += [(entry, c, s) for c, s in mine]
+                    policies.append(entry.build(plant))
+                    sizes.append(len(mine))
+        _, results = run_scenarios(PolicyBank(policies, sizes), scenarios, name="bench")
+        for (entry, c, s), scenario in zip(owners, scenarios):
+            result = results[scenario.name]
+            rows.append(_row(entry, c, s, result.metrics))
+            if c.name in FIGURE_CASES and s is c.episodes[0]:
+                traces[(entry.label, c.name)] = _trace(result.recording)
+        done += sum(1 for entry, _, _ in jobs if entry in group)
+        if progress is not None:
+            progress(min(done, total), total, f"{len(group)} contestant(s) at {dt * 1e3:g} ms through the harness")
+    order = {e.label: k for k, e in enumerate(entries)}
+    place = {c.name: k for k, c in enumerate(cases)}
+    rows.sort(key=lambda r: (order[r["policy"]], place[r["case"]], r["seed"]))
+    return rows, traces
+
+
 def record_figure_cases(entries: list[PolicyEntry], cases: list[Case], names=FIGURE_CASES
                         ) -> dict[tuple[str, str], Trace]:
-    """The first episode of each case in ``names`` for every entry: {(label, case): Trace}. The
-    compiled controllers trace it in the rollout; the others run through the harness (entries that
-    share a control period in one vector env)."""
+    """The first episode of each case in ``names`` for every compiled entry, traced by the rollout:
+    {(label, case): Trace} (the others' traces come from :func:`evaluate_entries`)."""
     picked = [c for c in cases if c.name in names]
     traces: dict[tuple[str, str], Trace] = {}
-    harness: dict[float, list[PolicyEntry]] = {}
     for entry in entries:
         for plant in PLANTS:
             mine = [c for c in picked if c.plant == plant]
@@ -200,8 +221,7 @@ def record_figure_cases(entries: list[PolicyEntry], cases: list[Case], names=FIG
                 continue
             try:
                 out = rollout(entry.build(plant), [c.episodes[0] for c in mine], trace=True)
-            except TypeError:  # not compiled: through the harness below
-                harness.setdefault(entry.dt, []).append(entry)
+            except TypeError:  # not compiled: evaluate_entries traced it through the harness
                 break
             for i, case in enumerate(mine):
                 scenario = case.episodes[0]
@@ -209,22 +229,51 @@ def record_figure_cases(entries: list[PolicyEntry], cases: list[Case], names=FIG
                 traces[(entry.label, case.name)] = Trace(t, np.asarray(scenario.reference.evaluate(t)[0]),
                                                          out["error"][i], out["action_applied"][i],
                                                          scenario.params.max_valve_area * 1e6)
-    for dt, group in harness.items():
-        scenarios, policies, sizes = [], [], []
-        for entry in group:
-            for plant in PLANTS:
-                mine = [c for c in picked if c.plant == plant]
-                if mine:
-                    scenarios += [replace(c.episodes[0], name=entry.label + _SEPARATOR + c.name, dt=dt) for c in mine]
-                    policies.append(entry.build(plant))
-                    sizes.append(len(mine))
-        _, results = run_scenarios(PolicyBank(policies, sizes), scenarios, name="bench")
-        for scenario in scenarios:
-            label, name = scenario.name.split(_SEPARATOR)
-            rec = results[scenario.name].recording
-            traces[(label, name)] = Trace(rec.t, rec.reference, rec.tracking_error(), rec.action_applied,
-                                          float(np.max(rec.metadata["valve_limit_mm2"])))
     return traces
+
+
+def step_response(t: np.ndarray, error: np.ndarray, start: float, end: float,
+                  band: float = RECOVERY_BAND) -> tuple[float, float]:
+    """(peak deviation [mm], recovery time [s]) of the error on [start, end): the largest |e| and
+    the time after ``start`` until |e| stays within ``band`` [m] (NaN: not before ``end``)."""
+    keep = (t >= start - 1e-9) & (t < end - 1e-9)
+    e = np.abs(error[keep])
+    outside = np.flatnonzero(e > band)
+    if outside.size == 0:
+        recovery = 0.0
+    elif outside[-1] == e.size - 1:
+        recovery = math.nan
+    else:
+        recovery = float(t[keep][outside[-1] + 1] - start)
+    return 1e3 * float(np.max(e)), recovery
+
+
+def disturbance_measures(entries: list[PolicyEntry], cases: list[Case]) -> dict[str, Any]:
+    """Per step-push case and compiled contestant: the peak deviation [mm] and the recovery time [s]
+    after the push's start and after its end, mean and 95 % interval over the episodes (NaN
+    recoveries counted apart). Contestants the rollout does not compile are left out."""
+    out: dict[str, Any] = {}
+    for case in (c for c in cases if c.signal == "step push"):
+        ends = (*case.step_times[1:], case.episodes[0].duration + 1.0)
+        per: dict[str, Any] = {}
+        for entry in entries:
+            try:
+                traced = rollout(entry.build(case.plant), case.episodes, trace=True)
+            except TypeError:
+                continue
+            t = np.arange(traced["error"].shape[1]) * case.episodes[0].dt
+            steps = {}
+            for start, end in zip(case.step_times, ends):
+                found = [step_response(t, e, start, end) for e in traced["error"]]
+                peaks = [p for p, _ in found]
+                recoveries = [r for _, r in found if math.isfinite(r)]
+                steps[f"{start:g} s"] = {"peak_mm": dict(zip(("mean", "low", "high"), tables.t_interval(peaks))),
+                                         "recovery_s": dict(zip(("mean", "low", "high"), tables.t_interval(
+                                             recoveries))) if recoveries else None,
+                                         "not_recovered": len(found) - len(recoveries)}
+            per[entry.label] = steps
+        out[case.name] = per
+    return out
 
 
 def paper_measures(run: BenchmarkRun) -> dict[str, Any]:
@@ -255,6 +304,7 @@ def paper_measures(run: BenchmarkRun) -> dict[str, Any]:
         out["settling_after_ramp_s"].setdefault(name, {})[label] = {
             "each_ramp": times, "mean": float(np.mean(scored)) if scored else None,
             "never_settled": sum(not math.isfinite(t) for t in times)}
+    out["disturbance_rejection"] = disturbance_measures(run.entries, run.cases)
     return out
 
 
@@ -304,6 +354,7 @@ def run_benchmark(output: str | Path = DEFAULT_OUTPUT, *, quick: bool = False, s
     masses = masses if masses is not None else JUDGED_MASSES[1:2] if quick else JUDGED_MASSES
     first_seed = FIRST_JUDGED_SEED + seed
     judged = judged_cases(episodes=episodes, duration=duration, masses=masses, first_seed=first_seed)
+    judged += disturbed_cases(episodes=episodes, duration=duration, first_seed=first_seed)
     apart = apart_cases(episodes=episodes, duration=duration, first_seed=first_seed)
     cases = judged + apart
     if retune_now:
@@ -326,8 +377,8 @@ def run_benchmark(output: str | Path = DEFAULT_OUTPUT, *, quick: bool = False, s
     else:
         absent["RL"] = "not requested (--no-rl)"
     with ProgressBar("bench", unit="run") as bar:  # a contestant on a plant's episodes
-        rows = evaluate_entries(entries, cases, progress=bar if progress else None)
-    recordings = record_figure_cases(entries, cases)
+        rows, recordings = evaluate_entries(entries, cases, progress=bar if progress else None)
+    recordings.update(record_figure_cases(entries, cases))
     config = {"quick": quick, "seed": seed, "duration_s": duration, "episodes_per_case": episodes,
               "first_judged_seed": first_seed, "tuned_folder": str(tuned.folder), "retuned": retune_now,
               "tuning_set": {k: list(v) if isinstance(v, tuple) else v for k, v in TUNING.items()}}

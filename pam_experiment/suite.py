@@ -21,6 +21,14 @@ The judged set (what the verdicts count), every case over :data:`EPISODES` episo
   never the judged plant, and each episode has its own seed (noise, variation,
   reference draw) from 1000 on (tuning: 0).
 
+Two judged disturbance families (:func:`disturbed_cases`), the force on the mass of
+:mod:`pam_gym.signals.disturbances` (positive lifting): a **step push** while holding 50 mm
+(+20 N from 8 s to 20 s, the paper's disturbance-rejection test; peak deviation and recovery
+after each step are measured, :data:`STEP_TIMES`), and a **rehabilitation** family on the
+judged sine: an isokinetic-exercise-like patient who resists the motion (15 N against the
+reference's velocity) with a band-limited random push and pull (5 N rms below 1 Hz, its own
+seed per episode).
+
 Periodic references are scored over whole periods (:func:`scored_window`).
 Reported apart, outside the verdicts (:func:`apart_cases`): the stress sine (full
 stroke at 0.5 Hz, infeasible), and the oracle case (the default plant at the
@@ -38,14 +46,15 @@ import numpy as np
 from pam_gym.evaluation import Scenario
 from pam_gym.physics.analysis import check_feasible
 from pam_gym.physics.params import PAMParams
+from pam_gym.signals.disturbances import BandLimitedForce, SineForce, StepForce
 from pam_gym.signals.named import named_reference, random_reference
-from pam_gym.signals.references import Reference, Sine, Trapezoid
+from pam_gym.signals.references import Constant, Reference, Sine, Trapezoid
 from pam_gym.task import Sensing
 
 __all__ = ["PLANTS", "SENSING", "NOMINAL_MASS", "WARMUP", "DURATION", "QUICK_DURATION", "EPISODES", "QUICK_EPISODES",
            "JUDGED_SIGNALS", "JUDGED_MASSES", "TUNING", "STRESS", "VARIATIONS", "FIRST_JUDGED_SEED", "Case",
            "PolicyEntry", "plant_params", "tuning_scenarios", "vary_plant", "scored_window", "judged_cases",
-           "apart_cases", "protocol", "policy_entries", "rl_entry"]
+           "apart_cases", "disturbed_cases", "STEP_TIMES", "STEP_FORCE", "protocol", "policy_entries", "rl_entry"]
 
 #: The plants, by the name used in case labels; the controllers' nominal model is each at NOMINAL_MASS.
 PLANTS: dict[str, PAMParams] = {"default": PAMParams(), "bench": PAMParams.bench()}
@@ -60,6 +69,8 @@ WARMUP, DURATION = 2.0, 35.0
 QUICK_DURATION = 6.0
 #: Episodes per judged case (a 95 % t interval on 9 degrees of freedom) and in a quick run.
 EPISODES, QUICK_EPISODES = 10, 3
+#: Episodes per case of the RL agent (report only; it runs through the harness's Python loop).
+RL_EPISODES = 3
 #: The judged episodes' seeds start here; every tuning scenario has seed 0.
 FIRST_JUDGED_SEED = 1000
 
@@ -76,6 +87,10 @@ TUNING: dict[str, Any] = {"references": ("sine", "trapezoid"), "masses": (3.0, 5
                           "duration_s": 20.0, "plant_variations": "none (the nominal preset)"}
 #: The stress sine: the full stroke at 0.5 Hz, about 9 times faster than the valve allows.
 STRESS = Sine(amplitude=0.05, frequency=0.5, offset=0.05)
+#: The step push: the force [N] and the times [s] it starts and ends, while the reference holds HOLD [m].
+STEP_FORCE, STEP_TIMES, HOLD = 20.0, (8.0, 20.0), 0.05
+#: The rehabilitation patient: resisting the motion [N] and the random push and pull (rms [N], cut-off [Hz]).
+PATIENT_RESISTANCE, PATIENT_RANDOM_RMS, PATIENT_CUTOFF = 15.0, 5.0, 1.0
 #: Relative ranges of the per-episode plant variations (uniform, drawn from the episode's seed).
 VARIATIONS: dict[str, tuple[float, float]] = {"damping": (0.8, 1.25), "discharge_coefficient": (0.9, 1.1),
                                               "coulomb_friction": (0.5, 1.5), "valve_time_constant": (0.7, 1.5),
@@ -129,6 +144,7 @@ class Case:
     episodes: list[Scenario] = field(default_factory=list)
     feasibility: list[dict[str, Any]] = field(default_factory=list)
     whole_periods: bool = False
+    step_times: tuple[float, ...] = ()  # [s] the steps of a step-force case (its rejection is measured after each)
 
     def describe(self) -> dict[str, Any]:
         first = self.episodes[0]
@@ -136,6 +152,9 @@ class Case:
                 "plant_variations": dict(VARIATIONS) if self.vary else "none",
                 "references": sorted({repr(s.reference) for s in self.episodes}) if self.signal == "random"
                 else [repr(first.reference)],
+                "disturbances": sorted({repr(s.disturbance) for s in self.episodes}) if first.disturbance is not None
+                else None,
+                "step_times_s": list(self.step_times) or None,
                 "seeds": [s.seed for s in self.episodes], "duration_s": first.duration,
                 "window_s": [first.warmup, first.duration], "whole_periods": self.whole_periods}
 
@@ -152,7 +171,8 @@ def _random_draw(params: PAMParams, rng: np.random.Generator, duration: float) -
 
 
 def _case(name: str, signal: str, plant: str, mass: float, reference: Reference | str, *, kind: str, vary: bool,
-          episodes: int, duration: float, first_seed: int) -> Case:
+          episodes: int, duration: float, first_seed: int,
+          disturbance: Callable[[int], Any] | None = None) -> Case:
     base, sensing = plant_params(plant)
     case = Case(name, signal, plant, mass, kind=kind, vary=vary)
     for k in range(episodes):
@@ -170,7 +190,7 @@ def _case(name: str, signal: str, plant: str, mass: float, reference: Reference 
         if kind == "judged" and not verdict.feasible:
             raise ValueError(f"the judged case {name!r} (seed {seed}) is not feasible: {verdict.message}")
         case.episodes.append(Scenario(f"{name} #{seed}", ref, params, seed=seed, duration=duration, warmup=warmup,
-                                      sensing=sensing))
+                                      sensing=sensing, disturbance=None if disturbance is None else disturbance(seed)))
     return case
 
 
@@ -180,6 +200,34 @@ def judged_cases(*, episodes: int = EPISODES, duration: float = DURATION, masses
     return [_case(f"{signal}, {plant}, {m:g} kg", signal, plant, m, reference, kind="judged", vary=True,
                   episodes=episodes, duration=duration, first_seed=first_seed)
             for plant in PLANTS for signal, reference in JUDGED_SIGNALS.items() for m in masses]
+
+
+def _patient(seed: int):
+    sine = JUDGED_SIGNALS["sine"]
+    # the reference offset - A cos(w t) moves at A w sin(w t): resisting it is -F sin(w t)
+    return (SineForce(PATIENT_RESISTANCE, sine.frequency, phase=math.pi)
+            + BandLimitedForce(PATIENT_RANDOM_RMS, PATIENT_CUTOFF, seed=seed))
+
+
+def disturbed_cases(*, episodes: int = EPISODES, duration: float = DURATION, mass: float = JUDGED_MASSES[1],
+                    first_seed: int = FIRST_JUDGED_SEED) -> list[Case]:
+    """The judged disturbance families (module docstring): the step push on both plants and the
+    rehabilitation patient on the bench, at ``mass`` [kg]. Episodes shorter than :data:`DURATION`
+    (a quick run) push from a quarter to 4/7 of the episode instead of at :data:`STEP_TIMES`."""
+    times = STEP_TIMES if duration >= DURATION else (duration / 4.0, duration * 4.0 / 7.0)
+
+    def push(seed: int):
+        return StepForce(times[0], STEP_FORCE) + StepForce(times[1], -STEP_FORCE)
+
+    step = [_case(f"step push, {plant}, {mass:g} kg", "step push", plant, mass, Constant(HOLD), kind="judged",
+                  vary=True, episodes=episodes, duration=duration, first_seed=first_seed, disturbance=push)
+            for plant in PLANTS]
+    for case in step:
+        case.step_times = times
+    rehab = _case(f"rehabilitation, bench, {mass:g} kg", "rehabilitation", "bench", mass, JUDGED_SIGNALS["sine"],
+                  kind="judged", vary=True, episodes=episodes, duration=duration, first_seed=first_seed,
+                  disturbance=_patient)
+    return [*step, rehab]
 
 
 def apart_cases(*, episodes: int = EPISODES, duration: float = DURATION,
@@ -214,14 +262,16 @@ def protocol(judged: list[Case], apart: list[Case]) -> dict[str, Any]:
 @dataclass(frozen=True)
 class PolicyEntry:
     """One contestant: its label, how to build it for a plant (a key of :data:`PLANTS`), its
-    control period [s], where its parameters come from, and its role: "verdict" (in the
-    paper's ordering and the comparisons), "report" (context only)."""
+    control period [s], where its parameters come from, its role: "verdict" (in the paper's
+    ordering and the comparisons), "report" (context only), and how many episodes of each case it
+    plays (None: all; the harness's Python loop makes an uncompiled policy's episodes dear)."""
 
     label: str
     build: Callable[[str], Any]
     dt: float
     source: str
     role: str = "verdict"
+    episodes: int | None = None
 
 
 def policy_entries(tuned) -> list[PolicyEntry]:
@@ -265,5 +315,6 @@ def rl_entry() -> tuple[PolicyEntry | None, str]:
     label = f"RL ({agent.algorithm})"
     # a fresh agent per plant: each keeps its own per-member memory (a residual agent's PID)
     return PolicyEntry(label, lambda plant: rl.pretrained(), dt, f"{getattr(agent, 'name', label)}: the shipped "
-                                                                 f"trained agent, control period {dt * 1e3:g} ms",
-                       role="report"), ""
+                                                                 f"trained agent, control period {dt * 1e3:g} ms; "
+                                                                 f"the first {RL_EPISODES} episodes of each case",
+                       role="report", episodes=RL_EPISODES), ""

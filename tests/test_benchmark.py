@@ -86,19 +86,22 @@ def test_t_interval_and_paired_verdicts_match_scipy():
     assert tables.verdict(-1.0, 1.0) == "tie"
 
 
-def _rows(case, kind, values, saturation=0.0):
-    return [{"case": case, "kind": kind, "policy": p, "seed": k, "itae": v + 0.01 * k * (j + 1), "ise": v,
-             "iae": v, "saturation_fraction": saturation} for j, (p, v) in enumerate(values.items()) for k in range(4)]
+def _rows(case, kind, values, saturation=0.0, saturating=None):
+    """Four episodes of each policy (``saturating``: only that one at ``saturation``, the others at 0)."""
+    return [{"case": case, "kind": kind, "policy": p, "seed": k, "itae": v + 0.01 * k * (j + 1), "ise": v, "iae": v,
+             "saturation_fraction": saturation if saturating in (None, p) else 0.0}
+            for j, (p, v) in enumerate(values.items()) for k in range(4)]
 
 
 def test_the_ordering_holds_fails_or_ties_and_cases_apart_are_not_counted():
     order = {"PID-DNN": 1.0, "SMC": 2.0, "PSO-PID": 3.0}
     rows = (_rows("holds", "judged", order) + _rows("fails", "judged", {**order, "PID-DNN": 2.5})
             + _rows("oracle case", "oracle", {**order, "SMC": 0.1}) + _rows("stress", "infeasible", order)
-            + _rows("all saturate", "judged", order, saturation=0.5))
+            + _rows("all saturate", "judged", order, saturation=0.5)
+            + _rows("one saturates", "judged", order, saturation=0.9, saturating="SMC"))
     kinds = tables.case_kinds(rows, list(order))
     assert kinds == {"holds": "judged", "fails": "judged", "oracle case": "oracle", "stress": "infeasible",
-                     "all saturate": "saturated"}
+                     "all saturate": "saturated", "one saturates": "judged"}
     verdicts = {v["case"]: v for v in tables.ordering_verdicts(rows, kinds)}
     assert verdicts["holds"]["itae"]["verdict"] == "holds" and verdicts["fails"]["itae"]["verdict"] == "fails"
     # ISE and IAE are equal over the episodes of a pair (zero spread): a point interval at the difference
@@ -110,8 +113,19 @@ def test_the_ordering_holds_fails_or_ties_and_cases_apart_are_not_counted():
     tie_kinds = tables.case_kinds(tie_rows, list(order))
     assert tables.ordering_verdicts(tie_rows, tie_kinds)[0]["itae"]["verdict"] == "tie"
     counted = tables.verdict_counts([{"kind": v["kind"], "verdict": v["itae"]["verdict"]} for v in verdicts.values()])
-    assert counted == {"holds": 1, "fails": 1, "tie": 0}  # oracle, infeasible and saturated left out
+    assert counted == {"holds": 2, "fails": 1, "tie": 0}  # oracle, infeasible and saturated left out
     assert "[oracle, not counted]" in tables.format_ordering(list(verdicts.values()))
+
+
+def test_step_response_measures_the_peak_and_the_recovery():
+    from pam_experiment.runner import step_response
+
+    t = np.arange(0.0, 10.0, 1e-3)
+    error = np.where(t >= 2.0, 4e-3 * np.exp(-(t - 2.0) / 0.5), 0.0)  # 4 mm, decaying with 0.5 s
+    peak, recovery = step_response(t, error, 2.0, 8.0)
+    assert peak == pytest.approx(4.0, rel=1e-9)
+    assert recovery == pytest.approx(0.5 * math.log(4.0), abs=2e-3)  # |e| < 1 mm from 0.5 ln 4 s on
+    assert math.isnan(step_response(t, np.full_like(t, 2e-3), 2.0, 8.0)[1])
 
 
 def test_tiny_run_writes_statistics_verdicts_report_and_figures(tiny_run):
@@ -132,12 +146,17 @@ def test_tiny_run_writes_statistics_verdicts_report_and_figures(tiny_run):
     assert all(c["low"] is not None and c["high"] is not None for c in doc["comparisons"])
     assert {v["case"] for v in doc["ordering"]} == set(doc["case_kinds"])
     text = (folder / "table.txt").read_text()
-    assert max(len(line) for line in text.splitlines()) <= 120
+    assert max(len(line) for line in text.splitlines()) <= 105
     assert "[infeasible: reported apart]" in text and "tie within the interval" in text
     # the paper's measures: max error in % of stroke per reference, settling after each ramp's end
     measures = doc["paper_measures"]
     assert set(measures["max_error_percent_stroke"]) >= {"sine, bench", "trapezoid, default"}
     assert "trapezoid, bench, 5.5 kg" in measures["settling_after_ramp_s"]
+    push, release = measures["disturbance_rejection"]["step push, bench, 5.5 kg"]["PID-DNN"].values()
+    assert push["peak_mm"]["mean"] > 0.0 and release["peak_mm"]["mean"] > 0.0
+    assert doc["case_kinds"]["rehabilitation, bench, 5.5 kg"] == "judged"
+    rehab = next(c for c in doc["protocol"]["judged"]["cases"] if c["case"].startswith("rehabilitation"))
+    assert len(rehab["disturbances"]) == 2  # a random push and pull of its own per episode
     report = (folder / "report.md").read_text()
     for figure in sorted((folder / "figures").glob("*.png")):
         assert figure.read_bytes()[:8] == PNG and f"figures/{figure.name}" in report
@@ -165,8 +184,8 @@ def test_the_harness_gives_the_rollouts_rows(tiny_run):
         def __getattr__(self, name):
             return getattr(self.pid, name)
 
-    rolled = evaluate_entries([entry], cases)
-    through = evaluate_entries([replace(entry, build=Opaque)], cases)
+    rolled, _ = evaluate_entries([entry], cases)
+    through, _ = evaluate_entries([replace(entry, build=Opaque)], cases)
     for a, b in zip(rolled, through):
         assert (a["case"], a["seed"]) == (b["case"], b["seed"])
         assert a["itae"] == pytest.approx(b["itae"], rel=1e-12) and a["max_error_mm"] == b["max_error_mm"]
@@ -235,7 +254,7 @@ def test_the_linear_model_recovers_a_linear_map_and_runs_bit_for_bit_compiled():
     model = LinearModel.fit(data)
     assert model.weights == pytest.approx(truth, abs=1e-12) and model.bias == pytest.approx(0.7, abs=1e-12)
     policy = PIDLinear(TunedSet().linear(), kp=[2.0, 3.0], ki=[5.0, 1.0], kd=[0.05, 0.1])
-    scenarios = judged_cases(episodes=1, duration=1.0, masses=(5.5,))[3:5]  # bench: sine, trapezoid
+    scenarios = judged_cases(episodes=1, duration=2.5, masses=(5.5,))[3:5]  # bench: sine, trapezoid
     compiled = rollout(policy, [c.episodes[0] for c in scenarios])
     _, harness = run_scenarios(policy, [c.episodes[0] for c in scenarios])
     for i, c in enumerate(scenarios):
@@ -248,7 +267,7 @@ def test_policy_bank_gives_each_policy_what_it_would_get_alone():
     from controllers import PID
     from pam_gym.evaluation import run_scenarios
 
-    first = apart_cases(episodes=1, duration=0.5)[0].episodes[0]
+    first = apart_cases(episodes=1, duration=2.5)[0].episodes[0]
     pids = [PID(2.0, 6.0, 0.1), PID.paper_table2()]
     _, banked = run_scenarios(PolicyBank([PID(2.0, 6.0, 0.1), PID.paper_table2()], [1, 1]),
                               [first, replace(first, name="second")])
@@ -298,10 +317,11 @@ def test_rl_entry_absent_with_its_reason_or_present_through_the_harness(monkeypa
     monkeypatch.setattr(sys.modules["controllers"], "rl", working, raising=False)
     entry, reason = rl_entry()
     assert reason == "" and entry.label == "RL (SAC)" and entry.dt == 0.002 and entry.role == "report"
-    cases = apart_cases(episodes=1, duration=1.0)
-    rows = evaluate_entries([entry], cases)
+    cases = apart_cases(episodes=4, duration=2.5)
+    rows, traces = evaluate_entries([entry], cases)
     assert {r["policy"] for r in rows} == {"RL (SAC)"} and {r["dt"] for r in rows} == {0.002}
-    assert len(rows) == len(cases)
+    assert len(rows) == len(cases) * entry.episodes  # its first episodes of each case
+    assert traces[("RL (SAC)", "stress, bench, 5.5 kg")].t[1] == pytest.approx(0.002)
 
 
 def test_ship_needs_retune(capsys):

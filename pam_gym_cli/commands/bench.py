@@ -10,17 +10,18 @@ from pam_gym_cli.options import integer, output_folder
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
-    parser = sub.add_parser("bench", help="the main benchmark: PID, PSO-PID, SMC, PID-DNN and the RL agent on one "
-                                          "suite (Table 4, Figs. 6-12, robustness, stress); docs/benchmark.md")
+    parser = sub.add_parser("bench", help="the main benchmark: PSO-PID, PID + linear feedforward, SMC and PID-DNN "
+                                          "tuned alike, judged on a disjoint set with intervals; docs/benchmark.md")
     parser.add_argument("--out", type=output_folder, default="results/bench",
                         help="folder for table.txt, bench.csv, bench.json, report.md and figures/")
-    parser.add_argument("--quick", action="store_true", help="14 s scenarios and 2 robustness seeds (smoke run); "
+    parser.add_argument("--quick", action="store_true", help="6 s episodes, 3 a case, one judged mass (smoke run); "
                                                               "with --retune also a tiny PSO budget")
     parser.add_argument("--seed", type=integer(0, "the seed"), default=0,
-                        help="base seed of the scenarios (robustness: seed to seed + 4) and of --retune (>= 0)")
+                        help="shifts the judged episodes' seeds (1000 + seed on) and seeds --retune's PSO (>= 0)")
     parser.add_argument("--retune", action="store_true",
-                        help="train the PID-DNN's network and PSO-tune every controller afresh (20 particles x 30 "
-                             "iterations each, per plant; about 30 min on 2 busy cores) into OUT/tuned")
+                        help="train the PID-DNN's network, fit the linear feedforward and PSO-tune every controller "
+                             "afresh (20 particles x 30 iterations each, per plant; about 20 min on 2 busy cores) "
+                             "into OUT/tuned")
     parser.add_argument("--ship", action="store_true", help="with --retune: copy the new parameter files into the "
                                                             "package (pam_experiment/tuned)")
     parser.add_argument("--tuned", type=Path, default=None,
