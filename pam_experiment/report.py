@@ -260,7 +260,9 @@ def _intervals(run, path: Path) -> Path | None:
                 low = it["low"] if it["low"] is not None and math.isfinite(it["low"]) else it["mean"]
                 high = it["high"] if it["high"] is not None and math.isfinite(it["high"]) else it["mean"]
                 yy = y + offsets[k]
-                ax.plot([max(low, 1e-6), high], [yy, yy], color=_colour(label), lw=2.0, solid_capstyle="butt")
+                # a log axis cannot show an interval reaching 0: clipped at a tenth of the mean
+                ax.plot([max(low, 0.1 * it["mean"]), high], [yy, yy], color=_colour(label), lw=2.0,
+                        solid_capstyle="butt")
                 ax.plot([it["mean"]], [yy], "o", color=_colour(label), ms=2.5,
                         label=label if y == 0 else None)
                 ax.plot([it["worst"]], [yy], "x", color=_colour(label), ms=3)
@@ -271,7 +273,8 @@ def _intervals(run, path: Path) -> Path | None:
         ax.set_xlabel("ITAE [mm s^2]")
         ax.set_title(f"{plant} plant", fontsize=9)
         ax.grid(alpha=0.3, axis="x", which="both")
-    fig.suptitle("ITAE per case: mean (dot), 95 % t interval (bar), worst episode (x); log scale", fontsize=10)
+    fig.suptitle("ITAE per case: mean (dot), 95 % t interval (bar, clipped at a tenth of the mean), worst episode "
+                 "(x); log scale", fontsize=10)
     _legend_below(fig, axes[0, 0])
     return _save(fig, path)
 
@@ -300,11 +303,11 @@ def _paired(run, path: Path) -> Path | None:
         ax.set_yticks(range(len(cases)), cases if j == 0 else [""] * len(cases), fontsize=7)
         ax.invert_yaxis()
         ax.set_title(f"{a} - {b}", fontsize=8)
-        ax.set_xlabel(f"ITAE difference [% of {b}'s mean]", fontsize=7)
+        ax.set_xlabel("[% of B's mean]", fontsize=7)
         ax.tick_params(axis="x", labelsize=7)
         ax.grid(alpha=0.3, axis="x")
-    fig.suptitle("Paired ITAE differences 'A - B' on the same episodes, 95 % t interval: green holds (A below B), "
-                 "red fails, grey tie", fontsize=9)
+    fig.suptitle("Paired ITAE differences A - B on the same episodes [% of B's mean], 95 % t interval: green holds "
+                 "(A below B), red fails, grey tie", fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
 

@@ -126,3 +126,20 @@ def test_a_wrapped_env_is_refused():
     env = RescaleAction(Scenario("s", duration=0.1).make_env(), -1.0, 1.0)
     with pytest.raises(TypeError, match="unwrapped"):
         rollout(PID(kp=1.0), env)
+
+
+@pytest.mark.parametrize("kind", ["pid", "smc-filtered"])
+def test_the_trace_is_the_harness_recording(kind):
+    """``trace=True``: the error and the applied opening of every step, as the harness records them
+    (bit for bit where the trajectory is: the PID; the SMC with its state estimate to MODEL_RTOL)."""
+    scenarios = [Scenario(f"m{i}", "trapezoid", p, seed=i, duration=DURATION, sensing=Sensing.bench())
+                 for i, p in enumerate(_members("bench")[:2])]
+    make = (lambda: PID(kp=[2.0, 6.0], ki=[6.0, 1.0], kd=[0.1, 0.02])) if kind == "pid" else \
+        (lambda: SMC(PAMParams.bench(), lam=[20.0, 40.0], filter_time=[0.01, 0.003]))
+    traced = rollout(make(), scenarios, trace=True)
+    _, results = run_scenarios(make(), scenarios)
+    for i, s in enumerate(scenarios):
+        rec = results[s.name].recording
+        tol = 0.0 if kind == "pid" else MODEL_RTOL
+        np.testing.assert_allclose(traced["error"][i], rec.tracking_error(), rtol=tol, atol=tol * 1e-3)
+        np.testing.assert_allclose(traced["action_applied"][i], rec.action_applied, rtol=tol, atol=tol * 1e-2)
