@@ -53,7 +53,7 @@ from pam_gym.evaluation import Scenario
 from pam_gym.simulation import APPLIED, ACTION, FORCE, NOISE_P, NOISE_X, REF, REF_A, REF_V, SHARED_REF, \
     Simulation, member_step
 
-__all__ = ["rollout", "RolloutSetup", "SUM_RTOL", "MODEL_RTOL", "METRIC_NAMES"]
+__all__ = ["rollout", "compiles", "RolloutSetup", "SUM_RTOL", "MODEL_RTOL", "METRIC_NAMES"]
 
 #: The metrics :func:`rollout` returns (those of ``pam_gym.evaluation.METRICS_ALONE``).
 METRIC_NAMES = ("itae", "ise", "iae", "rms_error_mm", "max_error_mm", "saturation_fraction",
@@ -127,7 +127,8 @@ def _measure(acc, i, k, steps, e, applied, tau, window_k, window_x, trace):
         _action_sample(acc, i, k, applied, window_k, threshold)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+# Not inlined: the plant then compiles once for the four kernels, at one call (no copy) per period.
+@numba.njit(cache=True, nogil=True)
 def _periods(k, c, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs,
              noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace):
     """Step k (chunk column c) of every member, its actions already in ``step_values``."""
@@ -160,7 +161,7 @@ def _open_loop_chunk(k0, k1, head, commands, step_values, sensing, constants, ro
         for i in range(state.shape[0]):
             step_values[i, ACTION] = commands[i if per_member else 0, k - 1]
         head = (head + 1) % period
-        _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
+        _periods(k, k % _CHUNK, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
                  obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace)
     return head
 
@@ -178,7 +179,7 @@ def _pid_chunk(k0, k1, head, law, i_err, s_err, error_mm, zeros, out, step_value
         for i in range(n):
             _send(step_values, i, out[i], law.valve_limit)
         head = (head + 1) % period
-        _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
+        _periods(k, k % _CHUNK, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
                  obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace)
     return head
 
@@ -193,7 +194,7 @@ def _piddnn_chunk(k0, k1, head, kernel, step_values, sensing, constants, rows, f
         for i in range(state.shape[0]):
             _send(step_values, i, kernel.out[i], limit)
         head = (head + 1) % period
-        _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
+        _periods(k, k % _CHUNK, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
                  obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace)
     return head
 
@@ -209,7 +210,7 @@ def _linear_chunk(k0, k1, head, kernel, weights, bias, step_values, sensing, con
         for i in range(state.shape[0]):
             _send(step_values, i, kernel.out[i], limit)
         head = (head + 1) % period
-        _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
+        _periods(k, k % _CHUNK, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
                  obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace)
     return head
 
@@ -222,7 +223,7 @@ def _smc_chunk(k0, k1, head, kernel, limit, step_values, sensing, constants, row
         for i in range(state.shape[0]):
             _send(step_values, i, smc_opening(kernel, obs, i), limit)
         head = (head + 1) % period
-        _periods(k, k - k0, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
+        _periods(k, k % _CHUNK, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
                  obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace)
     return head
 
@@ -286,6 +287,15 @@ def _metrics(acc: np.ndarray, tau: np.ndarray, warmup: np.ndarray, window_k: np.
             "saturation_fraction": acc[:, SAT] / acc[:, COUNT],
             "action_variation_per_second": acc[:, VARIATION] / (duration - first_action),
             "rms_action": np.sqrt(acc[:, SQUARES] / acc[:, COUNT])}
+
+
+def compiles(policy) -> bool:
+    """Whether :func:`rollout` runs ``policy`` (else it raises ``TypeError``: use the harness)."""
+    try:
+        _check_policy(policy)
+    except TypeError:
+        return False
+    return True
 
 
 def _check_policy(policy) -> None:
@@ -361,8 +371,9 @@ def rollout(policy, target, *, seed: int | list[int] | None = None, options: dic
         times = np.arange(k0, k0 + _CHUNK) * dt
         for j, ref in enumerate(distinct):
             ref.evaluate_into(times, refs[j])
-        head = kernel(first, k1, head, *arrays, noise[:, c0:] if c0 else noise, refs[:, c0:] if c0 else refs,
-                      forces[:, c0:] if c0 else forces, ref_index, acc, steps, tau, window_k, window_x, traced)
+        # step k reads column k % _CHUNK: whole blocks are passed, so each kernel compiles for one layout
+        head = kernel(first, k1, head, *arrays, noise, refs, forces, ref_index, acc, steps, tau, window_k,
+                      window_x, traced)
     sim.head = head
     sim.steps[:] = steps
     metrics = _metrics(acc, tau, warmups, window_k)
