@@ -1,7 +1,8 @@
 """Compiled closed-loop rollouts: policy, plant and metrics in one compiled loop.
 
 :func:`rollout` runs a controller whose step is a fixed formula (:class:`controllers.PID`,
-:class:`controllers.SMC`, :class:`controllers.pid_dnn.PIDDNN` without online learning, an
+:class:`controllers.SMC`, :class:`controllers.pid_dnn.PIDDNN` without online learning, its linear
+ablation :class:`controllers.pid_dnn.linear.PIDLinear`, an
 open-loop :class:`controllers.pid_dnn.data.ExcitationPolicy` or an array of openings) on
 the simulated env over all members and all control periods, and accumulates the tracking
 metrics inside the loop, so a swarm's evaluation is one call. It is the harness path
@@ -21,7 +22,7 @@ Agreement with the harness path:
   ``max_error_mm`` too. The integrals and sums (ITAE, ISE, IAE, RMS error, action variation,
   RMS action) add the harness's own terms in time order where numpy sums pairwise: they
   agree to a relative 1e-12 (:data:`SUM_RTOL`).
-* PID-DNN and SMC: their numpy steps (``np.tanh``, BLAS) round differently from the
+* PID-DNN, PIDLinear and SMC: their numpy steps (``np.tanh``, BLAS) round differently from the
   compiled ones in the last bit, so the trajectories agree to :data:`MODEL_RTOL` relative
   on every metric (tests/test_rollout.py checks it on the default and bench presets).
 
@@ -45,6 +46,7 @@ from controllers.base import Policy
 from controllers.pid import PID, pid_step
 from controllers.pid_dnn.controller import PIDDNN, piddnn_step
 from controllers.pid_dnn.data import ExcitationPolicy
+from controllers.pid_dnn.linear import PIDLinear, linear_step
 from controllers.smc import SMC, smc_opening
 from pam_gym.envs.interface import pam_interface
 from pam_gym.evaluation import Scenario
@@ -105,8 +107,14 @@ def _action_sample(acc, i, k, a, window_k, threshold):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _measure(acc, i, k, steps, e, applied, tau, window_k, window_x):
-    """Member i after step k (1..T): its error e [m] at t_k and the opening that acted on [t_k-1, t_k)."""
+def _measure(acc, i, k, steps, e, applied, tau, window_k, window_x, trace):
+    """Member i after step k (1..T): its error e [m] at t_k and the opening that acted on [t_k-1, t_k)
+    (into ``trace`` (N, T + 1, 2) too, unless it is the (1, 1, 2) placeholder)."""
+    if trace.shape[1] > 1:
+        trace[i, k, 0] = e
+        trace[i, k - 1, 1] = applied
+        if k == steps:
+            trace[i, k, 1] = applied
     if k == window_k[i, S_NODE_K]:  # the window's start, interpolated as the harness does
         w = window_x[i, START_W]
         _node(acc, i, window_x[i, START], acc[i, LAST_E] * (1.0 - w) + e * w)
@@ -122,7 +130,7 @@ def _measure(acc, i, k, steps, e, applied, tau, window_k, window_x):
 # Not inlined: the plant then compiles once for the four kernels, at one call (no copy) per period.
 @numba.njit(cache=True, nogil=True)
 def _periods(k, c, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs,
-             noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x):
+             noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace):
     """Step k (chunk column c) of every member, its actions already in ``step_values``."""
     for i in range(state.shape[0]):
         step_values[i, FORCE] = forces[i, c]
@@ -133,7 +141,8 @@ def _periods(k, c, step_values, sensing, constants, rows, fifo, delay_steps, hea
         sensing[i, REF_V] = refs[r, c, 1]
         sensing[i, REF_A] = refs[r, c, 2]
         member_step(i, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact, obs)
-        _measure(acc, i, k, steps, sensing[i, REF] - state[i, 0], step_values[i, APPLIED], tau, window_k, window_x)
+        _measure(acc, i, k, steps, sensing[i, REF] - state[i, 0], step_values[i, APPLIED], tau, window_k, window_x,
+                 trace)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -145,7 +154,7 @@ def _send(step_values, i, u, limit):
 # ------------------------------------------------------------------ one kernel per policy
 @numba.njit(cache=True, nogil=True)
 def _open_loop_chunk(k0, k1, head, commands, step_values, sensing, constants, rows, fifo, delay_steps, n_sub, state,
-                     contact, obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x):
+                     contact, obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace):
     period = fifo.shape[1]
     per_member = commands.shape[0] > 1
     for k in range(k0, k1):
@@ -153,14 +162,14 @@ def _open_loop_chunk(k0, k1, head, commands, step_values, sensing, constants, ro
             step_values[i, ACTION] = commands[i if per_member else 0, k - 1]
         head = (head + 1) % period
         _periods(k, k % _CHUNK, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
-                 obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x)
+                 obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace)
     return head
 
 
 @numba.njit(cache=True, nogil=True)
 def _pid_chunk(k0, k1, head, law, i_err, s_err, error_mm, zeros, out, step_values, sensing, constants, rows, fifo,
                delay_steps, n_sub, state, contact, obs, noise, refs, forces, ref_index, acc, steps, tau, window_k,
-               window_x):
+               window_x, trace):
     period = fifo.shape[1]
     n = state.shape[0]
     for k in range(k0, k1):
@@ -171,13 +180,13 @@ def _pid_chunk(k0, k1, head, law, i_err, s_err, error_mm, zeros, out, step_value
             _send(step_values, i, out[i], law.valve_limit)
         head = (head + 1) % period
         _periods(k, k % _CHUNK, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
-                 obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x)
+                 obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace)
     return head
 
 
 @numba.njit(cache=True, nogil=True)
 def _piddnn_chunk(k0, k1, head, kernel, step_values, sensing, constants, rows, fifo, delay_steps, n_sub, state,
-                  contact, obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x):
+                  contact, obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace):
     period = fifo.shape[1]
     limit = kernel.law.valve_limit
     for k in range(k0, k1):
@@ -186,20 +195,36 @@ def _piddnn_chunk(k0, k1, head, kernel, step_values, sensing, constants, rows, f
             _send(step_values, i, kernel.out[i], limit)
         head = (head + 1) % period
         _periods(k, k % _CHUNK, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
-                 obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x)
+                 obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace)
+    return head
+
+
+@numba.njit(cache=True, nogil=True)
+def _linear_chunk(k0, k1, head, kernel, weights, bias, step_values, sensing, constants, rows, fifo, delay_steps, n_sub,
+                  state, contact, obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x,
+                  trace):
+    period = fifo.shape[1]
+    limit = kernel.law.valve_limit
+    for k in range(k0, k1):
+        linear_step(kernel, weights, bias, obs)
+        for i in range(state.shape[0]):
+            _send(step_values, i, kernel.out[i], limit)
+        head = (head + 1) % period
+        _periods(k, k % _CHUNK, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
+                 obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace)
     return head
 
 
 @numba.njit(cache=True, nogil=True)
 def _smc_chunk(k0, k1, head, kernel, limit, step_values, sensing, constants, rows, fifo, delay_steps, n_sub, state,
-               contact, obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x):
+               contact, obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace):
     period = fifo.shape[1]
     for k in range(k0, k1):
         for i in range(state.shape[0]):
             _send(step_values, i, smc_opening(kernel, obs, i), limit)
         head = (head + 1) % period
         _periods(k, k % _CHUNK, step_values, sensing, constants, rows, fifo, delay_steps, head, n_sub, state, contact,
-                 obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x)
+                 obs, noise, refs, forces, ref_index, acc, steps, tau, window_k, window_x, trace)
     return head
 
 
@@ -276,8 +301,8 @@ def compiles(policy) -> bool:
 def _check_policy(policy) -> None:
     if isinstance(policy, np.ndarray):
         return
-    if type(policy) not in (PID, PIDDNN, SMC, ExcitationPolicy):
-        raise TypeError(f"rollout compiles PID, SMC, PIDDNN, ExcitationPolicy and arrays of openings, not "
+    if type(policy) not in (PID, PIDDNN, PIDLinear, SMC, ExcitationPolicy):
+        raise TypeError(f"rollout compiles PID, SMC, PIDDNN, PIDLinear, ExcitationPolicy and arrays of openings, not "
                         f"{type(policy).__name__}: run it through pam_gym.evaluation.evaluate")
     if isinstance(policy, PIDDNN) and policy.adaptive:
         raise TypeError("rollout does not compile the PID-DNN's online learning (eta > 0): run it through "
@@ -285,7 +310,7 @@ def _check_policy(policy) -> None:
 
 
 def rollout(policy, target, *, seed: int | list[int] | None = None, options: dict | None = None,
-            warmup: float | Sequence[float] | None = None) -> dict[str, np.ndarray]:
+            warmup: float | Sequence[float] | None = None, trace: bool = False) -> dict[str, np.ndarray]:
     """One episode of ``policy`` on every member in one compiled loop; the metrics per member.
 
     Args:
@@ -297,6 +322,9 @@ def rollout(policy, target, *, seed: int | list[int] | None = None, options: dic
             or native vector), reset here with ``seed`` and ``options`` as ``evaluate`` does.
         warmup: [s] the metrics skip [0, warmup) (a number or one per member); default: each
             scenario's, or 0 for an env.
+        trace: also return ``"error"``, the tracking error r - x [m] at t_k = k dt, and
+            ``"action_applied"``, the opening [mm^2] that acted on [t_k, t_k+1) (the last repeated),
+            each (N, T + 1): what a harness recording holds of them.
 
     Returns:
         :data:`METRIC_NAMES` -> arrays of shape (N,), in the harness's units. The policy is
@@ -330,6 +358,9 @@ def rollout(policy, target, *, seed: int | list[int] | None = None, options: dic
     noise = np.zeros((n, _CHUNK, 2))
     forces = np.zeros((n, _CHUNK))
     refs = np.empty((len(distinct), _CHUNK, 3))
+    traced = np.zeros((n, steps + 1, 2) if trace else (1, 1, 2))
+    if trace:
+        traced[:, 0, 0] = acc[:, LAST_E]
     head = sim.head
     for k0 in range(0, steps + 1, _CHUNK):  # the steps of one noise block each (step k: draw k)
         first = max(k0, 1)
@@ -342,10 +373,13 @@ def rollout(policy, target, *, seed: int | list[int] | None = None, options: dic
             ref.evaluate_into(times, refs[j])
         # step k reads column k % _CHUNK: whole blocks are passed, so each kernel compiles for one layout
         head = kernel(first, k1, head, *arrays, noise, refs, forces, ref_index, acc, steps, tau, window_k,
-                      window_x)
+                      window_x, traced)
     sim.head = head
     sim.steps[:] = steps
-    return _metrics(acc, tau, warmups, window_k)
+    metrics = _metrics(acc, tau, warmups, window_k)
+    if trace:
+        metrics.update(error=traced[:, :, 0], action_applied=traced[:, :, 1])
+    return metrics
 
 
 def _kernel(policy, sim: Simulation, n: int, steps: int, dt: float):
@@ -366,6 +400,9 @@ def _kernel(policy, sim: Simulation, n: int, steps: int, dt: float):
                                  f"({steps},) or ({n}, {steps}) [mm^2]")
         commands = np.ascontiguousarray(commands)
         return lambda k0, k1, head, *rest: _open_loop_chunk(k0, k1, head, commands, *rest)
+    if isinstance(policy, PIDLinear):
+        kernel, weights, bias = policy.linear_kernel(n)
+        return lambda k0, k1, head, *rest: _linear_chunk(k0, k1, head, kernel, weights, bias, *rest)
     kernel = policy.kernel_state(n)  # the policy's own memory, fresh as for a first predict
     if isinstance(policy, PID):
         i_err = policy.layout.index("error")
