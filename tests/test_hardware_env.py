@@ -627,7 +627,11 @@ def test_sigterm_mid_episode_goes_safe_and_saves(calibration, tmp_path):
         assert [volts for _, volts in history[-2:]] == [safe] * 2
     finally:
         emulator.terminate()
-        emulator.wait(timeout=10)
+        try:
+            emulator.wait(timeout=60)  # with a cold numba cache it may still be compiling the plant
+        except subprocess.TimeoutExpired:
+            emulator.kill()  # no orphan left behind by a failing test
+            raise
     recording = Recording.load(tmp_path / "episode_0001.npz")
     assert recording.metadata["fault"] == "interrupted" and recording.num_samples > 20
 

@@ -343,6 +343,10 @@ _CTRL_C_SCRIPT = """
 import os, signal, sys, time
 from pam_gym.evaluation.executors import ProcessExecutor
 
+# Ctrl-C as at a terminal: a shell's background job (a CI runner's, say) starts with SIGINT ignored,
+# which every child would inherit
+signal.signal(signal.SIGINT, signal.default_int_handler)
+
 def ctrl_c(done):  # the first job is done: the worker is up and takes the next one
     os.killpg(os.getpgid(0), signal.SIGINT)
 
@@ -363,7 +367,7 @@ def test_ctrl_c_ends_the_process_pool_at_once_and_without_worker_tracebacks():
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-c", _CTRL_C_SCRIPT], capture_output=True, text=True, timeout=60,
                           start_new_session=True)
-    assert (done.returncode, done.stderr) == (130, "interrupted\n")
+    assert (done.returncode, done.stderr) == (130, "interrupted\n"), done.stderr
     assert time.perf_counter() - start < 30.0  # not after the running job's 60 s
 
 
