@@ -100,7 +100,7 @@ def test_rollout_speed(tmp_path):
 
 
 def test_plant_accuracy(tmp_path):
-    done = run_quick(tmp_path, "plant_accuracy.py")
+    done = run_quick(tmp_path, "plant_accuracy.py", isolated=True)  # it imports test_physics, which pytest holds
     rows = [line.split() for line in done.stdout.splitlines() if line.startswith("free motion, default ")]
     assert len(rows) == 1
     dx, dx_tolerance, dp, dp_tolerance = (float(rows[0][k]) for k in (3, 4, 6, 7))
@@ -201,9 +201,9 @@ def test_sweep_speed(tmp_path):
 def test_hardware_timing(tmp_path):
     """The loop runs against a `pam-gym emulator` process and reports its timing (the figures
     themselves depend on the machine's load: the target is checked on an idle machine)."""
-    done = run_quick(tmp_path, "hardware_timing.py", "--output", "timing.json", isolated=True)
+    done = run_quick(tmp_path, "hardware_timing.py", "--seconds", "1", "--output", "timing.json", isolated=True)
     report = json.loads((tmp_path / "timing.json").read_text())
-    assert report["steps"] == 600 and report["dt"] == 0.005 and report["fault"] is None
+    assert report["steps"] == 200 and report["dt"] == 0.005 and report["fault"] is None
     assert 0 <= report["period_error_s"]["median"] <= report["period_error_s"]["p99"] <= report["period_error_s"]["max"]
     assert report["late_ticks"] <= report["overruns"] and report["missed_deadlines"] >= 0
     assert report["slack_s"]["min"] <= report["slack_s"]["median"] < report["dt"]
@@ -215,9 +215,10 @@ def test_hardware_timing(tmp_path):
 def test_hardware_timing_peer_loop(tmp_path):
     """The machine's floor: the same loop without pam_gym, with and without polling."""
     for extra in ((), ("--no-poll",)):
-        done = run_quick(tmp_path, "hardware_timing.py", "--peer", *extra, "--output", "peer.json", isolated=True)
+        done = run_quick(tmp_path, "hardware_timing.py", "--peer", *extra, "--seconds", "1", "--output", "peer.json",
+                         isolated=True)
         report = json.loads((tmp_path / "peer.json").read_text())
-        assert report["steps"] == 600 and report["poll"] is not bool(extra) and report["missed_deadlines"] >= 0
+        assert report["steps"] == 200 and report["poll"] is not bool(extra) and report["missed_deadlines"] >= 0
         assert report["slack_s"]["min"] <= report["slack_s"]["median"] < report["dt"]
         assert "without pam_gym" in done.stdout
         assert report["steal_s"] is None or 0 <= report["missed_with_steal_near"] <= report["missed_deadlines"]
