@@ -206,12 +206,20 @@ SMC_MASS_ERROR_RMS_MM = {3.0: 1.0, 7.0: 0.6}
 SMC_MASS_ERROR_MAX_AFTER_2S_MM = 2.5e-4
 
 
+@functools.cache
+def smc_on_the_sine() -> dict:
+    """The nominal-model SMC on the sine at the nominal mass and at 3 and 7 kg, in one batched run
+    (the members are independent: the same numbers as one run each)."""
+    scenarios = [Scenario("nominal", SINE)]
+    scenarios += [Scenario(f"{m:g} kg", SINE, params=PAMParams(mass=m)) for m in (3.0, 7.0)]
+    return run_scenarios(SMC(PAMParams()), scenarios)[1]
+
+
 def test_smc_tracks_the_sine_on_the_exact_nominal_model():
     """With the plant equal to its model the equivalent control cancels the dynamics:
     the error is that of the plant's integration, nanometres after the reaching transient."""
-    _, results = run_scenarios(SMC(PAMParams()), [Scenario("sine", SINE)])
-    rms = results["sine"].metrics["rms_error_mm"]
-    rec = results["sine"].recording
+    rms = smc_on_the_sine()["nominal"].metrics["rms_error_mm"]
+    rec = smc_on_the_sine()["nominal"].recording
     late = np.max(np.abs(rec.reference - rec.position)[rec.t >= 1.0]) * 1e3
     assert rms < SMC_NOMINAL_RMS_MM, f"RMS error {rms:.3g} mm"
     assert late < SMC_NOMINAL_MAX_AFTER_REACHING_MM, f"error after 1 s {late:.3g} mm"
@@ -221,9 +229,8 @@ def test_smc_tracks_the_sine_on_the_exact_nominal_model():
 def test_smc_is_robust_to_a_40_percent_mass_error(mass):
     """A 40 % mass error costs a transient of a few mm; the integral term then removes the
     steady error (below 0.1 um after 2 s) and the loop stays stable."""
-    _, results = run_scenarios(SMC(PAMParams()), [Scenario("sine", SINE, params=PAMParams(mass=mass))])
-    rms = results["sine"].metrics["rms_error_mm"]
-    rec = results["sine"].recording
+    rms = smc_on_the_sine()[f"{mass:g} kg"].metrics["rms_error_mm"]
+    rec = smc_on_the_sine()[f"{mass:g} kg"].recording
     e = np.abs(rec.reference - rec.position)
     late = np.max(e[rec.t >= 2.0]) * 1e3
     assert rms < SMC_MASS_ERROR_RMS_MM[mass], f"RMS error {rms:.3g} mm"
