@@ -76,6 +76,38 @@ def test_resume_continues_and_refuses_mismatch(tiny_run, tmp_path):
         _train_tiny(tmp_path / "empty", resume=True)
 
 
+def test_a_checkpoint_interrupted_while_written_leaves_the_previous_one_whole(tmp_path, monkeypatch):
+    """Ctrl-C between the files of the second checkpoint: state.json still names the first, whose
+    model is the one a run that stopped there saved (bit for bit), and the run resumes from it."""
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    _train_tiny(tmp_path / "first", steps=150)
+    saves = []
+    original = VecNormalize.save
+
+    def interrupted_second(self, path):  # after the second checkpoint's model.zip is written
+        saves.append(path)
+        if len(saves) == 2:
+            raise KeyboardInterrupt
+        original(self, path)
+
+    monkeypatch.setattr(VecNormalize, "save", interrupted_second)
+    with pytest.raises(KeyboardInterrupt):
+        _train_tiny(tmp_path / "cut", steps=300)
+    monkeypatch.undo()
+    checkpoints = {}
+    for run in ("first", "cut"):
+        folder = tmp_path / run / "checkpoint"
+        state = json.loads((folder / "state.json").read_text())
+        assert state["timesteps"] == 150
+        checkpoints[run] = SAC.load(folder / state["files"] / "model.zip", device="cpu")
+    for (name, p), (_, q) in zip(checkpoints["first"].policy.state_dict().items(),
+                                 checkpoints["cut"].policy.state_dict().items()):
+        assert torch.equal(p, q), name
+    assert _train_tiny(tmp_path / "cut", steps=300, resume=True)["total_steps"] == 300
+
+
 def test_tensorboard_without_the_package_is_a_clear_error(tmp_path):
     pytest.importorskip("stable_baselines3")
     try:

@@ -12,8 +12,8 @@ algorithm with torch on one thread, and every ``eval_every`` steps:
   on the fixed validation set through ``pam_gym.evaluation.run_scenarios``
   (the harness every controller goes through; score: mean RMS error, mm);
 * keeps the best agent in ``OUT/best`` (an agent folder);
-* writes a checkpoint to ``OUT/checkpoint`` (model, replay buffer, normaliser,
-  progress), from which ``resume=True`` continues;
+* writes a checkpoint to ``OUT/checkpoint`` (model, replay buffer and normaliser in a folder of
+  their own, then ``state.json`` naming it), from which ``resume=True`` continues;
 * appends a row to ``OUT/learning_curve.csv``.
 
 One seed gives the same agent bit for bit on one machine (single-threaded
@@ -27,6 +27,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
+import shutil
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -253,17 +254,18 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
             raise TrainingSetupError(f"resume: the run in {out} was made with other settings ({'; '.join(differ)}): "
                                      "resume it with its own, or start a new run in another --out")
         state = _run_file(checkpoint / "state.json", "training checkpoint state")
+        files = checkpoint / state.get("files", ".")  # a checkpoint written before generations: its files beside
         for name in ("model.zip", "vecnormalize.pkl"):
-            if not (checkpoint / name).is_file():
-                raise TrainingSetupError(f"resume: {checkpoint / name} is missing; the checkpoint cannot be resumed")
+            if not (files / name).is_file():
+                raise TrainingSetupError(f"resume: {files / name} is missing; the checkpoint cannot be resumed")
         config["seed"] = saved["seed"]
-        venv = VecNormalize.load(str(checkpoint / "vecnormalize.pkl"),
+        venv = VecNormalize.load(str(files / "vecnormalize.pkl"),
                                  make_training_env(residual=residual, seed=saved["seed"] + state["timesteps"],
                                                    gamma=params["gamma"], environment=setup).venv)
-        model = getattr(stable_baselines3, _SB3_NAMES[algorithm]).load(checkpoint / "model.zip", env=venv,
+        model = getattr(stable_baselines3, _SB3_NAMES[algorithm]).load(files / "model.zip", env=venv,
                                                                        device="cpu", tensorboard_log=tensorboard)
-        if (checkpoint / "replay_buffer.pkl").is_file():
-            model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
+        if (files / "replay_buffer.pkl").is_file():
+            model.load_replay_buffer(files / "replay_buffer.pkl")
         curve = _Curve.read(out / _CURVE_FILE, names)
         log(f"[train-rl] resuming {out} at {state['timesteps']} of {steps} steps")
     else:
@@ -296,16 +298,24 @@ def train(out: str | Path, *, algorithm: str = "sac", residual: bool = True, ste
                     "stable_baselines3_version": stable_baselines3.__version__, "name": agent.name}
             save_agent(out / "best", model, normaliser, meta)
             write_json(out / "best" / HYPERPARAMETERS_FILE, config)
-        state.update(timesteps=timesteps, wall_seconds=wall)
-        # each file whole (a Ctrl-C while writing leaves the previous one), state.json last
-        with atomic_path(checkpoint / "model.zip") as tmp:
+        # A generation's files in a folder of their own, then state.json naming it (one atomic write):
+        # a Ctrl-C before that leaves state.json naming the previous generation, whole and consistent.
+        generation = f"step-{timesteps:012d}"
+        files = checkpoint / generation
+        with atomic_path(files / "model.zip") as tmp:
             model.save(tmp)
         if hasattr(model, "replay_buffer"):
-            with atomic_path(checkpoint / "replay_buffer.pkl") as tmp:
+            with atomic_path(files / "replay_buffer.pkl") as tmp:
                 model.save_replay_buffer(tmp)
-        with atomic_path(checkpoint / "vecnormalize.pkl") as tmp:
+        with atomic_path(files / "vecnormalize.pkl") as tmp:
             venv.save(str(tmp))
+        state.update(timesteps=timesteps, wall_seconds=wall, files=generation)
         write_json(checkpoint / "state.json", state)
+        for old in checkpoint.iterdir():
+            if old.is_dir() and old.name != generation:
+                shutil.rmtree(old)
+            elif old.name in ("model.zip", "replay_buffer.pkl", "vecnormalize.pkl"):  # a pre-generation layout
+                old.unlink()
         log(f"[train-rl] {timesteps} steps: validation RMS {result['score_mm']:.3f} mm "
             f"(best {state['best_score_mm']:.3f} mm at {state['best_timesteps']})")
 
