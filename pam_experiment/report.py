@@ -210,33 +210,6 @@ def _network(run, path: Path) -> Path | None:
     return _save(fig, path)
 
 
-def _network(run, path: Path) -> Path | None:
-    history = run.tuned.network_history()
-    if history is None:
-        return None
-    fig, axes = _figure(1, 2, (11, 4.0))
-    epochs = np.array(history["epochs"])
-    ax = axes[0, 0]
-    ax.plot(epochs, history["train_mse_scaled"], label="training blocks")
-    ax.plot(epochs, history["validation_mse_scaled"], label="validation blocks", ls="--")
-    ax.set_yscale("log")
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("mean squared error (scaled output, -)")
-    ax.set_title("inverse model error")
-    ax.legend()
-    ax.grid(alpha=0.3, which="both")
-    ax = axes[0, 1]
-    ax.plot(epochs, np.array(history["parameters"]), lw=0.7)
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("weight or bias (-)")
-    ax.set_title(f"the {history['inputs']}-{history['hidden']}-1 network's {len(history['parameters'][0])} "
-                 "weights and biases")
-    ax.grid(alpha=0.3)
-    fig.suptitle("Fig. 8: training of the PID-DNN's network (cf. the paper's Fig. 8)")
-    fig.tight_layout()
-    return _save(fig, path)
-
-
 def _intervals(run, path: Path) -> Path | None:
     """Every case, one panel per plant: each contestant's mean ITAE (dot) with its 95 % interval
     (bar) and worst episode (cross), the contestants side by side within a case's row."""
